@@ -1,0 +1,1074 @@
+//! The flight-log CSV format, version 1 (`airdata-flightlog-csv/1`): a streaming reader and
+//! a writer.
+//!
+//! The format is specified in `shared/spec/flightlog-csv.md` of the reference material:
+//! `# key = value` metadata lines, one header row, one row per IMU sample; SI units, NED
+//! world frame, FRD body frame. The reader holds one row at a time, so a one-hour 200 Hz log
+//! needs no more memory than a short one.
+//!
+//! Bad input stops the reader at the first fatal problem with the file, line and column
+//! ([`LogError`]): a missing required column, a non-numeric cell, NaN or infinity in a
+//! required column, time not increasing, a partly filled GNSS triple. Nothing is filled,
+//! interpolated or dropped. Unknown columns are ignored with one warning naming them
+//! ([`FlightLogReader::warnings`]), unless the caller asks to keep them
+//! ([`ReaderOptions::keep`]).
+//!
+//! Besides the columns of the spec this project writes a *truth extension* in simulated
+//! logs, used only by tests and evaluation: `true_vn_mps`, `true_ve_mps`, `true_vd_mps`
+//! (ground velocity, NED), `true_roll_rad`, `true_pitch_rad`, `true_yaw_rad` (attitude) and
+//! `true_alt_m`. They are what the truth angles are rebuilt from.
+
+use std::fs::File;
+use std::io::{self, BufRead, BufReader, Read, Write};
+use std::path::Path;
+
+/// The value of the required first metadata line.
+pub const FORMAT_ID: &str = "airdata-flightlog-csv/1";
+
+/// Number of columns the reader knows.
+pub const N_COLUMNS: usize = 40;
+
+/// Every known column, in the order the writer emits them.
+pub const COLUMN_NAMES: [&str; N_COLUMNS] = [
+    // required
+    "t_s",
+    "acc_x_mps2",
+    "acc_y_mps2",
+    "acc_z_mps2",
+    "gyro_x_radps",
+    "gyro_y_radps",
+    "gyro_z_radps",
+    "roll_rad",
+    "pitch_rad",
+    "yaw_rad",
+    "alt_m",
+    // sparse
+    "gnss_vn_mps",
+    "gnss_ve_mps",
+    "gnss_vd_mps",
+    "pitot_mps",
+    // optional
+    "baro_pa",
+    "temp_k",
+    "rho_kgm3",
+    "aileron_rad",
+    "elevator_rad",
+    "rudder_rad",
+    "throttle",
+    "rpm",
+    // truth (spec)
+    "true_alpha_rad",
+    "true_beta_rad",
+    "true_airspeed_mps",
+    "true_wind_n_mps",
+    "true_wind_e_mps",
+    "true_wind_d_mps",
+    "true_wind_steady_n_mps",
+    "true_wind_steady_e_mps",
+    "true_wind_steady_d_mps",
+    // truth extension (this project)
+    "true_vn_mps",
+    "true_ve_mps",
+    "true_vd_mps",
+    "true_roll_rad",
+    "true_pitch_rad",
+    "true_yaw_rad",
+    "true_alt_m",
+    "true_rpm",
+];
+
+const N_REQUIRED: usize = 11;
+const GNSS: usize = 11;
+const PITOT: usize = 14;
+const BARO: usize = 15;
+const TRUTH: usize = 23;
+const TRUTH_EXT: usize = 32;
+/// Column groups that are filled all together or not at all, in the header and in a row.
+const GROUPS: [(usize, usize); 5] = [(GNSS, 3), (26, 3), (29, 3), (32, 3), (35, 3)];
+
+/// Where a problem is and what it is.
+#[derive(Debug, thiserror::Error)]
+#[error("{file}{}: {kind}", location(*.line, .column.as_deref()))]
+pub struct LogError {
+    /// File name (or a label for a stream).
+    pub file: String,
+    /// 1-based line number, when the problem is on a line.
+    pub line: Option<u64>,
+    /// Column name, when the problem is in a cell.
+    pub column: Option<String>,
+    /// What is wrong.
+    pub kind: LogErrorKind,
+}
+
+fn location(line: Option<u64>, column: Option<&str>) -> String {
+    match (line, column) {
+        (Some(l), Some(c)) => format!(":{l}: column '{c}'"),
+        (Some(l), None) => format!(":{l}"),
+        (None, Some(c)) => format!(": column '{c}'"),
+        (None, None) => String::new(),
+    }
+}
+
+/// The kinds of fatal problems.
+#[derive(Debug, thiserror::Error)]
+pub enum LogErrorKind {
+    /// Reading failed.
+    #[error("cannot read: {0}")]
+    Io(#[from] io::Error),
+    /// The file is empty or has no header.
+    #[error("no header row")]
+    NoHeader,
+    /// The first line is not `# format = airdata-flightlog-csv/1`.
+    #[error("first line must be '# format = {FORMAT_ID}', found '{0}'")]
+    MissingFormat(String),
+    /// Another format or version.
+    #[error("unsupported format '{0}' (this reader reads {FORMAT_ID})")]
+    UnsupportedFormat(String),
+    /// A metadata line is not `# key = value`, or a known key has a bad value.
+    #[error("bad metadata: {0}")]
+    BadMetadata(String),
+    /// A required column is not in the header.
+    #[error("missing required column")]
+    MissingColumn,
+    /// A column name appears twice.
+    #[error("duplicate column")]
+    DuplicateColumn,
+    /// Part of a group (e.g. gnss_vn/ve/vd) is in the header but not all of it.
+    #[error("incomplete column group: {0}")]
+    IncompleteGroup(String),
+    /// A row has another number of cells than the header.
+    #[error("row has {found} cells, header has {expected}")]
+    WrongCellCount {
+        /// Header width.
+        expected: usize,
+        /// Row width.
+        found: usize,
+    },
+    /// A cell does not parse as a number.
+    #[error("non-numeric cell '{0}'")]
+    NonNumeric(String),
+    /// A required column has an empty cell.
+    #[error("empty cell in a required column")]
+    EmptyRequired,
+    /// NaN or infinity in a required column.
+    #[error("value {0} is not finite in a required column")]
+    NonFinite(f64),
+    /// t_s does not increase strictly.
+    #[error("time not increasing: {t_s} s after {previous_t_s} s")]
+    TimeNotIncreasing {
+        /// The previous row's time.
+        previous_t_s: f64,
+        /// This row's time.
+        t_s: f64,
+    },
+    /// A group (e.g. GNSS velocity) is only partly filled on a row.
+    #[error("partly filled group {0}: fill all of its cells or none")]
+    PartialGroup(String),
+    /// The CSV layer failed (e.g. invalid UTF-8).
+    #[error("{0}")]
+    Csv(String),
+}
+
+/// Metadata from the `# key = value` lines.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Metadata {
+    /// Vehicle id.
+    pub vehicle: Option<String>,
+    /// Name of an aircraft parameter set.
+    pub aircraft: Option<String>,
+    /// Mass, kg.
+    pub mass_kg: Option<f64>,
+    /// Wing area, m^2.
+    pub wing_area_m2: Option<f64>,
+    /// Wing span, m.
+    pub wing_span_m: Option<f64>,
+    /// Mean chord, m.
+    pub mean_chord_m: Option<f64>,
+    /// Air density when there are no baro/temperature columns, kg/m^3.
+    pub rho_kgm3: Option<f64>,
+    /// Stall angle of attack, rad.
+    pub alpha_stall_rad: Option<f64>,
+    /// Free text: simulator, importer, ...
+    pub source: Option<String>,
+    /// Unknown keys, kept in file order.
+    pub other: Vec<(String, String)>,
+}
+
+impl Metadata {
+    fn set(&mut self, key: &str, value: &str) -> Result<(), String> {
+        let num = |v: &str| -> Result<Option<f64>, String> {
+            match v.parse::<f64>() {
+                Ok(x) if x.is_finite() && x > 0.0 => Ok(Some(x)),
+                _ => Err(format!("'{key}' must be a positive number, got '{v}'")),
+            }
+        };
+        match key {
+            "format" => {}
+            "vehicle" => self.vehicle = Some(value.to_string()),
+            "aircraft" => self.aircraft = Some(value.to_string()),
+            "source" => self.source = Some(value.to_string()),
+            "mass_kg" => self.mass_kg = num(value)?,
+            "wing_area_m2" => self.wing_area_m2 = num(value)?,
+            "wing_span_m" => self.wing_span_m = num(value)?,
+            "mean_chord_m" => self.mean_chord_m = num(value)?,
+            "rho_kgm3" => self.rho_kgm3 = num(value)?,
+            "alpha_stall_rad" => self.alpha_stall_rad = num(value)?,
+            _ => self.other.push((key.to_string(), value.to_string())),
+        }
+        Ok(())
+    }
+
+    fn lines(&self) -> Vec<(String, String)> {
+        let mut out = vec![("format".to_string(), FORMAT_ID.to_string())];
+        let mut s = |k: &str, v: &Option<String>| {
+            if let Some(v) = v {
+                out.push((k.to_string(), v.clone()));
+            }
+        };
+        s("vehicle", &self.vehicle);
+        s("aircraft", &self.aircraft);
+        s("source", &self.source);
+        for (k, v) in [
+            ("mass_kg", self.mass_kg),
+            ("wing_area_m2", self.wing_area_m2),
+            ("wing_span_m", self.wing_span_m),
+            ("mean_chord_m", self.mean_chord_m),
+            ("rho_kgm3", self.rho_kgm3),
+            ("alpha_stall_rad", self.alpha_stall_rad),
+        ] {
+            if let Some(v) = v {
+                out.push((k.to_string(), format!("{v}")));
+            }
+        }
+        out.extend(self.other.iter().cloned());
+        out
+    }
+}
+
+/// Truth columns: only in simulated or instrumented data, never read by an estimator.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Truth {
+    /// Angle of attack, rad.
+    pub alpha_rad: Option<f64>,
+    /// Sideslip, rad.
+    pub beta_rad: Option<f64>,
+    /// Airspeed, m/s.
+    pub airspeed_mps: Option<f64>,
+    /// Total wind (steady + turbulence), NED, m/s: the air mass's velocity over ground.
+    pub wind_ned_mps: Option<[f64; 3]>,
+    /// Steady part of the wind, NED, m/s.
+    pub wind_steady_ned_mps: Option<[f64; 3]>,
+    /// Extension: ground velocity, NED, m/s.
+    pub vel_ned_mps: Option<[f64; 3]>,
+    /// Extension: attitude (roll, pitch, yaw), rad.
+    pub euler_rad: Option<[f64; 3]>,
+    /// Extension: height above ground, m.
+    pub alt_m: Option<f64>,
+    /// Extension: propeller speed, rev/min.
+    pub rpm: Option<f64>,
+}
+
+/// One sample: required IMU/attitude/altitude values and whatever else is on the row.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Row {
+    /// Time since start of log, s.
+    pub t_s: f64,
+    /// Accelerometer specific force, body FRD, m/s^2.
+    pub acc_body_mps2: [f64; 3],
+    /// Body rates p, q, r, rad/s.
+    pub gyro_body_radps: [f64; 3],
+    /// AHRS attitude (roll, pitch, yaw), rad.
+    pub euler_rad: [f64; 3],
+    /// Height above ground, m.
+    pub alt_m: f64,
+    /// GNSS velocity over ground, NED, m/s, when a new sample exists.
+    pub gnss_vel_ned_mps: Option<[f64; 3]>,
+    /// Pitot airspeed along body x (u_r^m), m/s, when a new sample exists.
+    pub pitot_mps: Option<f64>,
+    /// Static pressure, Pa.
+    pub baro_pa: Option<f64>,
+    /// Outside air temperature, K.
+    pub temp_k: Option<f64>,
+    /// Air density, kg/m^3.
+    pub rho_kgm3: Option<f64>,
+    /// Aileron deflection, rad.
+    pub aileron_rad: Option<f64>,
+    /// Elevator deflection, rad.
+    pub elevator_rad: Option<f64>,
+    /// Rudder deflection, rad.
+    pub rudder_rad: Option<f64>,
+    /// Throttle command, 0..1.
+    pub throttle: Option<f64>,
+    /// Propeller speed, rev/min.
+    pub rpm: Option<f64>,
+    /// Truth, where known.
+    pub truth: Truth,
+    /// Extra columns the caller asked to keep, in [`FlightLogReader::extra_names`] order.
+    pub extra: Vec<Option<f64>>,
+}
+
+fn tri(c: &[Option<f64>], i: usize) -> Option<[f64; 3]> {
+    match (c[i], c[i + 1], c[i + 2]) {
+        (Some(a), Some(b), Some(d)) => Some([a, b, d]),
+        _ => None,
+    }
+}
+
+impl Row {
+    fn from_cells(c: &[Option<f64>; N_COLUMNS], extra: Vec<Option<f64>>) -> Self {
+        let r = |i: usize| c[i].unwrap_or(f64::NAN);
+        Row {
+            t_s: r(0),
+            acc_body_mps2: [r(1), r(2), r(3)],
+            gyro_body_radps: [r(4), r(5), r(6)],
+            euler_rad: [r(7), r(8), r(9)],
+            alt_m: r(10),
+            gnss_vel_ned_mps: tri(c, GNSS),
+            pitot_mps: c[PITOT],
+            baro_pa: c[BARO],
+            temp_k: c[16],
+            rho_kgm3: c[17],
+            aileron_rad: c[18],
+            elevator_rad: c[19],
+            rudder_rad: c[20],
+            throttle: c[21],
+            rpm: c[22],
+            truth: Truth {
+                alpha_rad: c[TRUTH],
+                beta_rad: c[24],
+                airspeed_mps: c[25],
+                wind_ned_mps: tri(c, 26),
+                wind_steady_ned_mps: tri(c, 29),
+                vel_ned_mps: tri(c, TRUTH_EXT),
+                euler_rad: tri(c, 35),
+                alt_m: c[38],
+                rpm: c[39],
+            },
+            extra,
+        }
+    }
+
+    /// The row's values in [`COLUMN_NAMES`] order.
+    pub fn to_cells(&self) -> [Option<f64>; N_COLUMNS] {
+        let mut c = [None; N_COLUMNS];
+        c[0] = Some(self.t_s);
+        for k in 0..3 {
+            c[1 + k] = Some(self.acc_body_mps2[k]);
+            c[4 + k] = Some(self.gyro_body_radps[k]);
+            c[7 + k] = Some(self.euler_rad[k]);
+        }
+        c[10] = Some(self.alt_m);
+        let put3 = |c: &mut [Option<f64>; N_COLUMNS], i: usize, v: Option<[f64; 3]>| {
+            if let Some(v) = v {
+                c[i] = Some(v[0]);
+                c[i + 1] = Some(v[1]);
+                c[i + 2] = Some(v[2]);
+            }
+        };
+        put3(&mut c, GNSS, self.gnss_vel_ned_mps);
+        c[PITOT] = self.pitot_mps;
+        c[BARO] = self.baro_pa;
+        c[16] = self.temp_k;
+        c[17] = self.rho_kgm3;
+        c[18] = self.aileron_rad;
+        c[19] = self.elevator_rad;
+        c[20] = self.rudder_rad;
+        c[21] = self.throttle;
+        c[22] = self.rpm;
+        let t = &self.truth;
+        c[TRUTH] = t.alpha_rad;
+        c[24] = t.beta_rad;
+        c[25] = t.airspeed_mps;
+        put3(&mut c, 26, t.wind_ned_mps);
+        put3(&mut c, 29, t.wind_steady_ned_mps);
+        put3(&mut c, TRUTH_EXT, t.vel_ned_mps);
+        put3(&mut c, 35, t.euler_rad);
+        c[38] = t.alt_m;
+        c[39] = t.rpm;
+        c
+    }
+}
+
+/// Options for [`FlightLogReader`].
+#[derive(Debug, Clone, Default)]
+pub struct ReaderOptions {
+    /// Unknown columns to keep (parsed as numbers, empty = no sample) instead of ignoring.
+    pub keep: Vec<String>,
+}
+
+/// A streaming reader: an iterator of rows that stops at the first error.
+#[derive(Debug)]
+pub struct FlightLogReader<R: Read> {
+    file: String,
+    metadata: Metadata,
+    header_line: u64,
+    index: [Option<usize>; N_COLUMNS],
+    width: usize,
+    extra_names: Vec<String>,
+    extra_index: Vec<usize>,
+    warnings: Vec<String>,
+    csv: csv::Reader<R>,
+    record: csv::StringRecord,
+    previous_t_s: Option<f64>,
+    failed: bool,
+}
+
+impl FlightLogReader<BufReader<File>> {
+    /// Opens a file and reads its metadata and header.
+    pub fn open(path: impl AsRef<Path>) -> Result<Self, LogError> {
+        Self::open_with(path, ReaderOptions::default())
+    }
+
+    /// Opens a file with options.
+    pub fn open_with(path: impl AsRef<Path>, options: ReaderOptions) -> Result<Self, LogError> {
+        let path = path.as_ref();
+        let label = path.display().to_string();
+        let file = File::open(path).map_err(|e| LogError {
+            file: label.clone(),
+            line: None,
+            column: None,
+            kind: LogErrorKind::Io(e),
+        })?;
+        FlightLogReader::new(BufReader::new(file), &label, options)
+    }
+}
+
+impl<R: BufRead> FlightLogReader<R> {
+    /// Reads metadata and header from a stream; `label` names it in errors.
+    pub fn new(mut input: R, label: &str, options: ReaderOptions) -> Result<Self, LogError> {
+        let err = |line: Option<u64>, column: Option<String>, kind| LogError {
+            file: label.to_string(),
+            line,
+            column,
+            kind,
+        };
+        let mut metadata = Metadata::default();
+        let mut line_no = 0u64;
+        let mut buf = String::new();
+        let header = loop {
+            buf.clear();
+            let n = input
+                .read_line(&mut buf)
+                .map_err(|e| err(Some(line_no + 1), None, LogErrorKind::Io(e)))?;
+            if n == 0 {
+                return Err(err(Some(line_no + 1), None, LogErrorKind::NoHeader));
+            }
+            line_no += 1;
+            let text = buf
+                .trim_start_matches('\u{feff}')
+                .trim_end_matches(['\n', '\r']);
+            if line_no == 1 {
+                let ok = text
+                    .strip_prefix('#')
+                    .and_then(|t| t.split_once('='))
+                    .filter(|(k, _)| k.trim() == "format");
+                match ok {
+                    None => {
+                        return Err(err(
+                            Some(1),
+                            None,
+                            LogErrorKind::MissingFormat(text.to_string()),
+                        ))
+                    }
+                    Some((_, v)) if v.trim() != FORMAT_ID => {
+                        return Err(err(
+                            Some(1),
+                            None,
+                            LogErrorKind::UnsupportedFormat(v.trim().to_string()),
+                        ))
+                    }
+                    Some(_) => continue,
+                }
+            }
+            if let Some(meta) = text.strip_prefix('#') {
+                let (k, v) = meta.split_once('=').ok_or_else(|| {
+                    err(
+                        Some(line_no),
+                        None,
+                        LogErrorKind::BadMetadata(format!("expected '# key = value', found '{text}'")),
+                    )
+                })?;
+                metadata
+                    .set(k.trim(), v.trim())
+                    .map_err(|m| err(Some(line_no), None, LogErrorKind::BadMetadata(m)))?;
+                continue;
+            }
+            break text.to_string();
+        };
+        let header_line = line_no;
+        let names: Vec<String> = header.split(',').map(|s| s.trim().to_string()).collect();
+        let mut index = [None; N_COLUMNS];
+        let mut unknown = Vec::new();
+        let mut extra_names = Vec::new();
+        let mut extra_index = Vec::new();
+        for (i, name) in names.iter().enumerate() {
+            if names[..i].contains(name) {
+                return Err(err(
+                    Some(header_line),
+                    Some(name.clone()),
+                    LogErrorKind::DuplicateColumn,
+                ));
+            }
+            if let Some(k) = COLUMN_NAMES.iter().position(|c| c == name) {
+                index[k] = Some(i);
+            } else if options.keep.contains(name) {
+                extra_names.push(name.clone());
+                extra_index.push(i);
+            } else {
+                unknown.push(name.clone());
+            }
+        }
+        for (k, name) in COLUMN_NAMES.iter().enumerate().take(N_REQUIRED) {
+            if index[k].is_none() {
+                return Err(err(
+                    Some(header_line),
+                    Some(name.to_string()),
+                    LogErrorKind::MissingColumn,
+                ));
+            }
+        }
+        for (start, len) in GROUPS {
+            let present = (start..start + len).filter(|&k| index[k].is_some()).count();
+            if present != 0 && present != len {
+                return Err(err(
+                    Some(header_line),
+                    None,
+                    LogErrorKind::IncompleteGroup(COLUMN_NAMES[start..start + len].join(", ")),
+                ));
+            }
+        }
+        let mut warnings = Vec::new();
+        if !unknown.is_empty() {
+            warnings.push(format!(
+                "{label}: ignoring unknown column(s): {}",
+                unknown.join(", ")
+            ));
+        }
+        let csv = csv::ReaderBuilder::new()
+            .has_headers(false)
+            .flexible(true)
+            .trim(csv::Trim::All)
+            .from_reader(input);
+        Ok(Self {
+            file: label.to_string(),
+            metadata,
+            header_line,
+            index,
+            width: names.len(),
+            extra_names,
+            extra_index,
+            warnings,
+            csv,
+            record: csv::StringRecord::new(),
+            previous_t_s: None,
+            failed: false,
+        })
+    }
+}
+
+impl<R: Read> FlightLogReader<R> {
+    /// The metadata lines.
+    pub fn metadata(&self) -> &Metadata {
+        &self.metadata
+    }
+
+    /// Warnings so far (unknown columns).
+    pub fn warnings(&self) -> &[String] {
+        &self.warnings
+    }
+
+    /// Whether a known column is in the header.
+    pub fn has_column(&self, name: &str) -> bool {
+        COLUMN_NAMES
+            .iter()
+            .position(|c| *c == name)
+            .is_some_and(|k| self.index[k].is_some())
+            || self.extra_names.iter().any(|n| n == name)
+    }
+
+    /// Names of the kept extra columns, in [`Row::extra`] order.
+    pub fn extra_names(&self) -> &[String] {
+        &self.extra_names
+    }
+
+    fn parse_record(&mut self) -> Result<Row, LogError> {
+        let pos_line = self.record.position().map_or(0, |p| p.line());
+        let line = self.header_line + pos_line;
+        let err = |column: Option<usize>, kind| LogError {
+            file: self.file.clone(),
+            line: Some(line),
+            column: column.map(|k| COLUMN_NAMES[k].to_string()),
+            kind,
+        };
+        if self.record.len() != self.width {
+            return Err(err(
+                None,
+                LogErrorKind::WrongCellCount {
+                    expected: self.width,
+                    found: self.record.len(),
+                },
+            ));
+        }
+        let mut cells = [None; N_COLUMNS];
+        for (k, idx) in self.index.iter().enumerate() {
+            let Some(i) = *idx else { continue };
+            let text = self.record.get(i).unwrap_or("");
+            if text.is_empty() {
+                if k < N_REQUIRED {
+                    return Err(err(Some(k), LogErrorKind::EmptyRequired));
+                }
+                continue;
+            }
+            let v: f64 = text
+                .parse()
+                .map_err(|_| err(Some(k), LogErrorKind::NonNumeric(text.to_string())))?;
+            if k < N_REQUIRED && !v.is_finite() {
+                return Err(err(Some(k), LogErrorKind::NonFinite(v)));
+            }
+            cells[k] = Some(v);
+        }
+        for (start, len) in GROUPS {
+            let filled = (start..start + len).filter(|&k| cells[k].is_some()).count();
+            if filled != 0 && filled != len {
+                let first_empty = (start..start + len).find(|&k| cells[k].is_none());
+                return Err(err(
+                    first_empty,
+                    LogErrorKind::PartialGroup(COLUMN_NAMES[start..start + len].join(", ")),
+                ));
+            }
+        }
+        let mut extra = Vec::with_capacity(self.extra_index.len());
+        for (name, &i) in self.extra_names.iter().zip(&self.extra_index) {
+            let text = self.record.get(i).unwrap_or("");
+            if text.is_empty() {
+                extra.push(None);
+            } else {
+                let v = text.parse::<f64>().map_err(|_| LogError {
+                    file: self.file.clone(),
+                    line: Some(line),
+                    column: Some(name.clone()),
+                    kind: LogErrorKind::NonNumeric(text.to_string()),
+                })?;
+                extra.push(Some(v));
+            }
+        }
+        let row = Row::from_cells(&cells, extra);
+        if let Some(prev) = self.previous_t_s {
+            if row.t_s <= prev {
+                return Err(err(
+                    Some(0),
+                    LogErrorKind::TimeNotIncreasing {
+                        previous_t_s: prev,
+                        t_s: row.t_s,
+                    },
+                ));
+            }
+        }
+        self.previous_t_s = Some(row.t_s);
+        Ok(row)
+    }
+}
+
+impl<R: Read> Iterator for FlightLogReader<R> {
+    type Item = Result<Row, LogError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        if self.failed {
+            return None;
+        }
+        let result = match self.csv.read_record(&mut self.record) {
+            Ok(false) => return None,
+            Ok(true) => {
+                // A blank line (all cells empty, one cell) at the very end is not a row.
+                if self.record.len() == 1 && self.record.get(0) == Some("") && self.width > 1 {
+                    return self.next();
+                }
+                self.parse_record()
+            }
+            Err(e) => {
+                let line = e.position().map(|p| self.header_line + p.line());
+                Err(LogError {
+                    file: self.file.clone(),
+                    line,
+                    column: None,
+                    kind: LogErrorKind::Csv(e.to_string()),
+                })
+            }
+        };
+        if result.is_err() {
+            self.failed = true;
+        }
+        Some(result)
+    }
+}
+
+/// Which optional column groups a writer emits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[allow(missing_docs)]
+pub struct ColumnSet {
+    pub gnss: bool,
+    pub pitot: bool,
+    pub baro: bool,
+    pub temp: bool,
+    pub rho: bool,
+    pub controls: bool,
+    pub rpm: bool,
+    /// The spec's truth columns.
+    pub truth: bool,
+    /// This project's truth extension.
+    pub truth_ext: bool,
+}
+
+impl ColumnSet {
+    /// Every column.
+    pub fn all() -> Self {
+        Self {
+            gnss: true,
+            pitot: true,
+            baro: true,
+            temp: true,
+            rho: true,
+            controls: true,
+            rpm: true,
+            truth: true,
+            truth_ext: true,
+        }
+    }
+
+    /// Required plus GNSS and pitot: what a real flight without extras has.
+    pub fn sensors_only() -> Self {
+        Self {
+            gnss: true,
+            pitot: true,
+            baro: false,
+            temp: false,
+            rho: false,
+            controls: false,
+            rpm: false,
+            truth: false,
+            truth_ext: false,
+        }
+    }
+
+    fn indices(&self) -> Vec<usize> {
+        let mut v: Vec<usize> = (0..N_REQUIRED).collect();
+        let mut add = |on: bool, r: std::ops::Range<usize>| {
+            if on {
+                v.extend(r);
+            }
+        };
+        add(self.gnss, GNSS..GNSS + 3);
+        add(self.pitot, PITOT..PITOT + 1);
+        add(self.baro, BARO..BARO + 1);
+        add(self.temp, 16..17);
+        add(self.rho, 17..18);
+        add(self.controls, 18..22);
+        add(self.rpm, 22..23);
+        add(self.truth, TRUTH..TRUTH_EXT);
+        add(self.truth_ext, TRUTH_EXT..N_COLUMNS);
+        v
+    }
+}
+
+/// Writes a flight log: metadata and header on creation, then one row per call.
+#[derive(Debug)]
+pub struct FlightLogWriter<W: Write> {
+    out: W,
+    columns: Vec<usize>,
+    line: String,
+}
+
+impl<W: Write> FlightLogWriter<W> {
+    /// Writes metadata and header.
+    pub fn new(mut out: W, metadata: &Metadata, columns: ColumnSet) -> io::Result<Self> {
+        for (k, v) in metadata.lines() {
+            if k.contains(['\n', '=']) || v.contains('\n') {
+                return Err(io::Error::new(
+                    io::ErrorKind::InvalidInput,
+                    format!("metadata '{k}' cannot be written on one '# key = value' line"),
+                ));
+            }
+            writeln!(out, "# {k} = {v}")?;
+        }
+        let columns = columns.indices();
+        let header: Vec<&str> = columns.iter().map(|&k| COLUMN_NAMES[k]).collect();
+        writeln!(out, "{}", header.join(","))?;
+        Ok(Self {
+            out,
+            columns,
+            line: String::with_capacity(512),
+        })
+    }
+
+    /// Writes one row. Values print in Rust's shortest round-trip form, so reading the
+    /// file back gives the same `f64`s.
+    pub fn write_row(&mut self, row: &Row) -> io::Result<()> {
+        use std::fmt::Write as _;
+        let cells = row.to_cells();
+        self.line.clear();
+        for (n, &k) in self.columns.iter().enumerate() {
+            if n > 0 {
+                self.line.push(',');
+            }
+            if let Some(v) = cells[k] {
+                // Writing to a String cannot fail.
+                let _ = write!(self.line, "{v}");
+            }
+        }
+        self.line.push('\n');
+        self.out.write_all(self.line.as_bytes())
+    }
+
+    /// Flushes and returns the inner writer.
+    pub fn finish(mut self) -> io::Result<W> {
+        self.out.flush()?;
+        Ok(self.out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const HEADER: &str = "t_s,acc_x_mps2,acc_y_mps2,acc_z_mps2,gyro_x_radps,gyro_y_radps,gyro_z_radps,roll_rad,pitch_rad,yaw_rad,alt_m,gnss_vn_mps,gnss_ve_mps,gnss_vd_mps,pitot_mps";
+
+    fn read_all(text: &str) -> Result<Vec<Row>, LogError> {
+        let r = FlightLogReader::new(text.as_bytes(), "mem.csv", ReaderOptions::default())?;
+        r.collect()
+    }
+
+    fn file(rows: &[&str]) -> String {
+        let mut s = format!("# format = {FORMAT_ID}\n# vehicle = v1\n{HEADER}\n");
+        for r in rows {
+            s.push_str(r);
+            s.push('\n');
+        }
+        s
+    }
+
+    const GOOD: &str = "0.0,0,0,-9.81,0,0,0,0,0.05,1.0,100,10,1,0,20";
+    const GOOD2: &str = "0.01,0,0,-9.81,0,0,0,0,0.05,1.0,100,,,,";
+
+    fn expect_err(text: &str) -> LogError {
+        match read_all(text) {
+            Ok(rows) => panic!("expected an error, read {} rows", rows.len()),
+            Err(e) => e,
+        }
+    }
+
+    #[test]
+    fn reads_good_rows_with_sparse_cells() {
+        let rows = read_all(&file(&[GOOD, GOOD2])).unwrap();
+        assert_eq!(rows.len(), 2);
+        assert_eq!(rows[0].gnss_vel_ned_mps, Some([10.0, 1.0, 0.0]));
+        assert_eq!(rows[0].pitot_mps, Some(20.0));
+        assert_eq!(rows[1].gnss_vel_ned_mps, None);
+        assert_eq!(rows[1].pitot_mps, None);
+        assert_eq!(rows[1].acc_body_mps2, [0.0, 0.0, -9.81]);
+    }
+
+    #[test]
+    fn missing_format_line() {
+        let e = expect_err(&format!("{HEADER}\n{GOOD}\n"));
+        assert!(matches!(e.kind, LogErrorKind::MissingFormat(_)));
+        assert_eq!(e.line, Some(1));
+    }
+
+    #[test]
+    fn other_version_is_refused() {
+        let e = expect_err(&format!("# format = airdata-flightlog-csv/2\n{HEADER}\n{GOOD}\n"));
+        assert!(matches!(e.kind, LogErrorKind::UnsupportedFormat(ref v) if v.ends_with("/2")));
+    }
+
+    #[test]
+    fn missing_required_column_named() {
+        let text = file(&[GOOD]).replace("alt_m,", "altitude,");
+        let e = expect_err(&text);
+        assert!(matches!(e.kind, LogErrorKind::MissingColumn));
+        assert_eq!(e.column.as_deref(), Some("alt_m"));
+        assert_eq!(e.line, Some(3));
+        assert!(e.to_string().starts_with("mem.csv:3: column 'alt_m'"), "{e}");
+    }
+
+    #[test]
+    fn non_numeric_cell_has_line_and_column() {
+        let bad = GOOD2.replace("0.05", "abc");
+        let e = expect_err(&file(&[GOOD, &bad]));
+        assert!(matches!(e.kind, LogErrorKind::NonNumeric(ref t) if t == "abc"));
+        assert_eq!(e.line, Some(5));
+        assert_eq!(e.column.as_deref(), Some("pitch_rad"));
+    }
+
+    #[test]
+    fn nan_and_inf_in_required_column() {
+        for bad in ["NaN", "inf", "-inf"] {
+            let row = GOOD2.replace("-9.81", bad);
+            let e = expect_err(&file(&[GOOD, &row]));
+            assert!(matches!(e.kind, LogErrorKind::NonFinite(_)), "{bad}: {e}");
+            assert_eq!(e.column.as_deref(), Some("acc_z_mps2"));
+            assert_eq!(e.line, Some(5));
+        }
+    }
+
+    #[test]
+    fn nan_in_sparse_column_is_passed_on_not_dropped() {
+        let row = GOOD2.replace(",,,,", ",,,,NaN");
+        let rows = read_all(&file(&[GOOD, &row])).unwrap();
+        assert!(rows[1].pitot_mps.is_some_and(f64::is_nan));
+    }
+
+    #[test]
+    fn empty_required_cell() {
+        let row = GOOD2.replacen(",0,0,", ",,0,", 1);
+        let e = expect_err(&file(&[GOOD, &row]));
+        assert!(matches!(e.kind, LogErrorKind::EmptyRequired));
+        assert_eq!(e.column.as_deref(), Some("acc_x_mps2"));
+    }
+
+    #[test]
+    fn time_not_increasing() {
+        for t in ["0.0", "-1"] {
+            let row = GOOD2.replacen("0.01", t, 1);
+            let e = expect_err(&file(&[GOOD, &row]));
+            assert!(matches!(e.kind, LogErrorKind::TimeNotIncreasing { .. }), "{e}");
+            assert_eq!(e.line, Some(5));
+            assert_eq!(e.column.as_deref(), Some("t_s"));
+        }
+    }
+
+    #[test]
+    fn wrong_cell_count() {
+        let e = expect_err(&file(&[GOOD, "0.01,0,0"]));
+        assert!(matches!(e.kind, LogErrorKind::WrongCellCount { expected: 15, found: 3 }));
+        assert_eq!(e.line, Some(5));
+    }
+
+    #[test]
+    fn partial_gnss_row() {
+        let row = GOOD2.replace(",,,,", ",1,,,");
+        let e = expect_err(&file(&[GOOD, &row]));
+        assert!(matches!(e.kind, LogErrorKind::PartialGroup(_)));
+        assert_eq!(e.column.as_deref(), Some("gnss_ve_mps"));
+    }
+
+    #[test]
+    fn incomplete_gnss_header() {
+        let text = file(&[]).replace(",gnss_vd_mps", "");
+        let e = expect_err(&text);
+        assert!(matches!(e.kind, LogErrorKind::IncompleteGroup(_)));
+    }
+
+    #[test]
+    fn duplicate_column() {
+        let text = file(&[]).replace("pitot_mps", "alt_m");
+        let e = expect_err(&text);
+        assert!(matches!(e.kind, LogErrorKind::DuplicateColumn));
+    }
+
+    #[test]
+    fn bad_metadata_value_and_line() {
+        let text = file(&[GOOD]).replace("# vehicle = v1", "# mass_kg = heavy");
+        let e = expect_err(&text);
+        assert!(matches!(e.kind, LogErrorKind::BadMetadata(_)));
+        assert_eq!(e.line, Some(2));
+        let text = file(&[GOOD]).replace("# vehicle = v1", "# just a comment");
+        assert!(matches!(expect_err(&text).kind, LogErrorKind::BadMetadata(_)));
+    }
+
+    #[test]
+    fn no_header() {
+        let e = expect_err(&format!("# format = {FORMAT_ID}\n"));
+        assert!(matches!(e.kind, LogErrorKind::NoHeader));
+    }
+
+    #[test]
+    fn reader_stops_after_first_error() {
+        let bad = GOOD2.replace("0.05", "x");
+        let text = file(&[GOOD, &bad, GOOD2]);
+        let r = FlightLogReader::new(text.as_bytes(), "m", ReaderOptions::default()).unwrap();
+        let items: Vec<_> = r.collect();
+        assert_eq!(items.len(), 2);
+        assert!(items[0].is_ok() && items[1].is_err());
+    }
+
+    #[test]
+    fn unknown_columns_warned_once_and_keepable() {
+        let text = file(&[GOOD, GOOD2])
+            .replace("pitot_mps\n", "pitot_mps,ref_x,junk\n")
+            .replace(",20\n", ",20,1.5,zz\n")
+            .replace(",,,,\n", ",,,,,,\n");
+        let r = FlightLogReader::new(text.as_bytes(), "m", ReaderOptions::default()).unwrap();
+        assert_eq!(r.warnings().len(), 1);
+        assert!(r.warnings()[0].contains("ref_x") && r.warnings()[0].contains("junk"));
+        assert_eq!(r.collect::<Result<Vec<_>, _>>().unwrap().len(), 2);
+        let opts = ReaderOptions {
+            keep: vec!["ref_x".into()],
+        };
+        let r = FlightLogReader::new(text.as_bytes(), "m", opts).unwrap();
+        assert_eq!(r.extra_names(), ["ref_x".to_string()]);
+        let rows = r.collect::<Result<Vec<_>, _>>().unwrap();
+        assert_eq!(rows[0].extra, vec![Some(1.5)]);
+        assert_eq!(rows[1].extra, vec![None]);
+    }
+
+    #[test]
+    fn metadata_known_and_unknown_keys() {
+        let text = file(&[GOOD]).replace(
+            "# vehicle = v1",
+            "# vehicle = v1\n# mass_kg = 3.5\n# custom = hello = world",
+        );
+        let r = FlightLogReader::new(text.as_bytes(), "m", ReaderOptions::default()).unwrap();
+        assert_eq!(r.metadata().mass_kg, Some(3.5));
+        assert_eq!(r.metadata().vehicle.as_deref(), Some("v1"));
+        assert_eq!(
+            r.metadata().other,
+            vec![("custom".to_string(), "hello = world".to_string())]
+        );
+    }
+
+    #[test]
+    fn write_read_round_trip_is_exact() {
+        let meta = Metadata {
+            vehicle: Some("sim-1".into()),
+            aircraft: Some("x8".into()),
+            mass_kg: Some(3.364),
+            alpha_stall_rad: Some(0.2214),
+            other: vec![("seed".into(), "7".into())],
+            ..Default::default()
+        };
+        let mut rows = Vec::new();
+        for i in 0..50 {
+            let x = i as f64 * 0.1 + 1.0 / 3.0;
+            rows.push(Row {
+                t_s: i as f64 * 0.01,
+                acc_body_mps2: [x, -x * 1e-7, -9.81 + x],
+                gyro_body_radps: [1e-300, -0.0, x.sin()],
+                euler_rad: [0.1, x.cos(), -3.0],
+                alt_m: 150.0 + x,
+                gnss_vel_ned_mps: (i % 5 == 0).then_some([x, 2.0 * x, -x]),
+                pitot_mps: (i % 2 == 0).then_some(18.0 + x),
+                throttle: Some(0.5),
+                elevator_rad: Some(-0.01),
+                aileron_rad: Some(0.0),
+                rudder_rad: Some(0.0),
+                truth: Truth {
+                    alpha_rad: Some(x / 7.0),
+                    wind_ned_mps: Some([1.0, -6.0, 0.1 * x]),
+                    vel_ned_mps: Some([x, x, x]),
+                    ..Default::default()
+                },
+                ..Default::default()
+            });
+        }
+        let mut w = FlightLogWriter::new(Vec::new(), &meta, ColumnSet::all()).unwrap();
+        for r in &rows {
+            w.write_row(r).unwrap();
+        }
+        let bytes = w.finish().unwrap();
+        let r = FlightLogReader::new(bytes.as_slice(), "rt", ReaderOptions::default()).unwrap();
+        assert_eq!(r.metadata(), &meta);
+        assert!(r.warnings().is_empty());
+        let back: Vec<Row> = r.collect::<Result<_, _>>().unwrap();
+        assert_eq!(back, rows);
+    }
+}

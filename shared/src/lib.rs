@@ -1,0 +1,19 @@
+//! # airdata
+//!
+//! Air-data estimation for small fixed-wing UAVs from the sensors every such aircraft
+//! carries (IMU, GNSS, pitot): wind, airspeed, angle of attack and sideslip.
+//!
+//! This crate is the library behind the `onboard` and `ground` binaries:
+//! - [`flightlog`]: the flight-log CSV format (version 1), streaming reader and writer;
+//! - [`aircraft`]: aircraft parameter sets (TOML), three of them built in;
+//! - [`frames`]: rotations and the wind triangle (NED world, FRD body);
+//! - [`sim`]: a 6-DOF simulator with Dryden turbulence, an autopilot, sensor models and the
+//!   switchable effects of the effect catalog, producing flights with known truth.
+//!
+//! Conventions: SI units and radians everywhere; names carry frame and unit where
+//! ambiguous (`wind_ned_mps`, `r_ned_from_body`).
+
+pub mod aircraft;
+pub mod flightlog;
+pub mod frames;
+pub mod sim;
