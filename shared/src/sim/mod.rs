@@ -1,1 +1,4 @@
 //! Simulator.
+pub mod aero;
+pub mod dynamics;
+pub mod effects;
