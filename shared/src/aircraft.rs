@@ -29,7 +29,9 @@ fn builtin_text(name: &str) -> Option<&'static str> {
 #[derive(Debug, thiserror::Error)]
 pub enum AircraftError {
     /// Neither a built-in name nor a readable file.
-    #[error("unknown aircraft '{name}': not one of {builtin:?} and not a readable file ({source})")]
+    #[error(
+        "unknown aircraft '{name}': not one of {builtin:?} and not a readable file ({source})"
+    )]
     NotFound {
         /// What the user gave.
         name: String,
@@ -250,6 +252,8 @@ pub struct AutopilotTuning {
     pub roll_max_rad: f64,
     pub pitch_max_rad: f64,
     pub altitude_zone_m: f64,
+    /// Rate limit of the altitude command prefilter, m/s.
+    pub max_climb_rate_mps: f64,
 }
 
 /// One aircraft parameter set.
@@ -286,14 +290,13 @@ impl Aircraft {
         if let Some(text) = builtin_text(name_or_path) {
             return Self::from_toml(text, name_or_path);
         }
-        let text =
-            std::fs::read_to_string(Path::new(name_or_path)).map_err(|source| {
-                AircraftError::NotFound {
-                    name: name_or_path.to_string(),
-                    builtin: BUILTIN_AIRCRAFT.to_vec(),
-                    source,
-                }
-            })?;
+        let text = std::fs::read_to_string(Path::new(name_or_path)).map_err(|source| {
+            AircraftError::NotFound {
+                name: name_or_path.to_string(),
+                builtin: BUILTIN_AIRCRAFT.to_vec(),
+                source,
+            }
+        })?;
         Self::from_toml(&text, name_or_path)
     }
 
@@ -426,12 +429,17 @@ mod tests {
     fn unknown_name_is_a_clear_error() {
         let err = Aircraft::load("no_such_plane").unwrap_err();
         let msg = err.to_string();
-        assert!(msg.contains("no_such_plane") && msg.contains("aerosonde"), "{msg}");
+        assert!(
+            msg.contains("no_such_plane") && msg.contains("aerosonde"),
+            "{msg}"
+        );
     }
 
     #[test]
     fn unknown_key_names_the_key() {
-        let text = builtin_text("aerosonde").unwrap_or_default().replace("c_l_q =", "c_lq =");
+        let text = builtin_text("aerosonde")
+            .unwrap_or_default()
+            .replace("c_l_q =", "c_lq =");
         let err = Aircraft::from_toml(&text, "t").unwrap_err();
         assert!(err.to_string().contains("c_lq"), "{err}");
     }

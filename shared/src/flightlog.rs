@@ -485,7 +485,9 @@ impl<R: BufRead> FlightLogReader<R> {
                     err(
                         Some(line_no),
                         None,
-                        LogErrorKind::BadMetadata(format!("expected '# key = value', found '{text}'")),
+                        LogErrorKind::BadMetadata(format!(
+                            "expected '# key = value', found '{text}'"
+                        )),
                     )
                 })?;
                 metadata
@@ -876,7 +878,9 @@ mod tests {
 
     #[test]
     fn other_version_is_refused() {
-        let e = expect_err(&format!("# format = airdata-flightlog-csv/2\n{HEADER}\n{GOOD}\n"));
+        let e = expect_err(&format!(
+            "# format = airdata-flightlog-csv/2\n{HEADER}\n{GOOD}\n"
+        ));
         assert!(matches!(e.kind, LogErrorKind::UnsupportedFormat(ref v) if v.ends_with("/2")));
     }
 
@@ -887,7 +891,10 @@ mod tests {
         assert!(matches!(e.kind, LogErrorKind::MissingColumn));
         assert_eq!(e.column.as_deref(), Some("alt_m"));
         assert_eq!(e.line, Some(3));
-        assert!(e.to_string().starts_with("mem.csv:3: column 'alt_m'"), "{e}");
+        assert!(
+            e.to_string().starts_with("mem.csv:3: column 'alt_m'"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -930,7 +937,10 @@ mod tests {
         for t in ["0.0", "-1"] {
             let row = GOOD2.replacen("0.01", t, 1);
             let e = expect_err(&file(&[GOOD, &row]));
-            assert!(matches!(e.kind, LogErrorKind::TimeNotIncreasing { .. }), "{e}");
+            assert!(
+                matches!(e.kind, LogErrorKind::TimeNotIncreasing { .. }),
+                "{e}"
+            );
             assert_eq!(e.line, Some(5));
             assert_eq!(e.column.as_deref(), Some("t_s"));
         }
@@ -939,7 +949,13 @@ mod tests {
     #[test]
     fn wrong_cell_count() {
         let e = expect_err(&file(&[GOOD, "0.01,0,0"]));
-        assert!(matches!(e.kind, LogErrorKind::WrongCellCount { expected: 15, found: 3 }));
+        assert!(matches!(
+            e.kind,
+            LogErrorKind::WrongCellCount {
+                expected: 15,
+                found: 3
+            }
+        ));
         assert_eq!(e.line, Some(5));
     }
 
@@ -972,7 +988,10 @@ mod tests {
         assert!(matches!(e.kind, LogErrorKind::BadMetadata(_)));
         assert_eq!(e.line, Some(2));
         let text = file(&[GOOD]).replace("# vehicle = v1", "# just a comment");
-        assert!(matches!(expect_err(&text).kind, LogErrorKind::BadMetadata(_)));
+        assert!(matches!(
+            expect_err(&text).kind,
+            LogErrorKind::BadMetadata(_)
+        ));
     }
 
     #[test]

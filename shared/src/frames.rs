@@ -62,8 +62,8 @@ pub fn v_rel_body(
 
 /// Wraps an angle to (-pi, pi].
 pub fn wrap_pi(a: f64) -> f64 {
-    let mut x = (a + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI)
-        - std::f64::consts::PI;
+    let mut x =
+        (a + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI;
     if x <= -std::f64::consts::PI {
         x += 2.0 * std::f64::consts::PI;
     }
@@ -109,6 +109,10 @@ mod tests {
     fn wrap() {
         assert_relative_eq!(wrap_pi(3.0 * std::f64::consts::PI), std::f64::consts::PI);
         assert_relative_eq!(wrap_pi(-0.5), -0.5);
-        assert_relative_eq!(wrap_pi(7.0), 7.0 - 2.0 * std::f64::consts::PI, epsilon = 1e-12);
+        assert_relative_eq!(
+            wrap_pi(7.0),
+            7.0 - 2.0 * std::f64::consts::PI,
+            epsilon = 1e-12
+        );
     }
 }

@@ -84,7 +84,8 @@ pub fn propulsion(ac: &Aircraft, rho: f64, va_mps: f64, throttle: f64) -> (f64, 
             k_t_p,
             k_omega,
         } => {
-            let t = 0.5 * rho * s_prop_m2 * c_prop * ((k_motor * throttle).powi(2) - va_mps * va_mps);
+            let t =
+                0.5 * rho * s_prop_m2 * c_prop * ((k_motor * throttle).powi(2) - va_mps * va_mps);
             (t, -k_t_p * (k_omega * throttle).powi(2), None)
         }
         Propulsion::GryteX8 {
@@ -180,7 +181,9 @@ pub fn forces_moments(
         ElevatorDrag::Square => de * de,
     };
     let c_drag = effects.drag_scale
-        * (drag_coefficient(ac, alpha, beta, alpha0) + a.c_d_q * c_half * q + a.c_d_delta_e * de_drag);
+        * (drag_coefficient(ac, alpha, beta, alpha0)
+            + a.c_d_q * c_half * q
+            + a.c_d_delta_e * de_drag);
     let c_side = a.c_y_0
         + (a.c_y_beta + effects.cy_beta) * beta
         + a.c_y_p * b_half * p

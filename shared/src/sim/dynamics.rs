@@ -124,8 +124,8 @@ pub fn derivative(
     let q_dot = g.g5 * p * r - g.g6 * (p * p - r * r) + m / body.jy_kgm2;
     let r_dot = g.g7 * p * q - g.g1 * q * r + g.g4 * l + g.g8 * n;
     StateVector::from_column_slice(&[
-        pos_dot.x, pos_dot.y, pos_dot.z, v_dot.x, v_dot.y, v_dot.z, e_dot[0], e_dot[1],
-        e_dot[2], e_dot[3], p_dot, q_dot, r_dot,
+        pos_dot.x, pos_dot.y, pos_dot.z, v_dot.x, v_dot.y, v_dot.z, e_dot[0], e_dot[1], e_dot[2],
+        e_dot[3], p_dot, q_dot, r_dot,
     ])
 }
 
@@ -199,7 +199,12 @@ pub fn trim_level(ac: &Aircraft, airspeed_mps: f64) -> Result<Trim, TrimError> {
             q_ned_from_body: UnitQuaternion::from_euler_angles(0.0, alpha, 0.0),
             omega_body_radps: Vector3::zeros(),
         };
-        let d = derivative(&body, &state.to_vector(), &out.force_body_n, &out.moment_body_nm);
+        let d = derivative(
+            &body,
+            &state.to_vector(),
+            &out.force_body_n,
+            &out.moment_body_nm,
+        );
         SVector::<f64, 5>::new(d[3], d[5], d[10], d[11], d[12])
     };
     let mut z = SVector::<f64, 5>::new(0.05, 0.0, 0.5, 0.0, 0.0);
@@ -230,7 +235,7 @@ pub fn trim_level(ac: &Aircraft, airspeed_mps: f64) -> Result<Trim, TrimError> {
         z += step;
     }
     let r = residual(&z).amax();
-    if !(r < 1e-6) {
+    if r.is_nan() || r >= 1e-6 {
         return Err(fail(format!("did not converge (residual {r:e})")));
     }
     if !(0.0..=1.0).contains(&z[2]) {
@@ -264,8 +269,16 @@ mod tests {
         let t = trim_level(&ac, 25.0).unwrap();
         let rel = |a: f64, b: f64| ((a - b) / b).abs();
         assert!(rel(t.alpha_rad, 0.05001) < 0.02, "alpha {}", t.alpha_rad);
-        assert!(rel(t.controls.elevator_rad, -0.124777) < 0.02, "de {}", t.controls.elevator_rad);
-        assert!(rel(t.controls.throttle, 0.676753) < 0.02, "dt {}", t.controls.throttle);
+        assert!(
+            rel(t.controls.elevator_rad, -0.124777) < 0.02,
+            "de {}",
+            t.controls.elevator_rad
+        );
+        assert!(
+            rel(t.controls.throttle, 0.676753) < 0.02,
+            "dt {}",
+            t.controls.throttle
+        );
     }
 
     #[test]
@@ -299,7 +312,11 @@ mod tests {
         let g = Vector3::new(0.0, 0.0, body.gravity_mps2);
         let p_expected = p0 + v0_ned * t + g * (0.5 * t * t);
         let v_expected = v0_ned + g * t;
-        assert!((s.pos_ned_m - p_expected).norm() < 1e-6, "{}", (s.pos_ned_m - p_expected).norm());
+        assert!(
+            (s.pos_ned_m - p_expected).norm() < 1e-6,
+            "{}",
+            (s.pos_ned_m - p_expected).norm()
+        );
         assert!((s.vel_ned_mps() - v_expected).norm() < 1e-7);
     }
 

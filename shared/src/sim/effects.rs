@@ -254,7 +254,8 @@ impl EffectSchedule {
     pub fn override_with(&mut self, setting: EffectSetting) {
         self.settings.retain(|s| s.id != setting.id);
         self.settings.push(setting);
-        self.settings.sort_by(|a, b| a.from_t_s.total_cmp(&b.from_t_s));
+        self.settings
+            .sort_by(|a, b| a.from_t_s.total_cmp(&b.from_t_s));
     }
 
     /// The settings, in time order.
