@@ -1,1 +1,104 @@
+//! The airdata ground station, as a library so that tests drive it without a process.
+//!
+//! Today: offline tools on flight logs (`ground log-info`). Evaluation, the cross-checking
+//! station, recordings and the HTTP API build on it.
 
+use airdata::flightlog::{FlightLogReader, Row};
+use std::fmt;
+use std::path::Path;
+
+/// What a flight log contains: counts and rates per channel.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct LogInfo {
+    /// Metadata vehicle id.
+    pub vehicle: Option<String>,
+    /// Metadata aircraft name.
+    pub aircraft: Option<String>,
+    /// Rows.
+    pub rows: u64,
+    /// First and last time, s.
+    pub time_range_s: Option<(f64, f64)>,
+    /// Rows with a GNSS velocity sample.
+    pub gnss_samples: u64,
+    /// Rows with a pitot sample.
+    pub pitot_samples: u64,
+    /// Rows with all four control inputs.
+    pub control_samples: u64,
+    /// Rows with truth angles.
+    pub truth_samples: u64,
+    /// Reader warnings (unknown columns).
+    pub warnings: Vec<String>,
+}
+
+impl LogInfo {
+    fn add(&mut self, row: &Row) {
+        self.rows += 1;
+        self.time_range_s = Some(
+            self.time_range_s
+                .map_or((row.t_s, row.t_s), |(a, _)| (a, row.t_s)),
+        );
+        self.gnss_samples += u64::from(row.gnss_vel_ned_mps.is_some());
+        self.pitot_samples += u64::from(row.pitot_mps.is_some());
+        self.control_samples += u64::from(
+            row.aileron_rad.is_some()
+                && row.elevator_rad.is_some()
+                && row.rudder_rad.is_some()
+                && row.throttle.is_some(),
+        );
+        self.truth_samples += u64::from(row.truth.alpha_rad.is_some());
+    }
+
+    fn rate_hz(&self, n: u64) -> f64 {
+        match self.time_range_s {
+            Some((a, b)) if b > a => n as f64 / (b - a),
+            _ => 0.0,
+        }
+    }
+}
+
+impl fmt::Display for LogInfo {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let name = |o: &Option<String>| o.clone().unwrap_or_else(|| "-".into());
+        writeln!(
+            f,
+            "vehicle {}, aircraft {}",
+            name(&self.vehicle),
+            name(&self.aircraft)
+        )?;
+        let (a, b) = self.time_range_s.unwrap_or((0.0, 0.0));
+        writeln!(
+            f,
+            "{} rows, {a:.2} to {b:.2} s ({:.1} Hz)",
+            self.rows,
+            self.rate_hz(self.rows)
+        )?;
+        for (label, n) in [
+            ("gnss", self.gnss_samples),
+            ("pitot", self.pitot_samples),
+            ("controls", self.control_samples),
+            ("truth", self.truth_samples),
+        ] {
+            writeln!(f, "{label:>9}: {n} samples ({:.1} Hz)", self.rate_hz(n))?;
+        }
+        for w in &self.warnings {
+            writeln!(f, "warning: {w}")?;
+        }
+        Ok(())
+    }
+}
+
+/// Reads a whole log (streaming) and summarises it; the first bad line is an error naming
+/// file, line and column.
+pub fn log_info(path: &Path) -> Result<LogInfo, airdata::flightlog::LogError> {
+    let mut reader = FlightLogReader::open(path)?;
+    let mut info = LogInfo {
+        vehicle: reader.metadata().vehicle.clone(),
+        aircraft: reader.metadata().aircraft.clone(),
+        warnings: reader.warnings().to_vec(),
+        ..Default::default()
+    };
+    for row in reader.by_ref() {
+        info.add(&row?);
+    }
+    Ok(info)
+}
