@@ -3,6 +3,8 @@
 //! Today: offline tools on flight logs (`ground log-info`). Evaluation, the cross-checking
 //! station, recordings and the HTTP API build on it.
 
+pub mod eval_cmd;
+
 use airdata::flightlog::{FlightLogReader, Row};
 use std::fmt;
 use std::path::Path;

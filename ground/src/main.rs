@@ -18,11 +18,20 @@ enum Command {
         #[arg(long)]
         log: PathBuf,
     },
+    /// Run every applicable estimator over a flight log and report errors against truth.
+    Eval(ground::eval_cmd::EvalArgs),
 }
 
 fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
         Command::LogInfo { log } => print!("{}", ground::log_info(&log)?),
+        Command::Eval(args) => {
+            let e = ground::eval_cmd::run_eval(&args)?;
+            match args.format {
+                ground::eval_cmd::Format::Table => print!("{}", ground::eval_cmd::format_table(&e)),
+                ground::eval_cmd::Format::Json => println!("{}", serde_json::to_string_pretty(&e)?),
+            }
+        }
     }
     Ok(())
 }

@@ -7,6 +7,7 @@
 //! - [`flightlog`]: the flight-log CSV format (version 1), streaming reader and writer;
 //! - [`aircraft`]: aircraft parameter sets (TOML), three of them built in;
 //! - [`frames`]: rotations and the wind triangle (NED world, FRD body);
+//! - [`estimators`]: `johansen2015`, `wenz2016` (+ lateral extension), `borup2016`;
 //! - [`sim`]: a 6-DOF simulator with Dryden turbulence, an autopilot, sensor models and the
 //!   switchable effects of the effect catalog, producing flights with known truth.
 //!
@@ -14,6 +15,8 @@
 //! ambiguous (`wind_ned_mps`, `r_ned_from_body`).
 
 pub mod aircraft;
+pub mod estimators;
+pub mod eval;
 pub mod flightlog;
 pub mod frames;
 pub mod sim;

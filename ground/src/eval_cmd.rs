@@ -1,0 +1,285 @@
+//! `ground eval`: every applicable estimator over a flight log, with error statistics
+//! against truth where the log has it.
+
+use airdata::aircraft::Aircraft;
+use airdata::estimators::{borup2016, johansen2015, wenz2016, AircraftInfo, Estimate, Estimator};
+use airdata::eval::{evaluate, Evaluation};
+use airdata::flightlog::{FlightLogReader, Row};
+use anyhow::Context;
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+
+/// Output format.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Format {
+    /// Human-readable table.
+    Table,
+    /// JSON with the documented shape.
+    Json,
+}
+
+/// Arguments of `ground eval`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct EvalArgs {
+    /// Flight log (CSV, airdata-flightlog-csv/1).
+    #[arg(long)]
+    pub log: PathBuf,
+    /// Aircraft name or file (default: the log's `aircraft` metadata, if it names a known set).
+    #[arg(long)]
+    pub aircraft: Option<String>,
+    /// Output format.
+    #[arg(long, value_enum, default_value = "table")]
+    pub format: Format,
+    /// Errors are counted from this time on, s.
+    #[arg(long, default_value_t = 60.0)]
+    pub convergence: f64,
+    /// Write the time series (estimates and truth) to this CSV file.
+    #[arg(long)]
+    pub series_csv: Option<PathBuf>,
+    /// Only these estimators (repeatable).
+    #[arg(long = "estimator")]
+    pub only: Vec<String>,
+}
+
+/// Builds the estimators that can run with what is known, and the reasons for the others.
+pub fn build_estimators(
+    info: &AircraftInfo,
+    has_controls: bool,
+) -> (Vec<Box<dyn Estimator>>, BTreeMap<String, String>) {
+    let mut ests: Vec<Box<dyn Estimator>> = vec![
+        Box::new(johansen2015::Johansen2015::new(Default::default())),
+        Box::new(wenz2016::Wenz2016::new(
+            wenz2016::Wenz2016Config::for_aircraft(info, false),
+        )),
+        Box::new(wenz2016::Wenz2016::new(
+            wenz2016::Wenz2016Config::for_aircraft(info, true),
+        )),
+    ];
+    let mut skipped = BTreeMap::new();
+    match (
+        has_controls,
+        borup2016::Borup2016::new(info, Default::default()),
+    ) {
+        (true, Ok(b)) => ests.push(Box::new(b)),
+        (false, _) => {
+            skipped.insert(
+                "borup2016".to_string(),
+                "the log has no control inputs (aileron, elevator, rudder, throttle)".to_string(),
+            );
+        }
+        (true, Err(reason)) => {
+            skipped.insert("borup2016".to_string(), reason);
+        }
+    }
+    (ests, skipped)
+}
+
+/// Aircraft knowledge from the arguments or the log's metadata.
+pub fn aircraft_info(
+    aircraft: Option<&str>,
+    meta: &airdata::flightlog::Metadata,
+) -> anyhow::Result<AircraftInfo> {
+    if let Some(a) = aircraft {
+        let ac = Aircraft::load(a)?;
+        return Ok(AircraftInfo::from_aircraft(&ac));
+    }
+    if let Some(ac) = meta.aircraft.as_deref().and_then(Aircraft::builtin) {
+        let mut info = AircraftInfo::from_aircraft(&ac);
+        // the log's own numbers win over the file's where given
+        info.mass_kg = meta.mass_kg.or(info.mass_kg);
+        info.wing_area_m2 = meta.wing_area_m2.or(info.wing_area_m2);
+        info.rho_kgm3 = meta.rho_kgm3.unwrap_or(info.rho_kgm3);
+        return Ok(info);
+    }
+    Ok(AircraftInfo::from_metadata(meta))
+}
+
+fn series_header(names: &[&str]) -> String {
+    let mut h = String::from("t_s,true_alpha_deg,true_beta_deg,true_airspeed_mps,true_wind_n_mps,true_wind_e_mps,true_wind_d_mps");
+    for n in names {
+        for q in [
+            "alpha_deg",
+            "alpha_sigma_deg",
+            "beta_deg",
+            "airspeed_mps",
+            "wind_n_mps",
+            "wind_e_mps",
+            "wind_d_mps",
+            "health",
+        ] {
+            let _ = write!(h, ",{n}_{q}");
+        }
+    }
+    h
+}
+
+fn opt(v: Option<f64>) -> String {
+    v.map(|x| format!("{x:.5}")).unwrap_or_default()
+}
+
+/// Runs the evaluation; writes the series CSV if asked.
+pub fn run_eval(args: &EvalArgs) -> anyhow::Result<Evaluation> {
+    let reader = FlightLogReader::open(&args.log)?;
+    for w in reader.warnings() {
+        tracing::warn!("{w}");
+    }
+    let has_controls = reader.has_column("elevator_rad") && reader.has_column("throttle");
+    let info = aircraft_info(args.aircraft.as_deref(), reader.metadata())?;
+    let (mut ests, mut skipped) = build_estimators(&info, has_controls);
+    if !args.only.is_empty() {
+        ests.retain(|e| args.only.iter().any(|o| o == e.name()));
+        skipped.retain(|k, _| args.only.contains(k));
+        for o in &args.only {
+            if !ests.iter().any(|e| e.name() == o) && !skipped.contains_key(o) {
+                anyhow::bail!(
+                    "unknown estimator '{o}' (johansen2015, wenz2016, wenz2016_lateral, borup2016)"
+                );
+            }
+        }
+    }
+    let names: Vec<&'static str> = ests.iter().map(|e| e.name()).collect();
+    let mut series = match &args.series_csv {
+        Some(p) => {
+            let f = std::fs::File::create(p)
+                .with_context(|| format!("cannot create {}", p.display()))?;
+            let mut w = std::io::BufWriter::new(f);
+            writeln!(w, "{}", series_header(&names))?;
+            Some((
+                w,
+                String::new(),
+                Vec::<Estimate>::with_capacity(names.len()),
+            ))
+        }
+        None => None,
+    };
+    let mut read_error = None;
+    let rows = reader.map_while(|r| match r {
+        Ok(row) => Some(row),
+        Err(e) => {
+            read_error = Some(e);
+            None
+        }
+    });
+    let n_est = names.len();
+    let mut write_error = None;
+    let label = args.log.display().to_string();
+    let eval = evaluate(
+        &label,
+        rows,
+        &mut ests,
+        skipped,
+        args.convergence,
+        |row: &Row, k, e| {
+            let Some((w, line, buf)) = series.as_mut() else {
+                return;
+            };
+            buf.push(*e);
+            if k + 1 < n_est {
+                return;
+            }
+            line.clear();
+            let t = &row.truth;
+            let deg = |v: Option<f64>| v.map(f64::to_degrees);
+            let wind = t.wind_ned_mps;
+            let _ = write!(
+                line,
+                "{},{},{},{},{},{},{}",
+                row.t_s,
+                opt(deg(t.alpha_rad)),
+                opt(deg(t.beta_rad)),
+                opt(t.airspeed_mps),
+                opt(wind.map(|w| w[0])),
+                opt(wind.map(|w| w[1])),
+                opt(wind.map(|w| w[2]))
+            );
+            for e in buf.iter() {
+                let wn = e.wind_ned_mps();
+                let _ = write!(
+                    line,
+                    ",{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.4},{:?}",
+                    e.alpha_rad.value.to_degrees(),
+                    e.alpha_rad.sigma.to_degrees(),
+                    e.beta_rad.value.to_degrees(),
+                    e.airspeed_mps.value,
+                    wn[0],
+                    wn[1],
+                    wn[2],
+                    e.health
+                );
+            }
+            buf.clear();
+            if let Err(err) = writeln!(w, "{line}") {
+                write_error.get_or_insert(err);
+            }
+        },
+    );
+    if let Some(e) = read_error {
+        return Err(e.into());
+    }
+    if let Some(e) = write_error {
+        return Err(e).context("cannot write the series CSV");
+    }
+    if let Some((mut w, _, _)) = series {
+        w.flush()?;
+    }
+    Ok(eval)
+}
+
+/// The evaluation as a table.
+pub fn format_table(e: &Evaluation) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{} ({} samples, errors after {:.0} s)",
+        e.log, e.samples, e.convergence_s
+    );
+    let _ = writeln!(
+        s,
+        "{:<18} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>8}",
+        "estimator",
+        "AoA deg",
+        "AoA max",
+        "SSA deg",
+        "SSA max",
+        "Va m/s",
+        "wN m/s",
+        "wE m/s",
+        "wD m/s",
+        "gamma"
+    );
+    let f = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.3}"));
+    for (name, r) in &e.estimators {
+        let _ = writeln!(
+            s,
+            "{:<18} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>8}",
+            name,
+            f(r.alpha_rmse_deg),
+            f(r.alpha_max_deg),
+            f(r.beta_rmse_deg),
+            f(r.beta_max_deg),
+            f(r.airspeed_rmse_mps),
+            f(r.wind_n_rmse_mps),
+            f(r.wind_e_rmse_mps),
+            f(r.wind_d_rmse_mps),
+            f(r.final_values.gamma),
+        );
+    }
+    for (name, why) in &e.skipped {
+        let _ = writeln!(s, "{name:<18} skipped: {why}");
+    }
+    s
+}
+
+/// Convenience for tests: evaluate a log file with defaults.
+pub fn eval_file(path: &Path, aircraft: Option<&str>) -> anyhow::Result<Evaluation> {
+    run_eval(&EvalArgs {
+        log: path.to_path_buf(),
+        aircraft: aircraft.map(str::to_string),
+        format: Format::Json,
+        convergence: 60.0,
+        series_csv: None,
+        only: Vec::new(),
+    })
+}

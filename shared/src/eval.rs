@@ -1,0 +1,253 @@
+//! Offline evaluation: every applicable estimator over a flight log, error statistics
+//! against the truth columns after a convergence time.
+//!
+//! The JSON shape (`ground eval --format json`) is stable:
+//!
+//! ```json
+//! {"log": "...", "convergence_s": 60.0, "samples": 90001,
+//!  "estimators": {"wenz2016": {"alpha_rmse_deg": .., "alpha_max_deg": ..,
+//!     "beta_rmse_deg": .., "beta_max_deg": .., "airspeed_rmse_mps": .., "airspeed_max_mps": ..,
+//!     "wind_n_rmse_mps": .., "wind_n_max_mps": .., "wind_e_rmse_mps": .., "wind_e_max_mps": ..,
+//!     "wind_d_rmse_mps": .., "wind_d_max_mps": .., "samples": .., "final": {...},
+//!     "health": {"converged": 0.93, ...}}},
+//!  "skipped": {"borup2016": "reason"}}
+//! ```
+//!
+//! Error statistics are `null` where the log has no truth.
+
+use crate::estimators::{Estimate, Estimator, Health, SensorFrame};
+use crate::flightlog::Row;
+use serde::Serialize;
+use std::collections::BTreeMap;
+
+/// RMS and maximum absolute error of one quantity.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ErrorStats {
+    sum_sq: f64,
+    max_abs: f64,
+    n: u64,
+}
+
+impl ErrorStats {
+    /// Adds one error.
+    pub fn add(&mut self, e: f64) {
+        self.sum_sq += e * e;
+        self.max_abs = self.max_abs.max(e.abs());
+        self.n += 1;
+    }
+
+    /// RMS, `None` without samples.
+    pub fn rms(&self) -> Option<f64> {
+        (self.n > 0).then(|| (self.sum_sq / self.n as f64).sqrt())
+    }
+
+    /// Max |error|, `None` without samples.
+    pub fn max(&self) -> Option<f64> {
+        (self.n > 0).then_some(self.max_abs)
+    }
+}
+
+/// Final values of an estimator at the end of the log.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct FinalValues {
+    /// Steady wind NED, m/s.
+    pub wind_steady_ned_mps: [f64; 3],
+    /// Its 1-sigma, m/s.
+    pub wind_steady_sigma_mps: [f64; 3],
+    /// Sigma of C_Lalpha.
+    pub c_lalpha_sigma: Option<f64>,
+    /// C_L0.
+    pub c_l0: Option<f64>,
+    /// C_Lalpha, 1/rad.
+    pub c_lalpha: Option<f64>,
+    /// Pitot scale.
+    pub gamma: Option<f64>,
+    /// C_Ybeta, 1/rad.
+    pub c_ybeta: Option<f64>,
+}
+
+/// Results of one estimator.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct EstimatorResult {
+    /// AoA RMSE, deg.
+    pub alpha_rmse_deg: Option<f64>,
+    /// AoA max |error|, deg.
+    pub alpha_max_deg: Option<f64>,
+    /// Sideslip RMSE, deg.
+    pub beta_rmse_deg: Option<f64>,
+    /// Sideslip max |error|, deg.
+    pub beta_max_deg: Option<f64>,
+    /// Airspeed RMSE, m/s.
+    pub airspeed_rmse_mps: Option<f64>,
+    /// Airspeed max |error|, m/s.
+    pub airspeed_max_mps: Option<f64>,
+    /// Total wind north RMSE, m/s.
+    pub wind_n_rmse_mps: Option<f64>,
+    /// Total wind north max |error|, m/s.
+    pub wind_n_max_mps: Option<f64>,
+    /// Total wind east RMSE, m/s.
+    pub wind_e_rmse_mps: Option<f64>,
+    /// Total wind east max |error|, m/s.
+    pub wind_e_max_mps: Option<f64>,
+    /// Total wind down RMSE, m/s.
+    pub wind_d_rmse_mps: Option<f64>,
+    /// Total wind down max |error|, m/s.
+    pub wind_d_max_mps: Option<f64>,
+    /// AoA from the wind triangle, RMSE, deg (estimators that have a lift-model AoA too).
+    pub alpha_kinematic_rmse_deg: Option<f64>,
+    /// Samples compared.
+    pub samples: u64,
+    /// Values at the end of the log.
+    #[serde(rename = "final")]
+    pub final_values: FinalValues,
+    /// Fraction of frames in each health state.
+    pub health: BTreeMap<String, f64>,
+}
+
+/// The evaluation of a log.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct Evaluation {
+    /// Log label.
+    pub log: String,
+    /// Errors are counted from this time on, s.
+    pub convergence_s: f64,
+    /// Rows in the log.
+    pub samples: u64,
+    /// Results per estimator.
+    pub estimators: BTreeMap<String, EstimatorResult>,
+    /// Estimators not run, with the reason.
+    pub skipped: BTreeMap<String, String>,
+}
+
+#[derive(Debug, Default)]
+struct Acc {
+    alpha: ErrorStats,
+    alpha_kin: ErrorStats,
+    beta: ErrorStats,
+    airspeed: ErrorStats,
+    wind: [ErrorStats; 3],
+    health: BTreeMap<&'static str, u64>,
+    frames: u64,
+    last: Option<Estimate>,
+}
+
+fn health_name(h: Health) -> &'static str {
+    match h {
+        Health::Initializing => "initializing",
+        Health::Converged => "converged",
+        Health::LowExcitation => "low_excitation",
+        Health::Coasting => "coasting",
+        Health::Diverged => "diverged",
+        Health::InputRejected => "input_rejected",
+    }
+}
+
+fn wrap(a: f64) -> f64 {
+    crate::frames::wrap_pi(a)
+}
+
+/// One time-series sample for CSV and plots.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SeriesPoint {
+    /// Time, s.
+    pub t_s: f64,
+    /// The estimate.
+    pub estimate: Estimate,
+}
+
+/// Runs estimators over rows. `observer` sees every (row, estimator index, estimate), for
+/// time series. Estimators see only sensor columns; truth is used for the statistics.
+pub fn evaluate<'a>(
+    label: &str,
+    rows: impl Iterator<Item = Row>,
+    estimators: &mut [Box<dyn Estimator + 'a>],
+    skipped: BTreeMap<String, String>,
+    convergence_s: f64,
+    mut observer: impl FnMut(&Row, usize, &Estimate),
+) -> Evaluation {
+    let mut accs: Vec<Acc> = estimators.iter().map(|_| Acc::default()).collect();
+    let mut n = 0u64;
+    let mut t0 = None;
+    for row in rows {
+        n += 1;
+        let t_start = *t0.get_or_insert(row.t_s);
+        let frame = SensorFrame::from(&row);
+        for (k, est) in estimators.iter_mut().enumerate() {
+            let e = est.step(&frame);
+            observer(&row, k, &e);
+            let acc = &mut accs[k];
+            acc.frames += 1;
+            *acc.health.entry(health_name(e.health)).or_default() += 1;
+            acc.last = Some(e);
+            if row.t_s - t_start < convergence_s || e.airspeed_mps.value <= 0.0 {
+                continue;
+            }
+            let t = &row.truth;
+            if let Some(a) = t.alpha_rad {
+                acc.alpha.add(wrap(e.alpha_rad.value - a).to_degrees());
+                acc.alpha_kin
+                    .add(wrap(e.alpha_kinematic_rad - a).to_degrees());
+            }
+            if let Some(b) = t.beta_rad {
+                acc.beta.add(wrap(e.beta_rad.value - b).to_degrees());
+            }
+            if let Some(v) = t.airspeed_mps {
+                acc.airspeed.add(e.airspeed_mps.value - v);
+            }
+            if let Some(w) = t.wind_ned_mps {
+                let we = e.wind_ned_mps();
+                for i in 0..3 {
+                    acc.wind[i].add(we[i] - w[i]);
+                }
+            }
+        }
+    }
+    let mut out = Evaluation {
+        log: label.to_string(),
+        convergence_s,
+        samples: n,
+        skipped,
+        ..Default::default()
+    };
+    for (est, acc) in estimators.iter().zip(accs) {
+        let c = acc.last.map(|e| e.coefficients).unwrap_or_default();
+        let r = EstimatorResult {
+            alpha_rmse_deg: acc.alpha.rms(),
+            alpha_max_deg: acc.alpha.max(),
+            beta_rmse_deg: acc.beta.rms(),
+            beta_max_deg: acc.beta.max(),
+            airspeed_rmse_mps: acc.airspeed.rms(),
+            airspeed_max_mps: acc.airspeed.max(),
+            wind_n_rmse_mps: acc.wind[0].rms(),
+            wind_n_max_mps: acc.wind[0].max(),
+            wind_e_rmse_mps: acc.wind[1].rms(),
+            wind_e_max_mps: acc.wind[1].max(),
+            wind_d_rmse_mps: acc.wind[2].rms(),
+            wind_d_max_mps: acc.wind[2].max(),
+            alpha_kinematic_rmse_deg: acc.alpha_kin.rms(),
+            samples: acc.alpha.n.max(acc.airspeed.n),
+            final_values: FinalValues {
+                wind_steady_ned_mps: acc
+                    .last
+                    .map(|e| e.wind_steady_ned_mps.map(|u| u.value))
+                    .unwrap_or_default(),
+                wind_steady_sigma_mps: acc
+                    .last
+                    .map(|e| e.wind_steady_ned_mps.map(|u| u.sigma))
+                    .unwrap_or_default(),
+                c_lalpha_sigma: c.c_lalpha.map(|u| u.sigma),
+                c_l0: c.c_l0.map(|u| u.value),
+                c_lalpha: c.c_lalpha.map(|u| u.value),
+                gamma: c.gamma.map(|u| u.value),
+                c_ybeta: c.c_ybeta.map(|u| u.value),
+            },
+            health: acc
+                .health
+                .iter()
+                .map(|(k, v)| (k.to_string(), *v as f64 / acc.frames.max(1) as f64))
+                .collect(),
+        };
+        out.estimators.insert(est.name().to_string(), r);
+    }
+    out
+}
