@@ -2,11 +2,10 @@
 //! against truth where the log has it.
 
 use airdata::aircraft::Aircraft;
-use airdata::estimators::{borup2016, johansen2015, wenz2016, AircraftInfo, Estimate, Estimator};
+use airdata::estimators::{build_all, AircraftInfo, Estimate, ESTIMATOR_NAMES};
 use airdata::eval::{evaluate, Evaluation};
-use airdata::flightlog::{FlightLogReader, Row};
+use airdata::flightlog::{FlightLogReader, ReaderOptions, Row};
 use anyhow::Context;
-use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
@@ -43,39 +42,6 @@ pub struct EvalArgs {
     pub only: Vec<String>,
 }
 
-/// Builds the estimators that can run with what is known, and the reasons for the others.
-pub fn build_estimators(
-    info: &AircraftInfo,
-    has_controls: bool,
-) -> (Vec<Box<dyn Estimator>>, BTreeMap<String, String>) {
-    let mut ests: Vec<Box<dyn Estimator>> = vec![
-        Box::new(johansen2015::Johansen2015::new(Default::default())),
-        Box::new(wenz2016::Wenz2016::new(
-            wenz2016::Wenz2016Config::for_aircraft(info, false),
-        )),
-        Box::new(wenz2016::Wenz2016::new(
-            wenz2016::Wenz2016Config::for_aircraft(info, true),
-        )),
-    ];
-    let mut skipped = BTreeMap::new();
-    match (
-        has_controls,
-        borup2016::Borup2016::new(info, Default::default()),
-    ) {
-        (true, Ok(b)) => ests.push(Box::new(b)),
-        (false, _) => {
-            skipped.insert(
-                "borup2016".to_string(),
-                "the log has no control inputs (aileron, elevator, rudder, throttle)".to_string(),
-            );
-        }
-        (true, Err(reason)) => {
-            skipped.insert("borup2016".to_string(), reason);
-        }
-    }
-    (ests, skipped)
-}
-
 /// Aircraft knowledge from the arguments or the log's metadata.
 pub fn aircraft_info(
     aircraft: Option<&str>,
@@ -107,6 +73,9 @@ fn series_header(names: &[&str]) -> String {
             "wind_n_mps",
             "wind_e_mps",
             "wind_d_mps",
+            "gamma",
+            "c_l0",
+            "c_lalpha",
             "health",
         ] {
             let _ = write!(h, ",{n}_{q}");
@@ -121,20 +90,25 @@ fn opt(v: Option<f64>) -> String {
 
 /// Runs the evaluation; writes the series CSV if asked.
 pub fn run_eval(args: &EvalArgs) -> anyhow::Result<Evaluation> {
-    let reader = FlightLogReader::open(&args.log)?;
+    let options = ReaderOptions {
+        keep: vec!["ref_wind_n_mps".into(), "ref_wind_e_mps".into()],
+    };
+    let reader = FlightLogReader::open_with(&args.log, options)?;
+    let reference = (reader.extra_names().len() == 2).then_some((0, 1));
     for w in reader.warnings() {
         tracing::warn!("{w}");
     }
     let has_controls = reader.has_column("elevator_rad") && reader.has_column("throttle");
     let info = aircraft_info(args.aircraft.as_deref(), reader.metadata())?;
-    let (mut ests, mut skipped) = build_estimators(&info, has_controls);
+    let (mut ests, mut skipped) = build_all(&info, has_controls);
     if !args.only.is_empty() {
         ests.retain(|e| args.only.iter().any(|o| o == e.name()));
         skipped.retain(|k, _| args.only.contains(k));
         for o in &args.only {
             if !ests.iter().any(|e| e.name() == o) && !skipped.contains_key(o) {
                 anyhow::bail!(
-                    "unknown estimator '{o}' (johansen2015, wenz2016, wenz2016_lateral, borup2016)"
+                    "unknown estimator '{o}' (known: {})",
+                    ESTIMATOR_NAMES.join(", ")
                 );
             }
         }
@@ -171,7 +145,8 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<Evaluation> {
         &mut ests,
         skipped,
         args.convergence,
-        |row: &Row, k, e| {
+        reference,
+        |row: &Row, k, e: &Estimate| {
             let Some((w, line, buf)) = series.as_mut() else {
                 return;
             };
@@ -198,7 +173,7 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<Evaluation> {
                 let wn = e.wind_ned_mps();
                 let _ = write!(
                     line,
-                    ",{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.4},{:?}",
+                    ",{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{:.4},{},{},{},{:?}",
                     e.alpha_rad.value.to_degrees(),
                     e.alpha_rad.sigma.to_degrees(),
                     e.beta_rad.value.to_degrees(),
@@ -206,6 +181,9 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<Evaluation> {
                     wn[0],
                     wn[1],
                     wn[2],
+                    opt(e.coefficients.gamma.map(|u| u.value)),
+                    opt(e.coefficients.c_l0.map(|u| u.value)),
+                    opt(e.coefficients.c_lalpha.map(|u| u.value)),
                     e.health
                 );
             }

@@ -95,6 +95,11 @@ pub struct EstimatorResult {
     pub wind_d_max_mps: Option<f64>,
     /// AoA from the wind triangle, RMSE, deg (estimators that have a lift-model AoA too).
     pub alpha_kinematic_rmse_deg: Option<f64>,
+    /// RMS difference of the horizontal wind from a reference estimate in the log (e.g.
+    /// ArduPlane's `ref_wind_*` in real data), north, m/s.
+    pub ref_wind_n_rms_diff_mps: Option<f64>,
+    /// Same, east.
+    pub ref_wind_e_rms_diff_mps: Option<f64>,
     /// Samples compared.
     pub samples: u64,
     /// Values at the end of the log.
@@ -126,6 +131,7 @@ struct Acc {
     beta: ErrorStats,
     airspeed: ErrorStats,
     wind: [ErrorStats; 3],
+    ref_wind: [ErrorStats; 2],
     health: BTreeMap<&'static str, u64>,
     frames: u64,
     last: Option<Estimate>,
@@ -156,13 +162,16 @@ pub struct SeriesPoint {
 }
 
 /// Runs estimators over rows. `observer` sees every (row, estimator index, estimate), for
-/// time series. Estimators see only sensor columns; truth is used for the statistics.
+/// time series. Estimators see only sensor columns; truth is used for the statistics, and
+/// `reference_wind` (indices into [`Row::extra`] of a north and east reference wind) for the
+/// comparison with another estimator's wind.
 pub fn evaluate<'a>(
     label: &str,
     rows: impl Iterator<Item = Row>,
     estimators: &mut [Box<dyn Estimator + 'a>],
     skipped: BTreeMap<String, String>,
     convergence_s: f64,
+    reference_wind: Option<(usize, usize)>,
     mut observer: impl FnMut(&Row, usize, &Estimate),
 ) -> Evaluation {
     let mut accs: Vec<Acc> = estimators.iter().map(|_| Acc::default()).collect();
@@ -181,6 +190,13 @@ pub fn evaluate<'a>(
             acc.last = Some(e);
             if row.t_s - t_start < convergence_s || e.airspeed_mps.value <= 0.0 {
                 continue;
+            }
+            if let Some((i, j)) = reference_wind {
+                if let (Some(Some(rn)), Some(Some(re))) = (row.extra.get(i), row.extra.get(j)) {
+                    let we = e.wind_ned_mps();
+                    acc.ref_wind[0].add(we[0] - rn);
+                    acc.ref_wind[1].add(we[1] - re);
+                }
             }
             let t = &row.truth;
             if let Some(a) = t.alpha_rad {
@@ -225,6 +241,8 @@ pub fn evaluate<'a>(
             wind_d_rmse_mps: acc.wind[2].rms(),
             wind_d_max_mps: acc.wind[2].max(),
             alpha_kinematic_rmse_deg: acc.alpha_kin.rms(),
+            ref_wind_n_rms_diff_mps: acc.ref_wind[0].rms(),
+            ref_wind_e_rms_diff_mps: acc.ref_wind[1].rms(),
             samples: acc.alpha.n.max(acc.airspeed.n),
             final_values: FinalValues {
                 wind_steady_ned_mps: acc

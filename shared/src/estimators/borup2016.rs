@@ -55,6 +55,23 @@ pub struct Borup2016Config {
     pub max_pitot_gap_s: f64,
     /// Time after which the observer may call itself converged, s.
     pub settle_s: f64,
+    /// Accelerometer aiding (project extension, 0 = the paper's observer): the relative
+    /// velocity is pulled towards the value whose modelled specific force matches the
+    /// accelerometers, `v_r' += k J^-1 (f_meas - f_model(v_r))` with J the force Jacobian,
+    /// at this rate, 1/s.
+    pub accel_gain_per_s: f64,
+}
+
+impl Borup2016Config {
+    /// The project's accelerometer-aided variant (`borup2016_accel`): the paper's gains plus
+    /// aiding at 50 /s (chosen on borup2016 with and without the thrust error of study II:
+    /// best AoA, sideslip, airspeed and gamma of 2, 5, 10, 20, 50 /s).
+    pub fn accelerometer_aided() -> Self {
+        Self {
+            accel_gain_per_s: 50.0,
+            ..Self::default()
+        }
+    }
 }
 
 impl Default for Borup2016Config {
@@ -66,6 +83,7 @@ impl Default for Borup2016Config {
             max_gnss_gap_s: 2.0,
             max_pitot_gap_s: 0.5,
             settle_s: 30.0,
+            accel_gain_per_s: 0.0,
         }
     }
 }
@@ -140,6 +158,18 @@ impl Borup2016 {
         self.gamma
     }
 
+    fn specific_force(
+        &self,
+        vr: &Vector3<f64>,
+        omega: &Vector3<f64>,
+        ctrl: &Controls,
+    ) -> Vector3<f64> {
+        forces_moments(&self.ac, &Effects::default(), self.rho, vr, omega, ctrl).force_body_n
+            / self.ac.mass.mass_kg
+    }
+
+    /// Right-hand side of (26) divided by m, plus the optional accelerometer aiding.
+    #[allow(clippy::too_many_arguments)]
     fn accel(
         &self,
         vr: &Vector3<f64>,
@@ -148,13 +178,32 @@ impl Borup2016 {
         r: &Matrix3<f64>,
         k_u: f64,
         um: f64,
+        f_meas: &Vector3<f64>,
     ) -> Vector3<f64> {
         let m = self.ac.mass.mass_kg;
-        let f =
-            forces_moments(&self.ac, &Effects::default(), self.rho, vr, omega, ctrl).force_body_n;
+        let f = self.specific_force(vr, omega, ctrl);
         let g_body = r.transpose() * Vector3::new(0.0, 0.0, GRAVITY_MPS2);
         let corr = k_u * (vr.x - self.gamma * um);
-        -omega.cross(vr) + f / m + g_body - Vector3::new(corr / m, 0.0, 0.0)
+        let mut a = -omega.cross(vr) + f + g_body - Vector3::new(corr / m, 0.0, 0.0);
+        if self.cfg.accel_gain_per_s > 0.0 {
+            // J = d f_model / d v_r by central differences
+            let h = 0.05;
+            let mut j = Matrix3::zeros();
+            for k in 0..3 {
+                let mut dv = Vector3::zeros();
+                dv[k] = h;
+                let col = (self.specific_force(&(vr + dv), omega, ctrl)
+                    - self.specific_force(&(vr - dv), omega, ctrl))
+                    / (2.0 * h);
+                j.set_column(k, &col);
+            }
+            if let Some(delta) = j.lu().solve(&(f_meas - f)) {
+                if delta.iter().all(|d| d.is_finite()) {
+                    a += delta * self.cfg.accel_gain_per_s;
+                }
+            }
+        }
+        a
     }
 
     /// Evaluates the stability conditions at the current estimate.
@@ -215,7 +264,11 @@ impl Borup2016 {
 
 impl Estimator for Borup2016 {
     fn name(&self) -> &'static str {
-        "borup2016"
+        if self.cfg.accel_gain_per_s > 0.0 {
+            "borup2016_accel"
+        } else {
+            "borup2016"
+        }
     }
 
     fn step(&mut self, frame: &SensorFrame) -> Estimate {
@@ -251,9 +304,10 @@ impl Estimator for Borup2016 {
                     if h <= 0.0 {
                         break;
                     }
-                    let k1 = self.accel(&self.vr, &omega, &ctrl, &r, ku, um);
+                    let fm = frame.acc_body_mps2;
+                    let k1 = self.accel(&self.vr, &omega, &ctrl, &r, ku, um, &fm);
                     let pred = self.vr + k1 * h;
-                    let k2 = self.accel(&pred, &omega, &ctrl, &r, ku, um);
+                    let k2 = self.accel(&pred, &omega, &ctrl, &r, ku, um, &fm);
                     self.vr += (k1 + k2) * (h / 2.0);
                     // gamma' = K_g (u_r - gamma um): exact with u_r frozen
                     let target = self.vr.x / um;

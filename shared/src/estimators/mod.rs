@@ -523,19 +523,57 @@ pub fn scalar_update<const N: usize>(
     (sigma, true)
 }
 
-/// Builds the estimators applicable to the available information.
-pub fn available(info: &AircraftInfo) -> Vec<Result<Box<dyn Estimator>, String>> {
-    vec![
-        Ok(Box::new(johansen2015::Johansen2015::new(Default::default())) as Box<dyn Estimator>),
-        Ok(Box::new(wenz2016::Wenz2016::new(
+/// Names of every estimator, in the order [`build_all`] returns them.
+pub const ESTIMATOR_NAMES: [&str; 5] = [
+    "johansen2015",
+    "wenz2016",
+    "wenz2016_lateral",
+    "borup2016",
+    "borup2016_accel",
+];
+
+/// Builds every estimator that can run with what is known; the others come back with the
+/// reason they cannot (e.g. `borup2016` without control inputs or aircraft model).
+pub fn build_all(
+    info: &AircraftInfo,
+    has_controls: bool,
+) -> (
+    Vec<Box<dyn Estimator>>,
+    std::collections::BTreeMap<String, String>,
+) {
+    let mut ests: Vec<Box<dyn Estimator>> = vec![
+        Box::new(johansen2015::Johansen2015::new(Default::default())),
+        Box::new(wenz2016::Wenz2016::new(
             wenz2016::Wenz2016Config::for_aircraft(info, false),
-        ))),
-        Ok(Box::new(wenz2016::Wenz2016::new(
+        )),
+        Box::new(wenz2016::Wenz2016::new(
             wenz2016::Wenz2016Config::for_aircraft(info, true),
-        ))),
-        borup2016::Borup2016::new(info, Default::default())
-            .map(|b| Box::new(b) as Box<dyn Estimator>),
-    ]
+        )),
+    ];
+    let mut skipped = std::collections::BTreeMap::new();
+    let configs = [
+        ("borup2016", borup2016::Borup2016Config::default()),
+        (
+            "borup2016_accel",
+            borup2016::Borup2016Config::accelerometer_aided(),
+        ),
+    ];
+    for (name, cfg) in configs {
+        if !has_controls {
+            skipped.insert(
+                name.to_string(),
+                "the log has no control inputs (aileron, elevator, rudder, throttle)".to_string(),
+            );
+            continue;
+        }
+        match borup2016::Borup2016::new(info, cfg) {
+            Ok(b) => ests.push(Box::new(b)),
+            Err(reason) => {
+                skipped.insert(name.to_string(), reason);
+            }
+        }
+    }
+    (ests, skipped)
 }
 
 #[cfg(test)]

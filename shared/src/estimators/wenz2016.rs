@@ -24,7 +24,7 @@
 //!   times a tuning factor, and measurement variances `R dt_ref / dt`.
 //! - **K.** With mass and wing area known, K = rho S / (2 m) and the coefficients are the
 //!   aircraft's C_L0, C_La, initialised from thin-aerofoil / lifting-line theory
-//!   (`C_La = 2 pi AR / (AR + 2)`, C_L0 = 0.1) because the paper's x0 = (0, 1) would be nine
+//!   (Helmbold: `C_La = 2 pi AR / (2 + sqrt(AR^2 + 4))`, C_L0 = 0.1) because the paper's x0 = (0, 1) would be nine
 //!   sigmas from the truth. Without them K is folded into the coefficients (K = 1) and the
 //!   paper's x0 and P0 apply (K C_La is about 0.5 for these aircraft).
 //! - **Initial wind.** The paper starts from zero wind with P0 = 0.01 (m/s)^2; a 6 m/s wind is
@@ -145,7 +145,8 @@ impl Wenz2016Config {
         if let Some(k) = info.lift_k_per_m() {
             c.lift_k_per_m = Some(k);
             let ar = info.aspect_ratio().unwrap_or(6.0);
-            let cla = 2.0 * std::f64::consts::PI * ar / (ar + 2.0);
+            // Helmbold: C_La = 2 pi AR / (2 + sqrt(AR^2 + 4)) (low-aspect-ratio lifting line)
+            let cla = 2.0 * std::f64::consts::PI * ar / (2.0 + (ar * ar + 4.0).sqrt());
             c.x0[CL0] = 0.1;
             c.x0[CLA] = cla;
             c.p0[CL0] = 0.1f64.powi(2);
