@@ -145,6 +145,7 @@ fn health_name(h: Health) -> &'static str {
         Health::Coasting => "coasting",
         Health::Diverged => "diverged",
         Health::InputRejected => "input_rejected",
+        Health::StabilityUnproven => "stability_unproven",
     }
 }
 

@@ -28,7 +28,10 @@
 //!   conditions (35) (zeta_1 >= 0, zeta_3 >= 0, zeta_1 zeta_3 - zeta_2^2 > 0, with the
 //!   drag and lift slopes linearised at the current estimate) and the gain condition of
 //!   Proposition 1, and reports them in [`Estimate::conditions`]; a failure makes the
-//!   health [`Health::Diverged`].
+//!   health [`Health::StabilityUnproven`] (the conditions are sufficient, not necessary).
+//!   The newer Aerosonde set has no parasitic drag (C_D,p = 0), so sigma_1 = C_D0 V_a,min is
+//!   about zero and turns negative with nose-up elevator: the proof does not cover it, though
+//!   the observer converges in simulation.
 
 use super::{
     frame_rotation, rejected, AircraftInfo, Coefficients, Estimate, Estimator, GroundVelocity,
@@ -214,14 +217,20 @@ impl Borup2016 {
         let va = self.vr.norm().max(1e-3);
         let alpha = w.atan2(u);
         let a0 = a.stall_alpha0_rad;
-        // linearise C_D and C_L about the current AoA
-        let h = 1e-5;
+        // the paper's linear model C = C_0 + C_a alpha (50)-(51) through alpha = 0 and the
+        // current AoA (secant); the tangent's intercept of a drag polar can be negative
         let cd = |al: f64| drag_coefficient(&self.ac, al, 0.0, a0);
         let cl = |al: f64| lift_coefficient(&self.ac, al, a0);
-        let cd_a = (cd(alpha + h) - cd(alpha - h)) / (2.0 * h);
-        let cl_a = (cl(alpha + h) - cl(alpha - h)) / (2.0 * h);
-        let cd0 = cd(alpha) - cd_a * alpha;
-        let cl0 = cl(alpha) - cl_a * alpha;
+        let (cd0, cl0) = (cd(0.0), cl(0.0));
+        let secant = |f: &dyn Fn(f64) -> f64, c0: f64| {
+            if alpha.abs() > 1e-3 {
+                (f(alpha) - c0) / alpha
+            } else {
+                (f(1e-3) - f(-1e-3)) / 2e-3
+            }
+        };
+        let cd_a = secant(&cd, cd0);
+        let cl_a = secant(&cl, cl0);
         let de = ctrl.elevator_rad;
         let cd_de = match a.elevator_drag {
             ElevatorDrag::Linear => a.c_d_delta_e,
@@ -373,8 +382,10 @@ impl Estimator for Borup2016 {
         e.conditions = self.conditions;
         e.health = if !self.started || frame.t_s - t0 < self.cfg.settle_s {
             Health::Initializing
-        } else if self.conditions.is_some_and(|c| !c.ok) || !e.is_finite() {
+        } else if !e.is_finite() {
             Health::Diverged
+        } else if self.conditions.is_some_and(|c| !c.ok) {
+            Health::StabilityUnproven
         } else if coasting || v.is_none() {
             Health::Coasting
         } else {

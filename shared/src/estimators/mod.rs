@@ -93,6 +93,8 @@ pub enum Health {
     Diverged,
     /// This frame's input was rejected (NaN, out of range, time backwards).
     InputRejected,
+    /// A nonlinear observer's sufficient stability conditions do not hold right now.
+    StabilityUnproven,
 }
 
 /// One innovation (measurement minus prediction) with its gate.
@@ -311,6 +313,20 @@ pub trait Estimator: Send + std::fmt::Debug {
     fn config_summary(&self) -> String;
 }
 
+/// Why a whole frame was rejected.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum Rejection {
+    /// NaN or infinity in IMU, attitude, altitude or time.
+    #[error("non-finite value in a required channel")]
+    NonFinite,
+    /// A required value outside its physical range.
+    #[error("required value out of range")]
+    OutOfRange,
+    /// Time not after the previous frame's.
+    #[error("time not increasing")]
+    TimeBackwards,
+}
+
 /// Input checking shared by the estimators.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct InputGuard {
@@ -335,7 +351,7 @@ pub struct CheckedFrame {
 impl InputGuard {
     /// Checks a frame. `Err` means the whole frame is rejected (required part bad);
     /// otherwise bad optional parts are dropped from the returned frame and counted.
-    pub fn check(&mut self, f: &SensorFrame) -> Result<CheckedFrame, ()> {
+    pub fn check(&mut self, f: &SensorFrame) -> Result<CheckedFrame, Rejection> {
         let finite = f.t_s.is_finite()
             && f.acc_body_mps2.iter().all(|v| v.is_finite())
             && f.gyro_body_radps.iter().all(|v| v.is_finite())
@@ -343,7 +359,7 @@ impl InputGuard {
             && f.alt_m.is_finite();
         if !finite {
             self.counts.non_finite += 1;
-            return Err(());
+            return Err(Rejection::NonFinite);
         }
         let in_range = f
             .acc_body_mps2
@@ -357,12 +373,12 @@ impl InputGuard {
             && f.alt_m < 20_000.0;
         if !in_range {
             self.counts.out_of_range += 1;
-            return Err(());
+            return Err(Rejection::OutOfRange);
         }
         let dt = match self.last_t_s {
             Some(t0) if f.t_s <= t0 => {
                 self.counts.time_backwards += 1;
-                return Err(());
+                return Err(Rejection::TimeBackwards);
             }
             Some(t0) => f.t_s - t0,
             None => 0.0,

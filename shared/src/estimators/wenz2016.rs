@@ -136,6 +136,7 @@ impl Wenz2016Config {
         // estimates towards zero and inflate C_La to explain the measured lift changes
         // (+55 % on wenz2016); 0.1 is the level of the lift model's own error.
         c.r[0] = 0.1;
+        c.r[2] = 0.1; // f_y: the same shrinkage argument (measured: sideslip 1.05 -> 0.57 deg)
 
         // Turbulence process noise: the paper's a = (500, 500, 200) on sigma sqrt(2 dT a) dT^2
         // is close to the exact Dryden variance at 100 Hz; we use the exact one.
