@@ -747,7 +747,9 @@ mod tests {
         f.p = a * a.transpose();
         let p0 = f.p;
         let dt = 0.01;
-        let dp = mil_f_8785c_params(150.0, (x[0].powi(2) + x[1].powi(2)).sqrt());
+        let mut dp = mil_f_8785c_params(150.0, (x[0].powi(2) + x[1].powi(2)).sqrt());
+        dp.length_m[1] *= f.cfg.vw_length_factor;
+        dp.length_m[2] *= f.cfg.vw_length_factor;
         let (_, phi, g) = transition(&x, &rt, &vb, &dp.length_m, dt);
         let mut fm = Mat10::identity();
         for i in 0..3 {
