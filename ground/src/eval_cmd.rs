@@ -37,6 +37,9 @@ pub struct EvalArgs {
     /// Write the time series (estimates and truth) to this CSV file.
     #[arg(long)]
     pub series_csv: Option<PathBuf>,
+    /// Draw AoA, sideslip, airspeed and wind against truth to this PNG file.
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
     /// Only these estimators (repeatable).
     #[arg(long = "estimator")]
     pub only: Vec<String>,
@@ -138,6 +141,25 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<Evaluation> {
     });
     let n_est = names.len();
     let mut write_error = None;
+    // plot panels: AoA, SSA, airspeed, wind N, E, D; decimated to one sample per 0.2 s
+    let titles = [
+        "angle of attack (deg)",
+        "sideslip (deg)",
+        "airspeed (m/s)",
+        "wind north (m/s)",
+        "wind east (m/s)",
+        "wind down (m/s)",
+    ];
+    let mut panels: Vec<crate::plot::Panel> = titles
+        .iter()
+        .map(|t| crate::plot::Panel {
+            title: t.to_string(),
+            truth: Vec::new(),
+            estimates: names.iter().map(|n| (n.to_string(), Vec::new())).collect(),
+        })
+        .collect();
+    let mut last_plot_t = f64::NEG_INFINITY;
+    let want_plot = args.plot.is_some();
     let label = args.log.display().to_string();
     let eval = evaluate(
         &label,
@@ -147,6 +169,39 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<Evaluation> {
         args.convergence,
         reference,
         |row: &Row, k, e: &Estimate| {
+            if want_plot && (row.t_s - last_plot_t >= 0.2 || k > 0 && row.t_s == last_plot_t) {
+                if k == 0 {
+                    last_plot_t = row.t_s;
+                    let t = &row.truth;
+                    let truth = [
+                        t.alpha_rad.map(f64::to_degrees),
+                        t.beta_rad.map(f64::to_degrees),
+                        t.airspeed_mps,
+                        t.wind_ned_mps.map(|w| w[0]),
+                        t.wind_ned_mps.map(|w| w[1]),
+                        t.wind_ned_mps.map(|w| w[2]),
+                    ];
+                    for (p, v) in panels.iter_mut().zip(truth) {
+                        if let Some(v) = v {
+                            p.truth.push((row.t_s, v));
+                        }
+                    }
+                }
+                let w = e.wind_ned_mps();
+                let vals = [
+                    e.alpha_rad.value.to_degrees(),
+                    e.beta_rad.value.to_degrees(),
+                    e.airspeed_mps.value,
+                    w[0],
+                    w[1],
+                    w[2],
+                ];
+                if e.airspeed_mps.value > 0.0 {
+                    for (p, v) in panels.iter_mut().zip(vals) {
+                        p.estimates[k].1.push((row.t_s, v));
+                    }
+                }
+            }
             let Some((w, line, buf)) = series.as_mut() else {
                 return;
             };
@@ -201,6 +256,10 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<Evaluation> {
     }
     if let Some((mut w, _, _)) = series {
         w.flush()?;
+    }
+    if let Some(p) = &args.plot {
+        crate::plot::plot_panels(p, &panels)
+            .map_err(|e| anyhow::anyhow!("cannot draw {}: {e}", p.display()))?;
     }
     Ok(eval)
 }
@@ -258,6 +317,7 @@ pub fn eval_file(path: &Path, aircraft: Option<&str>) -> anyhow::Result<Evaluati
         format: Format::Json,
         convergence: 60.0,
         series_csv: None,
+        plot: None,
         only: Vec::new(),
     })
 }

@@ -4,6 +4,7 @@
 //! station, recordings and the HTTP API build on it.
 
 pub mod eval_cmd;
+pub mod plot;
 
 use airdata::flightlog::{FlightLogReader, Row};
 use std::fmt;
