@@ -557,3 +557,66 @@ fn borup2016_reports_its_stability_conditions() {
     assert!(unproven > 0);
     assert!(est.iter().all(|e| e.health != Health::Diverged));
 }
+
+#[test]
+fn rust_ekf_agrees_with_the_numpy_reference_implementation() {
+    // A second implementation of the same filter (bench/wenz2016_reference.py); .ci/run
+    // installs NumPy.
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("w.csv");
+    let series = dir.path().join("py.csv");
+    let sc = Scenario::load("wenz2016").unwrap();
+    let options = SimOptions {
+        seed: Some(9),
+        duration_s: Some(120.0),
+        ..Default::default()
+    };
+    let sim = Simulation::new(&sc, &options).unwrap();
+    let ac = sim.aircraft().clone();
+    let (meta, cols) = (sim.metadata(), sim.columns());
+    let rows: Vec<Row> = sim.collect();
+    let mut w =
+        airdata::flightlog::FlightLogWriter::new(std::fs::File::create(&log).unwrap(), &meta, cols)
+            .unwrap();
+    for r in &rows {
+        w.write_row(r).unwrap();
+    }
+    w.finish().unwrap();
+    let script =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../bench/wenz2016_reference.py");
+    let out = std::process::Command::new("python3")
+        .arg(&script)
+        .arg(&log)
+        .arg("--out")
+        .arg(&series)
+        .output()
+        .expect("python3 must be installed (.ci/run installs it with NumPy)");
+    assert!(
+        out.status.success(),
+        "reference failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(&series).unwrap();
+    let py: Vec<f64> = text
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').nth(1).unwrap().parse::<f64>().unwrap())
+        .collect();
+    assert_eq!(py.len(), rows.len());
+    let mut est = Wenz2016::new(Wenz2016Config::for_aircraft(
+        &AircraftInfo::from_aircraft(&ac),
+        false,
+    ));
+    let mut compared = 0;
+    let mut max_diff: f64 = 0.0;
+    for (r, p) in rows.iter().zip(&py) {
+        let e = est.step(&SensorFrame::from(r));
+        if p.is_finite() {
+            max_diff = max_diff.max((e.alpha_rad.value - p).abs());
+            compared += 1;
+        }
+    }
+    println!("compared {compared} samples, max |alpha_rust - alpha_numpy| = {max_diff:e} rad");
+    assert!(compared > 10_000);
+    assert!(max_diff < 1e-6, "{max_diff}");
+}

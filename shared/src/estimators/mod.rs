@@ -530,12 +530,15 @@ pub fn scalar_update<const N: usize>(
     let k = ph / s;
     *x += k * y;
     // Joseph form (I - k h) P (I - k h)^T + k r k^T, expanded to outer products:
-    // P - k (P h)^T - (P h) k^T + k (h^T P h) k^T + r k k^T.
-    let hph = s - r;
-    let kpht = k * ph.transpose();
-    *p = *p - kpht - kpht.transpose() + (k * k.transpose()) * (hph + r);
-    // keep exactly symmetric
-    *p = (*p + p.transpose()) * 0.5;
+    // P - k (P h)^T - (P h) k^T + k (h^T P h + r) k^T, computed on the upper triangle and
+    // mirrored, so the result is exactly symmetric.
+    for i in 0..N {
+        for j in i..N {
+            let v = p[(i, j)] - k[i] * ph[j] - ph[i] * k[j] + k[i] * k[j] * s;
+            p[(i, j)] = v;
+            p[(j, i)] = v;
+        }
+    }
     (sigma, true)
 }
 
@@ -698,10 +701,15 @@ pub fn air_data_with_sigma(
 /// Exponentially forgetting information (Gramian) of the measurements an estimator has
 /// used: `G = sum exp(-(t - t_i)/tau) h_i h_i^T / r_i`. A state whose information-only
 /// variance `(G^-1)_ii` stays above its threshold is not being learnt from the data.
+/// Forgetting is applied in steps of 0.1 s and the variances are recomputed once a second,
+/// which keeps the monitor off the estimators' per-step cost.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ExcitationMonitor<const N: usize> {
     gram: nalgebra::SMatrix<f64, N, N>,
     tau_s: f64,
+    pending_s: f64,
+    since_variances_s: f64,
+    variances: Option<nalgebra::SVector<f64, N>>,
 }
 
 impl<const N: usize> ExcitationMonitor<N> {
@@ -710,32 +718,67 @@ impl<const N: usize> ExcitationMonitor<N> {
         Self {
             gram: nalgebra::SMatrix::zeros(),
             tau_s,
+            pending_s: 0.0,
+            since_variances_s: 0.0,
+            variances: None,
         }
     }
 
     /// Forgets for `dt_s`.
     pub fn decay(&mut self, dt_s: f64) {
-        self.gram *= (-dt_s / self.tau_s).exp();
+        self.pending_s += dt_s;
+        self.since_variances_s += dt_s;
+        if self.pending_s >= 0.1 {
+            self.gram *= (-self.pending_s / self.tau_s).exp();
+            self.pending_s = 0.0;
+        }
     }
 
-    /// Adds one scalar measurement row with variance `r`.
+    /// Adds one scalar measurement row with variance `r` (upper triangle only; the lower
+    /// one is filled in when the variances are computed).
     pub fn add(&mut self, h: &nalgebra::SVector<f64, N>, r: f64) {
-        self.gram += h * h.transpose() / r;
+        let w = 1.0 / r;
+        for i in 0..N {
+            let hi = h[i] * w;
+            if hi == 0.0 {
+                continue;
+            }
+            for j in i..N {
+                self.gram[(i, j)] += hi * h[j];
+            }
+        }
     }
 
-    /// Information-only variance of each state (infinite where nothing is known). `prior`
-    /// is added to the diagonal to regularise.
-    pub fn variances(&self, prior_info: &nalgebra::SVector<f64, N>) -> nalgebra::SVector<f64, N> {
-        let g = self.gram + nalgebra::SMatrix::<f64, N, N>::from_diagonal(prior_info);
-        match g.try_inverse() {
-            Some(inv) => inv.diagonal(),
-            None => nalgebra::SVector::repeat(f64::INFINITY),
+    /// Information-only variance of each state (infinite where nothing is known), at most a
+    /// second old. `prior_info` is added to the diagonal to regularise.
+    pub fn variances(
+        &mut self,
+        prior_info: &nalgebra::SVector<f64, N>,
+    ) -> nalgebra::SVector<f64, N> {
+        match self.variances {
+            Some(v) if self.since_variances_s < 1.0 => v,
+            _ => {
+                let mut g = self.gram;
+                for i in 0..N {
+                    for j in 0..i {
+                        g[(i, j)] = g[(j, i)];
+                    }
+                }
+                g += nalgebra::SMatrix::<f64, N, N>::from_diagonal(prior_info);
+                let v = match g.try_inverse() {
+                    Some(inv) => inv.diagonal(),
+                    None => nalgebra::SVector::repeat(f64::INFINITY),
+                };
+                self.variances = Some(v);
+                self.since_variances_s = 0.0;
+                v
+            }
         }
     }
 
     /// Clears the information.
     pub fn reset(&mut self) {
-        self.gram = nalgebra::SMatrix::zeros();
+        *self = Self::new(self.tau_s);
     }
 }
 

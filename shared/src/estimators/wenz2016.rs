@@ -189,6 +189,7 @@ pub struct Wenz2016 {
     since_ub_s: f64,
     consecutive_gated: u32,
     last: Option<Estimate>,
+    dryden_cache: Option<(f64, f64, crate::sim::wind::DrydenParams)>,
 }
 
 /// Quantities of the measurement model at a state.
@@ -337,6 +338,7 @@ impl Wenz2016 {
             since_ub_s: 0.0,
             consecutive_gated: 0,
             last: None,
+            dryden_cache: None,
             cfg,
         };
         f.reset_state();
@@ -380,15 +382,29 @@ impl Wenz2016 {
         self.cfg.lift_k_per_m.unwrap_or(1.0)
     }
 
+    /// MIL-F-8785C lengths (with the v/w factor) and intensities, recomputed only when the
+    /// altitude moves by 0.5 m or the wind by 1 %.
+    fn turbulence_params(&mut self, alt_m: f64, w6: f64) -> crate::sim::wind::DrydenParams {
+        let alt = alt_m.max(3.0);
+        if let Some((a, w, p)) = self.dryden_cache {
+            if (a - alt).abs() < 0.5 && (w - w6).abs() < 0.01 * w6 {
+                return p;
+            }
+        }
+        let mut dp = mil_f_8785c_params(alt, w6);
+        dp.length_m[1] *= self.cfg.vw_length_factor;
+        dp.length_m[2] *= self.cfg.vw_length_factor;
+        self.dryden_cache = Some((alt, w6, dp));
+        dp
+    }
+
     fn predict(&mut self, rt: &Matrix3<f64>, vb: &Vector3<f64>, alt_m: f64, dt: f64) {
         let ws = (self.x[0].powi(2) + self.x[1].powi(2)).sqrt();
         let w6 = self
             .cfg
             .wind_at_6m_mps
             .unwrap_or_else(|| ws.max(self.cfg.min_wind_for_turbulence_mps));
-        let mut dp = mil_f_8785c_params(alt_m.max(3.0), w6);
-        dp.length_m[1] *= self.cfg.vw_length_factor;
-        dp.length_m[2] *= self.cfg.vw_length_factor;
+        let dp = self.turbulence_params(alt_m, w6);
         let (xn, phi, g) = transition(&self.x, rt, vb, &dp.length_m, dt);
         // P <- F P F^T with F = I except rows 3..6: [g, diag(phi)] in columns 0..6.
         let n = self.cfg.n_states();
@@ -425,11 +441,11 @@ impl Wenz2016 {
         }
         // Q
         let q = &self.cfg.q;
-        let vbar_a = model(&self.x, rt, vb).vbar_a;
         for i in 0..n {
             let qi = if (3..6).contains(&i) {
-                let a = vbar_a / dp.length_m[i - 3];
-                q[i] * dp.sigma_mps[i - 3].powi(2) * (1.0 - (-2.0 * a * dt).exp())
+                // exact Dryden variance sigma^2 (1 - e^{-2 a dt}) = sigma^2 (1 - phi^2)
+                let ph = phi[i - 3];
+                q[i] * dp.sigma_mps[i - 3].powi(2) * (1.0 - ph * ph)
             } else {
                 q[i] * dt
             };
