@@ -34,8 +34,8 @@
 //!   the observer converges in simulation.
 
 use super::{
-    frame_rotation, rejected, AircraftInfo, Coefficients, Estimate, Estimator, GroundVelocity,
-    Health, Innovation, InputGuard, SensorFrame, Uncertain, GRAVITY_MPS2,
+    frame_rotation, publish, rejected, AircraftInfo, Coefficients, Estimate, Estimator,
+    GroundVelocity, Health, Innovation, InputGuard, SensorFrame, Uncertain, GRAVITY_MPS2,
 };
 use crate::aircraft::{Aircraft, ElevatorDrag};
 use crate::sim::aero::{drag_coefficient, forces_moments, lift_coefficient, propulsion, Controls};
@@ -391,13 +391,7 @@ impl Estimator for Borup2016 {
         } else {
             Health::Converged
         };
-        if !e.is_finite() {
-            let mut back = rejected(self.last.as_ref(), frame, self.epoch, self.guard.counts);
-            back.health = Health::Diverged;
-            return back;
-        }
-        self.last = Some(e);
-        e
+        publish(&mut self.last, e, frame, self.epoch, self.guard.counts)
     }
 
     fn reset(&mut self) {

@@ -11,7 +11,7 @@
 //! published tuning (UAV-ART transcription).
 
 use super::{
-    air_data_with_sigma, frame_rotation, rejected, scalar_update, Coefficients, Estimate,
+    air_data_with_sigma, frame_rotation, publish, rejected, scalar_update, Coefficients, Estimate,
     Estimator, ExcitationMonitor, GroundVelocity, Health, Innovation, InputGuard, SensorFrame,
     Uncertain,
 };
@@ -176,8 +176,7 @@ impl Estimator for Johansen2015 {
                 Health::Converged
             }
         };
-        self.last = Some(e);
-        e
+        publish(&mut self.last, e, frame, self.epoch, self.guard.counts)
     }
 
     fn reset(&mut self) {

@@ -782,6 +782,25 @@ impl<const N: usize> ExcitationMonitor<N> {
     }
 }
 
+/// The last check of every estimator step: an estimate holding a non-finite number is
+/// replaced by the last good one, flagged [`Health::Diverged`] (no estimator emits NaN); a
+/// good one becomes the new last good estimate.
+pub fn publish(
+    last: &mut Option<Estimate>,
+    e: Estimate,
+    frame: &SensorFrame,
+    epoch: u32,
+    counts: RejectCounts,
+) -> Estimate {
+    if !e.is_finite() {
+        let mut back = rejected(last.as_ref(), frame, epoch, counts);
+        back.health = Health::Diverged;
+        return back;
+    }
+    *last = Some(e);
+    e
+}
+
 /// The estimate returned for a rejected frame: the last good one (or an empty one), at the
 /// frame's time when that is usable, flagged [`Health::InputRejected`], with the counters.
 pub fn rejected(

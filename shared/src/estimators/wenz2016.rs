@@ -33,9 +33,9 @@
 //!   sideslip ([`Wenz2016Config::init_wind_from_data`], on by default).
 
 use super::{
-    air_data_with_sigma, frame_rotation, rejected, scalar_update, AircraftInfo, Coefficients,
-    Estimate, Estimator, ExcitationMonitor, GroundVelocity, Health, Innovation, InputGuard,
-    SensorFrame, Uncertain,
+    air_data_with_sigma, frame_rotation, publish, rejected, scalar_update, AircraftInfo,
+    Coefficients, Estimate, Estimator, ExcitationMonitor, GroundVelocity, Health, Innovation,
+    InputGuard, SensorFrame, Uncertain,
 };
 use crate::sim::wind::mil_f_8785c_params;
 use nalgebra::{Matrix3, RowVector3, SMatrix, SVector, Vector3};
@@ -646,14 +646,7 @@ impl Estimator for Wenz2016 {
                 Health::LowExcitation
             }
         };
-        if !e.is_finite() {
-            // never emit NaN: fall back to the last good estimate
-            let mut back = rejected(self.last.as_ref(), frame, self.epoch, self.guard.counts);
-            back.health = Health::Diverged;
-            return back;
-        }
-        self.last = Some(e);
-        e
+        publish(&mut self.last, e, frame, self.epoch, self.guard.counts)
     }
 
     fn reset(&mut self) {
