@@ -3,7 +3,7 @@
 
 use airdata::aircraft::Aircraft;
 use airdata::estimators::{build_all, AircraftInfo, Estimate, ESTIMATOR_NAMES};
-use airdata::eval::{evaluate, Evaluation};
+use airdata::eval::{evaluate, EvalOptions, Evaluation};
 use airdata::flightlog::{FlightLogReader, ReaderOptions, Row};
 use anyhow::Context;
 use std::fmt::Write as _;
@@ -103,6 +103,22 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<Evaluation> {
     }
     let has_controls = reader.has_column("elevator_rad") && reader.has_column("throttle");
     let info = aircraft_info(args.aircraft.as_deref(), reader.metadata())?;
+    let alpha_stall_rad = reader
+        .metadata()
+        .alpha_stall_rad
+        .or_else(|| info.model.as_ref().map(|m| m.alpha_stall_rad));
+    let mut notes = vec![match info.lift_k_per_m() {
+        Some(k) => {
+            format!("lift constant K = rho S / (2 m) = {k:.5} 1/m (mass and wing area known)")
+        }
+        None => {
+            "lift constant K folded into the coefficients (no mass or wing area known)".to_string()
+        }
+    }];
+    notes.push(match alpha_stall_rad {
+        Some(a) => format!("stall angle {:.2} deg", a.to_degrees()),
+        None => "stall angle unknown: no stall margin".to_string(),
+    });
     let (mut ests, mut skipped) = build_all(&info, has_controls);
     if !args.only.is_empty() {
         ests.retain(|e| args.only.iter().any(|o| o == e.name()));
@@ -166,8 +182,11 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<Evaluation> {
         rows,
         &mut ests,
         skipped,
-        args.convergence,
-        reference,
+        &EvalOptions {
+            convergence_s: args.convergence,
+            reference_wind: reference,
+            alpha_stall_rad,
+        },
         |row: &Row, k, e: &Estimate| {
             if want_plot && (row.t_s - last_plot_t >= 0.2 || k > 0 && row.t_s == last_plot_t) {
                 if k == 0 {
@@ -251,6 +270,8 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<Evaluation> {
     if let Some(e) = read_error {
         return Err(e.into());
     }
+    let mut eval = eval;
+    eval.notes = notes;
     if let Some(e) = write_error {
         return Err(e).context("cannot write the series CSV");
     }
@@ -305,6 +326,9 @@ pub fn format_table(e: &Evaluation) -> String {
     }
     for (name, why) in &e.skipped {
         let _ = writeln!(s, "{name:<18} skipped: {why}");
+    }
+    for n in &e.notes {
+        let _ = writeln!(s, "note: {n}");
     }
     s
 }

@@ -3,7 +3,7 @@
 //! `cargo bench -p airdata --bench estimators` (results in BENCHMARKS.md).
 
 use airdata::estimators::{build_all, AircraftInfo, SensorFrame};
-use airdata::eval::evaluate;
+use airdata::eval::{evaluate, EvalOptions};
 use airdata::flightlog::Row;
 use airdata::sim::{Scenario, SimOptions, Simulation};
 use criterion::{black_box, criterion_group, criterion_main, BatchSize, Criterion, Throughput};
@@ -55,8 +55,10 @@ fn replay(c: &mut Criterion) {
                 rows.iter().cloned(),
                 &mut ests,
                 skipped,
-                60.0,
-                None,
+                &EvalOptions {
+                    convergence_s: 60.0,
+                    ..Default::default()
+                },
                 |_, _, _| {},
             ))
         })

@@ -100,6 +100,11 @@ pub struct EstimatorResult {
     pub ref_wind_n_rms_diff_mps: Option<f64>,
     /// Same, east.
     pub ref_wind_e_rms_diff_mps: Option<f64>,
+    /// Smallest stall margin (alpha_stall - AoA) over the log after convergence, deg, when
+    /// the stall angle is known.
+    pub stall_margin_min_deg: Option<f64>,
+    /// Smallest 3-sigma lower bound of the stall margin, deg.
+    pub stall_margin_min_3sigma_deg: Option<f64>,
     /// Samples compared.
     pub samples: u64,
     /// Values at the end of the log.
@@ -122,6 +127,19 @@ pub struct Evaluation {
     pub estimators: BTreeMap<String, EstimatorResult>,
     /// Estimators not run, with the reason.
     pub skipped: BTreeMap<String, String>,
+    /// What the estimators were told (lift constant K known or folded, stall angle).
+    pub notes: Vec<String>,
+}
+
+/// Options of [`evaluate`] besides the rows and estimators.
+#[derive(Debug, Clone, Default)]
+pub struct EvalOptions {
+    /// Errors are counted from this time on, s.
+    pub convergence_s: f64,
+    /// Indices into [`Row::extra`] of a north and east reference wind.
+    pub reference_wind: Option<(usize, usize)>,
+    /// Stall angle of attack for the stall margin, rad.
+    pub alpha_stall_rad: Option<f64>,
 }
 
 #[derive(Debug, Default)]
@@ -132,6 +150,7 @@ struct Acc {
     airspeed: ErrorStats,
     wind: [ErrorStats; 3],
     ref_wind: [ErrorStats; 2],
+    margin_min: Option<(f64, f64)>,
     health: BTreeMap<&'static str, u64>,
     frames: u64,
     last: Option<Estimate>,
@@ -163,18 +182,18 @@ pub struct SeriesPoint {
 }
 
 /// Runs estimators over rows. `observer` sees every (row, estimator index, estimate), for
-/// time series. Estimators see only sensor columns; truth is used for the statistics, and
-/// `reference_wind` (indices into [`Row::extra`] of a north and east reference wind) for the
-/// comparison with another estimator's wind.
+/// time series. Estimators see only sensor columns; truth is used for the statistics, a
+/// reference wind in the log for the comparison with another estimator's wind.
 pub fn evaluate<'a>(
     label: &str,
     rows: impl Iterator<Item = Row>,
     estimators: &mut [Box<dyn Estimator + 'a>],
     skipped: BTreeMap<String, String>,
-    convergence_s: f64,
-    reference_wind: Option<(usize, usize)>,
+    options: &EvalOptions,
     mut observer: impl FnMut(&Row, usize, &Estimate),
 ) -> Evaluation {
+    let convergence_s = options.convergence_s;
+    let reference_wind = options.reference_wind;
     let mut accs: Vec<Acc> = estimators.iter().map(|_| Acc::default()).collect();
     let mut n = 0u64;
     let mut t0 = None;
@@ -191,6 +210,11 @@ pub fn evaluate<'a>(
             acc.last = Some(e);
             if row.t_s - t_start < convergence_s || e.airspeed_mps.value <= 0.0 {
                 continue;
+            }
+            if let Some(a_stall) = options.alpha_stall_rad {
+                let m = crate::estimators::stall_margin(a_stall, &e);
+                let (a, b) = acc.margin_min.unwrap_or((f64::INFINITY, f64::INFINITY));
+                acc.margin_min = Some((a.min(m.margin_rad), b.min(m.lower_3sigma_rad)));
             }
             if let Some((i, j)) = reference_wind {
                 if let (Some(Some(rn)), Some(Some(re))) = (row.extra.get(i), row.extra.get(j)) {
@@ -244,6 +268,8 @@ pub fn evaluate<'a>(
             alpha_kinematic_rmse_deg: acc.alpha_kin.rms(),
             ref_wind_n_rms_diff_mps: acc.ref_wind[0].rms(),
             ref_wind_e_rms_diff_mps: acc.ref_wind[1].rms(),
+            stall_margin_min_deg: acc.margin_min.map(|m| m.0.to_degrees()),
+            stall_margin_min_3sigma_deg: acc.margin_min.map(|m| m.1.to_degrees()),
             samples: acc.alpha.n.max(acc.airspeed.n),
             final_values: FinalValues {
                 wind_steady_ned_mps: acc

@@ -8,7 +8,7 @@ use airdata::estimators::wenz2016::{Wenz2016, Wenz2016Config};
 use airdata::estimators::{
     build_all, stall_margin, AircraftInfo, Estimate, Estimator, Health, SensorFrame,
 };
-use airdata::eval::{evaluate, Evaluation};
+use airdata::eval::{evaluate, EvalOptions, Evaluation};
 use airdata::flightlog::Row;
 use airdata::sim::effects::EffectSetting;
 use airdata::sim::{Scenario, SimOptions, Simulation};
@@ -37,8 +37,10 @@ fn eval_rows(rows: &[Row], ac: &Aircraft) -> Evaluation {
         rows.iter().cloned(),
         &mut ests,
         skipped,
-        60.0,
-        None,
+        &EvalOptions {
+            convergence_s: 60.0,
+            ..Default::default()
+        },
         |_, _, _| {},
     )
 }
