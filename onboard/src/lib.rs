@@ -1,7 +1,10 @@
 //! The airdata onboard node, as a library so that tests drive it without a process.
 //!
-//! Today: `onboard sim`, which flies a scenario in the simulator and writes a flight log
-//! with truth columns. The live pipeline (`onboard run`) builds on it.
+//! - `onboard sim` ([`run_sim`]): flies a scenario in the simulator and writes a flight log
+//!   with truth columns;
+//! - `onboard run` ([`node::run_node`]): the live pipeline over Zenoh.
+
+pub mod node;
 
 use airdata::flightlog::FlightLogWriter;
 use airdata::sim::effects::EffectSetting;
@@ -83,4 +86,79 @@ pub fn run_sim(args: &SimArgs) -> anyhow::Result<FlightSummary> {
         .finish()
         .with_context(|| format!("cannot write {}", args.out.display()))?;
     Ok(summary)
+}
+
+/// Arguments of `onboard run`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RunArgs {
+    /// Vehicle id (1-64 of A-Z a-z 0-9 _ -).
+    #[arg(long)]
+    pub vehicle: String,
+    /// sim:SCENARIO or replay:FLIGHT.csv.
+    #[arg(long)]
+    pub source: node::SourceSpec,
+    /// Play at real time (the default).
+    #[arg(long, conflicts_with = "fast")]
+    pub realtime: bool,
+    /// Play as fast as possible.
+    #[arg(long)]
+    pub fast: bool,
+    /// Zenoh JSON5 configuration file, used as is (TLS, authentication, access control).
+    #[arg(long)]
+    pub zenoh_config: Option<PathBuf>,
+    /// Endpoint to connect to, e.g. tcp/192.168.1.10:7447 (repeatable).
+    #[arg(long)]
+    pub connect: Vec<String>,
+    /// Endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable).
+    #[arg(long)]
+    pub listen: Vec<String>,
+    /// Client mode (to a zenohd router) instead of peer mode.
+    #[arg(long)]
+    pub client: bool,
+    /// Publish one raw frame in this many IMU frames.
+    #[arg(long, default_value_t = 2)]
+    pub raw_decimation: u32,
+    /// Estimates per second per estimator.
+    #[arg(long, default_value_t = 10.0)]
+    pub estimate_rate: f64,
+    /// Seed of a simulated source.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Duration of a simulated source, s.
+    #[arg(long)]
+    pub duration: Option<f64>,
+}
+
+/// Runs `onboard run` until the source ends or Ctrl-C.
+pub async fn run_live(args: &RunArgs) -> anyhow::Result<node::NodeReport> {
+    let mut spec = args.source.clone();
+    if let node::SourceSpec::Sim { options, .. } = &mut spec {
+        options.seed = args.seed;
+        options.duration_s = args.duration;
+    }
+    let source = node::Source::open(&spec)?;
+    let zc = node::zenoh_config(
+        args.zenoh_config.as_deref(),
+        &args.connect,
+        &args.listen,
+        args.client,
+    )?;
+    let session = zenoh::open(zc)
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot open zenoh session: {e}"))?;
+    let mut cfg = node::NodeConfig::new(&args.vehicle);
+    cfg.speed = if args.fast { f64::INFINITY } else { 1.0 };
+    cfg.raw_decimation = args.raw_decimation;
+    cfg.estimate_rate_hz = args.estimate_rate;
+    tracing::info!(vehicle = %args.vehicle, "onboard node running; Ctrl-C stops it");
+    let shutdown = async {
+        let _ = tokio::signal::ctrl_c().await;
+        tracing::info!("shutting down");
+    };
+    let report = node::run_node(&session, source, cfg, shutdown).await?;
+    session
+        .close()
+        .await
+        .map_err(|e| anyhow::anyhow!("closing the zenoh session: {e}"))?;
+    Ok(report)
 }

@@ -14,11 +14,33 @@ struct Cli {
 enum Command {
     /// Fly a scenario in the simulator and write a flight log with truth columns.
     Sim(onboard::SimArgs),
+    /// Run the live pipeline: read frames, run the estimators, publish over Zenoh.
+    Run(onboard::RunArgs),
 }
 
 fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn")),
+        )
+        .init();
     match cli.command {
+        Command::Run(args) => {
+            let rt = tokio::runtime::Builder::new_multi_thread()
+                .enable_all()
+                .build()?;
+            let report = rt.block_on(onboard::run_live(&args))?;
+            println!(
+                "{} frames in, {} raw frames and {} estimates published ({} bytes); bad input {:?}",
+                report.frames_in,
+                report.frames_published,
+                report.estimates_published,
+                report.bytes_published,
+                report.input
+            );
+        }
         Command::Sim(args) => {
             let summary = onboard::run_sim(&args)?;
             println!("{}: {summary}", args.out.display());

@@ -8,6 +8,7 @@
 //! - [`aircraft`]: aircraft parameter sets (TOML), three of them built in;
 //! - [`frames`]: rotations and the wind triangle (NED world, FRD body);
 //! - [`estimators`]: `johansen2015`, `wenz2016` (+ lateral extension), `borup2016`;
+//! - [`keys`]: the Zenoh key space; [`wire`]: the versioned binary encoding;
 //! - [`sim`]: a 6-DOF simulator with Dryden turbulence, an autopilot, sensor models and the
 //!   switchable effects of the effect catalog, producing flights with known truth.
 //!
@@ -19,4 +20,6 @@ pub mod estimators;
 pub mod eval;
 pub mod flightlog;
 pub mod frames;
+pub mod keys;
 pub mod sim;
+pub mod wire;

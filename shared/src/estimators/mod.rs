@@ -299,7 +299,7 @@ impl AircraftInfo {
 }
 
 /// The common interface of the estimators.
-pub trait Estimator: Send + std::fmt::Debug {
+pub trait Estimator: Send + Sync + std::fmt::Debug {
     /// Stable name (`johansen2015`, `wenz2016`, ...).
     fn name(&self) -> &'static str;
     /// Processes one frame.

@@ -39,7 +39,7 @@ pub enum SimError {
 }
 
 /// Overrides from the command line.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, PartialEq)]
 pub struct SimOptions {
     /// Replaces the scenario's seed.
     pub seed: Option<u64>,

@@ -1,0 +1,641 @@
+//! `onboard run`: the live pipeline. Reads frames from a source at their own timing, runs
+//! the estimators and publishes raw frames, estimates and status over Zenoh, with a
+//! liveliness token and a control queryable.
+//!
+//! Everything the node needs comes in as parameters ([`run_node`]: session, source,
+//! configuration, shutdown signal), so tests drive it in-process.
+//!
+//! Raw frames go out at `1 / raw_decimation` of the IMU rate. GNSS and pitot samples of a
+//! skipped frame ride on the next published frame, so none is lost. The estimators run on
+//! exactly the published frames after the wire's f32 quantisation: a ground station that
+//! decodes them and re-runs the estimators gets the same numbers bit for bit.
+
+use airdata::estimators::{
+    build_all, AircraftInfo, Estimator, InputGuard, RejectCounts, SensorFrame,
+};
+use airdata::flightlog::{FlightLogReader, Metadata};
+use airdata::keys;
+use airdata::sim::{Scenario, SimOptions, Simulation};
+use airdata::wire;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::future::Future;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+use tokio::sync::{mpsc, oneshot};
+use zenoh::bytes::Encoding;
+use zenoh_ext::{AdvancedPublisherBuilderExt, CacheConfig, MissDetectionConfig};
+
+/// Why the node stopped with an error.
+#[derive(Debug, thiserror::Error)]
+pub enum NodeError {
+    /// The source could not be opened or failed while reading.
+    #[error("source: {0}")]
+    Source(String),
+    /// Zenoh refused a declaration or a put.
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+    /// Bad configuration.
+    #[error("configuration: {0}")]
+    Config(String),
+}
+
+fn z(e: impl std::fmt::Display) -> NodeError {
+    NodeError::Zenoh(e.to_string())
+}
+
+/// Where frames come from.
+#[derive(Debug, Clone, PartialEq)]
+pub enum SourceSpec {
+    /// A simulated flight: scenario name or file, with overrides.
+    Sim {
+        /// Scenario name or path.
+        scenario: String,
+        /// Seed, duration, effects, aircraft overrides.
+        options: SimOptions,
+    },
+    /// A flight log replayed.
+    Replay(PathBuf),
+}
+
+impl std::str::FromStr for SourceSpec {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        if let Some(sc) = s.strip_prefix("sim:") {
+            Ok(Self::Sim {
+                scenario: sc.to_string(),
+                options: SimOptions::default(),
+            })
+        } else if let Some(p) = s.strip_prefix("replay:") {
+            Ok(Self::Replay(PathBuf::from(p)))
+        } else {
+            Err(format!(
+                "source '{s}' must be sim:SCENARIO or replay:FLIGHT.csv"
+            ))
+        }
+    }
+}
+
+/// A stream of frames with what is known about the aircraft.
+pub struct Source {
+    /// Aircraft knowledge for the estimators.
+    pub info: AircraftInfo,
+    /// Whether frames carry control inputs.
+    pub has_controls: bool,
+    /// The frames; an `Err` ends the stream (a read error of a replayed log).
+    pub frames: Box<dyn Iterator<Item = Result<SensorFrame, String>> + Send>,
+}
+
+impl std::fmt::Debug for Source {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Source")
+            .field("has_controls", &self.has_controls)
+            .finish()
+    }
+}
+
+fn info_from(meta: &Metadata) -> AircraftInfo {
+    match meta
+        .aircraft
+        .as_deref()
+        .and_then(airdata::aircraft::Aircraft::builtin)
+    {
+        Some(ac) => AircraftInfo::from_aircraft(&ac),
+        None => AircraftInfo::from_metadata(meta),
+    }
+}
+
+impl Source {
+    /// Opens a source.
+    pub fn open(spec: &SourceSpec) -> Result<Self, NodeError> {
+        match spec {
+            SourceSpec::Sim { scenario, options } => {
+                let sc = Scenario::load(scenario).map_err(|e| NodeError::Source(e.to_string()))?;
+                let sim =
+                    Simulation::new(&sc, options).map_err(|e| NodeError::Source(e.to_string()))?;
+                let info = AircraftInfo::from_aircraft(sim.aircraft());
+                Ok(Self {
+                    info,
+                    has_controls: true,
+                    frames: Box::new(sim.map(|row| Ok(SensorFrame::from(&row)))),
+                })
+            }
+            SourceSpec::Replay(path) => {
+                let reader =
+                    FlightLogReader::open(path).map_err(|e| NodeError::Source(e.to_string()))?;
+                for w in reader.warnings() {
+                    tracing::warn!("{w}");
+                }
+                let info = info_from(reader.metadata());
+                let has_controls =
+                    reader.has_column("elevator_rad") && reader.has_column("throttle");
+                Ok(Self {
+                    info,
+                    has_controls,
+                    frames: Box::new(reader.map(|r| {
+                        r.map(|row| SensorFrame::from(&row))
+                            .map_err(|e| e.to_string())
+                    })),
+                })
+            }
+        }
+    }
+}
+
+/// Node configuration.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct NodeConfig {
+    /// Vehicle id (the key space's second segment).
+    pub vehicle: String,
+    /// Playback speed: 1.0 = real time, `f64::INFINITY` = as fast as possible.
+    pub speed: f64,
+    /// Publish one raw frame in this many IMU frames (estimators run on the published ones).
+    pub raw_decimation: u32,
+    /// Estimates per second per estimator.
+    pub estimate_rate_hz: f64,
+    /// Status messages per second.
+    pub status_rate_hz: f64,
+    /// A sensor missing for longer than this is counted as missing, s.
+    pub sensor_timeout_s: f64,
+    /// Samples kept by the advanced publishers for recovery.
+    pub cache_samples: usize,
+    /// Heartbeat period of the advanced publishers, s.
+    pub heartbeat_s: f64,
+}
+
+impl NodeConfig {
+    /// Defaults: real time, raw frames at half the IMU rate, 10 Hz estimates, 1 Hz status.
+    pub fn new(vehicle: &str) -> Self {
+        Self {
+            vehicle: vehicle.to_string(),
+            speed: 1.0,
+            raw_decimation: 2,
+            estimate_rate_hz: 10.0,
+            status_rate_hz: 1.0,
+            sensor_timeout_s: 2.0,
+            cache_samples: 256,
+            heartbeat_s: 0.5,
+        }
+    }
+
+    fn validate(&self) -> Result<(), NodeError> {
+        keys::check_vehicle(&self.vehicle).map_err(|e| NodeError::Config(e.to_string()))?;
+        let bad = |m: &str| Err(NodeError::Config(m.to_string()));
+        if self.speed.is_nan() || self.speed <= 0.0 {
+            return bad("speed must be > 0");
+        }
+        if self.raw_decimation == 0 {
+            return bad("raw decimation must be >= 1");
+        }
+        if !(self.estimate_rate_hz.is_finite() && self.status_rate_hz.is_finite())
+            || self.estimate_rate_hz <= 0.0
+            || self.status_rate_hz <= 0.0
+        {
+            return bad("estimate and status rates must be > 0");
+        }
+        Ok(())
+    }
+}
+
+/// Per-estimator state in the status message.
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+pub struct EstimatorStatus {
+    /// Reset counter.
+    pub epoch: u32,
+    /// Latest health, snake_case.
+    pub health: String,
+}
+
+/// Counters of bad input by kind.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, serde::Deserialize)]
+pub struct InputCounters {
+    /// Frames with NaN or infinite required values.
+    pub non_finite: u64,
+    /// Frames with out-of-range required values.
+    pub out_of_range: u64,
+    /// Frames whose time did not increase.
+    pub time_backwards: u64,
+    /// Times GNSS went missing for longer than the sensor timeout.
+    pub gnss_missing: u64,
+    /// Times the pitot went missing for longer than the sensor timeout.
+    pub pitot_missing: u64,
+}
+
+/// The status message (`airdata/<vehicle>/status`, JSON).
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+pub struct Status {
+    /// Schema version (1).
+    pub v: u32,
+    /// Vehicle id.
+    pub vehicle: String,
+    /// Flight time of the latest frame, s.
+    pub t_s: f64,
+    /// Frames read from the source.
+    pub frames_in: u64,
+    /// Raw frames published.
+    pub frames_published: u64,
+    /// Estimates published.
+    pub estimates_published: u64,
+    /// Raw frames per second over the last status period.
+    pub frame_rate_hz: f64,
+    /// Bytes per second published over the last status period.
+    pub bytes_per_s: f64,
+    /// Bad input by kind.
+    pub input: InputCounters,
+    /// GNSS sample age, s (null before the first).
+    pub gnss_age_s: Option<f64>,
+    /// Pitot sample age, s (null before the first).
+    pub pitot_age_s: Option<f64>,
+    /// Estimators by name.
+    pub estimators: BTreeMap<String, EstimatorStatus>,
+    /// Estimators that cannot run here, with the reason.
+    pub skipped: BTreeMap<String, String>,
+}
+
+/// Decodes a status message.
+pub fn decode_status(bytes: &[u8]) -> Result<Status, String> {
+    let s: Status = serde_json::from_slice(bytes).map_err(|e| format!("status: {e}"))?;
+    if s.v != 1 {
+        return Err(format!("status: unknown schema version {}", s.v));
+    }
+    Ok(s)
+}
+
+/// A command from the control queryable to the pipeline.
+#[derive(Debug)]
+enum Command {
+    Restart {
+        target: String,
+        reply: oneshot::Sender<Result<BTreeMap<String, u32>, String>>,
+    },
+}
+
+/// The reply to a restart request (JSON).
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+pub struct RestartReply {
+    /// Schema version (1).
+    pub v: u32,
+    /// New epoch of each restarted estimator.
+    pub epochs: BTreeMap<String, u32>,
+}
+
+/// What the node did, returned when it stops.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct NodeReport {
+    /// Frames read.
+    pub frames_in: u64,
+    /// Raw frames published.
+    pub frames_published: u64,
+    /// Estimates published.
+    pub estimates_published: u64,
+    /// Bytes published (raw + estimates + status).
+    pub bytes_published: u64,
+    /// Bad input by kind.
+    pub input: InputCounters,
+}
+
+fn health_str(h: airdata::estimators::Health) -> String {
+    serde_json::to_value(h)
+        .ok()
+        .and_then(|v| v.as_str().map(str::to_string))
+        .unwrap_or_default()
+}
+
+/// Runs the node until the source ends or `shutdown` completes.
+pub async fn run_node(
+    session: &zenoh::Session,
+    source: Source,
+    config: NodeConfig,
+    shutdown: impl Future<Output = ()>,
+) -> Result<NodeReport, NodeError> {
+    config.validate()?;
+    let v = config.vehicle.clone();
+    let (mut ests, skipped) = build_all(&source.info, source.has_controls);
+    let heartbeat = Duration::from_secs_f64(config.heartbeat_s);
+    let cache = || CacheConfig::default().max_samples(config.cache_samples);
+    let miss = || MissDetectionConfig::default().heartbeat(heartbeat);
+    let raw_pub = session
+        .declare_publisher(keys::sensors(&v))
+        .encoding(Encoding::from(wire::ENCODING_FRAME))
+        .cache(cache())
+        .sample_miss_detection(miss())
+        .publisher_detection()
+        .await
+        .map_err(z)?;
+    let mut est_pubs = Vec::new();
+    for e in &ests {
+        let p = session
+            .declare_publisher(keys::estimate(&v, e.name()))
+            .encoding(Encoding::from(wire::ENCODING_ESTIMATE))
+            .cache(cache())
+            .sample_miss_detection(miss())
+            .publisher_detection()
+            .await
+            .map_err(z)?;
+        est_pubs.push(p);
+    }
+    // status is small and rare: block rather than drop it when the link is congested
+    let status_pub = session
+        .declare_publisher(keys::status(&v))
+        .encoding(Encoding::APPLICATION_JSON)
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .await
+        .map_err(z)?;
+    let token = session
+        .liveliness()
+        .declare_token(keys::alive(&v))
+        .await
+        .map_err(z)?;
+    let queryable = session
+        .declare_queryable(keys::control(&v))
+        .await
+        .map_err(z)?;
+    let (cmd_tx, mut cmd_rx) = mpsc::channel::<Command>(8);
+    let config_json = serde_json::to_string(&serde_json::json!({
+        "v": 1,
+        "node": config,
+        "estimators": ests.iter().map(|e| (e.name(), e.config_summary())).collect::<BTreeMap<_, _>>(),
+        "skipped": skipped,
+    }))
+    .unwrap_or_default();
+    // the control queryable runs beside the pipeline and talks to it by channel
+    let vehicle = v.clone();
+    let control_task = tokio::spawn(async move {
+        while let Ok(query) = queryable.recv_async().await {
+            let key = query.key_expr().as_str().to_string();
+            tracing::debug!(%key, "control query");
+            match keys::parse(&key) {
+                Ok(keys::Key::Restart(_, target)) => {
+                    let (tx, rx) = oneshot::channel();
+                    let sent = cmd_tx
+                        .send(Command::Restart {
+                            target: target.to_string(),
+                            reply: tx,
+                        })
+                        .await;
+                    let answer = match (sent, rx.await) {
+                        (Ok(()), Ok(Ok(epochs))) => {
+                            Ok(serde_json::to_string(&RestartReply { v: 1, epochs })
+                                .unwrap_or_default())
+                        }
+                        (Ok(()), Ok(Err(e))) => Err(e),
+                        _ => Err("the pipeline has stopped".to_string()),
+                    };
+                    let _ = match answer {
+                        Ok(json) => query.reply(query.key_expr().clone(), json).await,
+                        Err(e) => query.reply_err(e).await,
+                    };
+                }
+                Ok(keys::Key::Config(_)) => {
+                    let _ = query
+                        .reply(query.key_expr().clone(), config_json.clone())
+                        .await;
+                }
+                _ => {
+                    let _ = query
+                        .reply_err(format!("{key}: not a control key of vehicle {vehicle} (control/restart/NAME|all, control/config)"))
+                        .await;
+                }
+            }
+        }
+    });
+
+    let mut report = NodeReport::default();
+    let mut guard = InputGuard::default();
+    let mut frames = source.frames;
+    let start = Instant::now();
+    let mut t_first: Option<f64> = None;
+    let mut pending_gnss = None;
+    let mut pending_pitot = None;
+    let mut since_publish = 0u32;
+    let est_period = 1.0 / config.estimate_rate_hz;
+    let status_period = 1.0 / config.status_rate_hz;
+    let mut next_est_t = f64::NEG_INFINITY;
+    let mut next_status_t = f64::NEG_INFINITY;
+    let mut last_gnss_t: Option<f64> = None;
+    let mut last_pitot_t: Option<f64> = None;
+    let (mut gnss_missing_now, mut pitot_missing_now) = (false, false);
+    let mut latest_health: Vec<String> = vec![String::new(); ests.len()];
+    let (mut window_frames, mut window_bytes, mut window_start) = (0u64, 0u64, Instant::now());
+    let mut last_t = 0.0;
+    tokio::pin!(shutdown);
+    let result: Result<(), NodeError> = loop {
+        // commands first: they act between frames
+        while let Ok(cmd) = cmd_rx.try_recv() {
+            let Command::Restart { target, reply } = cmd;
+            let _ = reply.send(restart(&mut ests, &target));
+        }
+        let next = match frames.next() {
+            None => break Ok(()),
+            Some(Err(e)) => break Err(NodeError::Source(e)),
+            Some(Ok(f)) => f,
+        };
+        report.frames_in += 1;
+        // pacing
+        if config.speed.is_finite() && next.t_s.is_finite() {
+            let t0 = *t_first.get_or_insert(next.t_s);
+            let due = start + Duration::from_secs_f64(((next.t_s - t0) / config.speed).max(0.0));
+            tokio::select! {
+                _ = tokio::time::sleep_until(due.into()) => {}
+                _ = &mut shutdown => break Ok(()),
+            }
+        } else if report.frames_in % 256 == 0 {
+            // as fast as possible, but let the other tasks and shutdown in
+            tokio::select! {
+                biased;
+                _ = &mut shutdown => break Ok(()),
+                _ = tokio::task::yield_now() => {}
+            }
+        }
+        // count bad input by kind (the estimators reject it themselves)
+        let checked = guard.check(&next);
+        if checked.is_ok() {
+            last_t = next.t_s;
+            if next.gnss_vel_ned_mps.is_some() {
+                last_gnss_t = Some(next.t_s);
+                gnss_missing_now = false;
+            }
+            if next.pitot_mps.is_some() {
+                last_pitot_t = Some(next.t_s);
+                pitot_missing_now = false;
+            }
+            if last_gnss_t.is_some_and(|t| next.t_s - t > config.sensor_timeout_s)
+                && !gnss_missing_now
+            {
+                gnss_missing_now = true;
+                report.input.gnss_missing += 1;
+            }
+            if last_pitot_t.is_some_and(|t| next.t_s - t > config.sensor_timeout_s)
+                && !pitot_missing_now
+            {
+                pitot_missing_now = true;
+                report.input.pitot_missing += 1;
+            }
+        }
+        // decimation: sparse samples of skipped frames ride on the next published frame
+        let mut frame = next;
+        if frame.gnss_vel_ned_mps.is_none() {
+            frame.gnss_vel_ned_mps = pending_gnss.take();
+        }
+        if frame.pitot_mps.is_none() {
+            frame.pitot_mps = pending_pitot.take();
+        }
+        since_publish += 1;
+        if since_publish < config.raw_decimation {
+            pending_gnss = frame.gnss_vel_ned_mps;
+            pending_pitot = frame.pitot_mps;
+            continue;
+        }
+        since_publish = 0;
+        let frame = wire::quantize_frame(&frame);
+        let bytes = wire::encode_frame(&frame);
+        let n = bytes.len() as u64;
+        if let Err(e) = raw_pub.put(bytes).await {
+            break Err(z(e));
+        }
+        report.frames_published += 1;
+        report.bytes_published += n;
+        window_frames += 1;
+        window_bytes += n;
+        let publish_estimates = frame.t_s.is_finite() && frame.t_s >= next_est_t;
+        if publish_estimates {
+            next_est_t = frame.t_s + est_period - 1e-9;
+        }
+        let mut put_error = None;
+        for (k, est) in ests.iter_mut().enumerate() {
+            let e = est.step(&frame);
+            latest_health[k] = health_str(e.health);
+            if publish_estimates {
+                if let Some(bytes) = wire::encode_estimate(est.name(), &e) {
+                    let n = bytes.len() as u64;
+                    match est_pubs[k].put(bytes).await {
+                        Ok(()) => {
+                            report.estimates_published += 1;
+                            report.bytes_published += n;
+                            window_bytes += n;
+                        }
+                        Err(e) => put_error = Some(z(e)),
+                    }
+                }
+            }
+        }
+        if let Some(e) = put_error {
+            break Err(e);
+        }
+        if frame.t_s.is_finite() && frame.t_s >= next_status_t {
+            next_status_t = frame.t_s + status_period - 1e-9;
+            let secs = window_start.elapsed().as_secs_f64().max(1e-6);
+            let status = Status {
+                v: 1,
+                vehicle: v.clone(),
+                t_s: last_t,
+                frames_in: report.frames_in,
+                frames_published: report.frames_published,
+                estimates_published: report.estimates_published,
+                frame_rate_hz: window_frames as f64 / secs,
+                bytes_per_s: window_bytes as f64 / secs,
+                input: input_counters(&guard.counts, &report.input),
+                gnss_age_s: last_gnss_t.map(|t| last_t - t),
+                pitot_age_s: last_pitot_t.map(|t| last_t - t),
+                estimators: ests
+                    .iter()
+                    .zip(&latest_health)
+                    .map(|(e, h)| {
+                        (
+                            e.name().to_string(),
+                            EstimatorStatus {
+                                epoch: e.epoch(),
+                                health: h.clone(),
+                            },
+                        )
+                    })
+                    .collect(),
+                skipped: skipped.clone(),
+            };
+            let json = serde_json::to_vec(&status).unwrap_or_default();
+            report.bytes_published += json.len() as u64;
+            if let Err(e) = status_pub.put(json).await {
+                break Err(z(e));
+            }
+            window_frames = 0;
+            window_bytes = 0;
+            window_start = Instant::now();
+        }
+    };
+    report.input = input_counters(&guard.counts, &report.input);
+    // clean shutdown: stop answering, undeclare (the token last, so "alive" ends last)
+    control_task.abort();
+    let _ = raw_pub.undeclare().await;
+    for p in est_pubs {
+        let _ = p.undeclare().await;
+    }
+    let _ = status_pub.undeclare().await;
+    let _ = token.undeclare().await;
+    result.map(|()| report)
+}
+
+fn input_counters(c: &RejectCounts, sensors: &InputCounters) -> InputCounters {
+    InputCounters {
+        non_finite: c.non_finite,
+        out_of_range: c.out_of_range,
+        time_backwards: c.time_backwards,
+        gnss_missing: sensors.gnss_missing,
+        pitot_missing: sensors.pitot_missing,
+    }
+}
+
+fn restart(ests: &mut [Box<dyn Estimator>], target: &str) -> Result<BTreeMap<String, u32>, String> {
+    let mut epochs = BTreeMap::new();
+    for e in ests.iter_mut() {
+        if target == "all" || e.name() == target {
+            e.reset();
+            epochs.insert(e.name().to_string(), e.epoch());
+        }
+    }
+    if epochs.is_empty() {
+        let names: Vec<&str> = ests.iter().map(|e| e.name()).collect();
+        return Err(format!(
+            "unknown estimator '{target}' (running: {}, or all)",
+            names.join(", ")
+        ));
+    }
+    Ok(epochs)
+}
+
+/// Zenoh configuration from a file and/or endpoints: peer mode, multicast scouting off
+/// unless the file turns it on; `connect` switches to client mode when `client` is set.
+pub fn zenoh_config(
+    file: Option<&std::path::Path>,
+    connect: &[String],
+    listen: &[String],
+    client: bool,
+) -> Result<zenoh::Config, NodeError> {
+    let mut c = match file {
+        Some(p) => zenoh::Config::from_file(p)
+            .map_err(|e| NodeError::Config(format!("{}: {e}", p.display())))?,
+        None => {
+            let mut c = zenoh::Config::default();
+            c.insert_json5("scouting/multicast/enabled", "false")
+                .map_err(|e| NodeError::Config(e.to_string()))?;
+            c
+        }
+    };
+    let list = |v: &[String]| serde_json::to_string(v).unwrap_or_else(|_| "[]".into());
+    if client {
+        c.insert_json5("mode", "\"client\"")
+            .map_err(|e| NodeError::Config(e.to_string()))?;
+    } else if file.is_none() {
+        c.insert_json5("mode", "\"peer\"")
+            .map_err(|e| NodeError::Config(e.to_string()))?;
+    }
+    if !connect.is_empty() {
+        c.insert_json5("connect/endpoints", &list(connect))
+            .map_err(|e| NodeError::Config(e.to_string()))?;
+    }
+    if !listen.is_empty() {
+        c.insert_json5("listen/endpoints", &list(listen))
+            .map_err(|e| NodeError::Config(e.to_string()))?;
+    }
+    Ok(c)
+}

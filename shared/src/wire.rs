@@ -1,0 +1,543 @@
+//! The wire encoding of the messages onboard publishes: compact, versioned, little-endian
+//! binary. This module is the only place that encodes or decodes them.
+//!
+//! Every message starts with two bytes: the schema version ([`WIRE_VERSION`]) and the
+//! message kind ([`MessageKind`]). A decoder rejects an unknown version, a wrong kind, a
+//! short message and trailing bytes, each with its own [`WireError`].
+//!
+//! **Raw sensor frame** (kind 1), 51 to 83 bytes:
+//! `version u8, kind u8, flags u8 (1 GNSS, 2 pitot, 4 controls), t_s f64,
+//! acc f32 x3, gyro f32 x3, roll/pitch/yaw f32 x3, alt_m f32, [gnss vn/ve/vd f32 x3],
+//! [pitot f32], [aileron, elevator, rudder, throttle f32 x4]`. Sensor values travel as f32:
+//! onboard runs its estimators on the frame *after* this quantisation
+//! ([`quantize_frame`]), so a ground station that decodes the frame and re-runs the
+//! estimators computes bit-identical estimates.
+//!
+//! **Estimate** (kind 2), 185 to 249 bytes, all values f64 (so that a cross-check compares
+//! exact numbers): `version, kind, estimator id u8, health u8, flags u8, epoch u32, t_s,
+//! wind_steady (value, sigma) x3, wind_turb (value, sigma) x3, airspeed (v, s), alpha (v, s),
+//! alpha_kinematic, beta (v, s), [c_l0 (v, s)], [c_lalpha], [gamma], [c_ybeta],
+//! rejected counts u32 x4`. Innovations and observer conditions are not carried.
+
+use crate::estimators::{
+    Coefficients, Estimate, Health, RejectCounts, SensorFrame, Uncertain, ESTIMATOR_NAMES,
+};
+use crate::sim::aero::Controls;
+use nalgebra::Vector3;
+
+/// Schema version of every message.
+pub const WIRE_VERSION: u8 = 1;
+
+/// The Zenoh encoding (MIME type) of raw frames.
+pub const ENCODING_FRAME: &str = "application/x-airdata-frame;v=1";
+/// The Zenoh encoding of estimates.
+pub const ENCODING_ESTIMATE: &str = "application/x-airdata-estimate;v=1";
+
+/// Kinds of messages.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum MessageKind {
+    /// A raw sensor frame.
+    Frame = 1,
+    /// An estimator output.
+    Estimate = 2,
+}
+
+/// Why a message could not be decoded.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum WireError {
+    /// Fewer bytes than the layout needs.
+    #[error("message truncated: {needed} bytes needed, {got} present")]
+    Truncated {
+        /// Bytes the layout needs.
+        needed: usize,
+        /// Bytes present.
+        got: usize,
+    },
+    /// A schema version this decoder does not know.
+    #[error("unknown schema version {0} (this decoder reads version {WIRE_VERSION})")]
+    UnknownVersion(u8),
+    /// Another kind of message than expected.
+    #[error("message kind {found} where kind {expected} was expected")]
+    WrongKind {
+        /// Expected kind.
+        expected: u8,
+        /// Found kind.
+        found: u8,
+    },
+    /// Bytes after the end of the message.
+    #[error("{0} trailing bytes after the message")]
+    TrailingBytes(usize),
+    /// A field with an impossible value (unknown estimator id, health, flag bits).
+    #[error("invalid field {field}: {value}")]
+    InvalidField {
+        /// Field name.
+        field: &'static str,
+        /// Its value.
+        value: u64,
+    },
+}
+
+struct Writer(Vec<u8>);
+
+impl Writer {
+    fn u8(&mut self, v: u8) {
+        self.0.push(v);
+    }
+    fn u32(&mut self, v: u32) {
+        self.0.extend_from_slice(&v.to_le_bytes());
+    }
+    fn f32(&mut self, v: f64) {
+        self.0.extend_from_slice(&(v as f32).to_le_bytes());
+    }
+    fn f64(&mut self, v: f64) {
+        self.0.extend_from_slice(&v.to_le_bytes());
+    }
+    fn unc(&mut self, u: &Uncertain) {
+        self.f64(u.value);
+        self.f64(u.sigma);
+    }
+}
+
+struct Reader<'a> {
+    buf: &'a [u8],
+    pos: usize,
+}
+
+impl<'a> Reader<'a> {
+    fn take<const N: usize>(&mut self) -> Result<[u8; N], WireError> {
+        let end = self.pos + N;
+        let bytes = self.buf.get(self.pos..end).ok_or(WireError::Truncated {
+            needed: end,
+            got: self.buf.len(),
+        })?;
+        self.pos = end;
+        let mut out = [0u8; N];
+        out.copy_from_slice(bytes);
+        Ok(out)
+    }
+    fn u8(&mut self) -> Result<u8, WireError> {
+        Ok(self.take::<1>()?[0])
+    }
+    fn u32(&mut self) -> Result<u32, WireError> {
+        Ok(u32::from_le_bytes(self.take()?))
+    }
+    fn f32(&mut self) -> Result<f64, WireError> {
+        Ok(f32::from_le_bytes(self.take()?) as f64)
+    }
+    fn f64(&mut self) -> Result<f64, WireError> {
+        Ok(f64::from_le_bytes(self.take()?))
+    }
+    fn unc(&mut self) -> Result<Uncertain, WireError> {
+        Ok(Uncertain {
+            value: self.f64()?,
+            sigma: self.f64()?,
+        })
+    }
+    fn header(&mut self, kind: MessageKind) -> Result<(), WireError> {
+        let v = self.u8()?;
+        if v != WIRE_VERSION {
+            return Err(WireError::UnknownVersion(v));
+        }
+        let k = self.u8()?;
+        if k != kind as u8 {
+            return Err(WireError::WrongKind {
+                expected: kind as u8,
+                found: k,
+            });
+        }
+        Ok(())
+    }
+    fn finish(&self) -> Result<(), WireError> {
+        match self.buf.len() - self.pos {
+            0 => Ok(()),
+            n => Err(WireError::TrailingBytes(n)),
+        }
+    }
+}
+
+const F_GNSS: u8 = 1;
+const F_PITOT: u8 = 2;
+const F_CONTROLS: u8 = 4;
+
+/// Encodes a raw sensor frame (the air density is not carried).
+pub fn encode_frame(f: &SensorFrame) -> Vec<u8> {
+    let mut w = Writer(Vec::with_capacity(83));
+    w.u8(WIRE_VERSION);
+    w.u8(MessageKind::Frame as u8);
+    let flags = (if f.gnss_vel_ned_mps.is_some() {
+        F_GNSS
+    } else {
+        0
+    }) | (if f.pitot_mps.is_some() { F_PITOT } else { 0 })
+        | (if f.controls.is_some() { F_CONTROLS } else { 0 });
+    w.u8(flags);
+    w.f64(f.t_s);
+    for v in f.acc_body_mps2.iter().chain(f.gyro_body_radps.iter()) {
+        w.f32(*v);
+    }
+    for v in f.euler_rad {
+        w.f32(v);
+    }
+    w.f32(f.alt_m);
+    if let Some(g) = f.gnss_vel_ned_mps {
+        for v in g.iter() {
+            w.f32(*v);
+        }
+    }
+    if let Some(p) = f.pitot_mps {
+        w.f32(p);
+    }
+    if let Some(c) = f.controls {
+        for v in [c.aileron_rad, c.elevator_rad, c.rudder_rad, c.throttle] {
+            w.f32(v);
+        }
+    }
+    w.0
+}
+
+/// Decodes a raw sensor frame.
+pub fn decode_frame(buf: &[u8]) -> Result<SensorFrame, WireError> {
+    let mut r = Reader { buf, pos: 0 };
+    r.header(MessageKind::Frame)?;
+    let flags = r.u8()?;
+    if flags & !(F_GNSS | F_PITOT | F_CONTROLS) != 0 {
+        return Err(WireError::InvalidField {
+            field: "flags",
+            value: flags as u64,
+        });
+    }
+    let t_s = r.f64()?;
+    let acc = Vector3::new(r.f32()?, r.f32()?, r.f32()?);
+    let gyro = Vector3::new(r.f32()?, r.f32()?, r.f32()?);
+    let euler = [r.f32()?, r.f32()?, r.f32()?];
+    let alt = r.f32()?;
+    let gnss = if flags & F_GNSS != 0 {
+        Some(Vector3::new(r.f32()?, r.f32()?, r.f32()?))
+    } else {
+        None
+    };
+    let pitot = if flags & F_PITOT != 0 {
+        Some(r.f32()?)
+    } else {
+        None
+    };
+    let controls = if flags & F_CONTROLS != 0 {
+        Some(Controls {
+            aileron_rad: r.f32()?,
+            elevator_rad: r.f32()?,
+            rudder_rad: r.f32()?,
+            throttle: r.f32()?,
+        })
+    } else {
+        None
+    };
+    r.finish()?;
+    Ok(SensorFrame {
+        t_s,
+        acc_body_mps2: acc,
+        gyro_body_radps: gyro,
+        euler_rad: euler,
+        alt_m: alt,
+        gnss_vel_ned_mps: gnss,
+        pitot_mps: pitot,
+        controls,
+        rho_kgm3: None,
+    })
+}
+
+/// The frame as a receiver of its encoding sees it (sensor values rounded to f32).
+pub fn quantize_frame(f: &SensorFrame) -> SensorFrame {
+    let q = |v: f64| v as f32 as f64;
+    SensorFrame {
+        t_s: f.t_s,
+        acc_body_mps2: f.acc_body_mps2.map(q),
+        gyro_body_radps: f.gyro_body_radps.map(q),
+        euler_rad: f.euler_rad.map(q),
+        alt_m: q(f.alt_m),
+        gnss_vel_ned_mps: f.gnss_vel_ned_mps.map(|g| g.map(q)),
+        pitot_mps: f.pitot_mps.map(q),
+        controls: f.controls.map(|c| Controls {
+            aileron_rad: q(c.aileron_rad),
+            elevator_rad: q(c.elevator_rad),
+            rudder_rad: q(c.rudder_rad),
+            throttle: q(c.throttle),
+        }),
+        rho_kgm3: None,
+    }
+}
+
+fn health_code(h: Health) -> u8 {
+    match h {
+        Health::Initializing => 0,
+        Health::Converged => 1,
+        Health::LowExcitation => 2,
+        Health::Coasting => 3,
+        Health::Diverged => 4,
+        Health::InputRejected => 5,
+        Health::StabilityUnproven => 6,
+    }
+}
+
+fn health_from(code: u8) -> Result<Health, WireError> {
+    Ok(match code {
+        0 => Health::Initializing,
+        1 => Health::Converged,
+        2 => Health::LowExcitation,
+        3 => Health::Coasting,
+        4 => Health::Diverged,
+        5 => Health::InputRejected,
+        6 => Health::StabilityUnproven,
+        c => {
+            return Err(WireError::InvalidField {
+                field: "health",
+                value: c as u64,
+            })
+        }
+    })
+}
+
+/// The wire id of an estimator name.
+pub fn estimator_id(name: &str) -> Option<u8> {
+    ESTIMATOR_NAMES
+        .iter()
+        .position(|n| *n == name)
+        .map(|i| i as u8)
+}
+
+/// Encodes an estimate of the named estimator (`None` for an unknown name).
+pub fn encode_estimate(estimator: &str, e: &Estimate) -> Option<Vec<u8>> {
+    let id = estimator_id(estimator)?;
+    let mut w = Writer(Vec::with_capacity(249));
+    w.u8(WIRE_VERSION);
+    w.u8(MessageKind::Estimate as u8);
+    w.u8(id);
+    w.u8(health_code(e.health));
+    let c = &e.coefficients;
+    let present = [c.c_l0, c.c_lalpha, c.gamma, c.c_ybeta];
+    let flags = present
+        .iter()
+        .enumerate()
+        .fold(0u8, |f, (i, p)| f | ((p.is_some() as u8) << i));
+    w.u8(flags);
+    w.u32(e.epoch);
+    w.f64(e.t_s);
+    for u in e
+        .wind_steady_ned_mps
+        .iter()
+        .chain(e.wind_turb_ned_mps.iter())
+    {
+        w.unc(u);
+    }
+    w.unc(&e.airspeed_mps);
+    w.unc(&e.alpha_rad);
+    w.f64(e.alpha_kinematic_rad);
+    w.unc(&e.beta_rad);
+    for u in present.iter().flatten() {
+        w.unc(u);
+    }
+    let r = &e.rejected;
+    for n in [r.non_finite, r.out_of_range, r.time_backwards, r.gated] {
+        w.u32(n.min(u32::MAX as u64) as u32);
+    }
+    Some(w.0)
+}
+
+/// Decodes an estimate; returns the estimator's name and the estimate.
+pub fn decode_estimate(buf: &[u8]) -> Result<(&'static str, Estimate), WireError> {
+    let mut r = Reader { buf, pos: 0 };
+    r.header(MessageKind::Estimate)?;
+    let id = r.u8()?;
+    let name = *ESTIMATOR_NAMES
+        .get(id as usize)
+        .ok_or(WireError::InvalidField {
+            field: "estimator",
+            value: id as u64,
+        })?;
+    let health = health_from(r.u8()?)?;
+    let flags = r.u8()?;
+    if flags & !0x0f != 0 {
+        return Err(WireError::InvalidField {
+            field: "flags",
+            value: flags as u64,
+        });
+    }
+    let epoch = r.u32()?;
+    let t_s = r.f64()?;
+    let mut e = Estimate::empty(t_s, epoch);
+    e.health = health;
+    for i in 0..3 {
+        e.wind_steady_ned_mps[i] = r.unc()?;
+    }
+    for i in 0..3 {
+        e.wind_turb_ned_mps[i] = r.unc()?;
+    }
+    e.airspeed_mps = r.unc()?;
+    e.alpha_rad = r.unc()?;
+    e.alpha_kinematic_rad = r.f64()?;
+    e.beta_rad = r.unc()?;
+    let mut coef = [None; 4];
+    for (i, c) in coef.iter_mut().enumerate() {
+        if flags & (1 << i) != 0 {
+            *c = Some(r.unc()?);
+        }
+    }
+    e.coefficients = Coefficients {
+        c_l0: coef[0],
+        c_lalpha: coef[1],
+        gamma: coef[2],
+        c_ybeta: coef[3],
+    };
+    e.rejected = RejectCounts {
+        non_finite: r.u32()? as u64,
+        out_of_range: r.u32()? as u64,
+        time_backwards: r.u32()? as u64,
+        gated: r.u32()? as u64,
+    };
+    r.finish()?;
+    Ok((name, e))
+}
+
+/// What of an estimate the wire carries: the estimate with innovations and observer
+/// conditions removed (to compare a decoded estimate with one computed locally).
+pub fn wire_view(e: &Estimate) -> Estimate {
+    let mut v = *e;
+    v.innovations = [None; 4];
+    v.conditions = None;
+    v
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn frame(full: bool) -> SensorFrame {
+        SensorFrame {
+            t_s: 12.345678901234,
+            acc_body_mps2: Vector3::new(0.1, -0.2, -9.81),
+            gyro_body_radps: Vector3::new(0.01, 0.02, -0.03),
+            euler_rad: [0.1, 0.05, -2.0],
+            alt_m: 150.2,
+            gnss_vel_ned_mps: full.then(|| Vector3::new(10.0, -12.0, 0.3)),
+            pitot_mps: full.then_some(18.2),
+            controls: full.then_some(Controls {
+                aileron_rad: 0.01,
+                elevator_rad: -0.05,
+                rudder_rad: 0.0,
+                throttle: 0.6,
+            }),
+            rho_kgm3: None,
+        }
+    }
+
+    #[test]
+    fn frame_round_trip_equals_quantized_frame_and_fits_100_bytes() {
+        for full in [false, true] {
+            let f = frame(full);
+            let bytes = encode_frame(&f);
+            assert!(bytes.len() < 100, "{}", bytes.len());
+            assert_eq!(bytes.len(), if full { 83 } else { 51 });
+            let back = decode_frame(&bytes).unwrap();
+            assert_eq!(back, quantize_frame(&f));
+            assert_eq!(back.t_s, f.t_s, "time is exact");
+            // quantising twice changes nothing
+            assert_eq!(quantize_frame(&back), back);
+        }
+    }
+
+    #[test]
+    fn estimate_round_trip_is_exact() {
+        let mut e = Estimate::empty(99.5, 3);
+        e.health = Health::LowExcitation;
+        e.wind_steady_ned_mps[1] = Uncertain {
+            value: -6.0123456789,
+            sigma: 0.1,
+        };
+        e.alpha_rad = Uncertain {
+            value: 0.0349,
+            sigma: 0.002,
+        };
+        e.coefficients.gamma = Some(Uncertain {
+            value: 1.01,
+            sigma: 1e-4,
+        });
+        e.coefficients.c_ybeta = Some(Uncertain {
+            value: -0.2,
+            sigma: 0.01,
+        });
+        e.rejected.gated = 7;
+        let bytes = encode_estimate("wenz2016_lateral", &e).unwrap();
+        assert_eq!(bytes.len(), 185 + 2 * 16);
+        let (name, back) = decode_estimate(&bytes).unwrap();
+        assert_eq!(name, "wenz2016_lateral");
+        assert_eq!(back, wire_view(&e));
+        assert!(encode_estimate("nope", &e).is_none());
+    }
+
+    #[test]
+    fn decoder_rejects_bad_messages_with_clear_errors() {
+        let good = encode_frame(&frame(true));
+        let mut v2 = good.clone();
+        v2[0] = 2;
+        assert_eq!(decode_frame(&v2), Err(WireError::UnknownVersion(2)));
+        let mut trailing = good.clone();
+        trailing.push(0);
+        assert_eq!(decode_frame(&trailing), Err(WireError::TrailingBytes(1)));
+        assert!(matches!(
+            decode_frame(&good[..40]),
+            Err(WireError::Truncated { .. })
+        ));
+        assert!(matches!(
+            decode_frame(&[]),
+            Err(WireError::Truncated { .. })
+        ));
+        let mut flags = good.clone();
+        flags[2] = 0x80;
+        assert!(matches!(
+            decode_frame(&flags),
+            Err(WireError::InvalidField { field: "flags", .. })
+        ));
+        let est = encode_estimate("wenz2016", &Estimate::empty(0.0, 0)).unwrap();
+        assert!(matches!(
+            decode_frame(&est),
+            Err(WireError::WrongKind {
+                expected: 1,
+                found: 2
+            })
+        ));
+        let mut bad_id = est.clone();
+        bad_id[2] = 200;
+        assert!(matches!(
+            decode_estimate(&bad_id),
+            Err(WireError::InvalidField {
+                field: "estimator",
+                ..
+            })
+        ));
+        let mut bad_health = est.clone();
+        bad_health[3] = 99;
+        assert!(matches!(
+            decode_estimate(&bad_health),
+            Err(WireError::InvalidField {
+                field: "health",
+                ..
+            })
+        ));
+    }
+
+    #[test]
+    fn random_garbage_never_panics() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        for _ in 0..20_000 {
+            let n = rng.random_range(0..300);
+            let mut buf: Vec<u8> = (0..n).map(|_| rng.random()).collect();
+            if n > 1 && rng.random_bool(0.5) {
+                buf[0] = WIRE_VERSION;
+                buf[1] = rng.random_range(1..=2);
+            }
+            let _ = decode_frame(&buf);
+            let _ = decode_estimate(&buf);
+        }
+    }
+}
