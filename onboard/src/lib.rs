@@ -131,6 +131,7 @@ pub struct RunArgs {
 
 /// Runs `onboard run` until the source ends or Ctrl-C.
 pub async fn run_live(args: &RunArgs) -> anyhow::Result<node::NodeReport> {
+    airdata::keys::check_vehicle(&args.vehicle)?;
     let mut spec = args.source.clone();
     if let node::SourceSpec::Sim { options, .. } = &mut spec {
         options.seed = args.seed;
