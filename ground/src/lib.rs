@@ -5,6 +5,7 @@
 
 pub mod eval_cmd;
 pub mod plot;
+pub mod station;
 
 use airdata::flightlog::{FlightLogReader, Row};
 use std::fmt;

@@ -174,7 +174,9 @@ impl NodeConfig {
             estimate_rate_hz: 10.0,
             status_rate_hz: 1.0,
             sensor_timeout_s: 2.0,
-            cache_samples: 256,
+            // 60 s of raw frames at 50 Hz: a ground station that joins late recovers the
+            // start of the current estimator epoch and can cross-check it
+            cache_samples: 3000,
             heartbeat_s: 0.5,
         }
     }
@@ -302,16 +304,30 @@ fn health_str(h: airdata::estimators::Health) -> String {
         .unwrap_or_default()
 }
 
-/// Runs the node until the source ends or `shutdown` completes.
+/// Runs the node with every applicable estimator until the source ends or `shutdown`
+/// completes.
 pub async fn run_node(
     session: &zenoh::Session,
     source: Source,
     config: NodeConfig,
     shutdown: impl Future<Output = ()>,
 ) -> Result<NodeReport, NodeError> {
+    let (ests, skipped) = build_all(&source.info, source.has_controls);
+    run_node_with(session, source, ests, skipped, config, shutdown).await
+}
+
+/// Runs the node with the given estimators (e.g. with another tuning than the defaults);
+/// `skipped` names estimators that cannot run, with the reason, for the status.
+pub async fn run_node_with(
+    session: &zenoh::Session,
+    source: Source,
+    mut ests: Vec<Box<dyn Estimator>>,
+    skipped: BTreeMap<String, String>,
+    config: NodeConfig,
+    shutdown: impl Future<Output = ()>,
+) -> Result<NodeReport, NodeError> {
     config.validate()?;
     let v = config.vehicle.clone();
-    let (mut ests, skipped) = build_all(&source.info, source.has_controls);
     let heartbeat = Duration::from_secs_f64(config.heartbeat_s);
     let cache = || CacheConfig::default().max_samples(config.cache_samples);
     let miss = || MissDetectionConfig::default().heartbeat(heartbeat);
@@ -342,19 +358,23 @@ pub async fn run_node(
         .congestion_control(zenoh::qos::CongestionControl::Block)
         .await
         .map_err(z)?;
-    let token = session
-        .liveliness()
-        .declare_token(keys::alive(&v))
-        .await
-        .map_err(z)?;
     let queryable = session
         .declare_queryable(keys::control(&v))
         .await
         .map_err(z)?;
     let (cmd_tx, mut cmd_rx) = mpsc::channel::<Command>(8);
+    let info = &source.info;
     let config_json = serde_json::to_string(&serde_json::json!({
         "v": 1,
         "node": config,
+        "has_controls": source.has_controls,
+        "aircraft": {
+            "model": info.model.as_ref().map(|m| m.name.clone()),
+            "mass_kg": info.mass_kg,
+            "wing_area_m2": info.wing_area_m2,
+            "wing_span_m": info.wing_span_m,
+            "rho_kgm3": info.rho_kgm3,
+        },
         "estimators": ests.iter().map(|e| (e.name(), e.config_summary())).collect::<BTreeMap<_, _>>(),
         "skipped": skipped,
     }))
@@ -401,6 +421,13 @@ pub async fn run_node(
         }
     });
 
+    // the liveliness token last: when a ground station sees it, the publishers and the
+    // control queryable already exist
+    let token = session
+        .liveliness()
+        .declare_token(keys::alive(&v))
+        .await
+        .map_err(z)?;
     let mut report = NodeReport::default();
     let mut guard = InputGuard::default();
     let mut frames = source.frames;

@@ -13,8 +13,8 @@
 //! ([`quantize_frame`]), so a ground station that decodes the frame and re-runs the
 //! estimators computes bit-identical estimates.
 //!
-//! **Estimate** (kind 2), 185 to 249 bytes, all values f64 (so that a cross-check compares
-//! exact numbers): `version, kind, estimator id u8, health u8, flags u8, epoch u32, t_s,
+//! **Estimate** (kind 2), 193 to 257 bytes, all values f64 (so that a cross-check compares
+//! exact numbers): `version, kind, estimator id u8, health u8, flags u8, epoch u32, epoch_start_t_s, t_s,
 //! wind_steady (value, sigma) x3, wind_turb (value, sigma) x3, airspeed (v, s), alpha (v, s),
 //! alpha_kinematic, beta (v, s), [c_l0 (v, s)], [c_lalpha], [gamma], [c_ybeta],
 //! rejected counts u32 x4`. Innovations and observer conditions are not carried.
@@ -308,7 +308,7 @@ pub fn estimator_id(name: &str) -> Option<u8> {
 /// Encodes an estimate of the named estimator (`None` for an unknown name).
 pub fn encode_estimate(estimator: &str, e: &Estimate) -> Option<Vec<u8>> {
     let id = estimator_id(estimator)?;
-    let mut w = Writer(Vec::with_capacity(249));
+    let mut w = Writer(Vec::with_capacity(257));
     w.u8(WIRE_VERSION);
     w.u8(MessageKind::Estimate as u8);
     w.u8(id);
@@ -321,6 +321,7 @@ pub fn encode_estimate(estimator: &str, e: &Estimate) -> Option<Vec<u8>> {
         .fold(0u8, |f, (i, p)| f | ((p.is_some() as u8) << i));
     w.u8(flags);
     w.u32(e.epoch);
+    w.f64(e.epoch_start_t_s);
     w.f64(e.t_s);
     for u in e
         .wind_steady_ned_mps
@@ -363,8 +364,10 @@ pub fn decode_estimate(buf: &[u8]) -> Result<(&'static str, Estimate), WireError
         });
     }
     let epoch = r.u32()?;
+    let epoch_start_t_s = r.f64()?;
     let t_s = r.f64()?;
     let mut e = Estimate::empty(t_s, epoch);
+    e.epoch_start_t_s = epoch_start_t_s;
     e.health = health;
     for i in 0..3 {
         e.wind_steady_ned_mps[i] = r.unc()?;
@@ -467,7 +470,7 @@ mod tests {
         });
         e.rejected.gated = 7;
         let bytes = encode_estimate("wenz2016_lateral", &e).unwrap();
-        assert_eq!(bytes.len(), 185 + 2 * 16);
+        assert_eq!(bytes.len(), 193 + 2 * 16);
         let (name, back) = decode_estimate(&bytes).unwrap();
         assert_eq!(name, "wenz2016_lateral");
         assert_eq!(back, wire_view(&e));

@@ -337,6 +337,7 @@ impl Estimator for Borup2016 {
             _ => coasting = true,
         }
         let mut e = Estimate::empty(frame.t_s, self.epoch);
+        e.epoch_start_t_s = t0;
         let va = self.vr.norm();
         let floor = self.cfg.sigma_floor_mps;
         let sig_u = (self.residual_ms.sqrt()).max(0.05);

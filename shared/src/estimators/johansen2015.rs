@@ -155,6 +155,7 @@ impl Estimator for Johansen2015 {
             });
         }
         let mut e = self.output(frame, v, innovations);
+        e.epoch_start_t_s = t0;
         e.health = if self.consecutive_gated > 50 {
             Health::Diverged
         } else if v.is_none() || self.since_update_s > 2.0 {

@@ -154,6 +154,8 @@ pub struct Estimate {
     pub t_s: f64,
     /// Reset counter of the estimator.
     pub epoch: u32,
+    /// Time of the first frame of this epoch, s (where a copy must start to reproduce it).
+    pub epoch_start_t_s: f64,
     /// Steady wind, NED, m/s.
     pub wind_steady_ned_mps: [Uncertain; 3],
     /// Turbulent wind, NED, m/s (zero for estimators without turbulence states).
@@ -184,6 +186,7 @@ impl Estimate {
         Self {
             t_s,
             epoch,
+            epoch_start_t_s: t_s,
             wind_steady_ned_mps: [Uncertain::default(); 3],
             wind_turb_ned_mps: [Uncertain::default(); 3],
             airspeed_mps: Uncertain::default(),

@@ -624,6 +624,7 @@ impl Estimator for Wenz2016 {
             }
         }
         let mut e = self.output(&r, v, fz, frame.t_s);
+        e.epoch_start_t_s = t0;
         e.innovations = innovations;
         e.rejected = self.guard.counts;
         let age = frame.t_s - t0;

@@ -1,0 +1,555 @@
+//! The cross-checking ground station core: finds vehicles through liveliness, subscribes to
+//! their raw frames, estimates and status, re-runs the estimators on the received raw
+//! stream and compares its estimates with the onboard ones.
+//!
+//! A cross-check only compares estimates computed from the same data: the ground copy of an
+//! estimator runs on exactly the frames the vehicle published (the wire carries them after
+//! the rounding the onboard estimators also see), and follows the onboard restarts at the
+//! frame where they happened (each estimate carries the time its epoch started). A gap in
+//! the raw stream that the advanced subscriber could not recover suspends the vehicle's
+//! cross-check until the next onboard restart brings both copies back to the same state.
+
+use airdata::estimators::{build_all, AircraftInfo, Estimate, Estimator, SensorFrame};
+use airdata::{keys, wire};
+use serde::Serialize;
+use std::collections::{BTreeMap, VecDeque};
+use std::future::Future;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+use tokio::sync::mpsc;
+use zenoh::sample::SampleKind;
+use zenoh_ext::{AdvancedSubscriberBuilderExt, HistoryConfig, RecoveryConfig};
+
+/// Disagreement thresholds and the time a disagreement must last to raise an alarm.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct CrossCheckConfig {
+    /// |AoA difference|, deg.
+    pub alpha_deg: f64,
+    /// |sideslip difference|, deg.
+    pub beta_deg: f64,
+    /// |airspeed difference|, m/s.
+    pub airspeed_mps: f64,
+    /// |wind difference| per axis, m/s.
+    pub wind_mps: f64,
+    /// A difference beyond its threshold for this long raises an alarm, s (flight time).
+    pub persist_s: f64,
+}
+
+impl Default for CrossCheckConfig {
+    fn default() -> Self {
+        Self {
+            alpha_deg: 0.5,
+            beta_deg: 1.0,
+            airspeed_mps: 0.5,
+            wind_mps: 0.5,
+            persist_s: 2.0,
+        }
+    }
+}
+
+/// The quantities compared.
+pub const QUANTITIES: [&str; 6] = ["alpha", "beta", "airspeed", "wind_n", "wind_e", "wind_d"];
+
+/// An alarm: a named estimator and quantity disagreeing between onboard and ground.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Alarm {
+    /// Vehicle id.
+    pub vehicle: String,
+    /// Estimator name.
+    pub estimator: String,
+    /// Quantity (one of [`QUANTITIES`]).
+    pub quantity: String,
+    /// Flight time the disagreement started, s.
+    pub since_t_s: f64,
+    /// Largest |difference| seen, in the quantity's unit (deg for angles).
+    pub max_difference: f64,
+    /// The threshold it exceeded.
+    pub threshold: f64,
+    /// Whether it still holds.
+    pub active: bool,
+}
+
+/// Cross-check state of one (estimator, quantity).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct CrossState {
+    /// Estimates compared.
+    pub compared: u64,
+    /// Latest |difference|.
+    pub last_difference: f64,
+    /// Since when the threshold has been exceeded (flight time), if it is.
+    pub exceeding_since_t_s: Option<f64>,
+}
+
+/// What the station knows of one vehicle.
+#[derive(Debug, Default)]
+pub struct VehicleState {
+    /// Liveliness token present.
+    pub alive: bool,
+    /// Times the vehicle went away.
+    pub lost_count: u32,
+    /// Raw frames received.
+    pub frames: u64,
+    /// Samples reported missed by the advanced subscriber (not recovered).
+    pub missed: u64,
+    /// Frames that failed to decode.
+    pub bad_payloads: u64,
+    /// Onboard estimates received.
+    pub onboard_estimates: u64,
+    /// Latest onboard estimate per estimator.
+    pub latest_onboard: BTreeMap<String, Estimate>,
+    /// Latest ground estimate per estimator.
+    pub latest_ground: BTreeMap<String, Estimate>,
+    /// Latest status message (JSON).
+    pub status: Option<serde_json::Value>,
+    /// Cross-check per estimator and quantity.
+    pub crosscheck: BTreeMap<String, BTreeMap<String, CrossState>>,
+    /// Whether cross-checking is suspended (unrecovered gap), and why.
+    pub suspended: Option<String>,
+    /// Flight time of the latest frame when the gap was noticed.
+    gap_t_s: Option<f64>,
+    /// Onboard estimates that could not be compared because the ground copy could not be
+    /// brought to the same data (joined mid-epoch, gap).
+    pub not_comparable: u64,
+    /// Frames received before the vehicle's configuration arrived.
+    pending: Vec<SensorFrame>,
+    /// Alarms raised for this vehicle.
+    pub alarms: Vec<Alarm>,
+    ground: Option<GroundCopy>,
+}
+
+impl VehicleState {
+    /// One line on the ground copy (for diagnostics).
+    pub fn debug_ground(&self) -> String {
+        match &self.ground {
+            None => format!("no ground copy ({} frames pending)", self.pending.len()),
+            Some(g) => format!(
+                "ground copy: {} frames buffered from t = {:?}, epochs {:?}",
+                g.frames.len(),
+                g.frames.front().map(|f| f.t_s),
+                g.epoch_start
+            ),
+        }
+    }
+}
+
+/// The ground's own estimators of a vehicle, with the frames needed to follow restarts.
+struct GroundCopy {
+    info: AircraftInfo,
+    has_controls: bool,
+    estimators: Vec<Box<dyn Estimator>>,
+    /// Epoch start the ground copy is at, per estimator.
+    epoch_start: BTreeMap<String, (u32, f64)>,
+    /// Recent frames (for replay after a restart).
+    frames: VecDeque<SensorFrame>,
+    /// Ground estimates by time (bits of t_s), per estimator, recent ones.
+    by_t: BTreeMap<String, BTreeMap<u64, Estimate>>,
+}
+
+impl std::fmt::Debug for GroundCopy {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("GroundCopy")
+            .field("frames", &self.frames.len())
+            .finish()
+    }
+}
+
+const KEEP_FRAMES: usize = 3000;
+const KEEP_ESTIMATES: usize = 600;
+
+impl GroundCopy {
+    fn new(info: AircraftInfo, has_controls: bool) -> Self {
+        let (estimators, _) = build_all(&info, has_controls);
+        Self {
+            info,
+            has_controls,
+            estimators,
+            epoch_start: BTreeMap::new(),
+            frames: VecDeque::new(),
+            by_t: BTreeMap::new(),
+        }
+    }
+
+    fn step(&mut self, f: SensorFrame) {
+        self.frames.push_back(f);
+        if self.frames.len() > KEEP_FRAMES {
+            self.frames.pop_front();
+        }
+        for e in self.estimators.iter_mut() {
+            let est = e.step(&f);
+            let m = self.by_t.entry(e.name().to_string()).or_default();
+            m.insert(f.t_s.to_bits(), wire::wire_view(&est));
+            while m.len() > KEEP_ESTIMATES {
+                m.pop_first();
+            }
+        }
+    }
+
+    /// Brings the ground copy of `name` to the onboard epoch that started at `start_t_s`:
+    /// already there, or a fresh estimator replayed from that frame (possible while the
+    /// frame is still buffered).
+    fn sync(&mut self, name: &str, epoch: u32, start_t_s: f64) -> bool {
+        if self.epoch_start.get(name) == Some(&(epoch, start_t_s)) {
+            return true;
+        }
+        self.follow_restart(name, epoch, start_t_s)
+    }
+
+    /// Follows an onboard restart: a fresh estimator replayed from the epoch's first frame.
+    fn follow_restart(&mut self, name: &str, epoch: u32, start_t_s: f64) -> bool {
+        let Some(k) = self.estimators.iter().position(|e| e.name() == name) else {
+            return false;
+        };
+        if !self.frames.front().is_some_and(|f| f.t_s <= start_t_s)
+            || !self.frames.iter().any(|f| f.t_s == start_t_s)
+        {
+            return false;
+        }
+        let (fresh, _) = build_all(&self.info, self.has_controls);
+        let Some(mut est) = fresh.into_iter().nth(k).filter(|e| e.name() == name) else {
+            return false;
+        };
+        let m = self.by_t.entry(name.to_string()).or_default();
+        m.clear();
+        for f in self.frames.iter().filter(|f| f.t_s >= start_t_s) {
+            let mut e = wire::wire_view(&est.step(f));
+            e.epoch = epoch;
+            e.epoch_start_t_s = start_t_s;
+            m.insert(f.t_s.to_bits(), e);
+        }
+        self.estimators[k] = est;
+        self.epoch_start
+            .insert(name.to_string(), (epoch, start_t_s));
+        true
+    }
+}
+
+/// The station's shared state.
+#[derive(Debug, Default)]
+pub struct StationState {
+    /// Vehicles by id (never forgotten, marked lost).
+    pub vehicles: BTreeMap<String, VehicleState>,
+}
+
+/// A handle the API and tests read from.
+#[derive(Debug, Clone, Default)]
+pub struct Station {
+    /// The state.
+    pub state: Arc<Mutex<StationState>>,
+    /// Thresholds.
+    pub config: CrossCheckConfig,
+}
+
+enum Event {
+    Alive(String, bool),
+    Frame(String, Vec<u8>),
+    Estimate(String, Vec<u8>),
+    Status(String, Vec<u8>),
+    Miss(String, u32),
+    Config(String, Box<Option<(AircraftInfo, bool)>>),
+}
+
+fn quantity_diffs(a: &Estimate, b: &Estimate) -> [f64; 6] {
+    let (wa, wb) = (a.wind_ned_mps(), b.wind_ned_mps());
+    [
+        (a.alpha_rad.value - b.alpha_rad.value).abs().to_degrees(),
+        (a.beta_rad.value - b.beta_rad.value).abs().to_degrees(),
+        (a.airspeed_mps.value - b.airspeed_mps.value).abs(),
+        (wa[0] - wb[0]).abs(),
+        (wa[1] - wb[1]).abs(),
+        (wa[2] - wb[2]).abs(),
+    ]
+}
+
+impl Station {
+    /// A station with thresholds.
+    pub fn new(config: CrossCheckConfig) -> Self {
+        Self {
+            state: Arc::default(),
+            config,
+        }
+    }
+
+    fn handle(&self, ev: Event) {
+        let Ok(mut st) = self.state.lock() else {
+            return;
+        };
+        match ev {
+            Event::Alive(v, alive) => {
+                let vs = st.vehicles.entry(v).or_default();
+                if vs.alive && !alive {
+                    vs.lost_count += 1;
+                }
+                vs.alive = alive;
+            }
+            Event::Config(v, cfg) => {
+                let vs = st.vehicles.entry(v).or_default();
+                if let Some((info, has_controls)) = *cfg {
+                    let mut g = GroundCopy::new(info, has_controls);
+                    for f in vs.pending.drain(..) {
+                        g.step(f);
+                    }
+                    vs.ground = Some(g);
+                } else {
+                    vs.pending.clear();
+                    vs.suspended = Some("the vehicle did not report its configuration".into());
+                }
+            }
+            Event::Miss(v, n) => {
+                let vs = st.vehicles.entry(v).or_default();
+                vs.missed += n as u64;
+                vs.suspended = Some(format!("{n} raw frames lost and not recovered"));
+                vs.gap_t_s = vs
+                    .ground
+                    .as_ref()
+                    .and_then(|g| g.frames.back().map(|f| f.t_s))
+                    .or(Some(f64::INFINITY));
+            }
+            Event::Frame(v, bytes) => {
+                let vs = st.vehicles.entry(v).or_default();
+                match wire::decode_frame(&bytes) {
+                    Ok(f) => {
+                        vs.frames += 1;
+                        if vs.ground.is_none() && vs.suspended.is_none() {
+                            vs.pending.push(f);
+                        }
+                        if let Some(g) = vs.ground.as_mut() {
+                            g.step(f);
+                            for e in &g.estimators {
+                                if let Some(m) = g.by_t.get(e.name()) {
+                                    if let Some((_, last)) = m.last_key_value() {
+                                        vs.latest_ground.insert(e.name().to_string(), *last);
+                                    }
+                                }
+                            }
+                        }
+                    }
+                    Err(e) => {
+                        vs.bad_payloads += 1;
+                        tracing::warn!("bad raw frame: {e}");
+                    }
+                }
+            }
+            Event::Estimate(v, bytes) => {
+                let cfg = self.config;
+                let vs = st.vehicles.entry(v.clone()).or_default();
+                let (name, e) = match wire::decode_estimate(&bytes) {
+                    Ok(x) => x,
+                    Err(err) => {
+                        vs.bad_payloads += 1;
+                        tracing::warn!("bad estimate: {err}");
+                        return;
+                    }
+                };
+                vs.onboard_estimates += 1;
+                vs.latest_onboard.insert(name.to_string(), e);
+                let Some(g) = vs.ground.as_mut() else { return };
+                // the ground copy must run on the same frames as onboard: from the epoch's
+                // first frame on, including onboard restarts
+                if !g.sync(name, e.epoch, e.epoch_start_t_s) {
+                    vs.not_comparable += 1;
+                    return;
+                }
+                if vs.gap_t_s.is_some_and(|gap| e.epoch_start_t_s > gap) {
+                    // an epoch that started after the gap runs on complete data again
+                    vs.suspended = None;
+                    vs.gap_t_s = None;
+                }
+                if vs.suspended.is_some() {
+                    vs.not_comparable += 1;
+                    return;
+                }
+                let Some(ge) = g.by_t.get(name).and_then(|m| m.get(&e.t_s.to_bits())) else {
+                    return;
+                };
+                let diffs = quantity_diffs(&e, ge);
+                let thresholds = [
+                    cfg.alpha_deg,
+                    cfg.beta_deg,
+                    cfg.airspeed_mps,
+                    cfg.wind_mps,
+                    cfg.wind_mps,
+                    cfg.wind_mps,
+                ];
+                let cc = vs.crosscheck.entry(name.to_string()).or_default();
+                for (q, (d, th)) in QUANTITIES.iter().zip(diffs.iter().zip(thresholds)) {
+                    let s = cc.entry(q.to_string()).or_default();
+                    s.compared += 1;
+                    s.last_difference = *d;
+                    if *d > th {
+                        let since = *s.exceeding_since_t_s.get_or_insert(e.t_s);
+                        if e.t_s - since >= cfg.persist_s {
+                            match vs
+                                .alarms
+                                .iter_mut()
+                                .find(|a| a.active && a.estimator == name && a.quantity == *q)
+                            {
+                                Some(a) => a.max_difference = a.max_difference.max(*d),
+                                None => {
+                                    tracing::warn!(vehicle = %v, estimator = name, quantity = q, difference = d, "cross-check alarm");
+                                    vs.alarms.push(Alarm {
+                                        vehicle: v.clone(),
+                                        estimator: name.to_string(),
+                                        quantity: q.to_string(),
+                                        since_t_s: since,
+                                        max_difference: *d,
+                                        threshold: th,
+                                        active: true,
+                                    });
+                                }
+                            }
+                        }
+                    } else {
+                        s.exceeding_since_t_s = None;
+                        for a in vs
+                            .alarms
+                            .iter_mut()
+                            .filter(|a| a.active && a.estimator == name && a.quantity == *q)
+                        {
+                            a.active = false;
+                        }
+                    }
+                }
+            }
+            Event::Status(v, bytes) => {
+                let vs = st.vehicles.entry(v).or_default();
+                match serde_json::from_slice::<serde_json::Value>(&bytes) {
+                    Ok(s) if s.get("v") == Some(&serde_json::json!(1)) => vs.status = Some(s),
+                    _ => vs.bad_payloads += 1,
+                }
+            }
+        }
+    }
+}
+
+/// What a vehicle's `control/config` reply says about the aircraft.
+fn parse_config(bytes: &[u8]) -> Option<(AircraftInfo, bool)> {
+    let v: serde_json::Value = serde_json::from_slice(bytes).ok()?;
+    let a = v.get("aircraft")?;
+    let f = |k: &str| a.get(k).and_then(|x| x.as_f64());
+    let mut info = AircraftInfo {
+        mass_kg: f("mass_kg"),
+        wing_area_m2: f("wing_area_m2"),
+        wing_span_m: f("wing_span_m"),
+        rho_kgm3: f("rho_kgm3")?,
+        model: None,
+    };
+    if let Some(name) = a.get("model").and_then(|x| x.as_str()) {
+        info.model = airdata::aircraft::Aircraft::builtin(name);
+    }
+    let has_controls = v
+        .get("has_controls")
+        .and_then(|x| x.as_bool())
+        .unwrap_or(false);
+    Some((info, has_controls))
+}
+
+/// Runs the station on a session until `shutdown`: discovers vehicles, subscribes, re-runs
+/// and cross-checks. The returned [`Station`] handle can be read while it runs; pass one in
+/// to share it with an API.
+pub async fn run_station(
+    session: &zenoh::Session,
+    station: Station,
+    shutdown: impl Future<Output = ()>,
+) -> Result<(), String> {
+    let (tx, mut rx) = mpsc::unbounded_channel::<Event>();
+    let t2 = tx.clone();
+    let alive_sub = session
+        .liveliness()
+        .declare_subscriber(keys::ALL_ALIVE)
+        .history(true)
+        .callback(move |s| {
+            if let Ok(keys::Key::Alive(v)) = keys::parse(s.key_expr().as_str()) {
+                let _ = t2.send(Event::Alive(v.to_string(), s.kind() == SampleKind::Put));
+            }
+        })
+        .await
+        .map_err(|e| e.to_string())?;
+    let mut subscribed: BTreeMap<String, Vec<Box<dyn std::any::Any + Send>>> = BTreeMap::new();
+    tokio::pin!(shutdown);
+    loop {
+        let ev = tokio::select! {
+            _ = &mut shutdown => break,
+            ev = rx.recv() => match ev { Some(ev) => ev, None => break },
+        };
+        if let Event::Alive(v, true) = &ev {
+            if !subscribed.contains_key(v) {
+                // subscribe at once (frames are held until the configuration arrives), and
+                // ask the vehicle what it flies beside the event loop
+                let mut handles: Vec<Box<dyn std::any::Any + Send>> = Vec::new();
+                let (tf, vf) = (tx.clone(), v.clone());
+                let frames = session
+                    .declare_subscriber(keys::sensors(v))
+                    .history(HistoryConfig::default().detect_late_publishers())
+                    .recovery(RecoveryConfig::default().heartbeat())
+                    .subscriber_detection()
+                    .callback(move |s| {
+                        let _ = tf.send(Event::Frame(
+                            vf.clone(),
+                            s.payload().to_bytes().into_owned(),
+                        ));
+                    })
+                    .await
+                    .map_err(|e| e.to_string())?;
+                let (tm, vm) = (tx.clone(), v.clone());
+                let misses = frames
+                    .sample_miss_listener()
+                    .callback(move |m| {
+                        let _ = tm.send(Event::Miss(vm.clone(), m.nb()));
+                    })
+                    .await
+                    .map_err(|e| e.to_string())?;
+                let (te, ve) = (tx.clone(), v.clone());
+                let ests = session
+                    .declare_subscriber(keys::estimates(v))
+                    .history(HistoryConfig::default().detect_late_publishers())
+                    .recovery(RecoveryConfig::default().heartbeat())
+                    .callback(move |s| {
+                        let _ = te.send(Event::Estimate(
+                            ve.clone(),
+                            s.payload().to_bytes().into_owned(),
+                        ));
+                    })
+                    .await
+                    .map_err(|e| e.to_string())?;
+                let (ts, vs) = (tx.clone(), v.clone());
+                let status = session
+                    .declare_subscriber(keys::status(v))
+                    .callback(move |s| {
+                        let _ = ts.send(Event::Status(
+                            vs.clone(),
+                            s.payload().to_bytes().into_owned(),
+                        ));
+                    })
+                    .await
+                    .map_err(|e| e.to_string())?;
+                handles.push(Box::new(frames));
+                handles.push(Box::new(misses));
+                handles.push(Box::new(ests));
+                handles.push(Box::new(status));
+                subscribed.insert(v.clone(), handles);
+                let (tc, vc, sc) = (tx.clone(), v.clone(), session.clone());
+                tokio::spawn(async move {
+                    let cfg = match sc
+                        .get(keys::control_config(&vc))
+                        .timeout(Duration::from_secs(3))
+                        .await
+                    {
+                        Ok(replies) => match replies.recv_async().await {
+                            Ok(r) => r
+                                .result()
+                                .ok()
+                                .and_then(|s| parse_config(&s.payload().to_bytes())),
+                            Err(_) => None,
+                        },
+                        Err(_) => None,
+                    };
+                    let _ = tc.send(Event::Config(vc, Box::new(cfg)));
+                });
+            }
+        }
+        station.handle(ev);
+    }
+    drop(subscribed);
+    let _ = alive_sub.undeclare().await;
+    Ok(())
+}

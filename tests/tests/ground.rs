@@ -1,0 +1,159 @@
+//! The ground station's cross-check end to end: onboard nodes and the station in one process
+//! on loopback.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use airdata::estimators::build_all;
+use airdata::estimators::wenz2016::{Wenz2016, Wenz2016Config};
+use airdata::sim::SimOptions;
+use ground::station::{run_station, CrossCheckConfig, Station};
+use onboard::node::{run_node, run_node_with, zenoh_config, NodeConfig, Source, SourceSpec};
+use std::time::Duration;
+
+async fn hub() -> (zenoh::Session, String) {
+    let s = zenoh::open(zenoh_config(None, &[], &["tcp/127.0.0.1:0".into()], false).unwrap())
+        .await
+        .unwrap();
+    let ep = s
+        .info()
+        .locators()
+        .await
+        .iter()
+        .find(|l| l.protocol().as_str() == "tcp")
+        .unwrap()
+        .to_string();
+    (s, ep)
+}
+
+async fn peer(ep: &str) -> zenoh::Session {
+    let s = zenoh::open(zenoh_config(None, &[ep.to_string()], &[], false).unwrap())
+        .await
+        .unwrap();
+    for _ in 0..50 {
+        if s.info().peers_zid().await.next().is_some() {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    s
+}
+
+fn source(seed: u64) -> Source {
+    Source::open(&SourceSpec::Sim {
+        scenario: "wenz2016".into(),
+        options: SimOptions {
+            duration_s: Some(30.0),
+            seed: Some(seed),
+            ..Default::default()
+        },
+    })
+    .unwrap()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn two_vehicles_cross_checked_without_alarm_and_a_faulty_tuning_raises_one() {
+    let (ground_s, ep) = hub().await;
+    let station = Station::new(CrossCheckConfig::default());
+    let st = station.clone();
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let ground = tokio::spawn(async move {
+        run_station(&ground_s, st, async {
+            let _ = stop_rx.await;
+        })
+        .await
+        .unwrap();
+        ground_s
+    });
+    tokio::time::sleep(Duration::from_millis(300)).await;
+
+    let mut nodes = Vec::new();
+    for (v, seed) in [("uav-a", 1), ("uav-b", 2)] {
+        let s = peer(&ep).await;
+        nodes.push(tokio::spawn(async move {
+            let mut cfg = NodeConfig::new(v);
+            cfg.speed = 10.0;
+            let r = run_node(&s, source(seed), cfg, std::future::pending())
+                .await
+                .unwrap();
+            (s, r)
+        }));
+    }
+    // a third vehicle whose onboard wenz2016 is mis-tuned: its pitot scale prior is 1.1 with
+    // the paper's tiny variance, so it keeps reading 10 % high
+    let s = peer(&ep).await;
+    nodes.push(tokio::spawn(async move {
+        let src = source(3);
+        let (mut ests, skipped) = build_all(&src.info, src.has_controls);
+        let mut cfg = Wenz2016Config::for_aircraft(&src.info, false);
+        cfg.x0[8] = 1.1;
+        ests[1] = Box::new(Wenz2016::new(cfg));
+        assert_eq!(ests[1].name(), "wenz2016");
+        let mut ncfg = NodeConfig::new("uav-faulty");
+        ncfg.speed = 10.0;
+        let r = run_node_with(&s, src, ests, skipped, ncfg, std::future::pending())
+            .await
+            .unwrap();
+        (s, r)
+    }));
+    let mut reports = Vec::new();
+    for n in nodes {
+        let (s, r) = n.await.unwrap();
+        reports.push(r);
+        s.close().await.unwrap();
+    }
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    stop_tx.send(()).unwrap();
+    let ground_s = ground.await.unwrap();
+
+    {
+        let state = station.state.lock().unwrap();
+        assert_eq!(state.vehicles.len(), 3);
+        for (v, report) in [
+            ("uav-a", &reports[0]),
+            ("uav-b", &reports[1]),
+            ("uav-faulty", &reports[2]),
+        ] {
+            let vs = &state.vehicles[v];
+            assert!(!vs.alive, "{v} should be marked lost");
+            assert_eq!(vs.lost_count, 1);
+            assert_eq!(vs.frames, report.frames_published, "{v}: frames");
+            assert_eq!(vs.missed, 0);
+            assert_eq!(vs.latest_onboard.len(), 5, "{v}");
+            for (name, cc) in &vs.crosscheck {
+                for (q, s) in cc {
+                    assert!(s.compared >= 250, "{v} {name} {q}: {}", s.compared);
+                }
+            }
+            assert_eq!(vs.crosscheck.len(), 5, "{v}");
+        }
+        for v in ["uav-a", "uav-b"] {
+            let vs = &state.vehicles[v];
+            assert!(vs.alarms.is_empty(), "{v}: {:?}", vs.alarms);
+            // same frames, same code: identical numbers
+            for cc in vs.crosscheck.values() {
+                for s in cc.values() {
+                    assert_eq!(s.last_difference, 0.0);
+                }
+            }
+        }
+        let faulty = &state.vehicles["uav-faulty"];
+        assert!(!faulty.alarms.is_empty(), "no alarm for the faulty tuning");
+        assert!(
+            faulty.alarms.iter().all(|a| a.estimator == "wenz2016"),
+            "{:?}",
+            faulty.alarms
+        );
+        assert!(
+            faulty.alarms.iter().any(|a| a.quantity == "airspeed"),
+            "{:?}",
+            faulty.alarms
+        );
+        // the other estimators of that vehicle agree
+        for (name, cc) in &faulty.crosscheck {
+            if name != "wenz2016" {
+                assert!(cc.values().all(|s| s.last_difference == 0.0), "{name}");
+            }
+        }
+    }
+    ground_s.close().await.unwrap();
+}
