@@ -3,6 +3,7 @@
 //! Today: offline tools on flight logs (`ground log-info`). Evaluation, the cross-checking
 //! station, recordings and the HTTP API build on it.
 
+pub mod api;
 pub mod eval_cmd;
 pub mod plot;
 pub mod station;

@@ -261,6 +261,37 @@ fn quantity_diffs(a: &Estimate, b: &Estimate) -> [f64; 6] {
 }
 
 impl Station {
+    /// Restarts the ground copy of an estimator (or `all`) of a vehicle: it is rebuilt from
+    /// the buffered frames of the onboard epoch at the next onboard estimate. Returns the
+    /// estimators restarted.
+    pub fn restart_ground(&self, vehicle: &str, estimator: &str) -> Result<Vec<String>, String> {
+        let mut st = self
+            .state
+            .lock()
+            .map_err(|_| "station state poisoned".to_string())?;
+        let vs = st
+            .vehicles
+            .get_mut(vehicle)
+            .ok_or_else(|| format!("unknown vehicle '{vehicle}'"))?;
+        let g = vs
+            .ground
+            .as_mut()
+            .ok_or_else(|| format!("vehicle '{vehicle}' has no ground copy yet"))?;
+        let names: Vec<String> = g
+            .estimators
+            .iter()
+            .map(|e| e.name().to_string())
+            .filter(|n| estimator == "all" || n == estimator)
+            .collect();
+        if names.is_empty() {
+            return Err(format!("unknown estimator '{estimator}'"));
+        }
+        for n in &names {
+            g.epoch_start.remove(n);
+        }
+        Ok(names)
+    }
+
     /// A station with thresholds.
     pub fn new(config: CrossCheckConfig) -> Self {
         Self {

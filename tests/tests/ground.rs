@@ -55,6 +55,12 @@ async fn two_vehicles_cross_checked_without_alarm_and_a_faulty_tuning_raises_one
     let (ground_s, ep) = hub().await;
     let station = Station::new(CrossCheckConfig::default());
     let st = station.clone();
+    let api = ground::api::app(ground::api::AppState {
+        station: station.clone(),
+        session: Some(ground_s.clone()),
+        token: "t0ken".into(),
+        query_timeout: Duration::from_secs(3),
+    });
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let ground = tokio::spawn(async move {
         run_station(&ground_s, st, async {
@@ -95,6 +101,22 @@ async fn two_vehicles_cross_checked_without_alarm_and_a_faulty_tuning_raises_one
             .unwrap();
         (s, r)
     }));
+    // restart uav-a's wenz2016 through the API while it flies: onboard and ground
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    let req =
+        axum::http::Request::post("/api/vehicles/uav-a/estimators/wenz2016/restart?target=both")
+            .header("authorization", "Bearer t0ken")
+            .body(axum::body::Body::empty())
+            .unwrap();
+    let resp = tower::ServiceExt::oneshot(api.clone(), req).await.unwrap();
+    assert_eq!(resp.status(), 200);
+    let body: serde_json::Value = serde_json::from_slice(
+        &axum::body::to_bytes(resp.into_body(), 1 << 16)
+            .await
+            .unwrap(),
+    )
+    .unwrap();
+    assert_eq!(body["onboard_epochs"]["wenz2016"], 1, "{body}");
     let mut reports = Vec::new();
     for n in nodes {
         let (s, r) = n.await.unwrap();
@@ -126,6 +148,8 @@ async fn two_vehicles_cross_checked_without_alarm_and_a_faulty_tuning_raises_one
             }
             assert_eq!(vs.crosscheck.len(), 5, "{v}");
         }
+        // the ground copy followed the onboard restart
+        assert_eq!(state.vehicles["uav-a"].latest_onboard["wenz2016"].epoch, 1);
         for v in ["uav-a", "uav-b"] {
             let vs = &state.vehicles[v];
             assert!(vs.alarms.is_empty(), "{v}: {:?}", vs.alarms);

@@ -148,7 +148,7 @@ pub struct RejectCounts {
 }
 
 /// Output of one estimator step.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Estimate {
     /// Time of the frame, s.
     pub t_s: f64,
