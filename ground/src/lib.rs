@@ -4,6 +4,10 @@
 //! station, recordings and the HTTP API build on it.
 
 pub mod api;
+
+/// Zenoh configuration from a file and endpoints (the same rules as `onboard run`).
+pub use onboard::node::zenoh_config;
+
 pub mod eval_cmd;
 pub mod plot;
 pub mod station;
@@ -106,4 +110,68 @@ pub fn log_info(path: &Path) -> Result<LogInfo, airdata::flightlog::LogError> {
         info.add(&row?);
     }
     Ok(info)
+}
+
+/// Arguments of `ground serve`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ServeArgs {
+    /// Zenoh JSON5 configuration file, used as is.
+    #[arg(long)]
+    pub zenoh_config: Option<std::path::PathBuf>,
+    /// Endpoint to connect to (repeatable).
+    #[arg(long)]
+    pub connect: Vec<String>,
+    /// Endpoint to listen on (repeatable).
+    #[arg(long)]
+    pub listen: Vec<String>,
+    /// Client mode (to a zenohd router).
+    #[arg(long)]
+    pub client: bool,
+    /// HTTP address of the API.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    pub http: std::net::SocketAddr,
+    /// Bearer token for mutating endpoints (default: the AIRDATA_TOKEN environment variable).
+    #[arg(long, env = "AIRDATA_TOKEN")]
+    pub token: String,
+}
+
+/// Runs the station and its API on a listener until `shutdown`.
+pub async fn serve(
+    session: zenoh::Session,
+    listener: tokio::net::TcpListener,
+    token: String,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> anyhow::Result<()> {
+    let station = station::Station::new(station::CrossCheckConfig::default());
+    let app = api::app(api::AppState {
+        station: station.clone(),
+        session: Some(session.clone()),
+        token,
+        query_timeout: std::time::Duration::from_secs(3),
+    });
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let mut rx1 = stop_rx.clone();
+    let mut rx2 = stop_rx;
+    let st = station.clone();
+    let s2 = session.clone();
+    let station_task = tokio::spawn(async move {
+        station::run_station(&s2, st, async move {
+            let _ = rx1.changed().await;
+        })
+        .await
+    });
+    tokio::spawn(async move {
+        shutdown.await;
+        let _ = stop_tx.send(true);
+    });
+    axum::serve(listener, app)
+        .with_graceful_shutdown(async move {
+            let _ = rx2.changed().await;
+        })
+        .await?;
+    station_task
+        .await
+        .map_err(|e| anyhow::anyhow!("station task: {e}"))?
+        .map_err(|e| anyhow::anyhow!("station: {e}"))?;
+    Ok(())
 }

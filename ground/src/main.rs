@@ -20,10 +20,35 @@ enum Command {
     },
     /// Run every applicable estimator over a flight log and report errors against truth.
     Eval(ground::eval_cmd::EvalArgs),
+    /// Run the cross-checking ground station and its HTTP/JSON API.
+    Serve(ground::ServeArgs),
 }
 
 fn main() -> anyhow::Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn")),
+        )
+        .init();
     match Cli::parse().command {
+        Command::Serve(args) => {
+            let rt = tokio::runtime::Builder::new_multi_thread()
+                .enable_all()
+                .build()?;
+            rt.block_on(async {
+                let zc = onboard_config(&args)?;
+                let session = zenoh::open(zc)
+                    .await
+                    .map_err(|e| anyhow::anyhow!("cannot open zenoh session: {e}"))?;
+                let listener = tokio::net::TcpListener::bind(args.http).await?;
+                println!("ground station API on http://{}", listener.local_addr()?);
+                ground::serve(session, listener, args.token.clone(), async {
+                    let _ = tokio::signal::ctrl_c().await;
+                })
+                .await
+            })?;
+        }
         Command::LogInfo { log } => print!("{}", ground::log_info(&log)?),
         Command::Eval(args) => {
             let e = ground::eval_cmd::run_eval(&args)?;
@@ -34,4 +59,13 @@ fn main() -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+fn onboard_config(args: &ground::ServeArgs) -> anyhow::Result<zenoh::Config> {
+    Ok(ground::zenoh_config(
+        args.zenoh_config.as_deref(),
+        &args.connect,
+        &args.listen,
+        args.client,
+    )?)
 }
