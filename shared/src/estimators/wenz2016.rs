@@ -49,6 +49,9 @@ const CL0: usize = 6;
 const CLA: usize = 7;
 const GAMMA: usize = 8;
 const CYB: usize = 9;
+/// Accelerometer white noise assumed in the lift-model AoA's sigma, m/s^2 (Beard & McLain
+/// ch. 7: 0.0025 g, rounded up).
+const ACCEL_NOISE_MPS2: f64 = 0.03;
 
 /// Tuning and options.
 #[derive(Debug, Clone, PartialEq)]
@@ -538,7 +541,7 @@ impl Wenz2016 {
                 + d_cla * d_cla * p[(CLA, CLA)]
                 + 2.0 * d_cl0 * d_cla * p[(CL0, CLA)]
                 + d_va * d_va * va.sigma * va.sigma
-                + (self.cfg.r[0] * 1e-4) / (k * va2 * cla).powi(2);
+                + ACCEL_NOISE_MPS2.powi(2) / (k * va2 * cla).powi(2);
             e.alpha_rad = Uncertain {
                 value: alpha,
                 sigma: var.max(0.0).sqrt(),
