@@ -7,6 +7,7 @@
 //! | `GET /api/vehicles/{id}` | one vehicle with its cross-check and status |
 //! | `GET /api/vehicles/{id}/estimates` | latest estimate per estimator, onboard and ground |
 //! | `GET /api/alarms` | every alarm of every vehicle |
+//! | `GET /api/stream?interval_ms=N` | server-sent events: a `vehicles` event every N ms (default 500) with each vehicle's summary and latest onboard air data |
 //! | `POST /api/vehicles/{id}/estimators/{name}/restart?target=onboard\|ground\|both` | restart (bearer token) |
 //!
 //! Errors are JSON `{"error": message}` with 400 (bad request), 401 (missing or wrong
@@ -67,6 +68,7 @@ pub fn app(state: AppState) -> Router {
         .route("/api/vehicles/{id}", get(vehicle))
         .route("/api/vehicles/{id}/estimates", get(estimates))
         .route("/api/alarms", get(alarms))
+        .route("/api/stream", get(stream))
         .route(
             "/api/vehicles/{id}/estimators/{name}/restart",
             post(restart),
@@ -312,6 +314,29 @@ mod tests {
     }
 
     #[tokio::test]
+    async fn stream_sends_vehicle_events() {
+        use http_body_util::BodyExt;
+        let resp = app(state())
+            .oneshot(get("/api/stream?interval_ms=50"))
+            .await
+            .unwrap();
+        assert_eq!(resp.status(), StatusCode::OK);
+        assert_eq!(resp.headers()["content-type"], "text/event-stream");
+        let mut body = resp.into_body();
+        let mut text = String::new();
+        while !text.contains("\n\n") {
+            let frame = body.frame().await.unwrap().unwrap();
+            text.push_str(&String::from_utf8_lossy(&frame.into_data().unwrap()));
+        }
+        assert!(text.starts_with("event: vehicles\n"), "{text}");
+        let data = text.lines().find_map(|l| l.strip_prefix("data: ")).unwrap();
+        let v: Value = serde_json::from_str(data).unwrap();
+        assert_eq!(v["vehicles"][0]["id"], "uav-1");
+        let (s, _) = call(get("/api/stream?interval_ms=1")).await;
+        assert_eq!(s, StatusCode::BAD_REQUEST);
+    }
+
+    #[tokio::test]
     async fn errors_are_json_with_the_right_status() {
         let (s, v) = call(get("/api/vehicles/nope")).await;
         assert_eq!(s, StatusCode::NOT_FOUND);
@@ -350,4 +375,76 @@ mod tests {
         assert_eq!(s, StatusCode::NOT_FOUND);
         assert!(v["error"].as_str().unwrap().contains("ground copy"));
     }
+}
+
+/// Query of the stream endpoint.
+#[derive(Debug, Deserialize)]
+pub struct StreamQuery {
+    /// Period of the events, ms (50 to 10 000, default 500).
+    pub interval_ms: Option<u64>,
+}
+
+/// A snapshot for the live stream: summaries with the latest onboard air data.
+fn snapshot(station: &Station) -> Result<Value, ApiError> {
+    let st = locked(station)?;
+    let vehicles: Vec<Value> = st
+        .vehicles
+        .iter()
+        .map(|(id, vs)| {
+            let mut v = summary(id, vs);
+            v["latest"] = vs
+                .latest_onboard
+                .iter()
+                .map(|(name, e)| {
+                    (
+                        name.clone(),
+                        json!({
+                            "t_s": e.t_s,
+                            "airspeed_mps": e.airspeed_mps.value,
+                            "alpha_deg": e.alpha_rad.value.to_degrees(),
+                            "alpha_sigma_deg": e.alpha_rad.sigma.to_degrees(),
+                            "beta_deg": e.beta_rad.value.to_degrees(),
+                            "wind_steady_ned_mps": e.wind_steady_ned_mps.map(|u| u.value),
+                            "wind_turb_ned_mps": e.wind_turb_ned_mps.map(|u| u.value),
+                            "health": e.health,
+                            "epoch": e.epoch,
+                        }),
+                    )
+                })
+                .collect::<serde_json::Map<String, Value>>()
+                .into();
+            v
+        })
+        .collect();
+    Ok(json!({ "vehicles": vehicles }))
+}
+
+async fn stream(
+    State(s): State<AppState>,
+    Query(q): Query<StreamQuery>,
+) -> Result<
+    axum::response::sse::Sse<
+        impl futures::Stream<Item = Result<axum::response::sse::Event, std::convert::Infallible>>,
+    >,
+    ApiError,
+> {
+    use axum::response::sse::{Event, KeepAlive, Sse};
+    let ms = q.interval_ms.unwrap_or(500);
+    if !(50..=10_000).contains(&ms) {
+        return Err(ApiError::new(
+            StatusCode::BAD_REQUEST,
+            format!("interval_ms must be 50 to 10000, not {ms}"),
+        ));
+    }
+    let period = Duration::from_millis(ms);
+    let station = s.station.clone();
+    let events = futures::stream::unfold((station, true), move |(station, first)| async move {
+        if !first {
+            tokio::time::sleep(period).await;
+        }
+        let data = snapshot(&station).unwrap_or_else(|e| json!({"error": e.message}));
+        let event = Event::default().event("vehicles").data(data.to_string());
+        Some((Ok(event), (station, false)))
+    });
+    Ok(Sse::new(events).keep_alive(KeepAlive::default()))
 }
