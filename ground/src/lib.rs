@@ -115,18 +115,9 @@ pub fn log_info(path: &Path) -> Result<LogInfo, airdata::flightlog::LogError> {
 /// Arguments of `ground serve`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct ServeArgs {
-    /// Zenoh JSON5 configuration file, used as is.
-    #[arg(long)]
-    pub zenoh_config: Option<std::path::PathBuf>,
-    /// Endpoint to connect to (repeatable).
-    #[arg(long)]
-    pub connect: Vec<String>,
-    /// Endpoint to listen on (repeatable).
-    #[arg(long)]
-    pub listen: Vec<String>,
-    /// Client mode (to a zenohd router).
-    #[arg(long)]
-    pub client: bool,
+    /// How to reach the vehicles.
+    #[command(flatten)]
+    pub zenoh: onboard::ZenohArgs,
     /// HTTP address of the API.
     #[arg(long, default_value = "127.0.0.1:8080")]
     pub http: std::net::SocketAddr,

@@ -37,7 +37,7 @@ fn main() -> anyhow::Result<()> {
                 .enable_all()
                 .build()?;
             rt.block_on(async {
-                let zc = onboard_config(&args)?;
+                let zc = args.zenoh.config()?;
                 let session = zenoh::open(zc)
                     .await
                     .map_err(|e| anyhow::anyhow!("cannot open zenoh session: {e}"))?;
@@ -59,13 +59,4 @@ fn main() -> anyhow::Result<()> {
         }
     }
     Ok(())
-}
-
-fn onboard_config(args: &ground::ServeArgs) -> anyhow::Result<zenoh::Config> {
-    Ok(ground::zenoh_config(
-        args.zenoh_config.as_deref(),
-        &args.connect,
-        &args.listen,
-        args.client,
-    )?)
 }

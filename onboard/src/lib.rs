@@ -88,6 +88,35 @@ pub fn run_sim(args: &SimArgs) -> anyhow::Result<FlightSummary> {
     Ok(summary)
 }
 
+/// The Zenoh options every networked command takes (`onboard run`, `ground serve`).
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct ZenohArgs {
+    /// Zenoh JSON5 configuration file, used as is (TLS, authentication, access control).
+    #[arg(long)]
+    pub zenoh_config: Option<PathBuf>,
+    /// Endpoint to connect to, e.g. tcp/192.168.1.10:7447 (repeatable).
+    #[arg(long)]
+    pub connect: Vec<String>,
+    /// Endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable).
+    #[arg(long)]
+    pub listen: Vec<String>,
+    /// Client mode (to a zenohd router) instead of peer mode.
+    #[arg(long)]
+    pub client: bool,
+}
+
+impl ZenohArgs {
+    /// The Zenoh configuration these options describe.
+    pub fn config(&self) -> Result<zenoh::Config, node::NodeError> {
+        node::zenoh_config(
+            self.zenoh_config.as_deref(),
+            &self.connect,
+            &self.listen,
+            self.client,
+        )
+    }
+}
+
 /// Arguments of `onboard run`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct RunArgs {
@@ -103,18 +132,9 @@ pub struct RunArgs {
     /// Play as fast as possible.
     #[arg(long)]
     pub fast: bool,
-    /// Zenoh JSON5 configuration file, used as is (TLS, authentication, access control).
-    #[arg(long)]
-    pub zenoh_config: Option<PathBuf>,
-    /// Endpoint to connect to, e.g. tcp/192.168.1.10:7447 (repeatable).
-    #[arg(long)]
-    pub connect: Vec<String>,
-    /// Endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable).
-    #[arg(long)]
-    pub listen: Vec<String>,
-    /// Client mode (to a zenohd router) instead of peer mode.
-    #[arg(long)]
-    pub client: bool,
+    /// How to reach the other Zenoh participants.
+    #[command(flatten)]
+    pub zenoh: ZenohArgs,
     /// Publish one raw frame in this many IMU frames.
     #[arg(long, default_value_t = 2)]
     pub raw_decimation: u32,
@@ -138,12 +158,7 @@ pub async fn run_live(args: &RunArgs) -> anyhow::Result<node::NodeReport> {
         options.duration_s = args.duration;
     }
     let source = node::Source::open(&spec)?;
-    let zc = node::zenoh_config(
-        args.zenoh_config.as_deref(),
-        &args.connect,
-        &args.listen,
-        args.client,
-    )?;
+    let zc = args.zenoh.config()?;
     let session = zenoh::open(zc)
         .await
         .map_err(|e| anyhow::anyhow!("cannot open zenoh session: {e}"))?;
