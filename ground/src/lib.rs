@@ -166,3 +166,91 @@ pub async fn serve(
         .map_err(|e| anyhow::anyhow!("station: {e}"))?;
     Ok(())
 }
+
+/// Arguments of `ground demo`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct DemoArgs {
+    /// HTTP address of the API.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    pub http: std::net::SocketAddr,
+    /// Number of simulated vehicles.
+    #[arg(long, default_value_t = 2)]
+    pub vehicles: usize,
+    /// Scenario the vehicles fly (each with its own seed).
+    #[arg(long, default_value = "wenz2016")]
+    pub scenario: String,
+    /// Bearer token of the API's mutating endpoints.
+    #[arg(long, default_value = "demo")]
+    pub token: String,
+}
+
+/// `ground demo`: one process, no external server: an embedded Zenoh session (peer,
+/// multicast off, no listener), simulated vehicles running the onboard pipeline at real
+/// time, the station and its API. Runs until `shutdown` or until the flights end.
+pub async fn demo(
+    args: &DemoArgs,
+    listener: tokio::net::TcpListener,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> anyhow::Result<()> {
+    let mut config = zenoh::Config::default();
+    config
+        .insert_json5("scouting/multicast/enabled", "false")
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    config
+        .insert_json5("listen/endpoints", "[]")
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let session = zenoh::open(config)
+        .await
+        .map_err(|e| anyhow::anyhow!("cannot open the embedded zenoh session: {e}"))?;
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let mut nodes = Vec::new();
+    for k in 0..args.vehicles.max(1) {
+        let source = onboard::node::Source::open(&onboard::node::SourceSpec::Sim {
+            scenario: args.scenario.clone(),
+            options: airdata::sim::SimOptions {
+                seed: Some(k as u64 + 1),
+                ..Default::default()
+            },
+        })?;
+        let cfg = onboard::node::NodeConfig::new(&format!("sim-{}", k + 1));
+        let s = session.clone();
+        let mut rx = stop_rx.clone();
+        nodes.push(tokio::spawn(async move {
+            onboard::node::run_node(&s, source, cfg, async move {
+                let _ = rx.changed().await;
+            })
+            .await
+        }));
+    }
+    let mut rx = stop_rx.clone();
+    let server = tokio::spawn(serve(
+        session.clone(),
+        listener,
+        args.token.clone(),
+        async move {
+            let _ = rx.changed().await;
+        },
+    ));
+    tokio::spawn(async move {
+        shutdown.await;
+        let _ = stop_tx.send(true);
+    });
+    for n in nodes {
+        match n.await {
+            Ok(Ok(report)) => tracing::info!(
+                frames = report.frames_published,
+                "vehicle finished its flight"
+            ),
+            Ok(Err(e)) => tracing::error!("vehicle stopped: {e}"),
+            Err(e) => tracing::error!("vehicle task: {e}"),
+        }
+    }
+    server
+        .await
+        .map_err(|e| anyhow::anyhow!("server task: {e}"))??;
+    session
+        .close()
+        .await
+        .map_err(|e| anyhow::anyhow!("closing zenoh: {e}"))?;
+    Ok(())
+}

@@ -22,6 +22,9 @@ enum Command {
     Eval(ground::eval_cmd::EvalArgs),
     /// Run the cross-checking ground station and its HTTP/JSON API.
     Serve(ground::ServeArgs),
+    /// One process, no external server: simulated vehicles, onboard pipelines, the station
+    /// and its API.
+    Demo(ground::DemoArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -32,6 +35,23 @@ fn main() -> anyhow::Result<()> {
         )
         .init();
     match Cli::parse().command {
+        Command::Demo(args) => {
+            let rt = tokio::runtime::Builder::new_multi_thread()
+                .enable_all()
+                .build()?;
+            rt.block_on(async {
+                let listener = tokio::net::TcpListener::bind(args.http).await?;
+                let addr = listener.local_addr()?;
+                println!(
+                    "airdata demo: {} simulated vehicles flying {}; API on http://{addr}/api/vehicles (Ctrl-C stops)",
+                    args.vehicles, args.scenario
+                );
+                ground::demo(&args, listener, async {
+                    let _ = tokio::signal::ctrl_c().await;
+                })
+                .await
+            })?;
+        }
         Command::Serve(args) => {
             let rt = tokio::runtime::Builder::new_multi_thread()
                 .enable_all()
