@@ -87,6 +87,20 @@ fn series_header(names: &[&str]) -> String {
     h
 }
 
+/// Truth AoA and sideslip (deg), airspeed, wind N/E/D: the quantities the series CSV and
+/// the plot compare against, in their column and panel order.
+fn truth_quantities(t: &airdata::flightlog::Truth) -> [Option<f64>; 6] {
+    let w = t.wind_ned_mps;
+    [
+        t.alpha_rad.map(f64::to_degrees),
+        t.beta_rad.map(f64::to_degrees),
+        t.airspeed_mps,
+        w.map(|w| w[0]),
+        w.map(|w| w[1]),
+        w.map(|w| w[2]),
+    ]
+}
+
 fn opt(v: Option<f64>) -> String {
     v.map(|x| format!("{x:.5}")).unwrap_or_default()
 }
@@ -191,16 +205,7 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<Evaluation> {
             if want_plot && (row.t_s - last_plot_t >= 0.2 || k > 0 && row.t_s == last_plot_t) {
                 if k == 0 {
                     last_plot_t = row.t_s;
-                    let t = &row.truth;
-                    let truth = [
-                        t.alpha_rad.map(f64::to_degrees),
-                        t.beta_rad.map(f64::to_degrees),
-                        t.airspeed_mps,
-                        t.wind_ned_mps.map(|w| w[0]),
-                        t.wind_ned_mps.map(|w| w[1]),
-                        t.wind_ned_mps.map(|w| w[2]),
-                    ];
-                    for (p, v) in panels.iter_mut().zip(truth) {
+                    for (p, v) in panels.iter_mut().zip(truth_quantities(&row.truth)) {
                         if let Some(v) = v {
                             p.truth.push((row.t_s, v));
                         }
@@ -229,20 +234,10 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<Evaluation> {
                 return;
             }
             line.clear();
-            let t = &row.truth;
-            let deg = |v: Option<f64>| v.map(f64::to_degrees);
-            let wind = t.wind_ned_mps;
-            let _ = write!(
-                line,
-                "{},{},{},{},{},{},{}",
-                row.t_s,
-                opt(deg(t.alpha_rad)),
-                opt(deg(t.beta_rad)),
-                opt(t.airspeed_mps),
-                opt(wind.map(|w| w[0])),
-                opt(wind.map(|w| w[1])),
-                opt(wind.map(|w| w[2]))
-            );
+            let _ = write!(line, "{}", row.t_s);
+            for v in truth_quantities(&row.truth) {
+                let _ = write!(line, ",{}", opt(v));
+            }
             for e in buf.iter() {
                 let wn = e.wind_ned_mps();
                 let _ = write!(
