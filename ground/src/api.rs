@@ -6,7 +6,10 @@
 //! | `GET /api/vehicles` | every vehicle seen: alive or lost, counters, active alarms |
 //! | `GET /api/vehicles/{id}` | one vehicle with its cross-check and status |
 //! | `GET /api/vehicles/{id}/estimates` | latest estimate per estimator, onboard and ground |
+//! | `GET /api/vehicles/{id}/history?estimator=N&from_t_s=A&to_t_s=B&max_points=M` | a time window of onboard estimates, with the ground copy's where compared |
 //! | `GET /api/alarms` | every alarm of every vehicle |
+//! | `GET /api/openapi.json` | the OpenAPI 3.1 description of this API |
+//! | `GET /` | the web dashboard (assets of `web/`, embedded in the binary) |
 //! | `GET /api/stream?interval_ms=N` | server-sent events: a `vehicles` event every N ms (default 500) with each vehicle's summary and latest onboard air data |
 //! | `POST /api/vehicles/{id}/estimators/{name}/restart?target=onboard\|ground\|both` | restart (bearer token) |
 //!
@@ -20,9 +23,10 @@ use axum::http::{HeaderMap, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use axum::{Json, Router};
-use serde::Deserialize;
+use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
 use std::time::Duration;
+use utoipa::{IntoParams, OpenApi, ToSchema};
 
 /// What the handlers share.
 #[derive(Debug, Clone)]
@@ -55,19 +59,29 @@ impl ApiError {
     }
 }
 
+/// The body of every error.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct ErrorBody {
+    /// What went wrong.
+    pub error: String,
+}
+
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
         (self.status, Json(json!({"error": self.message}))).into_response()
     }
 }
 
-/// The router.
+/// The router: the API under `/api`, the dashboard at `/`.
 pub fn app(state: AppState) -> Router {
     Router::new()
         .route("/api/vehicles", get(vehicles))
         .route("/api/vehicles/{id}", get(vehicle))
         .route("/api/vehicles/{id}/estimates", get(estimates))
+        .route("/api/vehicles/{id}/history", get(history))
         .route("/api/alarms", get(alarms))
+        .route("/api/openapi.json", get(openapi))
+        .merge(crate::web::router())
         .route("/api/stream", get(stream))
         .route(
             "/api/vehicles/{id}/estimators/{name}/restart",
@@ -77,19 +91,54 @@ pub fn app(state: AppState) -> Router {
         .with_state(state)
 }
 
-fn summary(id: &str, vs: &crate::station::VehicleState) -> Value {
-    json!({
-        "id": id,
-        "alive": vs.alive,
-        "lost_count": vs.lost_count,
-        "frames": vs.frames,
-        "missed": vs.missed,
-        "bad_payloads": vs.bad_payloads,
-        "onboard_estimates": vs.onboard_estimates,
-        "not_comparable": vs.not_comparable,
-        "suspended": vs.suspended,
-        "active_alarms": vs.alarms.iter().filter(|a| a.active).count(),
-    })
+/// What the station knows of a vehicle, in short.
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct VehicleSummary {
+    /// Vehicle id.
+    pub id: String,
+    /// Liveliness token present (false: lost).
+    pub alive: bool,
+    /// Times the vehicle went away.
+    pub lost_count: u32,
+    /// Raw frames received.
+    pub frames: u64,
+    /// Raw frames lost and not recovered.
+    pub missed: u64,
+    /// Payloads that failed to decode.
+    pub bad_payloads: u64,
+    /// Onboard estimates received.
+    pub onboard_estimates: u64,
+    /// Onboard estimates that could not be cross-checked (ground copy not on the same data).
+    pub not_comparable: u64,
+    /// Why cross-checking is suspended, if it is.
+    pub suspended: Option<String>,
+    /// Alarms now active.
+    pub active_alarms: usize,
+    /// Stall angle of attack of the vehicle's aircraft model, deg, when known.
+    pub alpha_stall_deg: Option<f64>,
+}
+
+fn summary(id: &str, vs: &crate::station::VehicleState) -> VehicleSummary {
+    VehicleSummary {
+        id: id.to_string(),
+        alive: vs.alive,
+        lost_count: vs.lost_count,
+        frames: vs.frames,
+        missed: vs.missed,
+        bad_payloads: vs.bad_payloads,
+        onboard_estimates: vs.onboard_estimates,
+        not_comparable: vs.not_comparable,
+        suspended: vs.suspended.clone(),
+        active_alarms: vs.alarms.iter().filter(|a| a.active).count(),
+        alpha_stall_deg: vs.alpha_stall_rad.map(f64::to_degrees),
+    }
+}
+
+/// Every vehicle.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct VehicleList {
+    /// Alive and lost ones, by id.
+    pub vehicles: Vec<VehicleSummary>,
 }
 
 fn locked(
@@ -101,30 +150,42 @@ fn locked(
         .map_err(|_| ApiError::new(StatusCode::INTERNAL_SERVER_ERROR, "station state poisoned"))
 }
 
-async fn vehicles(State(s): State<AppState>) -> Result<Json<Value>, ApiError> {
+#[utoipa::path(get, path = "/api/vehicles", tag = "vehicles",
+    responses((status = 200, description = "Every vehicle seen, alive or lost", body = VehicleList)))]
+async fn vehicles(State(s): State<AppState>) -> Result<Json<VehicleList>, ApiError> {
     let st = locked(&s.station)?;
-    Ok(Json(json!({
-        "vehicles": st.vehicles.iter().map(|(id, vs)| summary(id, vs)).collect::<Vec<_>>()
-    })))
+    Ok(Json(VehicleList {
+        vehicles: st.vehicles.iter().map(|(id, vs)| summary(id, vs)).collect(),
+    }))
 }
 
 fn not_found(id: &str) -> ApiError {
     ApiError::new(StatusCode::NOT_FOUND, format!("unknown vehicle '{id}'"))
 }
 
+#[utoipa::path(get, path = "/api/vehicles/{id}", tag = "vehicles",
+    params(("id" = String, Path, description = "Vehicle id")),
+    responses(
+        (status = 200, description = "The vehicle's summary (fields of VehicleSummary) with `crosscheck` (per estimator and quantity: compared, last_difference, exceeding_since_t_s), `alarms` (Alarm) and the onboard `status` message", body = Object),
+        (status = 404, description = "Unknown vehicle", body = ErrorBody)))]
 async fn vehicle(
     State(s): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<Json<Value>, ApiError> {
     let st = locked(&s.station)?;
     let vs = st.vehicles.get(&id).ok_or_else(|| not_found(&id))?;
-    let mut v = summary(&id, vs);
+    let mut v = json!(summary(&id, vs));
     v["crosscheck"] = json!(vs.crosscheck);
     v["alarms"] = json!(vs.alarms);
     v["status"] = vs.status.clone().unwrap_or(Value::Null);
     Ok(Json(v))
 }
 
+#[utoipa::path(get, path = "/api/vehicles/{id}/estimates", tag = "estimates",
+    params(("id" = String, Path, description = "Vehicle id")),
+    responses(
+        (status = 200, description = "`{vehicle, onboard: {estimator: Estimate}, ground: {estimator: Estimate}}`: the latest estimate of every estimator as computed onboard and by the ground copy (Estimate: t_s, epoch, epoch_start_t_s, wind_steady_ned_mps and wind_turb_ned_mps [{value, sigma}; 3], airspeed_mps, alpha_rad, beta_rad {value, sigma}, alpha_kinematic_rad, coefficients, innovations, health, rejected, conditions)", body = Object),
+        (status = 404, description = "Unknown vehicle", body = ErrorBody)))]
 async fn estimates(
     State(s): State<AppState>,
     Path(id): Path<String>,
@@ -138,18 +199,207 @@ async fn estimates(
     })))
 }
 
-async fn alarms(State(s): State<AppState>) -> Result<Json<Value>, ApiError> {
+/// Every alarm.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct AlarmList {
+    /// Active and past alarms of every vehicle.
+    pub alarms: Vec<crate::station::Alarm>,
+}
+
+#[utoipa::path(get, path = "/api/alarms", tag = "cross-check",
+    responses((status = 200, description = "Every cross-check alarm of every vehicle", body = AlarmList)))]
+async fn alarms(State(s): State<AppState>) -> Result<Json<AlarmList>, ApiError> {
     let st = locked(&s.station)?;
     let all: Vec<_> = st
         .vehicles
         .values()
         .flat_map(|v| v.alarms.iter().cloned())
         .collect();
-    Ok(Json(json!({ "alarms": all })))
+    Ok(Json(AlarmList { alarms: all }))
+}
+
+/// Query of the history endpoint.
+#[derive(Debug, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct HistoryQuery {
+    /// Estimator (default: every estimator).
+    pub estimator: Option<String>,
+    /// Start of the window, flight time, s (default: the oldest kept).
+    pub from_t_s: Option<f64>,
+    /// End of the window, flight time, s (default: the newest).
+    pub to_t_s: Option<f64>,
+    /// At most this many points per estimator, evenly thinned (1 to 100 000, default 2000).
+    pub max_points: Option<usize>,
+}
+
+/// One estimate of the history, in the dashboard's units (degrees at the user's edge).
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct HistorySample {
+    /// Flight time, s.
+    pub t_s: f64,
+    /// Epoch of the estimator.
+    pub epoch: u32,
+    /// Angle of attack, deg, and its standard deviation.
+    pub alpha_deg: f64,
+    /// Standard deviation of the angle of attack, deg.
+    pub alpha_sigma_deg: f64,
+    /// Sideslip, deg.
+    pub beta_deg: f64,
+    /// Standard deviation of the sideslip, deg.
+    pub beta_sigma_deg: f64,
+    /// Airspeed, m/s.
+    pub airspeed_mps: f64,
+    /// Standard deviation of the airspeed, m/s.
+    pub airspeed_sigma_mps: f64,
+    /// Steady wind, NED, m/s.
+    pub wind_steady_ned_mps: [f64; 3],
+    /// Turbulent wind, NED, m/s.
+    pub wind_turb_ned_mps: [f64; 3],
+    /// The ground copy's estimate of the same frame: alpha, beta (deg), airspeed (m/s),
+    /// when it was compared.
+    pub ground: Option<GroundSample>,
+}
+
+/// The ground copy's air data at a compared frame.
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct GroundSample {
+    /// Angle of attack, deg.
+    pub alpha_deg: f64,
+    /// Sideslip, deg.
+    pub beta_deg: f64,
+    /// Airspeed, m/s.
+    pub airspeed_mps: f64,
+    /// Total wind, NED, m/s.
+    pub wind_ned_mps: [f64; 3],
+}
+
+impl From<&crate::station::HistoryPoint> for HistorySample {
+    fn from(p: &crate::station::HistoryPoint) -> Self {
+        let e = &p.onboard;
+        let d = f64::to_degrees;
+        Self {
+            t_s: e.t_s,
+            epoch: e.epoch,
+            alpha_deg: d(e.alpha_rad.value),
+            alpha_sigma_deg: d(e.alpha_rad.sigma),
+            beta_deg: d(e.beta_rad.value),
+            beta_sigma_deg: d(e.beta_rad.sigma),
+            airspeed_mps: e.airspeed_mps.value,
+            airspeed_sigma_mps: e.airspeed_mps.sigma,
+            wind_steady_ned_mps: e.wind_steady_ned_mps.map(|u| u.value),
+            wind_turb_ned_mps: e.wind_turb_ned_mps.map(|u| u.value),
+            ground: p.ground.map(|g| GroundSample {
+                alpha_deg: d(g.alpha_rad.value),
+                beta_deg: d(g.beta_rad.value),
+                airspeed_mps: g.airspeed_mps.value,
+                wind_ned_mps: g.wind_ned_mps(),
+            }),
+        }
+    }
+}
+
+/// A window of history.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct History {
+    /// Vehicle id.
+    pub vehicle: String,
+    /// Samples per estimator, oldest first.
+    pub estimators: std::collections::BTreeMap<String, Vec<HistorySample>>,
+}
+
+#[utoipa::path(get, path = "/api/vehicles/{id}/history", tag = "estimates",
+    params(("id" = String, Path, description = "Vehicle id"), HistoryQuery),
+    responses(
+        (status = 200, description = "Onboard estimates in the window (the station keeps the last 300 s of flight time)", body = History),
+        (status = 400, description = "Bad window or max_points", body = ErrorBody),
+        (status = 404, description = "Unknown vehicle or estimator", body = ErrorBody)))]
+async fn history(
+    State(s): State<AppState>,
+    Path(id): Path<String>,
+    Query(q): Query<HistoryQuery>,
+) -> Result<Json<History>, ApiError> {
+    let from = q.from_t_s.unwrap_or(f64::NEG_INFINITY);
+    let to = q.to_t_s.unwrap_or(f64::INFINITY);
+    if from.is_nan() || to.is_nan() || from > to {
+        return Err(ApiError::new(
+            StatusCode::BAD_REQUEST,
+            format!("from_t_s ({from}) must not be after to_t_s ({to})"),
+        ));
+    }
+    let max_points = q.max_points.unwrap_or(2000);
+    if !(1..=100_000).contains(&max_points) {
+        return Err(ApiError::new(
+            StatusCode::BAD_REQUEST,
+            format!("max_points must be 1 to 100000, not {max_points}"),
+        ));
+    }
+    if let Some(name) = &q.estimator {
+        if !airdata::estimators::ESTIMATOR_NAMES.contains(&name.as_str()) {
+            return Err(ApiError::new(
+                StatusCode::NOT_FOUND,
+                format!("unknown estimator '{name}'"),
+            ));
+        }
+    }
+    let st = locked(&s.station)?;
+    let vs = st.vehicles.get(&id).ok_or_else(|| not_found(&id))?;
+    let estimators = vs
+        .history
+        .iter()
+        .filter(|(name, _)| q.estimator.as_ref().is_none_or(|n| n == *name))
+        .map(|(name, points)| {
+            let window: Vec<_> = points
+                .iter()
+                .filter(|p| p.onboard.t_s >= from && p.onboard.t_s <= to)
+                .collect();
+            let stride = window.len().div_ceil(max_points).max(1);
+            let samples = window
+                .iter()
+                .step_by(stride)
+                .map(|p| HistorySample::from(*p))
+                .collect();
+            (name.clone(), samples)
+        })
+        .collect();
+    Ok(Json(History {
+        vehicle: id,
+        estimators,
+    }))
+}
+
+/// The OpenAPI description.
+#[derive(Debug, OpenApi)]
+#[openapi(
+    info(title = "airdata ground station API", description = "Vehicles, onboard and ground estimates, cross-check alarms, history, a live stream and remote estimator restarts. Angles in the history and stream are in degrees; estimates are in SI units and radians."),
+    paths(vehicles, vehicle, estimates, history, alarms, stream, restart, openapi),
+    components(schemas(ErrorBody, VehicleSummary, VehicleList, AlarmList, crate::station::Alarm, History, HistorySample, GroundSample)),
+    modifiers(&BearerScheme),
+)]
+pub struct ApiDoc;
+
+struct BearerScheme;
+
+impl utoipa::Modify for BearerScheme {
+    fn modify(&self, openapi: &mut utoipa::openapi::OpenApi) {
+        use utoipa::openapi::security::{HttpAuthScheme, HttpBuilder, SecurityScheme};
+        if let Some(c) = openapi.components.as_mut() {
+            c.add_security_scheme(
+                "bearer",
+                SecurityScheme::Http(HttpBuilder::new().scheme(HttpAuthScheme::Bearer).build()),
+            );
+        }
+    }
+}
+
+#[utoipa::path(get, path = "/api/openapi.json", tag = "meta",
+    responses((status = 200, description = "This description", body = Object)))]
+async fn openapi() -> Json<utoipa::openapi::OpenApi> {
+    Json(ApiDoc::openapi())
 }
 
 /// Query of the restart endpoint.
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
 pub struct RestartQuery {
     /// `onboard`, `ground` or `both` (default `both`).
     pub target: Option<String>,
@@ -173,6 +423,17 @@ fn authorised(headers: &HeaderMap, token: &str) -> Result<(), ApiError> {
     }
 }
 
+#[utoipa::path(post, path = "/api/vehicles/{id}/estimators/{name}/restart", tag = "control",
+    params(("id" = String, Path, description = "Vehicle id"),
+           ("name" = String, Path, description = "Estimator name, or `all`"),
+           RestartQuery),
+    security(("bearer" = [])),
+    responses(
+        (status = 200, description = "`{vehicle, estimator, target, onboard_epochs: {name: epoch}, ground_restarted: [name]}`: the new onboard epochs (from the vehicle's answer) and the ground copies restarted", body = Object),
+        (status = 400, description = "Bad target", body = ErrorBody),
+        (status = 401, description = "Missing or wrong bearer token", body = ErrorBody),
+        (status = 404, description = "Unknown vehicle or estimator, or no ground copy yet", body = ErrorBody),
+        (status = 504, description = "The vehicle did not answer", body = ErrorBody)))]
 async fn restart(
     State(s): State<AppState>,
     headers: HeaderMap,
@@ -378,7 +639,8 @@ mod tests {
 }
 
 /// Query of the stream endpoint.
-#[derive(Debug, Deserialize)]
+#[derive(Debug, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
 pub struct StreamQuery {
     /// Period of the events, ms (50 to 10 000, default 500).
     pub interval_ms: Option<u64>,
@@ -391,7 +653,8 @@ fn snapshot(station: &Station) -> Result<Value, ApiError> {
         .vehicles
         .iter()
         .map(|(id, vs)| {
-            let mut v = summary(id, vs);
+            let mut v = json!(summary(id, vs));
+            let stall = vs.alpha_stall_rad;
             v["latest"] = vs
                 .latest_onboard
                 .iter()
@@ -403,6 +666,9 @@ fn snapshot(station: &Station) -> Result<Value, ApiError> {
                             "airspeed_mps": e.airspeed_mps.value,
                             "alpha_deg": e.alpha_rad.value.to_degrees(),
                             "alpha_sigma_deg": e.alpha_rad.sigma.to_degrees(),
+                            "stall_margin_deg": stall.map(|a| (a - e.alpha_rad.value).to_degrees()),
+                            "beta_sigma_deg": e.beta_rad.sigma.to_degrees(),
+                            "airspeed_sigma_mps": e.airspeed_mps.sigma,
                             "beta_deg": e.beta_rad.value.to_degrees(),
                             "wind_steady_ned_mps": e.wind_steady_ned_mps.map(|u| u.value),
                             "wind_turb_ned_mps": e.wind_turb_ned_mps.map(|u| u.value),
@@ -419,6 +685,11 @@ fn snapshot(station: &Station) -> Result<Value, ApiError> {
     Ok(json!({ "vehicles": vehicles }))
 }
 
+#[utoipa::path(get, path = "/api/stream", tag = "vehicles",
+    params(StreamQuery),
+    responses(
+        (status = 200, description = "Server-sent events: a `vehicles` event every interval_ms whose data is `{vehicles: [VehicleSummary fields + latest: {estimator: {t_s, airspeed_mps, airspeed_sigma_mps, alpha_deg, alpha_sigma_deg, stall_margin_deg, beta_deg, beta_sigma_deg, wind_steady_ned_mps, wind_turb_ned_mps, health, epoch}}]}`", content_type = "text/event-stream", body = String),
+        (status = 400, description = "interval_ms out of range", body = ErrorBody)))]
 async fn stream(
     State(s): State<AppState>,
     Query(q): Query<StreamQuery>,

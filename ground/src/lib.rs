@@ -10,7 +10,9 @@ pub use onboard::node::zenoh_config;
 
 pub mod eval_cmd;
 pub mod plot;
+pub mod record;
 pub mod station;
+pub mod web;
 
 use airdata::flightlog::{FlightLogReader, Row};
 use std::fmt;
@@ -124,20 +126,57 @@ pub struct ServeArgs {
     /// Bearer token for mutating endpoints (default: the AIRDATA_TOKEN environment variable).
     #[arg(long, env = "AIRDATA_TOKEN")]
     pub token: String,
+    /// Write one Rerun recording (.rrd) per vehicle per flight into this directory.
+    #[arg(long)]
+    pub record: Option<std::path::PathBuf>,
+    /// Also serve the recordings live to a Rerun viewer (gRPC on 127.0.0.1:PORT; the
+    /// viewer connects with `rerun --connect rerun+http://127.0.0.1:PORT/proxy`).
+    #[arg(long, value_name = "PORT", num_args = 0..=1, default_missing_value = "9876")]
+    pub rerun_serve: Option<u16>,
 }
 
-/// Runs the station and its API on a listener until `shutdown`.
+/// What `ground serve` runs with, beside the session and the listener.
+#[derive(Debug, Clone, Default)]
+pub struct ServeOptions {
+    /// Bearer token of the mutating endpoints.
+    pub token: String,
+    /// Recordings.
+    pub record: record::RecordOptions,
+    /// Cross-check thresholds and history length.
+    pub crosscheck: station::CrossCheckConfig,
+}
+
+impl ServeArgs {
+    /// The options these arguments ask for.
+    pub fn options(&self) -> ServeOptions {
+        ServeOptions {
+            token: self.token.clone(),
+            record: record::RecordOptions {
+                dir: self.record.clone(),
+                serve_port: self.rerun_serve,
+            },
+            crosscheck: station::CrossCheckConfig::default(),
+        }
+    }
+}
+
+/// Runs the station, its recorder and its API on a listener until `shutdown`; the
+/// recordings are closed (flushed, footer written) before it returns.
 pub async fn serve(
     session: zenoh::Session,
     listener: tokio::net::TcpListener,
-    token: String,
+    options: ServeOptions,
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<()> {
-    let station = station::Station::new(station::CrossCheckConfig::default());
+    let station = station::Station::new(options.crosscheck);
+    let mut recorder = record::Recorder::new(&options.record)?;
+    if let Some(uri) = recorder.live_uri() {
+        println!("live Rerun stream: rerun --connect {uri}");
+    }
     let app = api::app(api::AppState {
         station: station.clone(),
         session: Some(session.clone()),
-        token,
+        token: options.token.clone(),
         query_timeout: std::time::Duration::from_secs(3),
     });
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
@@ -146,10 +185,12 @@ pub async fn serve(
     let st = station.clone();
     let s2 = session.clone();
     let station_task = tokio::spawn(async move {
-        station::run_station(&s2, st, async move {
+        let r = station::run_station_with(&s2, st, &mut recorder, async move {
             let _ = rx1.changed().await;
         })
-        .await
+        .await;
+        recorder.close_all();
+        r
     });
     tokio::spawn(async move {
         shutdown.await;
@@ -182,6 +223,18 @@ pub struct DemoArgs {
     /// Bearer token of the API's mutating endpoints.
     #[arg(long, default_value = "demo")]
     pub token: String,
+    /// Directory of the Rerun recordings (one .rrd per vehicle per flight).
+    #[arg(long, default_value = "recordings")]
+    pub record: std::path::PathBuf,
+    /// Do not write recordings.
+    #[arg(long)]
+    pub no_record: bool,
+    /// Also serve the recordings live to a Rerun viewer on this port.
+    #[arg(long, value_name = "PORT", num_args = 0..=1, default_missing_value = "9876")]
+    pub rerun_serve: Option<u16>,
+    /// Flight duration of each vehicle, s (default: the scenario's).
+    #[arg(long)]
+    pub duration_s: Option<f64>,
 }
 
 /// `ground demo`: one process, no external server: an embedded Zenoh session (peer,
@@ -209,6 +262,7 @@ pub async fn demo(
             scenario: args.scenario.clone(),
             options: airdata::sim::SimOptions {
                 seed: Some(k as u64 + 1),
+                duration_s: args.duration_s,
                 ..Default::default()
             },
         })?;
@@ -223,14 +277,17 @@ pub async fn demo(
         }));
     }
     let mut rx = stop_rx.clone();
-    let server = tokio::spawn(serve(
-        session.clone(),
-        listener,
-        args.token.clone(),
-        async move {
-            let _ = rx.changed().await;
+    let options = ServeOptions {
+        token: args.token.clone(),
+        record: record::RecordOptions {
+            dir: (!args.no_record).then(|| args.record.clone()),
+            serve_port: args.rerun_serve,
         },
-    ));
+        crosscheck: station::CrossCheckConfig::default(),
+    };
+    let server = tokio::spawn(serve(session.clone(), listener, options, async move {
+        let _ = rx.changed().await;
+    }));
     tokio::spawn(async move {
         shutdown.await;
         let _ = stop_tx.send(true);

@@ -43,8 +43,10 @@ fn main() -> anyhow::Result<()> {
                 let listener = tokio::net::TcpListener::bind(args.http).await?;
                 let addr = listener.local_addr()?;
                 println!(
-                    "airdata demo: {} simulated vehicles flying {}; API on http://{addr}/api/vehicles (Ctrl-C stops)",
-                    args.vehicles, args.scenario
+                    "airdata demo: {} simulated vehicles flying {}\n  dashboard  http://{addr}/\n  API        http://{addr}/api/vehicles (OpenAPI: /api/openapi.json)\n  recordings {}\nCtrl-C stops.",
+                    args.vehicles,
+                    args.scenario,
+                    if args.no_record { "off".to_string() } else { format!("{}/", args.record.display()) },
                 );
                 ground::demo(&args, listener, async {
                     let _ = tokio::signal::ctrl_c().await;
@@ -63,7 +65,7 @@ fn main() -> anyhow::Result<()> {
                     .map_err(|e| anyhow::anyhow!("cannot open zenoh session: {e}"))?;
                 let listener = tokio::net::TcpListener::bind(args.http).await?;
                 println!("ground station API on http://{}", listener.local_addr()?);
-                ground::serve(session, listener, args.token.clone(), async {
+                ground::serve(session, listener, args.options(), async {
                     let _ = tokio::signal::ctrl_c().await;
                 })
                 .await

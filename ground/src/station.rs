@@ -33,6 +33,8 @@ pub struct CrossCheckConfig {
     pub wind_mps: f64,
     /// A difference beyond its threshold for this long raises an alarm, s (flight time).
     pub persist_s: f64,
+    /// Flight time of estimate history kept per vehicle for the API, s.
+    pub history_s: f64,
 }
 
 impl Default for CrossCheckConfig {
@@ -43,6 +45,7 @@ impl Default for CrossCheckConfig {
             airspeed_mps: 0.5,
             wind_mps: 0.5,
             persist_s: 2.0,
+            history_s: 300.0,
         }
     }
 }
@@ -51,7 +54,7 @@ impl Default for CrossCheckConfig {
 pub const QUANTITIES: [&str; 6] = ["alpha", "beta", "airspeed", "wind_n", "wind_e", "wind_d"];
 
 /// An alarm: a named estimator and quantity disagreeing between onboard and ground.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct Alarm {
     /// Vehicle id.
     pub vehicle: String,
@@ -78,6 +81,101 @@ pub struct CrossState {
     pub last_difference: f64,
     /// Since when the threshold has been exceeded (flight time), if it is.
     pub exceeding_since_t_s: Option<f64>,
+}
+
+/// Something the station received or decided, as given to a [`StationObserver`] (the
+/// recorder): decoded, with the ground copy's matching estimate.
+#[derive(Debug, Clone, Copy)]
+pub enum Observation<'a> {
+    /// Liveliness token appeared or went away.
+    Alive {
+        /// Vehicle id.
+        vehicle: &'a str,
+        /// Present.
+        alive: bool,
+    },
+    /// The vehicle's configuration arrived.
+    Aircraft {
+        /// Vehicle id.
+        vehicle: &'a str,
+        /// Stall angle of attack of its aircraft model, rad, when known.
+        alpha_stall_rad: Option<f64>,
+    },
+    /// A raw frame.
+    Frame {
+        /// Vehicle id.
+        vehicle: &'a str,
+        /// The frame.
+        frame: &'a SensorFrame,
+    },
+    /// An onboard estimate, with the ground copy's estimate of the same frame when they
+    /// are comparable.
+    Estimate {
+        /// Vehicle id.
+        vehicle: &'a str,
+        /// Estimator name.
+        name: &'a str,
+        /// Onboard estimate.
+        onboard: &'a Estimate,
+        /// Ground estimate of the same frame, same data.
+        ground: Option<&'a Estimate>,
+    },
+    /// A new alarm.
+    Alarm {
+        /// The alarm.
+        alarm: &'a Alarm,
+    },
+    /// Raw frames lost and not recovered.
+    Gap {
+        /// Vehicle id.
+        vehicle: &'a str,
+        /// How many.
+        missed: u32,
+        /// Flight time of the last frame before the gap, s.
+        t_s: Option<f64>,
+    },
+}
+
+impl Observation<'_> {
+    /// The vehicle it concerns.
+    pub fn vehicle(&self) -> &str {
+        match self {
+            Observation::Alive { vehicle, .. }
+            | Observation::Aircraft { vehicle, .. }
+            | Observation::Frame { vehicle, .. }
+            | Observation::Estimate { vehicle, .. }
+            | Observation::Gap { vehicle, .. } => vehicle,
+            Observation::Alarm { alarm } => &alarm.vehicle,
+        }
+    }
+}
+
+/// Receives everything the station sees (the recorder is one), in order, on the station's
+/// event loop.
+pub trait StationObserver: Send {
+    /// One observation.
+    fn observe(&mut self, observation: &Observation<'_>);
+
+    /// Called about once a second (for time-based work such as closing files).
+    fn tick(&mut self) {}
+}
+
+/// An observer that ignores everything.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct NoObserver;
+
+impl StationObserver for NoObserver {
+    fn observe(&mut self, _: &Observation<'_>) {}
+}
+
+/// One point of a vehicle's history: an onboard estimate and, when it was compared, the
+/// ground copy's estimate of the same frame.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct HistoryPoint {
+    /// Onboard estimate.
+    pub onboard: Estimate,
+    /// Ground estimate of the same frame.
+    pub ground: Option<Estimate>,
 }
 
 /// What the station knows of one vehicle.
@@ -114,6 +212,11 @@ pub struct VehicleState {
     pending: Vec<SensorFrame>,
     /// Alarms raised for this vehicle.
     pub alarms: Vec<Alarm>,
+    /// Recent onboard estimates per estimator (oldest first), at most
+    /// [`CrossCheckConfig::history_s`] of flight time.
+    pub history: BTreeMap<String, VecDeque<HistoryPoint>>,
+    /// Stall angle of attack of the vehicle's aircraft model, rad, when known.
+    pub alpha_stall_rad: Option<f64>,
     ground: Option<GroundCopy>,
 }
 
@@ -300,21 +403,27 @@ impl Station {
         }
     }
 
-    fn handle(&self, ev: Event) {
+    fn handle(&self, ev: Event, obs: &mut dyn StationObserver) {
         let Ok(mut st) = self.state.lock() else {
             return;
         };
         match ev {
             Event::Alive(v, alive) => {
-                let vs = st.vehicles.entry(v).or_default();
+                let vs = st.vehicles.entry(v.clone()).or_default();
                 if vs.alive && !alive {
                     vs.lost_count += 1;
                 }
                 vs.alive = alive;
+                obs.observe(&Observation::Alive { vehicle: &v, alive });
             }
             Event::Config(v, cfg) => {
-                let vs = st.vehicles.entry(v).or_default();
+                let vs = st.vehicles.entry(v.clone()).or_default();
                 if let Some((info, has_controls)) = *cfg {
+                    vs.alpha_stall_rad = info.model.as_ref().map(|m| m.alpha_stall_rad);
+                    obs.observe(&Observation::Aircraft {
+                        vehicle: &v,
+                        alpha_stall_rad: info.model.as_ref().map(|m| m.alpha_stall_rad),
+                    });
                     let mut g = GroundCopy::new(info, has_controls);
                     for f in vs.pending.drain(..) {
                         g.step(f);
@@ -326,7 +435,7 @@ impl Station {
                 }
             }
             Event::Miss(v, n) => {
-                let vs = st.vehicles.entry(v).or_default();
+                let vs = st.vehicles.entry(v.clone()).or_default();
                 vs.missed += n as u64;
                 vs.suspended = Some(format!("{n} raw frames lost and not recovered"));
                 vs.gap_t_s = vs
@@ -334,12 +443,21 @@ impl Station {
                     .as_ref()
                     .and_then(|g| g.frames.back().map(|f| f.t_s))
                     .or(Some(f64::INFINITY));
+                obs.observe(&Observation::Gap {
+                    vehicle: &v,
+                    missed: n,
+                    t_s: vs.gap_t_s.filter(|t| t.is_finite()),
+                });
             }
             Event::Frame(v, bytes) => {
-                let vs = st.vehicles.entry(v).or_default();
+                let vs = st.vehicles.entry(v.clone()).or_default();
                 match wire::decode_frame(&bytes) {
                     Ok(f) => {
                         vs.frames += 1;
+                        obs.observe(&Observation::Frame {
+                            vehicle: &v,
+                            frame: &f,
+                        });
                         if vs.ground.is_none() && vs.suspended.is_none() {
                             vs.pending.push(f);
                         }
@@ -373,72 +491,20 @@ impl Station {
                 };
                 vs.onboard_estimates += 1;
                 vs.latest_onboard.insert(name.to_string(), e);
-                let Some(g) = vs.ground.as_mut() else { return };
-                // the ground copy must run on the same frames as onboard: from the epoch's
-                // first frame on, including onboard restarts
-                if !g.sync(name, e.epoch, e.epoch_start_t_s) {
-                    vs.not_comparable += 1;
-                    return;
-                }
-                if vs.gap_t_s.is_some_and(|gap| e.epoch_start_t_s > gap) {
-                    // an epoch that started after the gap runs on complete data again
-                    vs.suspended = None;
-                    vs.gap_t_s = None;
-                }
-                if vs.suspended.is_some() {
-                    vs.not_comparable += 1;
-                    return;
-                }
-                let Some(ge) = g.by_t.get(name).and_then(|m| m.get(&e.t_s.to_bits())) else {
-                    return;
-                };
-                let diffs = quantity_diffs(&e, ge);
-                let thresholds = [
-                    cfg.alpha_deg,
-                    cfg.beta_deg,
-                    cfg.airspeed_mps,
-                    cfg.wind_mps,
-                    cfg.wind_mps,
-                    cfg.wind_mps,
-                ];
-                let cc = vs.crosscheck.entry(name.to_string()).or_default();
-                for (q, (d, th)) in QUANTITIES.iter().zip(diffs.iter().zip(thresholds)) {
-                    let s = cc.entry(q.to_string()).or_default();
-                    s.compared += 1;
-                    s.last_difference = *d;
-                    if *d > th {
-                        let since = *s.exceeding_since_t_s.get_or_insert(e.t_s);
-                        if e.t_s - since >= cfg.persist_s {
-                            match vs
-                                .alarms
-                                .iter_mut()
-                                .find(|a| a.active && a.estimator == name && a.quantity == *q)
-                            {
-                                Some(a) => a.max_difference = a.max_difference.max(*d),
-                                None => {
-                                    tracing::warn!(vehicle = %v, estimator = name, quantity = q, difference = d, "cross-check alarm");
-                                    vs.alarms.push(Alarm {
-                                        vehicle: v.clone(),
-                                        estimator: name.to_string(),
-                                        quantity: q.to_string(),
-                                        since_t_s: since,
-                                        max_difference: *d,
-                                        threshold: th,
-                                        active: true,
-                                    });
-                                }
-                            }
-                        }
-                    } else {
-                        s.exceeding_since_t_s = None;
-                        for a in vs
-                            .alarms
-                            .iter_mut()
-                            .filter(|a| a.active && a.estimator == name && a.quantity == *q)
-                        {
-                            a.active = false;
-                        }
-                    }
+                let ground = self.compare(&v, vs, name, &e, obs);
+                obs.observe(&Observation::Estimate {
+                    vehicle: &v,
+                    name,
+                    onboard: &e,
+                    ground: ground.as_ref(),
+                });
+                let h = vs.history.entry(name.to_string()).or_default();
+                h.push_back(HistoryPoint { onboard: e, ground });
+                while h
+                    .front()
+                    .is_some_and(|p| e.t_s - p.onboard.t_s > cfg.history_s)
+                {
+                    h.pop_front();
                 }
             }
             Event::Status(v, bytes) => {
@@ -448,6 +514,90 @@ impl Station {
                     _ => vs.bad_payloads += 1,
                 }
             }
+        }
+    }
+
+    /// Compares an onboard estimate with the ground copy's estimate of the same frame,
+    /// updates the cross-check and raises alarms; returns the ground estimate when the two
+    /// were comparable.
+    fn compare(
+        &self,
+        v: &str,
+        vs: &mut VehicleState,
+        name: &str,
+        e: &Estimate,
+        obs: &mut dyn StationObserver,
+    ) -> Option<Estimate> {
+        let cfg = self.config;
+        {
+            let g = vs.ground.as_mut()?;
+            // the ground copy must run on the same frames as onboard: from the epoch's
+            // first frame on, including onboard restarts
+            if !g.sync(name, e.epoch, e.epoch_start_t_s) {
+                vs.not_comparable += 1;
+                return None;
+            }
+            if vs.gap_t_s.is_some_and(|gap| e.epoch_start_t_s > gap) {
+                // an epoch that started after the gap runs on complete data again
+                vs.suspended = None;
+                vs.gap_t_s = None;
+            }
+            if vs.suspended.is_some() {
+                vs.not_comparable += 1;
+                return None;
+            }
+            let ge = *g.by_t.get(name).and_then(|m| m.get(&e.t_s.to_bits()))?;
+            let diffs = quantity_diffs(e, &ge);
+            let thresholds = [
+                cfg.alpha_deg,
+                cfg.beta_deg,
+                cfg.airspeed_mps,
+                cfg.wind_mps,
+                cfg.wind_mps,
+                cfg.wind_mps,
+            ];
+            let cc = vs.crosscheck.entry(name.to_string()).or_default();
+            for (q, (d, th)) in QUANTITIES.iter().zip(diffs.iter().zip(thresholds)) {
+                let s = cc.entry(q.to_string()).or_default();
+                s.compared += 1;
+                s.last_difference = *d;
+                if *d > th {
+                    let since = *s.exceeding_since_t_s.get_or_insert(e.t_s);
+                    if e.t_s - since >= cfg.persist_s {
+                        match vs
+                            .alarms
+                            .iter_mut()
+                            .find(|a| a.active && a.estimator == name && a.quantity == *q)
+                        {
+                            Some(a) => a.max_difference = a.max_difference.max(*d),
+                            None => {
+                                tracing::warn!(vehicle = %v, estimator = name, quantity = q, difference = d, "cross-check alarm");
+                                let alarm = Alarm {
+                                    vehicle: v.to_string(),
+                                    estimator: name.to_string(),
+                                    quantity: q.to_string(),
+                                    since_t_s: since,
+                                    max_difference: *d,
+                                    threshold: th,
+                                    active: true,
+                                };
+                                obs.observe(&Observation::Alarm { alarm: &alarm });
+                                vs.alarms.push(alarm);
+                            }
+                        }
+                    }
+                } else {
+                    s.exceeding_since_t_s = None;
+                    for a in vs
+                        .alarms
+                        .iter_mut()
+                        .filter(|a| a.active && a.estimator == name && a.quantity == *q)
+                    {
+                        a.active = false;
+                    }
+                }
+            }
+            Some(ge)
         }
     }
 }
@@ -482,6 +632,16 @@ pub async fn run_station(
     station: Station,
     shutdown: impl Future<Output = ()>,
 ) -> Result<(), String> {
+    run_station_with(session, station, &mut NoObserver, shutdown).await
+}
+
+/// [`run_station`] with an observer (the recorder) that sees every observation in order.
+pub async fn run_station_with(
+    session: &zenoh::Session,
+    station: Station,
+    observer: &mut dyn StationObserver,
+    shutdown: impl Future<Output = ()>,
+) -> Result<(), String> {
     let (tx, mut rx) = mpsc::unbounded_channel::<Event>();
     let t2 = tx.clone();
     let alive_sub = session
@@ -497,9 +657,14 @@ pub async fn run_station(
         .map_err(|e| e.to_string())?;
     let mut subscribed: BTreeMap<String, Vec<Box<dyn std::any::Any + Send>>> = BTreeMap::new();
     tokio::pin!(shutdown);
+    let mut ticks = tokio::time::interval(Duration::from_secs(1));
     loop {
         let ev = tokio::select! {
             _ = &mut shutdown => break,
+            _ = ticks.tick() => {
+                observer.tick();
+                continue;
+            }
             ev = rx.recv() => match ev { Some(ev) => ev, None => break },
         };
         if let Event::Alive(v, true) = &ev {
@@ -578,7 +743,7 @@ pub async fn run_station(
                 });
             }
         }
-        station.handle(ev);
+        station.handle(ev, observer);
     }
     drop(subscribed);
     let _ = alive_sub.undeclare().await;

@@ -1,0 +1,276 @@
+//! Ground-station benchmarks (results in BENCHMARKS.md):
+//!
+//! - `latency`: one vehicle at real time; for each onboard `wenz2016` estimate, the time from
+//!   its publication (seen by a subscriber in the vehicle's own session) to the moment the
+//!   ground's HTTP API first returns it (a client polling `/api/vehicles/{id}/estimates` in
+//!   a loop over loopback).
+//! - `fleet N...`: N simulated vehicles at real time (raw frames at 50 Hz, 5 estimators
+//!   each, every vehicle its own Zenoh session) and one ground (station, ground re-run,
+//!   Rerun recording to a temporary folder, API); reports frames published vs received,
+//!   missed samples, and the station's lag behind real time.
+//!
+//! `cargo run --release -p ground --example fleet -- latency 30`
+//! `cargo run --release -p ground --example fleet -- fleet 30 10 20 40`
+
+use airdata::sim::SimOptions;
+use onboard::node::{run_node, zenoh_config, NodeConfig, Source, SourceSpec};
+use std::io::{Read, Write};
+use std::net::SocketAddr;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+async fn hub() -> anyhow::Result<(zenoh::Session, String)> {
+    let s = zenoh::open(
+        zenoh_config(None, &[], &["tcp/127.0.0.1:0".into()], false)
+            .map_err(|e| anyhow::anyhow!("{e}"))?,
+    )
+    .await
+    .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let ep = s
+        .info()
+        .locators()
+        .await
+        .iter()
+        .find(|l| l.protocol().as_str() == "tcp")
+        .map(|l| l.to_string())
+        .ok_or_else(|| anyhow::anyhow!("no tcp locator"))?;
+    Ok((s, ep))
+}
+
+async fn peer(ep: &str) -> anyhow::Result<zenoh::Session> {
+    let s = zenoh::open(
+        zenoh_config(None, &[ep.to_string()], &[], false).map_err(|e| anyhow::anyhow!("{e}"))?,
+    )
+    .await
+    .map_err(|e| anyhow::anyhow!("{e}"))?;
+    for _ in 0..100 {
+        if s.info().peers_zid().await.next().is_some() {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    Ok(s)
+}
+
+fn source(seed: u64, duration_s: f64) -> anyhow::Result<Source> {
+    Ok(Source::open(&SourceSpec::Sim {
+        scenario: "wenz2016".into(),
+        options: SimOptions {
+            duration_s: Some(duration_s),
+            seed: Some(seed),
+            ..Default::default()
+        },
+    })?)
+}
+
+fn get(addr: SocketAddr, path: &str) -> anyhow::Result<serde_json::Value> {
+    let mut s = std::net::TcpStream::connect(addr)?;
+    write!(
+        s,
+        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+    )?;
+    let mut raw = String::new();
+    s.read_to_string(&mut raw)?;
+    let body = raw.split_once("\r\n\r\n").map(|x| x.1).unwrap_or("");
+    Ok(serde_json::from_str(body)?)
+}
+
+async fn start_ground(
+    session: zenoh::Session,
+    record: Option<std::path::PathBuf>,
+) -> anyhow::Result<(
+    SocketAddr,
+    tokio::sync::oneshot::Sender<()>,
+    tokio::task::JoinHandle<anyhow::Result<()>>,
+)> {
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await?;
+    let addr = listener.local_addr()?;
+    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+    let options = ground::ServeOptions {
+        token: "bench".into(),
+        record: ground::record::RecordOptions {
+            dir: record,
+            serve_port: None,
+        },
+        crosscheck: Default::default(),
+    };
+    let h = tokio::spawn(ground::serve(session, listener, options, async {
+        let _ = rx.await;
+    }));
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    Ok((addr, tx, h))
+}
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    let k = ((sorted.len() - 1) as f64 * p).round() as usize;
+    sorted[k]
+}
+
+async fn latency(duration_s: f64) -> anyhow::Result<()> {
+    let (gs, ep) = hub().await?;
+    let dir = tempfile::tempdir()?;
+    let (addr, stop, server) = start_ground(gs, Some(dir.path().to_path_buf())).await?;
+    let vs = peer(&ep).await?;
+    // publication times of the onboard estimates, by the bits of their t_s
+    let published: Arc<Mutex<std::collections::HashMap<u64, Instant>>> = Arc::default();
+    let p2 = published.clone();
+    let _sub = vs
+        .declare_subscriber(airdata::keys::estimate("bench-1", "wenz2016"))
+        .callback(move |s| {
+            let now = Instant::now();
+            if let Ok((_, e)) = airdata::wire::decode_estimate(&s.payload().to_bytes()) {
+                if let Ok(mut m) = p2.lock() {
+                    m.insert(e.t_s.to_bits(), now);
+                }
+            }
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let node_session = vs.clone();
+    let node = tokio::spawn(async move {
+        run_node(
+            &node_session,
+            source(1, duration_s)?,
+            NodeConfig::new("bench-1"),
+            std::future::pending(),
+        )
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))
+    });
+    let poller = tokio::task::spawn_blocking(move || {
+        let mut seen = std::collections::HashSet::new();
+        let mut latencies_ms = Vec::new();
+        let mut polls = 0u64;
+        let start = Instant::now();
+        while start.elapsed().as_secs_f64() < duration_s + 1.0 {
+            let Ok(v) = get(addr, "/api/vehicles/bench-1/estimates") else {
+                continue;
+            };
+            let now = Instant::now();
+            polls += 1;
+            if let Some(t) = v["onboard"]["wenz2016"]["t_s"].as_f64() {
+                if seen.insert(t.to_bits()) {
+                    if let Some(p) = published
+                        .lock()
+                        .ok()
+                        .and_then(|m| m.get(&t.to_bits()).copied())
+                    {
+                        latencies_ms.push(now.duration_since(p).as_secs_f64() * 1e3);
+                    }
+                }
+            }
+        }
+        (latencies_ms, polls, start.elapsed().as_secs_f64())
+    });
+    let (mut lat, polls, elapsed) = poller.await?;
+    node.await??;
+    let _ = stop.send(());
+    server.await??;
+    lat.sort_by(f64::total_cmp);
+    println!(
+        "latency onboard publish -> ground API (wenz2016 estimates at 10 Hz, {} samples, API polled every {:.2} ms):",
+        lat.len(),
+        elapsed * 1e3 / polls.max(1) as f64
+    );
+    println!(
+        "  median {:.2} ms, p90 {:.2} ms, p99 {:.2} ms, max {:.2} ms",
+        percentile(&lat, 0.5),
+        percentile(&lat, 0.9),
+        percentile(&lat, 0.99),
+        lat.last().copied().unwrap_or(f64::NAN)
+    );
+    Ok(())
+}
+
+async fn fleet(duration_s: f64, n: usize) -> anyhow::Result<bool> {
+    let (gs, ep) = hub().await?;
+    let dir = tempfile::tempdir()?;
+    let (addr, stop, server) = start_ground(gs, Some(dir.path().to_path_buf())).await?;
+    let mut nodes = Vec::new();
+    let mut sessions = Vec::new();
+    for k in 0..n {
+        let s = peer(&ep).await?;
+        sessions.push(s.clone());
+        let id = format!("fleet-{}", k + 1);
+        let src = source(k as u64 + 1, duration_s)?;
+        nodes.push(tokio::spawn(async move {
+            run_node(&s, src, NodeConfig::new(&id), std::future::pending())
+                .await
+                .map_err(|e| anyhow::anyhow!("{e}"))
+        }));
+    }
+    // the station's lag: how far the newest frame time it shows is behind the flight time
+    let t0 = Instant::now();
+    let sampler = tokio::task::spawn_blocking(move || {
+        let mut worst_lag_s: f64 = 0.0;
+        while t0.elapsed().as_secs_f64() < duration_s - 1.0 {
+            std::thread::sleep(Duration::from_millis(500));
+            if let Ok(v) = get(addr, "/api/vehicles/fleet-1/estimates") {
+                if let Some(t) = v["ground"]["johansen2015"]["t_s"].as_f64() {
+                    // the node starts a little after t0: the lag is an upper bound
+                    worst_lag_s = worst_lag_s.max(t0.elapsed().as_secs_f64() - t);
+                }
+            }
+        }
+        worst_lag_s
+    });
+    let mut published = Vec::new();
+    for node in nodes {
+        published.push(node.await??.frames_published);
+    }
+    let lag = sampler.await?;
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    let list = tokio::task::spawn_blocking(move || get(addr, "/api/vehicles")).await??;
+    let _ = stop.send(());
+    server.await??;
+    for s in sessions {
+        let _ = s.close().await;
+    }
+    let mut received = 0u64;
+    let mut missed = 0u64;
+    let mut complete = 0usize;
+    for (k, p) in published.iter().enumerate() {
+        let id = format!("fleet-{}", k + 1);
+        let v = list["vehicles"]
+            .as_array()
+            .and_then(|a| a.iter().find(|v| v["id"] == id.as_str()));
+        let r = v.and_then(|v| v["frames"].as_u64()).unwrap_or(0);
+        missed += v.and_then(|v| v["missed"].as_u64()).unwrap_or(0);
+        received += r;
+        complete += usize::from(r == *p);
+    }
+    let total: u64 = published.iter().sum();
+    let bytes: u64 = std::fs::read_dir(dir.path())?
+        .filter_map(|e| e.ok()?.metadata().ok())
+        .map(|m| m.len())
+        .sum();
+    println!(
+        "{n:>4} vehicles x {duration_s} s: published {total}, received {received} ({complete}/{n} complete), missed {missed}, worst station lag {lag:.2} s, recordings {:.1} MB",
+        bytes as f64 / 1e6
+    );
+    Ok(received == total && missed == 0)
+}
+
+#[tokio::main(flavor = "multi_thread")]
+async fn main() -> anyhow::Result<()> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    match args.first().map(String::as_str) {
+        Some("latency") => {
+            let d = args.get(1).and_then(|x| x.parse().ok()).unwrap_or(30.0);
+            latency(d).await
+        }
+        Some("fleet") => {
+            let d: f64 = args.get(1).and_then(|x| x.parse().ok()).unwrap_or(30.0);
+            for n in args.iter().skip(2).filter_map(|x| x.parse::<usize>().ok()) {
+                if !fleet(d, n).await? {
+                    println!("sample loss at {n} vehicles");
+                }
+            }
+            Ok(())
+        }
+        _ => anyhow::bail!("usage: fleet latency [DURATION_S] | fleet fleet DURATION_S N..."),
+    }
+}

@@ -1,0 +1,680 @@
+//! Rerun recordings of what the station receives: one `.rrd` file per vehicle per flight,
+//! written as data arrives, optionally also served live to a Rerun viewer over gRPC.
+//!
+//! A flight starts when the station first hears of a vehicle (its liveliness token or its
+//! first sample) and ends [`LOST_GRACE`] after the vehicle is lost (samples still in flight
+//! when the token went away land in the same file); a vehicle that comes back starts a new
+//! flight and a new file. Files are named `<vehicle>_<UTC start, YYYYMMDDTHHMMSSZ>.rrd`, so
+//! a directory listing sorts each vehicle's flights by time.
+//!
+//! The SDK batches for at most [`FLUSH_TICK`] and its file sink writes every batch to the
+//! file at once, so a crash of the ground loses at most the last fraction of a second; a
+//! file whose writer died has no footer but stays readable (the Rerun viewer and
+//! [`summarize`] read it).
+//!
+//! # Entity layout
+//!
+//! Angles in degrees (this is the user's edge), everything else SI; NED world, FRD body.
+//!
+//! | entity | archetype | series |
+//! |---|---|---|
+//! | `/sensors/accel_body_mps2` | Scalars | x, y, z (every received raw frame) |
+//! | `/sensors/gyro_body_degps` | Scalars | p, q, r |
+//! | `/sensors/attitude_deg` | Scalars | roll, pitch, yaw |
+//! | `/sensors/alt_m` | Scalars | altitude |
+//! | `/sensors/pitot_mps` | Scalars | pitot reading (when a new one arrived) |
+//! | `/sensors/gnss_vel_ned_mps` | Scalars | north, east, down (new fixes) |
+//! | `/sensors/controls` | Scalars | aileron, elevator, rudder (deg), throttle (0..1) |
+//! | `/airdata/alpha_deg/<estimator>` | Scalars | value, value - 2 sigma, value + 2 sigma |
+//! | `/airdata/beta_deg/<estimator>` | Scalars | value, value - 2 sigma, value + 2 sigma |
+//! | `/airdata/airspeed_mps/<estimator>` | Scalars | value, value - 2 sigma, value + 2 sigma |
+//! | `/airdata/stall_margin_deg/<estimator>` | Scalars | margin, margin - 3 sigma (aircraft with a known stall angle) |
+//! | `/wind/steady_ned_mps/<estimator>` | Scalars | north, east, down |
+//! | `/wind/turbulent_ned_mps/<estimator>` | Scalars | north, east, down |
+//! | `/world/wind/<estimator>/steady` | Arrows3D | steady wind from the origin, m/s |
+//! | `/world/wind/<estimator>/turbulent` | Arrows3D | gust, from the tip of the steady arrow |
+//! | `/crosscheck/<estimator>` | Scalars | onboard - ground: alpha, beta (deg), airspeed, wind N/E/D (m/s) |
+//! | `/alarms` | TextLog | cross-check alarms (WARN) |
+//! | `/events` | TextLog | flight start, vehicle lost, unrecovered gaps (INFO/WARN) |
+//!
+//! The estimates are the onboard ones (what the crew saw); the cross-check series is
+//! logged at every compared estimate. `/world` is NED (`ViewCoordinates::FRD`: x north,
+//! y east, z down). Timelines: `flight_time` (the vehicle's sensor time, s) and
+//! `wall_clock` (when the ground received it). The recording carries a blueprint (air data
+//! time series, the wind in 3-D, stall margin, sensors, alarms) so it opens on these views.
+
+use crate::station::{Observation, StationObserver, QUANTITIES};
+use airdata::estimators::{stall_margin, Estimate, SensorFrame};
+use rerun::blueprint::{
+    Blueprint, BlueprintActivation, Horizontal, Spatial3DView, Tabs, TextLogView, TimeSeriesView,
+    Vertical,
+};
+use rerun::{RecordingStream, RecordingStreamBuilder};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::{Duration, SystemTime};
+
+/// Longest time data waits in the SDK's batcher before it is written.
+pub const FLUSH_TICK: Duration = Duration::from_millis(200);
+
+/// How long a lost vehicle's recording stays open for samples still in flight.
+pub const LOST_GRACE: Duration = Duration::from_secs(3);
+
+/// The Rerun application id of the recordings.
+pub const APPLICATION_ID: &str = "airdata";
+
+/// Recording errors.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    /// The recording directory could not be created.
+    #[error("cannot create the recording directory {path}: {source}")]
+    CreateDir {
+        /// Directory.
+        path: PathBuf,
+        /// Cause.
+        source: std::io::Error,
+    },
+    /// The SDK refused to open a recording.
+    #[error("cannot open the recording {path}: {message}")]
+    Open {
+        /// File.
+        path: PathBuf,
+        /// Cause.
+        message: String,
+    },
+    /// The live gRPC server could not start.
+    #[error("cannot serve recordings on {addr}: {message}")]
+    Serve {
+        /// Address.
+        addr: String,
+        /// Cause.
+        message: String,
+    },
+    /// A recording could not be read back.
+    #[error("cannot read the recording {path}: {message}")]
+    Read {
+        /// File.
+        path: PathBuf,
+        /// Cause.
+        message: String,
+    },
+}
+
+/// Where recordings go.
+#[derive(Debug, Clone, Default)]
+pub struct RecordOptions {
+    /// Directory of the `.rrd` files (`None`: no files).
+    pub dir: Option<PathBuf>,
+    /// Also serve the recordings live over gRPC on this port of 127.0.0.1 (`None`: no).
+    pub serve_port: Option<u16>,
+}
+
+/// The live server, shared by every vehicle's recording stream (one server, one recording
+/// per vehicle in the viewer).
+struct SharedSink(Arc<rerun::grpc_server::GrpcServerSink>);
+
+impl rerun::sink::LogSink for SharedSink {
+    fn send(&self, msg: rerun::log::LogMsg) {
+        self.0.send(msg);
+    }
+
+    fn flush_blocking(&self, timeout: Duration) -> Result<(), rerun::sink::SinkFlushError> {
+        self.0.flush_blocking(timeout)
+    }
+}
+
+struct Flight {
+    rec: RecordingStream,
+    path: Option<PathBuf>,
+    alpha_stall_rad: Option<f64>,
+    /// Estimators whose series have been named.
+    named: std::collections::BTreeSet<String>,
+    /// When the vehicle was lost (the file closes [`LOST_GRACE`] later).
+    lost_at: Option<std::time::Instant>,
+}
+
+/// Records every vehicle's flights; the station calls it for each observation.
+pub struct Recorder {
+    dir: Option<PathBuf>,
+    live: Option<Arc<rerun::grpc_server::GrpcServerSink>>,
+    flights: BTreeMap<String, Flight>,
+    /// Files written so far (closed and open), in order of creation.
+    files: Vec<PathBuf>,
+}
+
+impl std::fmt::Debug for Recorder {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Recorder")
+            .field("dir", &self.dir)
+            .field("live", &self.live.is_some())
+            .field("flights", &self.flights.keys().collect::<Vec<_>>())
+            .finish()
+    }
+}
+
+/// `YYYYMMDDTHHMMSSZ` of a time.
+fn utc_stamp(t: SystemTime) -> String {
+    let secs = t
+        .duration_since(SystemTime::UNIX_EPOCH)
+        .map(|d| d.as_secs() as i64)
+        .unwrap_or(0);
+    match jiff::Timestamp::from_second(secs) {
+        Ok(ts) => ts.strftime("%Y%m%dT%H%M%SZ").to_string(),
+        Err(_) => format!("{secs}"),
+    }
+}
+
+/// A file name that is safe on every file system for a vehicle id.
+fn safe_name(vehicle: &str) -> String {
+    vehicle
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect()
+}
+
+fn blueprint() -> Blueprint {
+    let ts = |name: &str, origin: &str| TimeSeriesView::new(name).with_origin(origin);
+    Blueprint::new(Horizontal::new([
+        Vertical::new([
+            ts("Angle of attack (deg)", "/airdata/alpha_deg").into(),
+            ts("Sideslip (deg)", "/airdata/beta_deg").into(),
+            ts("Airspeed (m/s)", "/airdata/airspeed_mps").into(),
+        ])
+        .into(),
+        Vertical::new([
+            Spatial3DView::new("Wind (NED, m/s)")
+                .with_origin("/world")
+                .into(),
+            ts("Stall margin (deg)", "/airdata/stall_margin_deg").into(),
+            Tabs::new([
+                ts("Steady wind (m/s)", "/wind/steady_ned_mps").into(),
+                ts("Gust (m/s)", "/wind/turbulent_ned_mps").into(),
+                ts("Cross-check onboard - ground", "/crosscheck").into(),
+            ])
+            .into(),
+        ])
+        .into(),
+        Vertical::new([
+            Tabs::new([
+                ts("Accelerometer (m/s^2)", "/sensors/accel_body_mps2").into(),
+                ts("Gyro (deg/s)", "/sensors/gyro_body_degps").into(),
+                ts("Pitot (m/s)", "/sensors/pitot_mps").into(),
+                ts("GNSS velocity (m/s)", "/sensors/gnss_vel_ned_mps").into(),
+                ts("Attitude (deg)", "/sensors/attitude_deg").into(),
+                ts("Controls", "/sensors/controls").into(),
+            ])
+            .into(),
+            TextLogView::new("Alarms and events").into(),
+        ])
+        .into(),
+    ]))
+}
+
+fn names(rec: &RecordingStream, path: &str, names: &[&str]) {
+    let _ = rec.log_static(
+        path,
+        &rerun::SeriesLines::new().with_names(names.iter().copied()),
+    );
+}
+
+fn set_wall_time(rec: &RecordingStream, now: SystemTime) {
+    let secs = now
+        .duration_since(SystemTime::UNIX_EPOCH)
+        .map(|d| d.as_secs_f64())
+        .unwrap_or(0.0);
+    rec.set_timestamp_secs_since_epoch("wall_clock", secs);
+}
+
+/// Sets both timelines for what follows on this thread.
+fn at(rec: &RecordingStream, t_s: f64) {
+    rec.set_duration_secs("flight_time", t_s);
+    set_wall_time(rec, SystemTime::now());
+}
+
+fn with_band(value: f64, sigma: f64) -> [f64; 3] {
+    [value, value - 2.0 * sigma, value + 2.0 * sigma]
+}
+
+impl Recorder {
+    /// A recorder; starts the live server when asked.
+    pub fn new(options: &RecordOptions) -> Result<Self, RecordError> {
+        if let Some(dir) = &options.dir {
+            std::fs::create_dir_all(dir).map_err(|source| RecordError::CreateDir {
+                path: dir.clone(),
+                source,
+            })?;
+        }
+        let live = match options.serve_port {
+            None => None,
+            Some(port) => {
+                let sink = rerun::grpc_server::GrpcServerSink::new(
+                    "127.0.0.1",
+                    port,
+                    rerun::ServerOptions::default(),
+                )
+                .map_err(|e| RecordError::Serve {
+                    addr: format!("127.0.0.1:{port}"),
+                    message: e.to_string(),
+                })?;
+                Some(Arc::new(sink))
+            }
+        };
+        Ok(Self {
+            dir: options.dir.clone(),
+            live,
+            flights: BTreeMap::new(),
+            files: Vec::new(),
+        })
+    }
+
+    /// The address a viewer connects to (`rerun --connect <this>`), when serving live.
+    pub fn live_uri(&self) -> Option<String> {
+        self.live.as_ref().map(|s| s.uri().to_string())
+    }
+
+    /// Every file started so far.
+    pub fn files(&self) -> &[PathBuf] {
+        &self.files
+    }
+
+    fn open(&mut self, vehicle: &str) -> Result<(), RecordError> {
+        if self.flights.contains_key(vehicle) || (self.dir.is_none() && self.live.is_none()) {
+            return Ok(());
+        }
+        let now = SystemTime::now();
+        let stamp = utc_stamp(now);
+        let path = self.dir.as_ref().map(|d| {
+            let base = format!("{}_{stamp}", safe_name(vehicle));
+            let mut p = d.join(format!("{base}.rrd"));
+            let mut k = 2;
+            while p.exists() {
+                p = d.join(format!("{base}_{k}.rrd"));
+                k += 1;
+            }
+            p
+        });
+        let err = |message: String| RecordError::Open {
+            path: path.clone().unwrap_or_else(|| PathBuf::from("<live>")),
+            message,
+        };
+        let builder = RecordingStreamBuilder::new(APPLICATION_ID)
+            .recording_id(format!("{vehicle}-{stamp}"))
+            .recording_name(format!("{vehicle} {stamp}"))
+            .batcher_config(rerun::log::ChunkBatcherConfig {
+                flush_tick: FLUSH_TICK,
+                ..Default::default()
+            });
+        let rec = builder.buffered().map_err(|e| err(e.to_string()))?;
+        let mut sinks: Vec<Box<dyn rerun::sink::LogSink>> = Vec::new();
+        if let Some(p) = &path {
+            sinks.push(Box::new(
+                rerun::sink::FileSink::new(p).map_err(|e| err(e.to_string()))?,
+            ));
+            self.files.push(p.clone());
+        }
+        if let Some(live) = &self.live {
+            sinks.push(Box::new(SharedSink(live.clone())));
+        }
+        rec.set_sinks(sinks);
+        blueprint()
+            .send(
+                &rec,
+                BlueprintActivation {
+                    make_active: true,
+                    make_default: true,
+                },
+            )
+            .map_err(|e| err(e.to_string()))?;
+        let _ = rec.log_static("/world", &rerun::ViewCoordinates::FRD());
+        names(&rec, "/sensors/accel_body_mps2", &["x", "y", "z"]);
+        names(&rec, "/sensors/gyro_body_degps", &["p", "q", "r"]);
+        names(&rec, "/sensors/attitude_deg", &["roll", "pitch", "yaw"]);
+        names(
+            &rec,
+            "/sensors/gnss_vel_ned_mps",
+            &["north", "east", "down"],
+        );
+        names(
+            &rec,
+            "/sensors/controls",
+            &["aileron_deg", "elevator_deg", "rudder_deg", "throttle"],
+        );
+        set_wall_time(&rec, now);
+        let _ = rec.log(
+            "/events",
+            &rerun::TextLog::new(format!("flight of {vehicle} starts ({stamp})"))
+                .with_level(rerun::TextLogLevel::INFO),
+        );
+        tracing::info!(vehicle, path = ?path, "recording started");
+        self.flights.insert(
+            vehicle.to_string(),
+            Flight {
+                rec,
+                path,
+                alpha_stall_rad: None,
+                named: Default::default(),
+                lost_at: None,
+            },
+        );
+        Ok(())
+    }
+
+    /// Ends a vehicle's flight: flushes and closes its file.
+    pub fn close(&mut self, vehicle: &str) {
+        if let Some(f) = self.flights.remove(vehicle) {
+            set_wall_time(&f.rec, SystemTime::now());
+            let _ = f.rec.log(
+                "/events",
+                &rerun::TextLog::new(format!("recording of {vehicle} ends"))
+                    .with_level(rerun::TextLogLevel::INFO),
+            );
+            if let Err(e) = f.rec.flush_blocking() {
+                tracing::warn!(vehicle, "flushing the recording: {e}");
+            }
+            tracing::info!(vehicle, path = ?f.path, "recording closed");
+        }
+    }
+
+    /// Ends every flight.
+    pub fn close_all(&mut self) {
+        let vs: Vec<String> = self.flights.keys().cloned().collect();
+        for v in vs {
+            self.close(&v);
+        }
+    }
+
+    fn frame(&self, rec: &RecordingStream, f: &SensorFrame) {
+        at(rec, f.t_s);
+        let a = f.acc_body_mps2;
+        let g = f.gyro_body_radps;
+        let _ = rec.log(
+            "/sensors/accel_body_mps2",
+            &rerun::Scalars::new([a.x, a.y, a.z]),
+        );
+        let _ = rec.log(
+            "/sensors/gyro_body_degps",
+            &rerun::Scalars::new([g.x, g.y, g.z].map(f64::to_degrees)),
+        );
+        let _ = rec.log(
+            "/sensors/attitude_deg",
+            &rerun::Scalars::new(f.euler_rad.map(f64::to_degrees)),
+        );
+        let _ = rec.log("/sensors/alt_m", &rerun::Scalars::new([f.alt_m]));
+        if let Some(p) = f.pitot_mps {
+            let _ = rec.log("/sensors/pitot_mps", &rerun::Scalars::new([p]));
+        }
+        if let Some(v) = f.gnss_vel_ned_mps {
+            let _ = rec.log(
+                "/sensors/gnss_vel_ned_mps",
+                &rerun::Scalars::new([v.x, v.y, v.z]),
+            );
+        }
+        if let Some(c) = f.controls {
+            let _ = rec.log(
+                "/sensors/controls",
+                &rerun::Scalars::new([
+                    c.aileron_rad.to_degrees(),
+                    c.elevator_rad.to_degrees(),
+                    c.rudder_rad.to_degrees(),
+                    c.throttle,
+                ]),
+            );
+        }
+    }
+
+    fn estimate(
+        &self,
+        flight: &Flight,
+        name: &str,
+        e: &Estimate,
+        ground: Option<&Estimate>,
+        first: bool,
+    ) {
+        let rec = &flight.rec;
+        if first {
+            for q in ["alpha_deg", "beta_deg", "airspeed_mps"] {
+                names(
+                    rec,
+                    &format!("/airdata/{q}/{name}"),
+                    &[name, "-2 sigma", "+2 sigma"],
+                );
+            }
+            names(
+                rec,
+                &format!("/airdata/stall_margin_deg/{name}"),
+                &[name, "-3 sigma"],
+            );
+            for w in ["steady", "turbulent"] {
+                names(
+                    rec,
+                    &format!("/wind/{w}_ned_mps/{name}"),
+                    &["north", "east", "down"],
+                );
+            }
+            names(rec, &format!("/crosscheck/{name}"), &QUANTITIES);
+        }
+        at(rec, e.t_s);
+        let deg = f64::to_degrees;
+        let _ = rec.log(
+            format!("/airdata/alpha_deg/{name}"),
+            &rerun::Scalars::new(with_band(deg(e.alpha_rad.value), deg(e.alpha_rad.sigma))),
+        );
+        let _ = rec.log(
+            format!("/airdata/beta_deg/{name}"),
+            &rerun::Scalars::new(with_band(deg(e.beta_rad.value), deg(e.beta_rad.sigma))),
+        );
+        let _ = rec.log(
+            format!("/airdata/airspeed_mps/{name}"),
+            &rerun::Scalars::new(with_band(e.airspeed_mps.value, e.airspeed_mps.sigma)),
+        );
+        if let Some(stall) = flight.alpha_stall_rad {
+            let m = stall_margin(stall, e);
+            let _ = rec.log(
+                format!("/airdata/stall_margin_deg/{name}"),
+                &rerun::Scalars::new([deg(m.margin_rad), deg(m.lower_3sigma_rad)]),
+            );
+        }
+        let steady = e.wind_steady_ned_mps.map(|u| u.value);
+        let turb = e.wind_turb_ned_mps.map(|u| u.value);
+        let _ = rec.log(
+            format!("/wind/steady_ned_mps/{name}"),
+            &rerun::Scalars::new(steady),
+        );
+        let _ = rec.log(
+            format!("/wind/turbulent_ned_mps/{name}"),
+            &rerun::Scalars::new(turb),
+        );
+        let f32v = |v: [f64; 3]| [v[0] as f32, v[1] as f32, v[2] as f32];
+        let _ = rec.log(
+            format!("/world/wind/{name}/steady"),
+            &rerun::Arrows3D::from_vectors([f32v(steady)]).with_labels([format!("{name} steady")]),
+        );
+        let _ = rec.log(
+            format!("/world/wind/{name}/turbulent"),
+            &rerun::Arrows3D::from_vectors([f32v(turb)]).with_origins([f32v(steady)]),
+        );
+        if let Some(g) = ground {
+            let (wa, wb) = (e.wind_ned_mps(), g.wind_ned_mps());
+            let _ = rec.log(
+                format!("/crosscheck/{name}"),
+                &rerun::Scalars::new([
+                    deg(e.alpha_rad.value - g.alpha_rad.value),
+                    deg(e.beta_rad.value - g.beta_rad.value),
+                    e.airspeed_mps.value - g.airspeed_mps.value,
+                    wa[0] - wb[0],
+                    wa[1] - wb[1],
+                    wa[2] - wb[2],
+                ]),
+            );
+        }
+    }
+}
+
+impl StationObserver for Recorder {
+    fn tick(&mut self) {
+        let done: Vec<String> = self
+            .flights
+            .iter()
+            .filter(|(_, f)| f.lost_at.is_some_and(|t| t.elapsed() >= LOST_GRACE))
+            .map(|(v, _)| v.clone())
+            .collect();
+        for v in done {
+            self.close(&v);
+        }
+    }
+
+    fn observe(&mut self, o: &Observation<'_>) {
+        let vehicle = o.vehicle();
+        match o {
+            Observation::Alive { alive: false, .. } => {
+                if let Some(f) = self.flights.get_mut(vehicle) {
+                    f.lost_at.get_or_insert_with(std::time::Instant::now);
+                    set_wall_time(&f.rec, SystemTime::now());
+                    let _ = f.rec.log(
+                        "/events",
+                        &rerun::TextLog::new(format!("{vehicle} lost"))
+                            .with_level(rerun::TextLogLevel::WARN),
+                    );
+                }
+                return;
+            }
+            Observation::Alive { alive: true, .. } => {
+                // back after a loss: a new flight
+                if self
+                    .flights
+                    .get(vehicle)
+                    .is_some_and(|f| f.lost_at.is_some())
+                {
+                    self.close(vehicle);
+                }
+            }
+            _ => {}
+        }
+        if let Err(e) = self.open(vehicle) {
+            tracing::error!("{e}");
+            return;
+        }
+        let Some(flight) = self.flights.get_mut(vehicle) else {
+            return;
+        };
+        match o {
+            Observation::Alive { .. } => {}
+            Observation::Aircraft {
+                alpha_stall_rad, ..
+            } => flight.alpha_stall_rad = *alpha_stall_rad,
+            Observation::Frame { frame, .. } => {
+                let rec = flight.rec.clone();
+                self.frame(&rec, frame);
+            }
+            Observation::Estimate {
+                name,
+                onboard,
+                ground,
+                ..
+            } => {
+                let first = flight.named.insert(name.to_string());
+                if let Some(f) = self.flights.get(vehicle) {
+                    self.estimate(f, name, onboard, *ground, first);
+                }
+            }
+            Observation::Alarm { alarm } => {
+                let rec = flight.rec.clone();
+                at(&rec, alarm.since_t_s);
+                let _ = rec.log(
+                    "/alarms",
+                    &rerun::TextLog::new(format!(
+                        "{}: onboard and ground {} disagree by {:.3} (threshold {})",
+                        alarm.estimator, alarm.quantity, alarm.max_difference, alarm.threshold
+                    ))
+                    .with_level(rerun::TextLogLevel::WARN),
+                );
+            }
+            Observation::Gap { missed, t_s, .. } => {
+                let rec = flight.rec.clone();
+                if let Some(t) = t_s {
+                    at(&rec, *t);
+                }
+                let _ = rec.log(
+                    "/events",
+                    &rerun::TextLog::new(format!(
+                        "{missed} raw frames lost and not recovered: cross-check suspended"
+                    ))
+                    .with_level(rerun::TextLogLevel::WARN),
+                );
+            }
+        }
+    }
+}
+
+impl Drop for Recorder {
+    fn drop(&mut self) {
+        self.close_all();
+    }
+}
+
+/// What a recording holds: rows per entity of the recording store, and the blueprint.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RecordingSummary {
+    /// Rows (logged samples on the timelines) per entity path.
+    pub rows: BTreeMap<String, u64>,
+    /// Entities with static data (series names, view coordinates).
+    pub static_entities: std::collections::BTreeSet<String>,
+    /// Timelines seen.
+    pub timelines: Vec<String>,
+    /// Whether a blueprint store is in the file.
+    pub has_blueprint: bool,
+    /// Application id of the recording.
+    pub application_id: Option<String>,
+}
+
+/// Reads a recording back (complete or cut short by a crash).
+pub fn summarize(path: &Path) -> Result<RecordingSummary, RecordError> {
+    use rerun::external::re_log_encoding::DecoderApp;
+    use rerun::log::LogMsg;
+    let err = |message: String| RecordError::Read {
+        path: path.to_path_buf(),
+        message,
+    };
+    let file = std::fs::File::open(path).map_err(|e| err(e.to_string()))?;
+    let decoder =
+        DecoderApp::decode_eager(std::io::BufReader::new(file)).map_err(|e| err(e.to_string()))?;
+    let mut s = RecordingSummary::default();
+    let mut timelines = std::collections::BTreeSet::new();
+    for msg in decoder {
+        let msg = msg.map_err(|e| err(e.to_string()))?;
+        match msg {
+            LogMsg::SetStoreInfo(info) => match info.info.store_id.kind() {
+                rerun::StoreKind::Blueprint => s.has_blueprint = true,
+                rerun::StoreKind::Recording => {
+                    s.application_id = Some(info.info.application_id().to_string());
+                }
+            },
+            LogMsg::ArrowMsg(store_id, arrow) => {
+                if store_id.kind() != rerun::StoreKind::Recording {
+                    continue;
+                }
+                let chunk =
+                    rerun::log::Chunk::from_arrow_msg(&arrow).map_err(|e| err(e.to_string()))?;
+                let entity = chunk.entity_path().to_string();
+                if chunk.is_static() {
+                    s.static_entities.insert(entity);
+                    continue;
+                }
+                *s.rows.entry(entity).or_default() += chunk.num_rows() as u64;
+                for t in chunk.timelines().keys() {
+                    timelines.insert(t.to_string());
+                }
+            }
+            LogMsg::BlueprintActivationCommand(_) => {}
+        }
+    }
+    s.timelines = timelines.into_iter().collect();
+    Ok(s)
+}
