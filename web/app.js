@@ -47,10 +47,10 @@ function makeCard(id) {
       { scale: "mps", label: "m/s", side: 1, grid: { show: false }, stroke: "#2a8a3a" },
     ],
     series: [
-      {},
-      { label: "AoA", scale: "deg", stroke: "#1f6fd6", width: 1.5 },
-      { label: "sideslip", scale: "deg", stroke: "#9b59b6", width: 1 },
-      { label: "airspeed", scale: "mps", stroke: "#2a8a3a", width: 1.5 },
+      { label: "flight time (s)" },
+      { label: "AoA (deg)", scale: "deg", stroke: "#1f6fd6", width: 1.5, points: { show: false } },
+      { label: "sideslip (deg)", scale: "deg", stroke: "#9b59b6", width: 1, points: { show: false } },
+      { label: "airspeed (m/s)", scale: "mps", stroke: "#2a8a3a", width: 1.5, points: { show: false } },
     ],
   }, data, $(".chart", el));
   const card = { el, plot, data, lastT: -Infinity };

@@ -545,15 +545,14 @@ impl StationObserver for Recorder {
                 }
                 return;
             }
-            Observation::Alive { alive: true, .. } => {
-                // back after a loss: a new flight
+            // back after a loss: a new flight
+            Observation::Alive { alive: true, .. }
                 if self
                     .flights
                     .get(vehicle)
-                    .is_some_and(|f| f.lost_at.is_some())
-                {
-                    self.close(vehicle);
-                }
+                    .is_some_and(|f| f.lost_at.is_some()) =>
+            {
+                self.close(vehicle);
             }
             _ => {}
         }

@@ -4,7 +4,8 @@
 //!
 //! Needs Debian's `chromium` and `chromium-driver` (`.ci/run` installs them). Without them
 //! the test fails, saying so, unless `AIRDATA_SKIP_BROWSER=1` is set. With
-//! `AIRDATA_SCREENSHOT=FILE.png` it also saves a screenshot of the dashboard (the README's).
+//! `AIRDATA_SCREENSHOT=FILE.png` it also saves a screenshot of the dashboard (the README's),
+//! `AIRDATA_SCREENSHOT_WAIT_S` seconds (default 3) after the checks.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
@@ -78,7 +79,7 @@ async fn dashboard_shows_both_vehicles_live_and_restarts_an_estimator() {
         record: dir.path().to_path_buf(),
         no_record: false,
         rerun_serve: None,
-        duration_s: Some(120.0),
+        duration_s: Some(300.0),
     };
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let demo = tokio::spawn(async move {
@@ -102,7 +103,7 @@ async fn dashboard_shows_both_vehicles_live_and_restarts_an_estimator() {
     let client = wait_for("chromedriver", Duration::from_secs(20), || {
         let caps = caps.clone();
         async move {
-            ClientBuilder::native()
+            ClientBuilder::new(hyper_util::client::legacy::connect::HttpConnector::new())
                 .capabilities(caps)
                 .connect(&format!("http://127.0.0.1:{port}"))
                 .await
@@ -207,7 +208,11 @@ async fn dashboard_shows_both_vehicles_live_and_restarts_an_estimator() {
     assert!(result.contains("401"), "{result}");
 
     if let Ok(path) = std::env::var("AIRDATA_SCREENSHOT") {
-        tokio::time::sleep(Duration::from_secs(3)).await;
+        let wait_s = std::env::var("AIRDATA_SCREENSHOT_WAIT_S")
+            .ok()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or(3);
+        tokio::time::sleep(Duration::from_secs(wait_s)).await;
         let png = client.screenshot().await.unwrap();
         std::fs::write(&path, png).unwrap();
     }
