@@ -91,6 +91,11 @@ async fn start_ground(
         record: ground::record::RecordOptions {
             dir: record,
             serve_port: None,
+            flush_tick: std::env::var("FLUSH_MS")
+                .ok()
+                .and_then(|s| s.parse().ok())
+                .map(Duration::from_millis),
+            no_compact: std::env::var("NO_COMPACT").is_ok(),
         },
         crosscheck: Default::default(),
     };
@@ -109,16 +114,18 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
     sorted[k]
 }
 
-async fn latency(duration_s: f64) -> anyhow::Result<()> {
-    let (gs, ep) = hub().await?;
-    let dir = tempfile::tempdir()?;
-    let (addr, stop, server) = start_ground(gs, Some(dir.path().to_path_buf())).await?;
-    let vs = peer(&ep).await?;
-    // publication times of the onboard estimates, by the bits of their t_s
-    let published: Arc<Mutex<std::collections::HashMap<u64, Instant>>> = Arc::default();
+/// Publication times of a vehicle's onboard `wenz2016` estimates, seen by a subscriber in
+/// the vehicle's own session, by the bits of their t_s.
+type Published = Arc<Mutex<std::collections::HashMap<u64, Instant>>>;
+
+async fn watch_publications(
+    session: &zenoh::Session,
+    vehicle: &str,
+) -> anyhow::Result<(Published, zenoh::pubsub::Subscriber<()>)> {
+    let published: Published = Arc::default();
     let p2 = published.clone();
-    let _sub = vs
-        .declare_subscriber(airdata::keys::estimate("bench-1", "wenz2016"))
+    let sub = session
+        .declare_subscriber(airdata::keys::estimate(vehicle, "wenz2016"))
         .callback(move |s| {
             let now = Instant::now();
             if let Ok((_, e)) = airdata::wire::decode_estimate(&s.payload().to_bytes()) {
@@ -129,6 +136,76 @@ async fn latency(duration_s: f64) -> anyhow::Result<()> {
         })
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok((published, sub))
+}
+
+/// Times a vehicle's onboard `wenz2016` estimates from publication to the API showing them.
+struct LatencyPoller {
+    addr: SocketAddr,
+    path: String,
+    published: Published,
+    seen: std::collections::HashSet<u64>,
+    latencies_ms: Vec<f64>,
+    polls: u64,
+}
+
+impl LatencyPoller {
+    fn new(addr: SocketAddr, vehicle: &str, published: Published) -> Self {
+        Self {
+            addr,
+            path: format!("/api/vehicles/{vehicle}/estimates"),
+            published,
+            seen: Default::default(),
+            latencies_ms: Vec::new(),
+            polls: 0,
+        }
+    }
+
+    /// One request: a new estimate in the answer is timed.
+    fn poll(&mut self) {
+        let Ok(v) = get(self.addr, &self.path) else {
+            return;
+        };
+        let now = Instant::now();
+        self.polls += 1;
+        if let Some(t) = v["onboard"]["wenz2016"]["t_s"].as_f64() {
+            if self.seen.insert(t.to_bits()) {
+                if let Some(p) = self
+                    .published
+                    .lock()
+                    .ok()
+                    .and_then(|m| m.get(&t.to_bits()).copied())
+                {
+                    self.latencies_ms
+                        .push(now.duration_since(p).as_secs_f64() * 1e3);
+                }
+            }
+        }
+    }
+
+    fn sorted(mut self) -> Vec<f64> {
+        self.latencies_ms.sort_by(f64::total_cmp);
+        self.latencies_ms
+    }
+}
+
+fn latency_line(lat: &[f64]) -> String {
+    format!(
+        "median {:.2} ms, p90 {:.2} ms, p99 {:.2} ms, max {:.2} ms ({} samples)",
+        percentile(lat, 0.5),
+        percentile(lat, 0.9),
+        percentile(lat, 0.99),
+        lat.last().copied().unwrap_or(f64::NAN),
+        lat.len()
+    )
+}
+
+async fn latency(duration_s: f64) -> anyhow::Result<()> {
+    let (gs, ep) = hub().await?;
+    let dir = tempfile::tempdir()?;
+    let (addr, stop, server) = start_ground(gs, Some(dir.path().to_path_buf())).await?;
+    let vs = peer(&ep).await?;
+    let (published, _sub) = watch_publications(&vs, "bench-1").await?;
     let node_session = vs.clone();
     let node = tokio::spawn(async move {
         run_node(
@@ -140,47 +217,22 @@ async fn latency(duration_s: f64) -> anyhow::Result<()> {
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))
     });
-    let poller = tokio::task::spawn_blocking(move || {
-        let mut seen = std::collections::HashSet::new();
-        let mut latencies_ms = Vec::new();
-        let mut polls = 0u64;
+    let (lat, poll_ms) = tokio::task::spawn_blocking(move || {
+        let mut p = LatencyPoller::new(addr, "bench-1", published);
         let start = Instant::now();
         while start.elapsed().as_secs_f64() < duration_s + 1.0 {
-            let Ok(v) = get(addr, "/api/vehicles/bench-1/estimates") else {
-                continue;
-            };
-            let now = Instant::now();
-            polls += 1;
-            if let Some(t) = v["onboard"]["wenz2016"]["t_s"].as_f64() {
-                if seen.insert(t.to_bits()) {
-                    if let Some(p) = published
-                        .lock()
-                        .ok()
-                        .and_then(|m| m.get(&t.to_bits()).copied())
-                    {
-                        latencies_ms.push(now.duration_since(p).as_secs_f64() * 1e3);
-                    }
-                }
-            }
+            p.poll();
         }
-        (latencies_ms, polls, start.elapsed().as_secs_f64())
-    });
-    let (mut lat, polls, elapsed) = poller.await?;
+        let period_ms = start.elapsed().as_secs_f64() * 1e3 / p.polls.max(1) as f64;
+        (p.sorted(), period_ms)
+    })
+    .await?;
     node.await??;
     let _ = stop.send(());
     server.await??;
-    lat.sort_by(f64::total_cmp);
     println!(
-        "latency onboard publish -> ground API (wenz2016 estimates at 10 Hz, {} samples, API polled every {:.2} ms):",
-        lat.len(),
-        elapsed * 1e3 / polls.max(1) as f64
-    );
-    println!(
-        "  median {:.2} ms, p90 {:.2} ms, p99 {:.2} ms, max {:.2} ms",
-        percentile(&lat, 0.5),
-        percentile(&lat, 0.9),
-        percentile(&lat, 0.99),
-        lat.last().copied().unwrap_or(f64::NAN)
+        "latency onboard publish -> ground API, one vehicle (wenz2016 estimates at 10 Hz, API polled every {poll_ms:.2} ms): {}",
+        latency_line(&lat)
     );
     Ok(())
 }
@@ -189,11 +241,15 @@ async fn fleet(duration_s: f64, n: usize) -> anyhow::Result<bool> {
     let (gs, ep) = hub().await?;
     let dir = tempfile::tempdir()?;
     let (addr, stop, server) = start_ground(gs, Some(dir.path().to_path_buf())).await?;
-    let mut nodes = Vec::new();
     let mut sessions = Vec::new();
-    for k in 0..n {
-        let s = peer(&ep).await?;
-        sessions.push(s.clone());
+    for _ in 0..n {
+        sessions.push(peer(&ep).await?);
+    }
+    // the last vehicle's estimates are timed from publication to the API, under load
+    let (published, _sub) = watch_publications(&sessions[n - 1], &format!("fleet-{n}")).await?;
+    let mut nodes = Vec::new();
+    for (k, s) in sessions.iter().enumerate() {
+        let s = s.clone();
         let id = format!("fleet-{}", k + 1);
         let src = source(k as u64 + 1, duration_s)?;
         nodes.push(tokio::spawn(async move {
@@ -202,26 +258,22 @@ async fn fleet(duration_s: f64, n: usize) -> anyhow::Result<bool> {
                 .map_err(|e| anyhow::anyhow!("{e}"))
         }));
     }
-    // the station's lag: how far the newest frame time it shows is behind the flight time
-    let t0 = Instant::now();
-    let sampler = tokio::task::spawn_blocking(move || {
-        let mut worst_lag_s: f64 = 0.0;
-        while t0.elapsed().as_secs_f64() < duration_s - 1.0 {
-            std::thread::sleep(Duration::from_millis(500));
-            if let Ok(v) = get(addr, "/api/vehicles/fleet-1/estimates") {
-                if let Some(t) = v["ground"]["johansen2015"]["t_s"].as_f64() {
-                    // the node starts a little after t0: the lag is an upper bound
-                    worst_lag_s = worst_lag_s.max(t0.elapsed().as_secs_f64() - t);
-                }
-            }
+    let last = format!("fleet-{n}");
+    let poller = tokio::task::spawn_blocking(move || {
+        // a slower poll (every ~5 ms) so the poller itself does not load the machine
+        let mut p = LatencyPoller::new(addr, &last, published);
+        let start = Instant::now();
+        while start.elapsed().as_secs_f64() < duration_s - 1.0 {
+            p.poll();
+            std::thread::sleep(Duration::from_millis(5));
         }
-        worst_lag_s
+        p.sorted()
     });
     let mut published = Vec::new();
     for node in nodes {
         published.push(node.await??.frames_published);
     }
-    let lag = sampler.await?;
+    let lat = poller.await?;
     tokio::time::sleep(Duration::from_secs(2)).await;
     let list = tokio::task::spawn_blocking(move || get(addr, "/api/vehicles")).await??;
     let _ = stop.send(());
@@ -248,8 +300,9 @@ async fn fleet(duration_s: f64, n: usize) -> anyhow::Result<bool> {
         .map(|m| m.len())
         .sum();
     println!(
-        "{n:>4} vehicles x {duration_s} s: published {total}, received {received} ({complete}/{n} complete), missed {missed}, worst station lag {lag:.2} s, recordings {:.1} MB",
-        bytes as f64 / 1e6
+        "{n:>4} vehicles x {duration_s} s: published {total}, received {received} ({complete}/{n} complete), missed {missed}, recordings {:.1} MB; latency of fleet-{n} to the API (polled every ~5 ms): {}",
+        bytes as f64 / 1e6,
+        latency_line(&lat)
     );
     Ok(received == total && missed == 0)
 }

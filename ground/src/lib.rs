@@ -154,6 +154,8 @@ impl ServeArgs {
             record: record::RecordOptions {
                 dir: self.record.clone(),
                 serve_port: self.rerun_serve,
+                flush_tick: None,
+                no_compact: false,
             },
             crosscheck: station::CrossCheckConfig::default(),
         }
@@ -282,6 +284,8 @@ pub async fn demo(
         record: record::RecordOptions {
             dir: (!args.no_record).then(|| args.record.clone()),
             serve_port: args.rerun_serve,
+            flush_tick: None,
+            no_compact: false,
         },
         crosscheck: station::CrossCheckConfig::default(),
     };

@@ -7,10 +7,13 @@
 //! flight and a new file. Files are named `<vehicle>_<UTC start, YYYYMMDDTHHMMSSZ>.rrd`, so
 //! a directory listing sorts each vehicle's flights by time.
 //!
-//! The SDK batches for at most [`FLUSH_TICK`] and its file sink writes every batch to the
-//! file at once, so a crash of the ground loses at most the last fraction of a second; a
-//! file whose writer died has no footer but stays readable (the Rerun viewer and
-//! [`summarize`] read it).
+//! The SDK batches for at most [`FLUSH_TICK`] (1 s) and its file sink writes every batch to
+//! the file at once, so a crash of the ground loses at most the last second; a file whose
+//! writer died has no footer but stays readable (the Rerun viewer and [`summarize`] read
+//! it). Streaming writes many small chunks (one per entity per batch, about 100 kB/s per
+//! vehicle); when the flight ends the file is compacted in the background ([`compact`]:
+//! chunks merged, about 43 kB/s of flight) and replaced once the compacted copy is
+//! complete.
 //!
 //! # Entity layout
 //!
@@ -56,7 +59,7 @@ use std::sync::Arc;
 use std::time::{Duration, SystemTime};
 
 /// Longest time data waits in the SDK's batcher before it is written.
-pub const FLUSH_TICK: Duration = Duration::from_millis(200);
+pub const FLUSH_TICK: Duration = Duration::from_secs(1);
 
 /// How long a lost vehicle's recording stays open for samples still in flight.
 pub const LOST_GRACE: Duration = Duration::from_secs(3);
@@ -108,6 +111,10 @@ pub struct RecordOptions {
     pub dir: Option<PathBuf>,
     /// Also serve the recordings live over gRPC on this port of 127.0.0.1 (`None`: no).
     pub serve_port: Option<u16>,
+    /// Longest time data waits in the SDK's batcher (`None`: [`FLUSH_TICK`]).
+    pub flush_tick: Option<Duration>,
+    /// Keep the files as streamed instead of compacting them when the flight ends.
+    pub no_compact: bool,
 }
 
 /// The live server, shared by every vehicle's recording stream (one server, one recording
@@ -137,6 +144,9 @@ struct Flight {
 /// Records every vehicle's flights; the station calls it for each observation.
 pub struct Recorder {
     dir: Option<PathBuf>,
+    flush_tick: Duration,
+    compact: bool,
+    compactions: Vec<std::thread::JoinHandle<()>>,
     live: Option<Arc<rerun::grpc_server::GrpcServerSink>>,
     flights: BTreeMap<String, Flight>,
     /// Files written so far (closed and open), in order of creation.
@@ -268,6 +278,9 @@ impl Recorder {
         };
         Ok(Self {
             dir: options.dir.clone(),
+            flush_tick: options.flush_tick.unwrap_or(FLUSH_TICK),
+            compact: !options.no_compact,
+            compactions: Vec::new(),
             live,
             flights: BTreeMap::new(),
             files: Vec::new(),
@@ -308,7 +321,7 @@ impl Recorder {
             .recording_id(format!("{vehicle}-{stamp}"))
             .recording_name(format!("{vehicle} {stamp}"))
             .batcher_config(rerun::log::ChunkBatcherConfig {
-                flush_tick: FLUSH_TICK,
+                flush_tick: self.flush_tick,
                 ..Default::default()
             });
         let rec = builder.buffered().map_err(|e| err(e.to_string()))?;
@@ -323,6 +336,8 @@ impl Recorder {
             sinks.push(Box::new(SharedSink(live.clone())));
         }
         rec.set_sinks(sinks);
+        // the SDK's `log_time` would duplicate `wall_clock`
+        rec.set_log_time_enabled(false);
         blueprint()
             .send(
                 &rec,
@@ -378,15 +393,32 @@ impl Recorder {
             if let Err(e) = f.rec.flush_blocking() {
                 tracing::warn!(vehicle, "flushing the recording: {e}");
             }
+            // dropping the stream finalizes the file (footer)
+            drop(f.rec);
             tracing::info!(vehicle, path = ?f.path, "recording closed");
+            if let (true, Some(path)) = (self.compact, f.path) {
+                self.compactions
+                    .push(std::thread::spawn(move || match compact(&path) {
+                        Ok((before, after)) => tracing::info!(
+                            ?path,
+                            before_bytes = before,
+                            after_bytes = after,
+                            "recording compacted"
+                        ),
+                        Err(e) => tracing::warn!("{e} (the streamed file is kept as it is)"),
+                    }));
+            }
         }
     }
 
-    /// Ends every flight.
+    /// Ends every flight and waits for the files to be compacted.
     pub fn close_all(&mut self) {
         let vs: Vec<String> = self.flights.keys().cloned().collect();
         for v in vs {
             self.close(&v);
+        }
+        for h in self.compactions.drain(..) {
+            let _ = h.join();
         }
     }
 
@@ -616,6 +648,28 @@ impl Drop for Recorder {
     fn drop(&mut self) {
         self.close_all();
     }
+}
+
+/// Rewrites a finished recording with its chunks merged (the SDK streams small chunks, one
+/// per entity per batch; merged, the file is several times smaller and faster to open).
+/// The streamed file is replaced only once the compacted one is complete. Returns the sizes
+/// before and after, bytes.
+pub fn compact(path: &Path) -> Result<(u64, u64), RecordError> {
+    let err = |message: String| RecordError::Read {
+        path: path.to_path_buf(),
+        message,
+    };
+    let before = std::fs::metadata(path).map_err(|e| err(e.to_string()))?.len();
+    let tmp = path.with_extension("rrd.compacting");
+    rerun::rrd::optimize_file(
+        path,
+        &tmp,
+        &rerun::rrd::OptimizationProfile::OBJECT_STORE,
+    )
+    .map_err(|e| err(format!("compaction: {e:#}")))?;
+    let after = std::fs::metadata(&tmp).map_err(|e| err(e.to_string()))?.len();
+    std::fs::rename(&tmp, path).map_err(|e| err(e.to_string()))?;
+    Ok((before, after))
 }
 
 /// What a recording holds: rows per entity of the recording store, and the blueprint.

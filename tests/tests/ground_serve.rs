@@ -83,6 +83,8 @@ async fn serve_reports_vehicles_cross_checks_restarts_and_records_a_killed_vehic
         record: RecordOptions {
             dir: Some(dir.path().to_path_buf()),
             serve_port: None,
+            flush_tick: None,
+            no_compact: false,
         },
         crosscheck: Default::default(),
     };
