@@ -598,6 +598,93 @@ mod tests {
     }
 
     #[tokio::test]
+    async fn the_openapi_description_covers_every_route() {
+        let (s, v) = call(get("/api/openapi.json")).await;
+        assert_eq!(s, StatusCode::OK);
+        assert_eq!(v["openapi"].as_str().unwrap().split('.').next(), Some("3"));
+        let mut paths: Vec<&str> = v["paths"]
+            .as_object()
+            .unwrap()
+            .keys()
+            .map(String::as_str)
+            .collect();
+        paths.sort();
+        assert_eq!(
+            paths,
+            [
+                "/api/alarms",
+                "/api/openapi.json",
+                "/api/stream",
+                "/api/vehicles",
+                "/api/vehicles/{id}",
+                "/api/vehicles/{id}/estimates",
+                "/api/vehicles/{id}/estimators/{name}/restart",
+                "/api/vehicles/{id}/history",
+            ]
+        );
+        let restart = &v["paths"]["/api/vehicles/{id}/estimators/{name}/restart"]["post"];
+        for code in ["200", "400", "401", "404", "504"] {
+            assert!(restart["responses"][code].is_object(), "{code}");
+        }
+        assert!(v["components"]["securitySchemes"]["bearer"].is_object());
+        assert!(v["components"]["schemas"]["HistorySample"].is_object());
+    }
+
+    #[tokio::test]
+    async fn history_returns_the_window_thinned() {
+        let st = state();
+        {
+            let mut g = st.station.state.lock().unwrap();
+            let vs = g.vehicles.get_mut("uav-1").unwrap();
+            let h = vs.history.entry("wenz2016".into()).or_default();
+            for k in 0..100 {
+                let mut e = airdata::estimators::Estimate::empty(k as f64 * 0.1, 0);
+                e.alpha_rad.value = 0.01 * k as f64;
+                h.push_back(crate::station::HistoryPoint {
+                    onboard: e,
+                    ground: None,
+                });
+            }
+        }
+        let resp = app(st)
+            .oneshot(get(
+                "/api/vehicles/uav-1/history?estimator=wenz2016&from_t_s=2&to_t_s=5.05&max_points=10",
+            ))
+            .await
+            .unwrap();
+        assert_eq!(resp.status(), StatusCode::OK);
+        let v: Value = serde_json::from_slice(
+            &axum::body::to_bytes(resp.into_body(), 1 << 20)
+                .await
+                .unwrap(),
+        )
+        .unwrap();
+        let w = v["estimators"]["wenz2016"].as_array().unwrap();
+        // 31 points in [2, 5.05] (t = 2.0 .. 5.0), thinned by 4 to 8
+        assert_eq!(w.len(), 8, "{w:?}");
+        assert!((w[0]["t_s"].as_f64().unwrap() - 2.0).abs() < 1e-9);
+        assert!((w[1]["t_s"].as_f64().unwrap() - 2.4).abs() < 1e-9);
+        let a = w[1]["alpha_deg"].as_f64().unwrap();
+        assert!((a - 0.24f64.to_degrees()).abs() < 1e-9, "{a}");
+    }
+
+    #[tokio::test]
+    async fn the_dashboard_is_served() {
+        for (path, ty) in [
+            ("/", "text/html"),
+            ("/app.js", "text/javascript"),
+            ("/vendor/uplot/uPlot.iife.min.js", "text/javascript"),
+        ] {
+            let resp = app(state()).oneshot(get(path)).await.unwrap();
+            assert_eq!(resp.status(), StatusCode::OK, "{path}");
+            assert!(resp.headers()["content-type"]
+                .to_str()
+                .unwrap()
+                .starts_with(ty));
+        }
+    }
+
+    #[tokio::test]
     async fn errors_are_json_with_the_right_status() {
         let (s, v) = call(get("/api/vehicles/nope")).await;
         assert_eq!(s, StatusCode::NOT_FOUND);
