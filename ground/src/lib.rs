@@ -8,6 +8,7 @@ pub mod api;
 /// Zenoh configuration from a file and endpoints (the same rules as `onboard run`).
 pub use onboard::node::zenoh_config;
 
+pub mod diagnose_cmd;
 pub mod eval_cmd;
 pub mod plot;
 pub mod record;

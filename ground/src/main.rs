@@ -20,6 +20,9 @@ enum Command {
     },
     /// Run every applicable estimator over a flight log and report errors against truth.
     Eval(ground::eval_cmd::EvalArgs),
+    /// Find where the model and a measured flight disagree, name the missing effect, write
+    /// the corrected model.
+    Diagnose(ground::diagnose_cmd::DiagnoseArgs),
     /// Run the cross-checking ground station and its HTTP/JSON API.
     Serve(ground::ServeArgs),
     /// One process, no external server: simulated vehicles, onboard pipelines, the station
@@ -73,6 +76,16 @@ fn main() -> anyhow::Result<()> {
                 })
                 .await
             })?;
+        }
+        Command::Diagnose(args) => {
+            let r = ground::diagnose_cmd::run_diagnose(&args)?;
+            match args.format {
+                ground::eval_cmd::Format::Table => {
+                    print!("{}", ground::diagnose_cmd::format_table(&r));
+                    println!("report: {}", args.out.join("report.md").display());
+                }
+                ground::eval_cmd::Format::Json => println!("{}", serde_json::to_string_pretty(&r)?),
+            }
         }
         Command::LogInfo { log } => print!("{}", ground::log_info(&log)?),
         Command::Eval(args) => {

@@ -109,3 +109,108 @@ pub fn plot_panels(path: &Path, panels: &[Panel]) -> Result<(), String> {
     }
     root.present().map_err(|e| e.to_string())
 }
+
+/// The residuals of a diagnosis, before and after, per channel: over time (`vs_condition`
+/// false) or against the AoA and the airspeed of the flight condition (true).
+pub fn plot_residuals(
+    d: &airdata::diagnose::Diagnosis,
+    path: &Path,
+    vs_condition: bool,
+) -> anyhow::Result<()> {
+    use airdata::diagnose::CHANNELS;
+    let s = &d.series;
+    let channels: Vec<usize> = (0..CHANNELS.len())
+        .filter(|&c| s.before.iter().any(|r| r[c].is_finite()))
+        .collect();
+    let unit = |c: usize| if c >= 4 { "m/s^2" } else { "m/s" };
+    if !vs_condition {
+        let panels: Vec<Panel> = channels
+            .iter()
+            .map(|&c| Panel {
+                title: format!("residual {} ({})", CHANNELS[c], unit(c)),
+                truth: Vec::new(),
+                estimates: vec![
+                    (
+                        "before".into(),
+                        s.t_s
+                            .iter()
+                            .zip(&s.before)
+                            .map(|(t, r)| (*t, r[c]))
+                            .collect(),
+                    ),
+                    (
+                        "after".into(),
+                        s.t_s
+                            .iter()
+                            .zip(&s.after)
+                            .map(|(t, r)| (*t, r[c]))
+                            .collect(),
+                    ),
+                ],
+            })
+            .collect();
+        return plot_panels(path, &panels).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()));
+    }
+    font().map_err(|e| anyhow::anyhow!(e))?;
+    let rows = channels.len().max(1);
+    let root = BitMapBackend::new(path, (1400, 260 * rows as u32)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let areas = root.split_evenly((rows, 2));
+    type Getter = fn(&airdata::diagnose::Condition) -> f64;
+    let conds: [(&str, Getter); 2] = [
+        ("AoA (deg)", |c| c.alpha_deg),
+        ("airspeed (m/s)", |c| c.airspeed_mps),
+    ];
+    for (i, &c) in channels.iter().enumerate() {
+        for (j, (xname, get)) in conds.iter().enumerate() {
+            let area = &areas[2 * i + j];
+            let pts = |rs: &Vec<[f64; 7]>| -> Vec<(f64, f64)> {
+                s.condition
+                    .iter()
+                    .zip(rs)
+                    .map(|(k, r)| (get(k), r[c]))
+                    .filter(|(x, y)| x.is_finite() && y.is_finite())
+                    .collect()
+            };
+            let (b, a) = (pts(&s.before), pts(&s.after));
+            let panel = Panel {
+                title: String::new(),
+                truth: Vec::new(),
+                estimates: vec![("".into(), b.clone()), ("".into(), a.clone())],
+            };
+            let (x0, x1, y0, y1) = range(&panel);
+            let mut chart = ChartBuilder::on(area)
+                .caption(
+                    format!("residual {} ({}) against {xname}", CHANNELS[c], unit(c)),
+                    (FAMILY, 18),
+                )
+                .margin(8)
+                .x_label_area_size(28)
+                .y_label_area_size(60)
+                .build_cartesian_2d(x0..x1, y0..y1)
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            chart
+                .configure_mesh()
+                .x_desc(*xname)
+                .label_style((FAMILY, 13))
+                .draw()
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            for (k, (label, data)) in [("before", b), ("after", a)].into_iter().enumerate() {
+                let color = COLORS[k];
+                chart
+                    .draw_series(data.iter().map(|p| Circle::new(*p, 1, color.filled())))
+                    .map_err(|e| anyhow::anyhow!("{e}"))?
+                    .label(label)
+                    .legend(move |(x, y)| Circle::new((x + 8, y), 3, color.filled()));
+            }
+            chart
+                .configure_series_labels()
+                .label_font((FAMILY, 13))
+                .background_style(WHITE.mix(0.8))
+                .border_style(BLACK)
+                .draw()
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+        }
+    }
+    root.present().map_err(|e| anyhow::anyhow!("{e}"))
+}

@@ -282,6 +282,11 @@ pub struct Aircraft {
     pub limits: Limits,
     #[allow(missing_docs)]
     pub autopilot: AutopilotTuning,
+    /// Model corrections (effect ID of the catalog -> value), applied on top of the numbers
+    /// above by the simulator and by `ground diagnose`: what a diagnosis found missing, so
+    /// that a corrected file reproduces the measured flight. Empty in the shipped files.
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub corrections: std::collections::BTreeMap<String, f64>,
 }
 
 impl Aircraft {
@@ -324,7 +329,18 @@ impl Aircraft {
         toml::to_string_pretty(self).unwrap_or_default()
     }
 
+    /// The corrections as effect values (nominal where none).
+    pub fn correction_effects(&self) -> Result<crate::sim::effects::Effects, String> {
+        let mut e = crate::sim::effects::Effects::default();
+        for (id, v) in &self.corrections {
+            e.compose(id, *v)
+                .map_err(|err| format!("corrections.{id}: {err}"))?;
+        }
+        Ok(e)
+    }
+
     fn validate(&self) -> Result<(), String> {
+        self.correction_effects()?;
         let m = &self.mass;
         let g = &self.geometry;
         let positive = [

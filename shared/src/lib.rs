@@ -16,6 +16,7 @@
 //! ambiguous (`wind_ned_mps`, `r_ned_from_body`).
 
 pub mod aircraft;
+pub mod diagnose;
 pub mod estimators;
 pub mod eval;
 pub mod flightlog;

@@ -1,3 +1,6 @@
+// Test helpers: a failure to set up a test is a test failure.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
 //! Helpers shared by the end-to-end tests.
 
 use std::path::PathBuf;
@@ -82,5 +85,41 @@ pub mod http {
             s = rest[n..].trim_start_matches("\r\n");
         }
         out
+    }
+}
+
+/// Zenoh sessions for tests on loopback: multicast scouting off, TCP on 127.0.0.1.
+pub mod loopback {
+    use onboard::node::zenoh_config;
+    use std::time::Duration;
+
+    /// A session listening on a free port of 127.0.0.1, and its endpoint.
+    pub async fn hub() -> (zenoh::Session, String) {
+        let s = zenoh::open(zenoh_config(None, &[], &["tcp/127.0.0.1:0".into()], false).unwrap())
+            .await
+            .unwrap();
+        let ep = s
+            .info()
+            .locators()
+            .await
+            .iter()
+            .find(|l| l.protocol().as_str() == "tcp")
+            .unwrap()
+            .to_string();
+        (s, ep)
+    }
+
+    /// A session connected to `ep`, once it sees its peer (or after 1 s).
+    pub async fn peer(ep: &str) -> zenoh::Session {
+        let s = zenoh::open(zenoh_config(None, &[ep.to_string()], &[], false).unwrap())
+            .await
+            .unwrap();
+        for _ in 0..50 {
+            if s.info().peers_zid().await.next().is_some() {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        s
     }
 }

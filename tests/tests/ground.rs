@@ -6,37 +6,10 @@
 use airdata::estimators::build_all;
 use airdata::estimators::wenz2016::{Wenz2016, Wenz2016Config};
 use airdata::sim::SimOptions;
+use airdata_e2e::loopback::{hub, peer};
 use ground::station::{run_station, CrossCheckConfig, Station};
-use onboard::node::{run_node, run_node_with, zenoh_config, NodeConfig, Source, SourceSpec};
+use onboard::node::{run_node, run_node_with, NodeConfig, Source, SourceSpec};
 use std::time::Duration;
-
-async fn hub() -> (zenoh::Session, String) {
-    let s = zenoh::open(zenoh_config(None, &[], &["tcp/127.0.0.1:0".into()], false).unwrap())
-        .await
-        .unwrap();
-    let ep = s
-        .info()
-        .locators()
-        .await
-        .iter()
-        .find(|l| l.protocol().as_str() == "tcp")
-        .unwrap()
-        .to_string();
-    (s, ep)
-}
-
-async fn peer(ep: &str) -> zenoh::Session {
-    let s = zenoh::open(zenoh_config(None, &[ep.to_string()], &[], false).unwrap())
-        .await
-        .unwrap();
-    for _ in 0..50 {
-        if s.info().peers_zid().await.next().is_some() {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-    s
-}
 
 fn source(seed: u64) -> Source {
     Source::open(&SourceSpec::Sim {

@@ -5,39 +5,12 @@
 
 use airdata::sim::SimOptions;
 use airdata_e2e::http::{request, Response};
+use airdata_e2e::loopback::{hub, peer};
 use ground::record::{summarize, RecordOptions};
-use onboard::node::{run_node, zenoh_config, NodeConfig, Source, SourceSpec};
+use onboard::node::{run_node, NodeConfig, Source, SourceSpec};
 use serde_json::Value;
 use std::net::SocketAddr;
 use std::time::Duration;
-
-async fn hub() -> (zenoh::Session, String) {
-    let s = zenoh::open(zenoh_config(None, &[], &["tcp/127.0.0.1:0".into()], false).unwrap())
-        .await
-        .unwrap();
-    let ep = s
-        .info()
-        .locators()
-        .await
-        .iter()
-        .find(|l| l.protocol().as_str() == "tcp")
-        .unwrap()
-        .to_string();
-    (s, ep)
-}
-
-async fn peer(ep: &str) -> zenoh::Session {
-    let s = zenoh::open(zenoh_config(None, &[ep.to_string()], &[], false).unwrap())
-        .await
-        .unwrap();
-    for _ in 0..50 {
-        if s.info().peers_zid().await.next().is_some() {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-    s
-}
 
 fn source(seed: u64, duration_s: f64) -> Source {
     Source::open(&SourceSpec::Sim {

@@ -142,6 +142,35 @@ impl Default for Effects {
 }
 
 impl Effects {
+    /// Adds an effect on top of the values already there: scale factors multiply, offsets,
+    /// delays and added coefficients add, the stall angle is replaced only where no effect
+    /// set it. Used to apply an aircraft file's `corrections` under a scenario's effects.
+    pub fn compose(&mut self, id: &str, value: f64) -> Result<(), EffectError> {
+        let mut single = Effects::default();
+        single.set(id, value)?;
+        let d = Effects::default();
+        self.pitot_scale *= single.pitot_scale;
+        self.pitot_bias_pa += single.pitot_bias_pa;
+        self.gnss_latency_s += single.gnss_latency_s;
+        for i in 0..3 {
+            self.accel_bias_mps2[i] += single.accel_bias_mps2[i];
+        }
+        self.roll_bias_rad += single.roll_bias_rad;
+        self.pitch_bias_rad += single.pitch_bias_rad;
+        self.gyro_bias_z_radps += single.gyro_bias_z_radps;
+        self.cl_delta_e += single.cl_delta_e;
+        self.cl_q += single.cl_q;
+        if self.stall_alpha0_rad == d.stall_alpha0_rad {
+            self.stall_alpha0_rad = single.stall_alpha0_rad;
+        }
+        self.lift_scale *= single.lift_scale;
+        self.drag_scale *= single.drag_scale;
+        self.thrust_scale *= single.thrust_scale;
+        self.mass_scale *= single.mass_scale;
+        self.cy_beta += single.cy_beta;
+        Ok(())
+    }
+
     /// Sets one effect by ID after checking its range.
     pub fn set(&mut self, id: &str, value: f64) -> Result<(), EffectError> {
         let bad = |message: &str| EffectError::BadValue {

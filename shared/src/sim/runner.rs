@@ -383,9 +383,19 @@ impl Simulation {
         prev.1
     }
 
+    /// The scenario's effects at `t_s` on top of the aircraft file's corrections.
+    fn effects_at(&self, t_s: f64) -> Effects {
+        let mut e = self.schedule.at(t_s);
+        for (id, v) in &self.aircraft.corrections {
+            // checked when the aircraft was loaded
+            let _ = e.compose(id, *v);
+        }
+        e
+    }
+
     fn step_row(&mut self) -> Row {
         let t = self.k as f64 * self.imu_dt_s;
-        let eff = self.schedule.at(t);
+        let eff = self.effects_at(t);
         let wind = self.wind_ned();
         let r = self.state.r_ned_from_body();
         let v_ned = self.state.vel_ned_mps();
@@ -500,7 +510,7 @@ impl Simulation {
         let dt = self.imu_dt_s / self.n_sub as f64;
         for j in 0..self.n_sub {
             let ts = t + j as f64 * dt;
-            let eff = self.schedule.at(ts);
+            let eff = self.effects_at(ts);
             let body = BodyParams::new(&self.aircraft, eff.mass_scale);
             let wind = self.wind_ned();
             let (ac, rho) = (&self.aircraft, self.rho);

@@ -37,13 +37,14 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 /// Names of the built-in scenarios.
-pub const BUILTIN_SCENARIOS: [&str; 3] = ["wenz2016", "borup2016", "calm"];
+pub const BUILTIN_SCENARIOS: [&str; 4] = ["wenz2016", "borup2016", "calm", "excitation"];
 
 fn builtin_text(name: &str) -> Option<&'static str> {
     match name {
         "wenz2016" => Some(include_str!("../../scenarios/wenz2016.toml")),
         "borup2016" => Some(include_str!("../../scenarios/borup2016.toml")),
         "calm" => Some(include_str!("../../scenarios/calm.toml")),
+        "excitation" => Some(include_str!("../../scenarios/excitation.toml")),
         _ => None,
     }
 }

@@ -1,0 +1,292 @@
+//! `ground diagnose`: the model-discrepancy workflow on a measured flight (the library does
+//! the work: `airdata::diagnose`). Writes the corrected model, a Markdown report with PNG
+//! plots and the JSON result into `--out`.
+
+use airdata::aircraft::Aircraft;
+use airdata::diagnose::{diagnose, DiagnoseOptions, Diagnosis, CHANNELS};
+use airdata::flightlog::FlightLogReader;
+use anyhow::Context;
+use serde::Serialize;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+/// Arguments of `ground diagnose`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct DiagnoseArgs {
+    /// Measured flight (CSV, airdata-flightlog-csv/1).
+    #[arg(long)]
+    pub log: PathBuf,
+    /// Aircraft model: built-in name or file (default: the log's `aircraft` metadata).
+    #[arg(long)]
+    pub aircraft: Option<String>,
+    /// Output folder: corrected model, report, plots, JSON.
+    #[arg(long, default_value = "diagnosis")]
+    pub out: PathBuf,
+    /// What to print.
+    #[arg(long, value_enum, default_value = "table")]
+    pub format: crate::eval_cmd::Format,
+    /// At most this many effects.
+    #[arg(long, default_value_t = 3)]
+    pub max_effects: usize,
+    /// Length of a wind segment, s.
+    #[arg(long, default_value_t = 30.0)]
+    pub segment_s: f64,
+    /// Only these candidate effects (repeatable).
+    #[arg(long = "candidate")]
+    pub only: Vec<String>,
+}
+
+/// The JSON result (`ground diagnose --format json`).
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    /// The diagnosis.
+    #[serde(flatten)]
+    pub diagnosis: Diagnosis,
+    /// The corrected model file (None: no aircraft model, or nothing found).
+    pub model_out: Option<PathBuf>,
+    /// Aircraft the model started from.
+    pub aircraft: Option<String>,
+}
+
+/// Runs the diagnosis and writes its outputs.
+pub fn run_diagnose(args: &DiagnoseArgs) -> anyhow::Result<Report> {
+    let mut reader = FlightLogReader::open(&args.log)?;
+    let meta = reader.metadata().clone();
+    let name = args.aircraft.clone().or_else(|| meta.aircraft.clone());
+    let aircraft = match &name {
+        Some(n) => Some(Aircraft::load(n).with_context(|| format!("aircraft '{n}'"))?),
+        None => None,
+    };
+    let bar = indicatif::ProgressBar::new_spinner();
+    bar.set_message(format!("reading {}", args.log.display()));
+    let mut rows = Vec::new();
+    for row in reader.by_ref() {
+        rows.push(row?);
+    }
+    bar.set_message(format!(
+        "fitting the candidate effects on {} rows (a minute on a long log)",
+        rows.len()
+    ));
+    bar.enable_steady_tick(std::time::Duration::from_millis(200));
+    let options = DiagnoseOptions {
+        segment_s: args.segment_s,
+        max_effects: args.max_effects,
+        only: (!args.only.is_empty()).then(|| args.only.clone()),
+    };
+    let d = diagnose(&rows, aircraft.as_ref(), &options)?;
+    bar.finish_and_clear();
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let model_out = match (&aircraft, d.effects.is_empty()) {
+        (Some(ac), false) => {
+            let mut corrected = ac.clone();
+            for f in &d.effects {
+                let v = corrected
+                    .corrections
+                    .entry(f.id.clone())
+                    .or_insert(nominal(&f.id));
+                *v = compose_value(&f.id, *v, f.value);
+            }
+            corrected.description = format!(
+                "{} + corrections found by ground diagnose on {}",
+                ac.description,
+                args.log.display()
+            );
+            let p = args.out.join(format!("{}_corrected.toml", ac.name));
+            std::fs::write(&p, corrected.to_toml())
+                .with_context(|| format!("writing {}", p.display()))?;
+            // re-run: the written file must give the residuals the fit reported
+            let again = Aircraft::load(&p.to_string_lossy())?;
+            let check = airdata::diagnose::residual_rms(&rows, &again, &d, &options)?;
+            for (ch, rms) in &d.residual_rms_after {
+                if let Some(r) = check.get(ch) {
+                    if (r - rms).abs() > 0.05 * rms.max(1e-6) + 1e-9 {
+                        tracing::warn!(
+                            channel = ch.as_str(),
+                            fitted = rms,
+                            from_file = r,
+                            "the corrected file does not reproduce the fitted residual"
+                        );
+                    }
+                }
+            }
+            Some(p)
+        }
+        _ => None,
+    };
+    let report = Report {
+        diagnosis: d,
+        model_out,
+        aircraft: name,
+    };
+    std::fs::write(
+        args.out.join("diagnosis.json"),
+        serde_json::to_string_pretty(&report)?,
+    )?;
+    crate::plot::plot_residuals(
+        &report.diagnosis,
+        &args.out.join("residuals_time.png"),
+        false,
+    )?;
+    crate::plot::plot_residuals(
+        &report.diagnosis,
+        &args.out.join("residuals_condition.png"),
+        true,
+    )?;
+    std::fs::write(args.out.join("report.md"), markdown(&report, &args.log))?;
+    Ok(report)
+}
+
+fn nominal(id: &str) -> f64 {
+    match id {
+        "pitot_scale" | "lift_scale" | "drag_scale" | "thrust_scale" | "mass_scale" => 1.0,
+        _ => 0.0,
+    }
+}
+
+/// A correction already in the file, composed with a newly found effect (as
+/// `Effects::compose` does).
+fn compose_value(id: &str, old: f64, new: f64) -> f64 {
+    match id {
+        "pitot_scale" | "lift_scale" | "drag_scale" | "thrust_scale" | "mass_scale" => old * new,
+        "stall_alpha0_rad" => new,
+        _ => old + new,
+    }
+}
+
+fn fmt_map(m: &std::collections::BTreeMap<String, f64>) -> String {
+    m.iter()
+        .map(|(k, v)| format!("{k} {v:.4}"))
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+/// The table `ground diagnose` prints.
+pub fn format_table(r: &Report) -> String {
+    let d = &r.diagnosis;
+    let mut s = String::new();
+    let _ = writeln!(s, "residual RMS per channel (before -> after):");
+    for ch in CHANNELS {
+        if let Some(b) = d.residual_rms_before.get(ch) {
+            let a = d.residual_rms_after.get(ch).copied().unwrap_or(f64::NAN);
+            let _ = writeln!(s, "  {ch:<8} {b:>9.4} -> {a:>9.4}");
+        }
+    }
+    if d.effects.is_empty() {
+        let _ = writeln!(s, "no significant missing effect found");
+    }
+    for (k, f) in d.effects.iter().enumerate() {
+        let _ = writeln!(
+            s,
+            "{}. {} = {:.5} +- {:.5}  (channels {}; RMS {} -> {})",
+            k + 1,
+            f.id,
+            f.value,
+            f.sigma,
+            f.channels.join(" "),
+            fmt_map(&f.rms_before),
+            fmt_map(&f.rms_after)
+        );
+    }
+    for n in &d.notes {
+        let _ = writeln!(s, "note: {n}");
+    }
+    if let Some(p) = &r.model_out {
+        let _ = writeln!(s, "corrected model: {}", p.display());
+    }
+    s
+}
+
+fn markdown(r: &Report, log: &Path) -> String {
+    let d = &r.diagnosis;
+    let mut s = String::new();
+    let _ = writeln!(s, "# Model discrepancy: {}\n", log.display());
+    let _ = writeln!(
+        s,
+        "Model: {}. Winds fitted per segment; effects fitted on the even segments and judged on the odd (held-out) ones.\n",
+        r.aircraft.as_deref().unwrap_or("none (sensor effects only)")
+    );
+    let _ = writeln!(s, "## Effects found\n");
+    if d.effects.is_empty() {
+        let _ = writeln!(
+            s,
+            "None: no candidate explains a significant part of the residual.\n"
+        );
+    } else {
+        let _ = writeln!(s, "| # | effect | value | sigma | channels | RMS before | RMS after |\n|---|---|---|---|---|---|---|");
+        for (k, f) in d.effects.iter().enumerate() {
+            let _ = writeln!(
+                s,
+                "| {} | `{}` | {:.5} | {:.5} | {} | {} | {} |",
+                k + 1,
+                f.id,
+                f.value,
+                f.sigma,
+                f.channels.join(", "),
+                fmt_map(&f.rms_before),
+                fmt_map(&f.rms_after)
+            );
+        }
+        let _ = writeln!(s);
+    }
+    if let Some(p) = &r.model_out {
+        let _ = writeln!(s, "Corrected model: `{}`\n", p.display());
+    }
+    let _ = writeln!(
+        s,
+        "## Residual RMS per channel\n\n| channel | before | after |\n|---|---|---|"
+    );
+    for ch in CHANNELS {
+        if let Some(b) = d.residual_rms_before.get(ch) {
+            let a = d.residual_rms_after.get(ch).copied().unwrap_or(f64::NAN);
+            let _ = writeln!(s, "| {ch} | {b:.4} | {a:.4} |");
+        }
+    }
+    let _ = writeln!(s, "\n![residuals over time](residuals_time.png)\n\n![residuals against the flight condition](residuals_condition.png)\n");
+    let _ = writeln!(s, "## By time segment\n\n| t (s) | held out | wind N E D (m/s) | RMS before | RMS after |\n|---|---|---|---|---|");
+    for g in &d.segments {
+        let _ = writeln!(
+            s,
+            "| {:.0}-{:.0} | {} | {:.2} {:.2} {:.2} | {} | {} |",
+            g.t_s.0,
+            g.t_s.1,
+            if g.held_out { "yes" } else { "" },
+            g.wind_ned_mps[0],
+            g.wind_ned_mps[1],
+            g.wind_ned_mps[2],
+            fmt_map(&g.rms_before),
+            fmt_map(&g.rms_after)
+        );
+    }
+    let _ = writeln!(s, "\n## By flight condition (quartiles)\n\n| condition | range | epochs | RMS before | RMS after |\n|---|---|---|---|---|");
+    for b in &d.conditions {
+        let _ = writeln!(
+            s,
+            "| {} | {:.2} to {:.2} | {} | {} | {} |",
+            b.condition,
+            b.range.0,
+            b.range.1,
+            b.count,
+            fmt_map(&b.rms_before),
+            fmt_map(&b.rms_after)
+        );
+    }
+    let _ = writeln!(s, "\n## Every candidate\n\n| round | effect | value | sigma | held-out gain | delta BIC | accepted |\n|---|---|---|---|---|---|---|");
+    for c in &d.candidates {
+        let _ = writeln!(
+            s,
+            "| {} | `{}` | {:.5} | {:.5} | {:.4} | {:.1} | {} |",
+            c.round,
+            c.id,
+            c.value,
+            c.sigma,
+            c.holdout_gain,
+            c.delta_bic,
+            if c.accepted { "yes" } else { "" }
+        );
+    }
+    for n in &d.notes {
+        let _ = writeln!(s, "\nNote: {n}");
+    }
+    s
+}

@@ -1,0 +1,1178 @@
+//! Model-discrepancy diagnosis: where a model (aircraft file + sensor models) and a
+//! measured flight disagree, which catalog effect is missing, how large it is, and how much
+//! better the model gets with it.
+//!
+//! # Residuals (equation error)
+//!
+//! At every GNSS sample k (time `t_k`, velocity `v_k`) with a next one, using the measured
+//! kinematics and a wind that is constant over each time segment (`segment_s`, fitted as a
+//! nuisance parameter):
+//!
+//! - `gnss_n`, `gnss_e`, `gnss_d` (m/s): the velocity change `v_{k+1} - v_k` minus the
+//!   integral of `R(attitude - attitude bias) (accel - accel bias) + g` over
+//!   `[t_k - latency, t_{k+1} - latency]` (trapezoids on the IMU rows). Sees GNSS latency,
+//!   accelerometer biases, attitude biases; needs no aircraft model and no wind.
+//! - `pitot` (m/s): the pitot reading at `t_k - latency` minus the model's reading
+//!   (`pitot_scale`, `pitot_bias_pa`) of the body-x relative velocity `R^T (v_k - wind)`.
+//! - `acc_x`, `acc_y`, `acc_z` (m/s^2): the accelerometer at `t_k - latency` minus the
+//!   specific force of the aircraft model (`sim::aero::forces_moments` with the measured
+//!   rates and controls, the relative velocity above, divided by the mass) plus the
+//!   accelerometer bias. Needs the aircraft file and all four control inputs.
+//!
+//! Every candidate effect is the simulator's own effect (`sim::Effects`), so the model the
+//! diagnosis fits is exactly the one the simulator flies.
+//!
+//! # Selection
+//!
+//! Segments alternate between a training and a held-out set. In each round, every
+//! candidate not yet selected is fitted on the training set together with the effects
+//! already selected and the training winds (Levenberg-Marquardt, residuals weighted by the
+//! baseline's robust per-channel scatter). The fitted effect values are then judged on the
+//! held-out set, where only the winds are re-fitted. A candidate is accepted when
+//! (a) it lowers the held-out weighted sum of squares by at least [`MIN_HOLDOUT_GAIN`],
+//! (b) the Bayesian information criterion on the training set, with the sample count
+//! deflated by the residuals' autocorrelation, falls by more than [`MIN_BIC_DROP`], and
+//! (c) its value is at least [`MIN_Z`] standard deviations from nominal. The best held-out
+//! gain wins the round; rounds repeat up to `max_effects` while something is accepted.
+
+// Numeric code over parallel per-channel arrays: indexed loops read better here.
+#![allow(clippy::needless_range_loop)]
+
+use crate::aircraft::Aircraft;
+use crate::flightlog::Row;
+use crate::frames::{air_data, r_ned_from_body, wrap_pi};
+use crate::sim::aero::{forces_moments, Controls};
+use crate::sim::effects::Effects;
+use crate::sim::sensors::pitot_reading;
+use nalgebra::{DMatrix, DVector, Vector3};
+use serde::Serialize;
+use std::collections::BTreeMap;
+
+/// Residual channels.
+pub const CHANNELS: [&str; 7] = [
+    "gnss_n", "gnss_e", "gnss_d", "pitot", "acc_x", "acc_y", "acc_z",
+];
+const NCH: usize = 7;
+
+/// Held-out weighted sum of squares must fall by at least this fraction.
+pub const MIN_HOLDOUT_GAIN: f64 = 0.02;
+/// The training BIC must fall by more than this.
+pub const MIN_BIC_DROP: f64 = 10.0;
+/// An accepted value is at least this many standard deviations from nominal.
+pub const MIN_Z: f64 = 5.0;
+
+/// Why a diagnosis cannot run.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DiagnoseError {
+    /// Too little data.
+    #[error("the log is too short for a diagnosis: {what}")]
+    TooShort {
+        /// What is short.
+        what: String,
+    },
+    /// A channel the diagnosis needs is missing.
+    #[error("the log has no {what}")]
+    Missing {
+        /// What is missing.
+        what: String,
+    },
+    /// A candidate that does not exist.
+    #[error("unknown candidate effect '{0}'")]
+    UnknownCandidate(String),
+}
+
+/// A candidate effect: a named, physically parameterised change to the model.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Candidate {
+    /// Catalog ID.
+    pub id: &'static str,
+    /// Value of the nominal model.
+    pub nominal: f64,
+    /// Finite-difference step.
+    pub step: f64,
+    /// Physical range of the value.
+    pub range: (f64, f64),
+    /// Needs the aircraft model and the control inputs.
+    pub aerodynamic: bool,
+    /// Channels it shows in (indices into [`CHANNELS`]).
+    pub channels: &'static [usize],
+}
+
+/// Every candidate the diagnosis fits (the catalog of `../shared/spec/effects.md`).
+pub fn candidates(aircraft: Option<&Aircraft>) -> Vec<Candidate> {
+    let alpha0 = aircraft.map_or(0.4, |a| a.aero.stall_alpha0_rad);
+    let c = |id, nominal, step, range, aerodynamic, channels| Candidate {
+        id,
+        nominal,
+        step,
+        range,
+        aerodynamic,
+        channels,
+    };
+    vec![
+        c("pitot_scale", 1.0, 1e-4, (0.3, 3.0), false, &[3]),
+        c("pitot_bias_pa", 0.0, 0.05, (-500.0, 500.0), false, &[3]),
+        c(
+            "gnss_latency_s",
+            0.0,
+            2e-3,
+            (0.0, 1.0),
+            false,
+            &[0, 1, 2, 3, 4, 5, 6],
+        ),
+        c("accel_bias_x", 0.0, 1e-3, (-5.0, 5.0), false, &[0, 1, 2, 4]),
+        c("accel_bias_y", 0.0, 1e-3, (-5.0, 5.0), false, &[0, 1, 2, 5]),
+        c("accel_bias_z", 0.0, 1e-3, (-5.0, 5.0), false, &[0, 1, 2, 6]),
+        c(
+            "roll_bias_rad",
+            0.0,
+            1e-4,
+            (-0.5, 0.5),
+            false,
+            &[0, 1, 2, 5, 6],
+        ),
+        c(
+            "pitch_bias_rad",
+            0.0,
+            1e-4,
+            (-0.5, 0.5),
+            false,
+            &[0, 1, 2, 3, 4, 6],
+        ),
+        c("cl_delta_e", 0.0, 1e-3, (-5.0, 5.0), true, &[4, 6]),
+        c("cl_q", 0.0, 1e-2, (-50.0, 50.0), true, &[4, 6]),
+        c("stall_alpha0_rad", alpha0, 1e-3, (0.05, 1.0), true, &[4, 6]),
+        c("lift_scale", 1.0, 1e-4, (0.3, 3.0), true, &[4, 6]),
+        c("drag_scale", 1.0, 1e-4, (0.2, 5.0), true, &[4, 6]),
+        c("thrust_scale", 1.0, 1e-4, (0.2, 5.0), true, &[4]),
+        c("mass_scale", 1.0, 1e-4, (0.3, 3.0), true, &[4, 5, 6]),
+        c("cy_beta", 0.0, 1e-3, (-5.0, 5.0), true, &[5]),
+    ]
+}
+
+/// Options of a diagnosis.
+#[derive(Debug, Clone)]
+pub struct DiagnoseOptions {
+    /// Length of a wind segment, s.
+    pub segment_s: f64,
+    /// At most this many effects.
+    pub max_effects: usize,
+    /// Only these candidates (`None`: all applicable).
+    pub only: Option<Vec<String>>,
+}
+
+impl Default for DiagnoseOptions {
+    fn default() -> Self {
+        Self {
+            segment_s: 30.0,
+            max_effects: 3,
+            only: None,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+struct ImuRow {
+    t_s: f64,
+    acc: [f64; 3],
+    gyro: [f64; 3],
+    euler: [f64; 3],
+    pitot: Option<f64>,
+    controls: Option<Controls>,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Epoch {
+    t0: f64,
+    v0: Vector3<f64>,
+    t1: f64,
+    v1: Vector3<f64>,
+    seg: usize,
+}
+
+/// The measured flight prepared for the fit.
+#[derive(Debug, Clone)]
+pub struct Dataset {
+    rows: Vec<ImuRow>,
+    epochs: Vec<Epoch>,
+    segments: usize,
+    rho: f64,
+    gravity: f64,
+    aero: bool,
+    /// Notes on what could not be used.
+    pub notes: Vec<String>,
+}
+
+impl Dataset {
+    /// Prepares a flight: rows must be in time order (the log reader checks it).
+    pub fn new(
+        rows: &[Row],
+        aircraft: Option<&Aircraft>,
+        segment_s: f64,
+    ) -> Result<Self, DiagnoseError> {
+        let mut notes = Vec::new();
+        let imu: Vec<ImuRow> = rows
+            .iter()
+            .map(|r| ImuRow {
+                t_s: r.t_s,
+                acc: r.acc_body_mps2,
+                gyro: r.gyro_body_radps,
+                euler: r.euler_rad,
+                pitot: r.pitot_mps,
+                controls: match (r.aileron_rad, r.elevator_rad, r.rudder_rad, r.throttle) {
+                    (Some(a), Some(e), Some(rd), Some(t)) => Some(Controls {
+                        aileron_rad: a,
+                        elevator_rad: e,
+                        rudder_rad: rd,
+                        throttle: t,
+                    }),
+                    _ => None,
+                },
+            })
+            .collect();
+        let gnss: Vec<(f64, Vector3<f64>)> = rows
+            .iter()
+            .filter_map(|r| r.gnss_vel_ned_mps.map(|v| (r.t_s, Vector3::from(v))))
+            .collect();
+        if gnss.len() < 50 {
+            return Err(DiagnoseError::TooShort {
+                what: format!("{} GNSS velocity samples, at least 50 needed", gnss.len()),
+            });
+        }
+        if imu.iter().filter(|r| r.pitot.is_some()).count() < 50 {
+            return Err(DiagnoseError::Missing {
+                what: "pitot readings (at least 50 needed)".into(),
+            });
+        }
+        let t_start = imu.first().map_or(0.0, |r| r.t_s);
+        let t_end = imu.last().map_or(0.0, |r| r.t_s);
+        let duration = t_end - t_start;
+        let mut segments = (duration / segment_s).floor() as usize;
+        if segments < 4 {
+            return Err(DiagnoseError::TooShort {
+                what: format!(
+                    "{duration:.0} s of flight: at least 4 wind segments of {segment_s} s (training and held-out) are needed"
+                ),
+            });
+        }
+        // a last partial segment joins the one before
+        segments = segments.max(1);
+        let mut epochs = Vec::new();
+        for w in gnss.windows(2) {
+            let (t0, v0) = w[0];
+            let (t1, v1) = w[1];
+            if t1 - t0 > 2.0 || t1 <= t0 {
+                continue; // a GNSS gap: no consistency interval across it
+            }
+            let seg = (((t0 - t_start) / segment_s).floor() as usize).min(segments - 1);
+            epochs.push(Epoch {
+                t0,
+                v0,
+                t1,
+                v1,
+                seg,
+            });
+        }
+        let controls = imu.iter().filter(|r| r.controls.is_some()).count();
+        let aero = match aircraft {
+            None => {
+                notes.push(
+                    "no aircraft model: only sensor effects (pitot, GNSS, accelerometer, attitude) are tested".into(),
+                );
+                false
+            }
+            Some(_) if controls * 2 < imu.len() => {
+                notes.push(format!(
+                    "control inputs in {controls} of {} rows (aileron, elevator, rudder and throttle all needed): aerodynamic effects are not tested",
+                    imu.len()
+                ));
+                false
+            }
+            Some(_) => true,
+        };
+        let rho = rows
+            .iter()
+            .find_map(|r| r.rho_kgm3)
+            .or_else(|| aircraft.map(|a| a.environment.rho_kgm3))
+            .unwrap_or(1.225);
+        let gravity = aircraft.map_or(9.80665, |a| a.environment.gravity_mps2);
+        Ok(Self {
+            rows: imu,
+            epochs,
+            segments,
+            rho,
+            gravity,
+            aero,
+            notes,
+        })
+    }
+
+    /// Whether the aerodynamic channels are available.
+    pub fn has_aero(&self) -> bool {
+        self.aero
+    }
+
+    /// Index of the last row at or before `t`.
+    fn row_at(&self, t: f64) -> usize {
+        self.rows
+            .partition_point(|r| r.t_s <= t)
+            .saturating_sub(1)
+            .min(self.rows.len().saturating_sub(1))
+    }
+
+    /// Row values linearly interpolated at `t` (attitude with yaw unwrapped).
+    fn interp(&self, t: f64) -> ImuRow {
+        let i = self.row_at(t);
+        let a = self.rows[i];
+        let Some(b) = self.rows.get(i + 1) else {
+            return a;
+        };
+        let f = ((t - a.t_s) / (b.t_s - a.t_s)).clamp(0.0, 1.0);
+        let l = |x: f64, y: f64| x + f * (y - x);
+        let l3 = |x: [f64; 3], y: [f64; 3]| [l(x[0], y[0]), l(x[1], y[1]), l(x[2], y[2])];
+        let mut euler = l3(a.euler, b.euler);
+        euler[2] = wrap_pi(a.euler[2] + f * wrap_pi(b.euler[2] - a.euler[2]));
+        ImuRow {
+            t_s: t,
+            acc: l3(a.acc, b.acc),
+            gyro: l3(a.gyro, b.gyro),
+            euler,
+            pitot: self.pitot_at(t, i),
+            controls: if f < 0.5 { a.controls } else { b.controls },
+        }
+    }
+
+    /// Pitot reading at `t`: interpolated between the readings around it, when both are
+    /// within 0.25 s.
+    fn pitot_at(&self, t: f64, i: usize) -> Option<f64> {
+        let before = self.rows[..=i]
+            .iter()
+            .rev()
+            .take(64)
+            .find_map(|r| r.pitot.map(|p| (r.t_s, p)))?;
+        let after = self.rows[i + 1..]
+            .iter()
+            .take(64)
+            .find_map(|r| r.pitot.map(|p| (r.t_s, p)));
+        match after {
+            Some((ta, pa)) if ta - before.0 < 0.5 && ta > before.0 => {
+                Some(before.1 + (t - before.0) / (ta - before.0) * (pa - before.1))
+            }
+            _ if t - before.0 < 0.25 => Some(before.1),
+            _ => None,
+        }
+    }
+
+    /// The specific force in NED plus gravity at a row, with the attitude and accelerometer
+    /// corrections of the effects.
+    fn kinematic_accel(&self, r: &ImuRow, e: &Effects) -> Vector3<f64> {
+        let rm = r_ned_from_body(
+            r.euler[0] - e.roll_bias_rad,
+            r.euler[1] - e.pitch_bias_rad,
+            r.euler[2],
+        );
+        let a = Vector3::new(
+            r.acc[0] - e.accel_bias_mps2[0],
+            r.acc[1] - e.accel_bias_mps2[1],
+            r.acc[2] - e.accel_bias_mps2[2],
+        );
+        rm * a + Vector3::new(0.0, 0.0, self.gravity)
+    }
+
+    /// Cumulative integral of the kinematic acceleration at every row (trapezoids), with
+    /// the accelerations themselves: `integral(ta, tb)` is then two interpolations.
+    pub(crate) fn prefix(&self, e: &Effects) -> Prefix {
+        let acc: Vec<Vector3<f64>> = self
+            .rows
+            .iter()
+            .map(|r| self.kinematic_accel(r, e))
+            .collect();
+        let mut cum = Vec::with_capacity(acc.len());
+        let mut c = Vector3::zeros();
+        for i in 0..acc.len() {
+            if i > 0 {
+                c += 0.5 * (acc[i] + acc[i - 1]) * (self.rows[i].t_s - self.rows[i - 1].t_s);
+            }
+            cum.push(c);
+        }
+        Prefix { acc, cum }
+    }
+
+    /// The cumulative integral at `t` (the acceleration linear between rows).
+    fn cum_at(&self, p: &Prefix, t: f64) -> Vector3<f64> {
+        let i = self.row_at(t);
+        let Some(next) = self.rows.get(i + 1) else {
+            return p.cum[i];
+        };
+        let dt = (t - self.rows[i].t_s).max(0.0);
+        let h = next.t_s - self.rows[i].t_s;
+        let slope = (p.acc[i + 1] - p.acc[i]) / h;
+        p.cum[i] + p.acc[i] * dt + 0.5 * slope * dt * dt
+    }
+
+    /// Residuals of one epoch (NaN: not available), and the flight condition there.
+    fn residual(
+        &self,
+        k: usize,
+        e: &Effects,
+        prefix: &Prefix,
+        ac: Option<&Aircraft>,
+        wind: &Vector3<f64>,
+    ) -> ([f64; NCH], Condition) {
+        let ep = &self.epochs[k];
+        let tau = e.gnss_latency_s;
+        let mut r = [f64::NAN; NCH];
+        let integral = self.cum_at(prefix, ep.t1 - tau) - self.cum_at(prefix, ep.t0 - tau);
+        let dv = ep.v1 - ep.v0 - integral;
+        r[0] = dv.x;
+        r[1] = dv.y;
+        r[2] = dv.z;
+        let row = self.interp(ep.t0 - tau);
+        let rm = r_ned_from_body(
+            row.euler[0] - e.roll_bias_rad,
+            row.euler[1] - e.pitch_bias_rad,
+            row.euler[2],
+        );
+        let v_rel = rm.transpose() * (ep.v0 - wind);
+        let air = air_data(&v_rel);
+        if let Some(p) = row.pitot {
+            r[3] = p - pitot_reading(v_rel.x, self.rho, e.pitot_scale, e.pitot_bias_pa, 0.0);
+        }
+        let mut cond = Condition {
+            alpha_deg: air.alpha_rad.to_degrees(),
+            airspeed_mps: air.airspeed_mps,
+            bank_deg: (row.euler[0] - e.roll_bias_rad).to_degrees(),
+            pitch_rate_dps: row.gyro[1].to_degrees(),
+            elevator_deg: f64::NAN,
+            throttle: f64::NAN,
+        };
+        if let (true, Some(ac), Some(ctrl)) = (self.aero, ac, row.controls) {
+            cond.elevator_deg = ctrl.elevator_rad.to_degrees();
+            cond.throttle = ctrl.throttle;
+            let out = forces_moments(ac, e, self.rho, &v_rel, &Vector3::from(row.gyro), &ctrl);
+            let m = ac.mass.mass_kg * e.mass_scale;
+            for i in 0..3 {
+                r[4 + i] = row.acc[i] - (out.force_body_n[i] / m + e.accel_bias_mps2[i]);
+            }
+        }
+        (r, cond)
+    }
+}
+
+/// Cumulative kinematic integral on the rows, for one set of sensor corrections.
+#[derive(Debug, Clone)]
+pub(crate) struct Prefix {
+    acc: Vec<Vector3<f64>>,
+    cum: Vec<Vector3<f64>>,
+}
+
+fn prefix_key(e: &Effects) -> [u64; 5] {
+    [
+        e.roll_bias_rad.to_bits(),
+        e.pitch_bias_rad.to_bits(),
+        e.accel_bias_mps2[0].to_bits(),
+        e.accel_bias_mps2[1].to_bits(),
+        e.accel_bias_mps2[2].to_bits(),
+    ]
+}
+
+/// The flight condition at an epoch, for the residual statistics.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct Condition {
+    /// AoA from the wind triangle with the fitted wind, deg.
+    pub alpha_deg: f64,
+    /// Airspeed, m/s.
+    pub airspeed_mps: f64,
+    /// Bank, deg.
+    pub bank_deg: f64,
+    /// Pitch rate, deg/s.
+    pub pitch_rate_dps: f64,
+    /// Elevator, deg (NaN without controls).
+    pub elevator_deg: f64,
+    /// Throttle (NaN without controls).
+    pub throttle: f64,
+}
+
+/// A model: the effects' values and the segment winds.
+#[derive(Debug, Clone)]
+struct Fit {
+    /// Fitted effect values, in the order of `ids`.
+    values: Vec<f64>,
+    sigmas: Vec<f64>,
+    winds: Vec<Vector3<f64>>,
+    /// Weighted sum of squares over the fitted segments.
+    sse: f64,
+    n: usize,
+}
+
+struct Problem<'a> {
+    data: &'a Dataset,
+    ac: Option<&'a Aircraft>,
+    /// The model without candidates (the aircraft file's corrections).
+    base: Effects,
+    /// The last few prefixes computed, by their sensor corrections.
+    cache: std::cell::RefCell<Vec<([u64; 5], std::rc::Rc<Prefix>)>>,
+    /// Channel weights, 1/sigma (0: channel unused).
+    weights: [f64; NCH],
+}
+
+/// The model's effects: the aircraft file's corrections with the candidates on top.
+fn effects_of(base: &Effects, cands: &[Candidate], values: &[f64]) -> Effects {
+    let mut e = *base;
+    for (c, v) in cands.iter().zip(values) {
+        let v = v.clamp(c.range.0, c.range.1);
+        // in range by construction, so `compose` cannot refuse
+        let _ = e.compose(c.id, v);
+    }
+    e
+}
+
+impl Problem<'_> {
+    fn prefix(&self, e: &Effects) -> std::rc::Rc<Prefix> {
+        let key = prefix_key(e);
+        if let Some((_, p)) = self.cache.borrow().iter().find(|(k, _)| *k == key) {
+            return p.clone();
+        }
+        let p = std::rc::Rc::new(self.data.prefix(e));
+        let mut c = self.cache.borrow_mut();
+        if c.len() >= 8 {
+            c.remove(0);
+        }
+        c.push((key, p.clone()));
+        p
+    }
+
+    fn residual(&self, k: usize, e: &Effects, wind: &Vector3<f64>) -> ([f64; NCH], Condition) {
+        let p = self.prefix(e);
+        self.data.residual(k, e, &p, self.ac, wind)
+    }
+
+    /// RMS per channel (physical units) of the residuals of the given epochs.
+    fn channel_rms(
+        &self,
+        e: &Effects,
+        winds: &[Vector3<f64>],
+        epochs: &[usize],
+    ) -> [Option<f64>; NCH] {
+        let mut s = [0.0; NCH];
+        let mut n = [0usize; NCH];
+        for &k in epochs {
+            let (r, _) = self.residual(k, e, &winds[self.data.epochs[k].seg]);
+            for c in 0..NCH {
+                if r[c].is_finite() {
+                    s[c] += r[c] * r[c];
+                    n[c] += 1;
+                }
+            }
+        }
+        std::array::from_fn(|c| (n[c] > 0).then(|| (s[c] / n[c] as f64).sqrt()))
+    }
+
+    fn epochs_of(&self, segs: &[bool]) -> Vec<usize> {
+        (0..self.data.epochs.len())
+            .filter(|&k| segs[self.data.epochs[k].seg])
+            .collect()
+    }
+
+    /// Weighted residuals of the epochs with the effects and winds.
+    fn residuals(&self, epochs: &[usize], e: &Effects, winds: &[Vector3<f64>]) -> Vec<f64> {
+        let mut out = Vec::with_capacity(epochs.len() * NCH);
+        let p = self.prefix(e);
+        for &k in epochs {
+            let (r, _) = self
+                .data
+                .residual(k, e, &p, self.ac, &winds[self.data.epochs[k].seg]);
+            for c in 0..NCH {
+                out.push(if r[c].is_finite() {
+                    r[c] * self.weights[c]
+                } else {
+                    0.0
+                });
+            }
+        }
+        out
+    }
+
+    /// Levenberg-Marquardt on the effect values (`fit_ids`, starting at `start`; `fixed`
+    /// effects held) and the winds of the segments in `segs`.
+    fn fit(
+        &self,
+        fit: &[Candidate],
+        start: &[f64],
+        fixed: &[(Candidate, f64)],
+        segs: &[bool],
+        winds0: &[Vector3<f64>],
+    ) -> Fit {
+        let epochs = self.epochs_of(segs);
+        let seg_list: Vec<usize> = (0..segs.len()).filter(|&s| segs[s]).collect();
+        let np = fit.len();
+        let nw = 3 * seg_list.len();
+        let all: Vec<Candidate> = fit
+            .iter()
+            .copied()
+            .chain(fixed.iter().map(|f| f.0))
+            .collect();
+        let mut values: Vec<f64> = start
+            .iter()
+            .copied()
+            .chain(fixed.iter().map(|f| f.1))
+            .collect();
+        let mut winds = winds0.to_vec();
+        // weak priors keep the winds bounded where a segment cannot tell them apart
+        let prior = |w: &[Vector3<f64>]| -> f64 {
+            seg_list
+                .iter()
+                .map(|&s| {
+                    (w[s].x / 20.0).powi(2) + (w[s].y / 20.0).powi(2) + (w[s].z / 2.0).powi(2)
+                })
+                .sum()
+        };
+        let cost = |vals: &[f64], w: &[Vector3<f64>]| -> (Vec<f64>, f64) {
+            let r = self.residuals(&epochs, &effects_of(&self.base, &all, vals), w);
+            let s = r.iter().map(|x| x * x).sum::<f64>() + prior(w);
+            (r, s)
+        };
+        let (mut r, mut sse) = cost(&values, &winds);
+        let mut lambda = 1e-3;
+        let mut jtj = DMatrix::<f64>::zeros(np + nw, np + nw);
+        for _iter in 0..30 {
+            // Jacobian: effect columns over every epoch, wind columns per segment
+            let n = r.len();
+            let mut j = DMatrix::<f64>::zeros(n, np + nw);
+            for (c, cand) in fit.iter().enumerate() {
+                let mut vp = values.clone();
+                let mut vm = values.clone();
+                vp[c] += cand.step;
+                vm[c] -= cand.step;
+                let (rp, _) = cost(&vp, &winds);
+                let (rm, _) = cost(&vm, &winds);
+                for i in 0..n {
+                    j[(i, c)] = (rp[i] - rm[i]) / (2.0 * cand.step);
+                }
+            }
+            for axis in 0..3 {
+                let h = 0.01;
+                let mut wp = winds.clone();
+                let mut wm = winds.clone();
+                for &s in &seg_list {
+                    wp[s][axis] += h;
+                    wm[s][axis] -= h;
+                }
+                let (rp, _) = cost(&values, &wp);
+                let (rm, _) = cost(&values, &wm);
+                for (row, &k) in epochs.iter().enumerate() {
+                    let s = self.data.epochs[k].seg;
+                    let col = np + 3 * seg_list.iter().position(|&x| x == s).unwrap_or(0) + axis;
+                    for ch in 0..NCH {
+                        let i = row * NCH + ch;
+                        j[(i, col)] = (rp[i] - rm[i]) / (2.0 * h);
+                    }
+                }
+            }
+            let rv = DVector::from_vec(r.clone());
+            jtj = j.transpose() * &j;
+            let mut g = j.transpose() * rv;
+            // priors' gradient and curvature
+            for (q, &s) in seg_list.iter().enumerate() {
+                for axis in 0..3 {
+                    let sd = if axis == 2 { 2.0 } else { 20.0 };
+                    let col = np + 3 * q + axis;
+                    jtj[(col, col)] += 1.0 / (sd * sd);
+                    g[col] += winds[s][axis] / (sd * sd);
+                }
+            }
+            let mut improved = false;
+            for _ in 0..8 {
+                let mut a = jtj.clone();
+                for d in 0..np + nw {
+                    a[(d, d)] += lambda * (jtj[(d, d)] + 1e-12);
+                }
+                let Some(chol) = a.cholesky() else {
+                    lambda *= 10.0;
+                    continue;
+                };
+                let step = chol.solve(&(-&g));
+                let mut v2 = values.clone();
+                for c in 0..np {
+                    v2[c] = (v2[c] + step[c]).clamp(fit[c].range.0, fit[c].range.1);
+                }
+                let mut w2 = winds.clone();
+                for (q, &s) in seg_list.iter().enumerate() {
+                    for axis in 0..3 {
+                        w2[s][axis] += step[np + 3 * q + axis];
+                    }
+                }
+                let (r2, s2) = cost(&v2, &w2);
+                if s2 < sse {
+                    let rel = (sse - s2) / sse.max(1e-300);
+                    values = v2;
+                    winds = w2;
+                    r = r2;
+                    sse = s2;
+                    lambda = (lambda / 3.0).max(1e-9);
+                    improved = rel > 1e-9;
+                    break;
+                }
+                lambda *= 10.0;
+            }
+            if !improved {
+                break;
+            }
+        }
+        let n = r.iter().filter(|x| **x != 0.0).count();
+        let dof = (n as f64 - (np + nw) as f64).max(1.0);
+        let scale = sse / dof;
+        let sigmas = match jtj.clone().try_inverse() {
+            Some(inv) => (0..np)
+                .map(|c| (inv[(c, c)].max(0.0) * scale).sqrt())
+                .collect(),
+            None => vec![f64::INFINITY; np],
+        };
+        Fit {
+            values: values[..np].to_vec(),
+            sigmas,
+            winds,
+            sse,
+            n,
+        }
+    }
+}
+
+fn rms_map(v: &[Option<f64>; NCH]) -> BTreeMap<String, f64> {
+    CHANNELS
+        .iter()
+        .zip(v)
+        .filter_map(|(c, x)| x.map(|x| (c.to_string(), x)))
+        .collect()
+}
+
+/// An effect the diagnosis names.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FoundEffect {
+    /// Catalog ID.
+    pub id: String,
+    /// Fitted value (the effect's VALUE).
+    pub value: f64,
+    /// Standard deviation of the value (inflated for the residuals' autocorrelation).
+    pub sigma: f64,
+    /// Channels it shows in.
+    pub channels: Vec<String>,
+    /// Residual RMS on those channels before it was added.
+    pub rms_before: BTreeMap<String, f64>,
+    /// Residual RMS on those channels after.
+    pub rms_after: BTreeMap<String, f64>,
+}
+
+/// One candidate's result in one round.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CandidateResult {
+    /// Round (0-based).
+    pub round: usize,
+    /// Catalog ID.
+    pub id: String,
+    /// Fitted value.
+    pub value: f64,
+    /// Its standard deviation.
+    pub sigma: f64,
+    /// Fractional fall of the held-out weighted sum of squares.
+    pub holdout_gain: f64,
+    /// Change of the training BIC (negative: better).
+    pub delta_bic: f64,
+    /// Accepted in this round.
+    pub accepted: bool,
+}
+
+/// Residual RMS of one time segment.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct SegmentStats {
+    /// Start and end of the segment, s.
+    pub t_s: (f64, f64),
+    /// Held out (not used to fit the effects).
+    pub held_out: bool,
+    /// Fitted wind, NED, m/s.
+    pub wind_ned_mps: [f64; 3],
+    /// RMS per channel before.
+    pub rms_before: BTreeMap<String, f64>,
+    /// RMS per channel after.
+    pub rms_after: BTreeMap<String, f64>,
+}
+
+/// Residual RMS in one bin of a flight condition.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ConditionBin {
+    /// Condition name (`alpha_deg`, `airspeed_mps`, ...).
+    pub condition: String,
+    /// Bin range.
+    pub range: (f64, f64),
+    /// Epochs in the bin.
+    pub count: usize,
+    /// RMS per channel before.
+    pub rms_before: BTreeMap<String, f64>,
+    /// RMS per channel after.
+    pub rms_after: BTreeMap<String, f64>,
+}
+
+/// Residuals of every epoch, before and after, for plots.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct ResidualSeries {
+    /// Epoch times, s.
+    pub t_s: Vec<f64>,
+    /// Flight condition at each epoch (with the final model).
+    pub condition: Vec<Condition>,
+    /// Residuals before, per epoch, per channel (NaN: not available).
+    pub before: Vec<[f64; NCH]>,
+    /// After.
+    pub after: Vec<[f64; NCH]>,
+}
+
+/// The result of a diagnosis.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Diagnosis {
+    /// Effects named, in the order they were selected.
+    pub effects: Vec<FoundEffect>,
+    /// Residual RMS per channel, nominal model (winds fitted).
+    pub residual_rms_before: BTreeMap<String, f64>,
+    /// Residual RMS per channel, with the effects.
+    pub residual_rms_after: BTreeMap<String, f64>,
+    /// Every candidate fitted, per round.
+    pub candidates: Vec<CandidateResult>,
+    /// Residual RMS by time segment.
+    pub segments: Vec<SegmentStats>,
+    /// Residual RMS by flight condition.
+    pub conditions: Vec<ConditionBin>,
+    /// What could not be tested, and why.
+    pub notes: Vec<String>,
+    /// Residual series (not serialised into the JSON report).
+    #[serde(skip)]
+    pub series: ResidualSeries,
+}
+
+/// Effective sample count of weighted residuals laid out epoch-major (lag-1
+/// autocorrelation per channel).
+fn effective_n(r: &[f64]) -> f64 {
+    let mut total = 0.0;
+    for c in 0..NCH {
+        let x: Vec<f64> = r.iter().skip(c).step_by(NCH).copied().collect();
+        let n = x.iter().filter(|v| **v != 0.0).count() as f64;
+        if n < 3.0 {
+            continue;
+        }
+        let var: f64 = x.iter().map(|v| v * v).sum::<f64>();
+        let cov: f64 = x.windows(2).map(|w| w[0] * w[1]).sum::<f64>();
+        let rho = if var > 0.0 {
+            (cov / var).clamp(0.0, 0.99)
+        } else {
+            0.0
+        };
+        total += n * (1.0 - rho) / (1.0 + rho);
+    }
+    total.max(1.0)
+}
+
+/// Runs the diagnosis of a flight against a model.
+pub fn diagnose(
+    rows: &[Row],
+    aircraft: Option<&Aircraft>,
+    options: &DiagnoseOptions,
+) -> Result<Diagnosis, DiagnoseError> {
+    let data = Dataset::new(rows, aircraft, options.segment_s)?;
+    let mut notes = data.notes.clone();
+    let mut cands: Vec<Candidate> = candidates(aircraft)
+        .into_iter()
+        .filter(|c| data.aero || !c.aerodynamic)
+        .collect();
+    if let Some(only) = &options.only {
+        for id in only {
+            if !candidates(aircraft).iter().any(|c| c.id == id) {
+                return Err(DiagnoseError::UnknownCandidate(id.clone()));
+            }
+        }
+        cands.retain(|c| only.iter().any(|o| o == c.id));
+    }
+    let nseg = data.segments;
+    let train: Vec<bool> = (0..nseg).map(|s| s % 2 == 0).collect();
+    let hold: Vec<bool> = (0..nseg).map(|s| s % 2 == 1).collect();
+    let every: Vec<bool> = vec![true; nseg];
+    let all_epochs: Vec<usize> = (0..data.epochs.len()).collect();
+
+    let nominal = match aircraft {
+        Some(a) => a
+            .correction_effects()
+            .map_err(|what| DiagnoseError::Missing {
+                what: format!("valid corrections in the aircraft file ({what})"),
+            })?,
+        None => Effects::default(),
+    };
+    // baseline: winds only, unit weights, then robust weights from its residuals
+    let mut p = Problem {
+        data: &data,
+        ac: aircraft,
+        base: nominal,
+        cache: Default::default(),
+        weights: [1.0; NCH],
+    };
+    let zero_w = vec![Vector3::zeros(); nseg];
+    let base0 = p.fit(&[], &[], &[], &every, &zero_w);
+    let mut weights = [0.0; NCH];
+    for (c, w) in weights.iter_mut().enumerate() {
+        let mut v: Vec<f64> = all_epochs
+            .iter()
+            .filter_map(|&k| {
+                let (r, _) = p.residual(k, &nominal, &base0.winds[data.epochs[k].seg]);
+                r[c].is_finite().then_some(r[c])
+            })
+            .collect();
+        if v.len() < 10 {
+            continue;
+        }
+        let med = median(&mut v);
+        let mut dev: Vec<f64> = v.iter().map(|x| (x - med).abs()).collect();
+        let mad = median(&mut dev) * 1.4826;
+        *w = 1.0 / mad.max(1e-6);
+    }
+    p.weights = weights;
+    let base = p.fit(&[], &[], &[], &every, &base0.winds);
+    let rms_before = p.channel_rms(&nominal, &base.winds, &all_epochs);
+
+    let mut selected: Vec<(Candidate, f64)> = Vec::new();
+    let mut results = Vec::new();
+    let mut found: Vec<FoundEffect> = Vec::new();
+    let mut current_all = base.clone();
+    for round in 0..options.max_effects {
+        let sel_c: Vec<Candidate> = selected.iter().map(|s| s.0).collect();
+        let sel_v: Vec<f64> = selected.iter().map(|s| s.1).collect();
+        let cur_train = p.fit(&sel_c, &sel_v, &[], &train, &current_all.winds);
+        let cur_hold = p.fit(&[], &[], &selected, &hold, &current_all.winds);
+        let train_ep = p.epochs_of(&train);
+        let r_cur = p.residuals(
+            &train_ep,
+            &effects_of(&p.base, &sel_c, &cur_train.values),
+            &cur_train.winds,
+        );
+        let n_eff = effective_n(&r_cur);
+        let n_ratio = (cur_train.n as f64 / n_eff).max(1.0);
+        let mut best: Option<(usize, f64, Fit)> = None;
+        for cand in cands
+            .iter()
+            .filter(|c| !selected.iter().any(|s| s.0.id == c.id))
+        {
+            let mut fc = sel_c.clone();
+            fc.push(*cand);
+            let mut start = cur_train.values.clone();
+            start.push(cand.nominal);
+            let ft = p.fit(&fc, &start, &[], &train, &cur_train.winds);
+            let fixed: Vec<(Candidate, f64)> =
+                fc.iter().copied().zip(ft.values.iter().copied()).collect();
+            let fh = p.fit(&[], &[], &fixed, &hold, &cur_hold.winds);
+            let gain = 1.0 - fh.sse / cur_hold.sse.max(1e-300);
+            let delta_bic = n_eff * (ft.sse / cur_train.sse.max(1e-300)).ln() + n_eff.ln();
+            let value = ft.values[fc.len() - 1];
+            let sigma = ft.sigmas[fc.len() - 1] * n_ratio.sqrt();
+            let z = (value - cand.nominal).abs() / sigma.max(1e-300);
+            let ok = gain >= MIN_HOLDOUT_GAIN && delta_bic < -MIN_BIC_DROP && z >= MIN_Z;
+            results.push(CandidateResult {
+                round,
+                id: cand.id.to_string(),
+                value,
+                sigma,
+                holdout_gain: gain,
+                delta_bic,
+                accepted: false,
+            });
+            if ok && best.as_ref().is_none_or(|b| gain > b.1) {
+                best = Some((results.len() - 1, gain, ft));
+            }
+        }
+        let Some((idx, _, ft)) = best else {
+            break;
+        };
+        results[idx].accepted = true;
+        let id = results[idx].id.clone();
+        let Some(cand) = cands.iter().find(|c| c.id == id).copied() else {
+            break;
+        };
+        // refit everything selected on all the data
+        let mut fc = sel_c.clone();
+        fc.push(cand);
+        let before_e = effects_of(&p.base, &sel_c, &sel_v);
+        let before_rms = p.channel_rms(&before_e, &current_all.winds, &all_epochs);
+        let all_fit = p.fit(&fc, &ft.values, &[], &every, &current_all.winds);
+        let after_e = effects_of(&p.base, &fc, &all_fit.values);
+        let after_rms = p.channel_rms(&after_e, &all_fit.winds, &all_epochs);
+        selected = fc
+            .iter()
+            .copied()
+            .zip(all_fit.values.iter().copied())
+            .collect();
+        for (f, (_, v)) in found.iter_mut().zip(selected.iter()) {
+            f.value = *v;
+        }
+        let pick = |m: &[Option<f64>; NCH]| -> BTreeMap<String, f64> {
+            cand.channels
+                .iter()
+                .filter_map(|&c| m[c].map(|x| (CHANNELS[c].to_string(), x)))
+                .collect()
+        };
+        found.push(FoundEffect {
+            id: cand.id.to_string(),
+            value: *all_fit.values.last().unwrap_or(&cand.nominal),
+            sigma: *all_fit.sigmas.last().unwrap_or(&f64::INFINITY)
+                * (all_fit.n as f64
+                    / effective_n(&p.residuals(&all_epochs, &after_e, &all_fit.winds)))
+                .max(1.0)
+                .sqrt(),
+            channels: cand
+                .channels
+                .iter()
+                .filter(|&&c| before_rms[c].is_some())
+                .map(|&c| CHANNELS[c].to_string())
+                .collect(),
+            rms_before: pick(&before_rms),
+            rms_after: pick(&after_rms),
+        });
+        for (f, s) in found.iter_mut().zip(all_fit.sigmas.iter()) {
+            if !s.is_finite() {
+                f.sigma = f64::INFINITY;
+            }
+        }
+        current_all = all_fit;
+    }
+    if found.is_empty() {
+        notes.push("no candidate effect explains a significant part of the residual".into());
+    }
+    let sel_c: Vec<Candidate> = selected.iter().map(|s| s.0).collect();
+    let sel_v: Vec<f64> = selected.iter().map(|s| s.1).collect();
+    let final_e = effects_of(&p.base, &sel_c, &sel_v);
+    let final_w = if selected.is_empty() {
+        base.winds.clone()
+    } else {
+        current_all.winds.clone()
+    };
+    let rms_after = p.channel_rms(&final_e, &final_w, &all_epochs);
+
+    // where: by segment and by flight condition
+    let mut series = ResidualSeries::default();
+    for k in 0..data.epochs.len() {
+        let s = data.epochs[k].seg;
+        let (rb, _) = p.residual(k, &nominal, &base.winds[s]);
+        let (ra, cond) = p.residual(k, &final_e, &final_w[s]);
+        series.t_s.push(data.epochs[k].t0);
+        series.condition.push(cond);
+        series.before.push(rb);
+        series.after.push(ra);
+    }
+    let segments = (0..nseg)
+        .map(|s| {
+            let ep: Vec<usize> = all_epochs
+                .iter()
+                .copied()
+                .filter(|&k| data.epochs[k].seg == s)
+                .collect();
+            let t0 = ep.first().map_or(0.0, |&k| data.epochs[k].t0);
+            let t1 = ep.last().map_or(0.0, |&k| data.epochs[k].t1);
+            SegmentStats {
+                t_s: (t0, t1),
+                held_out: hold[s],
+                wind_ned_mps: [final_w[s].x, final_w[s].y, final_w[s].z],
+                rms_before: rms_map(&p.channel_rms(&nominal, &base.winds, &ep)),
+                rms_after: rms_map(&p.channel_rms(&final_e, &final_w, &ep)),
+            }
+        })
+        .collect();
+    let conditions = condition_bins(&series);
+    Ok(Diagnosis {
+        effects: found,
+        residual_rms_before: rms_map(&rms_before),
+        residual_rms_after: rms_map(&rms_after),
+        candidates: results,
+        segments,
+        conditions,
+        notes,
+        series,
+    })
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn condition_bins(s: &ResidualSeries) -> Vec<ConditionBin> {
+    type Getter = fn(&Condition) -> f64;
+    let getters: [(&str, Getter); 6] = [
+        ("alpha_deg", |c| c.alpha_deg),
+        ("airspeed_mps", |c| c.airspeed_mps),
+        ("bank_deg", |c| c.bank_deg),
+        ("pitch_rate_dps", |c| c.pitch_rate_dps),
+        ("elevator_deg", |c| c.elevator_deg),
+        ("throttle", |c| c.throttle),
+    ];
+    let mut out = Vec::new();
+    for (name, get) in getters {
+        let mut vals: Vec<f64> = s
+            .condition
+            .iter()
+            .map(get)
+            .filter(|v| v.is_finite())
+            .collect();
+        if vals.len() < 20 {
+            continue;
+        }
+        vals.sort_by(f64::total_cmp);
+        // quartile bins
+        let q = |f: f64| vals[((vals.len() - 1) as f64 * f) as usize];
+        let edges = [q(0.0), q(0.25), q(0.5), q(0.75), q(1.0)];
+        for b in 0..4 {
+            let (lo, hi) = (edges[b], edges[b + 1]);
+            let idx: Vec<usize> = (0..s.condition.len())
+                .filter(|&k| {
+                    let v = get(&s.condition[k]);
+                    v >= lo && (v < hi || (b == 3 && v <= hi))
+                })
+                .collect();
+            let rms = |rs: &Vec<[f64; NCH]>| -> BTreeMap<String, f64> {
+                let mut m = BTreeMap::new();
+                for (c, ch) in CHANNELS.iter().enumerate() {
+                    let x: Vec<f64> = idx
+                        .iter()
+                        .map(|&k| rs[k][c])
+                        .filter(|v| v.is_finite())
+                        .collect();
+                    if !x.is_empty() {
+                        m.insert(
+                            ch.to_string(),
+                            (x.iter().map(|v| v * v).sum::<f64>() / x.len() as f64).sqrt(),
+                        );
+                    }
+                }
+                m
+            };
+            out.push(ConditionBin {
+                condition: name.to_string(),
+                range: (lo, hi),
+                count: idx.len(),
+                rms_before: rms(&s.before),
+                rms_after: rms(&s.after),
+            });
+        }
+    }
+    out
+}
+
+/// Residual RMS per channel of a model (an aircraft file with its corrections) on a flight,
+/// winds fitted: the re-run that checks a corrected file.
+pub fn residual_rms(
+    rows: &[Row],
+    aircraft: &Aircraft,
+    _found: &Diagnosis,
+    options: &DiagnoseOptions,
+) -> Result<BTreeMap<String, f64>, DiagnoseError> {
+    let o = DiagnoseOptions {
+        max_effects: 0,
+        ..options.clone()
+    };
+    Ok(diagnose(rows, Some(aircraft), &o)?.residual_rms_before)
+}

@@ -1,0 +1,151 @@
+//! `ground diagnose` on flights where an effect is hidden: simulated flights of the
+//! `excitation` scenario with one catalog effect on (flight log only, no hint), diagnosed
+//! against the nominal model; clean flights; two effects at once; and the real ALFA flight
+//! (an independent source) with a hidden sensor effect.
+
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use airdata::aircraft::Aircraft;
+use airdata::diagnose::{diagnose, DiagnoseOptions, Diagnosis};
+use airdata::flightlog::{FlightLogReader, Row};
+use airdata::sim::effects::EffectSetting;
+use airdata::sim::{Scenario, SimOptions, Simulation};
+
+fn fly(scenario: &str, seed: u64, effects: &[(&str, f64)], duration_s: f64) -> Vec<Row> {
+    let options = SimOptions {
+        seed: Some(seed),
+        duration_s: Some(duration_s),
+        effects: effects
+            .iter()
+            .map(|(id, v)| EffectSetting {
+                id: id.to_string(),
+                value: *v,
+                from_t_s: 0.0,
+            })
+            .collect(),
+        ..Default::default()
+    };
+    let sc = Scenario::load(scenario).unwrap();
+    Simulation::new(&sc, &options).unwrap().collect()
+}
+
+fn run(rows: &[Row], aircraft: &str) -> Diagnosis {
+    let ac = Aircraft::load(aircraft).unwrap();
+    diagnose(rows, Some(&ac), &DiagnoseOptions::default()).unwrap()
+}
+
+/// Effects at a realistic magnitude, with the nominal value they are measured against.
+const HIDDEN: [(&str, f64, f64); 6] = [
+    ("pitot_scale", 0.9, 1.0),
+    ("pitot_bias_pa", 15.0, 0.0),
+    ("gnss_latency_s", 0.2, 0.0),
+    ("accel_bias_x", 0.3, 0.0),
+    ("accel_bias_z", -0.4, 0.0),
+    ("pitch_bias_rad", 0.035, 0.0),
+];
+
+#[test]
+fn each_hidden_sensor_effect_is_named_first_with_its_value() {
+    let mut failures = Vec::new();
+    for (k, (id, value, nominal)) in HIDDEN.iter().enumerate() {
+        let seed = 11 + k as u64;
+        let rows = fly("excitation", seed, &[(id, *value)], 600.0);
+        let d = run(&rows, "x8");
+        let named: Vec<&str> = d.effects.iter().map(|e| e.id.as_str()).collect();
+        let first = d.effects.first();
+        let line = format!(
+            "{id}={value} seed {seed}: named {named:?}, value {:?}",
+            first.map(|e| (e.value, e.sigma))
+        );
+        eprintln!("{line}");
+        let Some(f) = first.filter(|f| f.id == *id) else {
+            failures.push(line);
+            continue;
+        };
+        let err = (f.value - value).abs() / (value - nominal).abs();
+        let ratio = f
+            .rms_before
+            .iter()
+            .filter_map(|(ch, b)| f.rms_after.get(ch).map(|a| b / a))
+            .fold(0.0, f64::max);
+        if err > 0.2 || ratio < 2.0 {
+            failures.push(format!(
+                "{line}: value error {err:.3}, RMS ratio {ratio:.2}"
+            ));
+        }
+    }
+    assert!(failures.is_empty(), "{failures:#?}");
+}
+
+#[test]
+fn clean_flights_name_nothing() {
+    for seed in [21, 22] {
+        let rows = fly("excitation", seed, &[], 600.0);
+        let d = run(&rows, "x8");
+        assert!(
+            d.effects.is_empty(),
+            "seed {seed}: {:?}",
+            d.effects
+                .iter()
+                .map(|e| (&e.id, e.value))
+                .collect::<Vec<_>>()
+        );
+    }
+}
+
+#[test]
+fn two_effects_at_once_are_both_named() {
+    let rows = fly(
+        "excitation",
+        31,
+        &[("pitot_scale", 1.1), ("accel_bias_z", 0.4)],
+        600.0,
+    );
+    let d = run(&rows, "x8");
+    let named: Vec<&str> = d.effects.iter().map(|e| e.id.as_str()).collect();
+    assert!(
+        named.contains(&"pitot_scale") && named.contains(&"accel_bias_z"),
+        "{named:?}"
+    );
+}
+
+#[test]
+fn a_real_flight_with_a_hidden_pitot_scale() {
+    let read = || -> Vec<Row> {
+        FlightLogReader::open(airdata_e2e::alfa_flight())
+            .unwrap()
+            .map(|r| r.unwrap())
+            .collect()
+    };
+    let base = diagnose(&read(), None, &DiagnoseOptions::default()).unwrap();
+    let k0 = base
+        .effects
+        .iter()
+        .find(|e| e.id == "pitot_scale")
+        .map_or(1.0, |e| e.value);
+    let mut rows = read();
+    for r in &mut rows {
+        if let Some(p) = r.pitot_mps.as_mut() {
+            *p *= 1.15;
+        }
+    }
+    let d = diagnose(&rows, None, &DiagnoseOptions::default()).unwrap();
+    eprintln!(
+        "ALFA: as flown {:?}; with pitot x1.15 {:?}",
+        base.effects
+            .iter()
+            .map(|e| (&e.id, e.value))
+            .collect::<Vec<_>>(),
+        d.effects
+            .iter()
+            .map(|e| (&e.id, e.value))
+            .collect::<Vec<_>>()
+    );
+    let f = d
+        .effects
+        .iter()
+        .find(|e| e.id == "pitot_scale")
+        .expect("pitot_scale named");
+    let ratio = f.value / k0;
+    assert!((ratio - 1.15).abs() < 0.03, "{} / {k0} = {ratio}", f.value);
+}
