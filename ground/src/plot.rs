@@ -122,7 +122,11 @@ pub fn plot_residuals(
     let channels: Vec<usize> = (0..CHANNELS.len())
         .filter(|&c| s.before.iter().any(|r| r[c].is_finite()))
         .collect();
-    let unit = |c: usize| if c >= 4 { "m/s^2" } else { "m/s" };
+    let unit = |c: usize| match c {
+        4 => "m/s^2",
+        5 | 6 => "deg",
+        _ => "m/s",
+    };
     if !vs_condition {
         let panels: Vec<Panel> = channels
             .iter()

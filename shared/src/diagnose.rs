@@ -14,10 +14,17 @@
 //!   accelerometer biases, attitude biases; needs no aircraft model and no wind.
 //! - `pitot` (m/s): the pitot reading at `t_k - latency` minus the model's reading
 //!   (`pitot_scale`, `pitot_bias_pa`) of the body-x relative velocity `R^T (v_k - wind)`.
-//! - `acc_x`, `acc_y`, `acc_z` (m/s^2): the accelerometer at `t_k - latency` minus the
-//!   specific force of the aircraft model (`sim::aero::forces_moments` with the measured
-//!   rates and controls, the relative velocity above, divided by the mass) plus the
-//!   accelerometer bias. Needs the aircraft file and all four control inputs.
+//! - `acc_x` (m/s^2): the accelerometer at `t_k - latency` minus the specific force of the
+//!   aircraft model (`sim::aero::forces_moments` with the measured rates and controls, the
+//!   relative velocity above, divided by the mass) plus the accelerometer bias.
+//! - `acc_y`, `acc_z` (deg): the same comparison on the y and z axes, expressed as the
+//!   wind-triangle sideslip and AoA minus the sideslip and AoA at which the model produces
+//!   the measured specific force. Turbulence makes the wind-triangle angles noisy; as
+//!   model inputs, that noise would bias the fit of every lift and side-force effect
+//!   towards zero (regression dilution: a lift curve fitted to noisy AoA comes out too
+//!   flat); as the compared quantity it is only noise.
+//!
+//! The aerodynamic channels need the aircraft file and all four control inputs.
 //!
 //! Every candidate effect is the simulator's own effect (`sim::Effects`), so the model the
 //! diagnosis fits is exactly the one the simulator flies.
@@ -55,7 +62,7 @@ pub const CHANNELS: [&str; 7] = [
 const NCH: usize = 7;
 
 /// Held-out weighted sum of squares must fall by at least this fraction.
-pub const MIN_HOLDOUT_GAIN: f64 = 0.02;
+pub const MIN_HOLDOUT_GAIN: f64 = 0.05;
 /// The training BIC must fall by more than this.
 pub const MIN_BIC_DROP: f64 = 10.0;
 /// An accepted value is at least this many standard deviations from nominal.
@@ -449,14 +456,55 @@ impl Dataset {
         if let (true, Some(ac), Some(ctrl)) = (self.aero, ac, row.controls) {
             cond.elevator_deg = ctrl.elevator_rad.to_degrees();
             cond.throttle = ctrl.throttle;
-            let out = forces_moments(ac, e, self.rho, &v_rel, &Vector3::from(row.gyro), &ctrl);
+            let omega = Vector3::from(row.gyro);
             let m = ac.mass.mass_kg * e.mass_scale;
-            for i in 0..3 {
-                r[4 + i] = row.acc[i] - (out.force_body_n[i] / m + e.accel_bias_mps2[i]);
+            let force = |alpha: f64, beta: f64| -> Vector3<f64> {
+                let v = air.airspeed_mps
+                    * Vector3::new(
+                        alpha.cos() * beta.cos(),
+                        beta.sin(),
+                        alpha.sin() * beta.cos(),
+                    );
+                forces_moments(ac, e, self.rho, &v, &omega, &ctrl).force_body_n / m
+                    + Vector3::from(e.accel_bias_mps2)
+            };
+            let (a_kin, b_kin) = (air.alpha_rad, air.beta_rad);
+            r[4] = row.acc[0] - force(a_kin, b_kin).x;
+            // y and z: the sideslip and AoA at which the model produces the measured specific
+            // force, against the wind triangle's (gusts are noise in the wind triangle's
+            // angles, so they stay out of the model's inputs: no regression dilution)
+            if let Some(b) = solve(b_kin, |b| force(a_kin, b).y - row.acc[1]) {
+                r[5] = (b_kin - b).to_degrees();
+            }
+            if let Some(a) = solve(a_kin, |a| force(a, b_kin).z - row.acc[2]) {
+                r[6] = (a_kin - a).to_degrees();
             }
         }
         (r, cond)
     }
+}
+
+/// A root of `f` near `x0` (Newton with a numerical derivative, steps of at most 0.1 rad,
+/// within 0.35 rad of `x0`); `None` when the model is insensitive there or does not reach
+/// the value.
+fn solve(x0: f64, f: impl Fn(f64) -> f64) -> Option<f64> {
+    let mut x = x0;
+    for _ in 0..12 {
+        let y = f(x);
+        if y.abs() < 1e-7 {
+            return Some(x);
+        }
+        let h = 1e-4;
+        let d = (f(x + h) - f(x - h)) / (2.0 * h);
+        if d.abs() < 1e-3 {
+            return None;
+        }
+        x -= (y / d).clamp(-0.1, 0.1);
+        if (x - x0).abs() > 0.35 {
+            return None;
+        }
+    }
+    (f(x).abs() < 1e-4).then_some(x)
 }
 
 /// Cumulative kinematic integral on the rows, for one set of sensor corrections.
@@ -583,10 +631,10 @@ impl Problem<'_> {
                 .data
                 .residual(k, e, &p, self.ac, &winds[self.data.epochs[k].seg]);
             for c in 0..NCH {
-                out.push(if r[c].is_finite() {
-                    r[c] * self.weights[c]
-                } else {
+                out.push(if self.weights[c] == 0.0 {
                     0.0
+                } else {
+                    r[c] * self.weights[c] // NaN where not available
                 });
             }
         }
@@ -627,8 +675,19 @@ impl Problem<'_> {
                 })
                 .sum()
         };
+        // the residuals available at the start are the ones fitted: where one becomes
+        // unavailable during the fit (the model cannot produce the measured force there) it
+        // keeps its starting value, so that the fit cannot win by losing data
+        let r_start = self.residuals(&epochs, &effects_of(&self.base, &all, &values), &winds);
         let cost = |vals: &[f64], w: &[Vector3<f64>]| -> (Vec<f64>, f64) {
-            let r = self.residuals(&epochs, &effects_of(&self.base, &all, vals), w);
+            let mut r = self.residuals(&epochs, &effects_of(&self.base, &all, vals), w);
+            for (x, x0) in r.iter_mut().zip(&r_start) {
+                if !x0.is_finite() {
+                    *x = 0.0;
+                } else if !x.is_finite() {
+                    *x = *x0;
+                }
+            }
             let s = r.iter().map(|x| x * x).sum::<f64>() + prior(w);
             (r, s)
         };
@@ -719,7 +778,7 @@ impl Problem<'_> {
                 break;
             }
         }
-        let n = r.iter().filter(|x| **x != 0.0).count();
+        let n = r_start.iter().filter(|x| x.is_finite() && **x != 0.0).count();
         let dof = (n as f64 - (np + nw) as f64).max(1.0);
         let scale = sse / dof;
         let sigmas = match jtj.clone().try_inverse() {
@@ -850,6 +909,10 @@ pub struct Diagnosis {
 /// Effective sample count of weighted residuals laid out epoch-major (lag-1
 /// autocorrelation per channel).
 fn effective_n(r: &[f64]) -> f64 {
+    let r: Vec<f64> = r
+        .iter()
+        .map(|x| if x.is_finite() { *x } else { 0.0 })
+        .collect();
     let mut total = 0.0;
     for c in 0..NCH {
         let x: Vec<f64> = r.iter().skip(c).step_by(NCH).copied().collect();
