@@ -39,7 +39,8 @@
 //! (a) it lowers the held-out weighted sum of squares by at least [`MIN_HOLDOUT_GAIN`],
 //! (b) the Bayesian information criterion on the training set, with the sample count
 //! deflated by the residuals' autocorrelation, falls by more than [`MIN_BIC_DROP`], and
-//! (c) its value is at least [`MIN_Z`] standard deviations from nominal. The best held-out
+//! (c) its value is at least [`MIN_Z`] standard deviations from nominal and (d) at least
+//! the effect's resolution ([`min_effect`]) from nominal. The best held-out
 //! gain wins the round; rounds repeat up to `max_effects` while something is accepted.
 
 // Numeric code over parallel per-channel arrays: indexed loops read better here.
@@ -54,6 +55,9 @@ use crate::sim::sensors::pitot_reading;
 use nalgebra::{DMatrix, DVector, Vector3};
 use serde::Serialize;
 use std::collections::BTreeMap;
+
+/// Epochs averaged for the residual RMS figures (1 s at 5 Hz GNSS).
+pub const SMOOTH_EPOCHS: usize = 5;
 
 /// Residual channels.
 pub const CHANNELS: [&str; 7] = [
@@ -103,6 +107,9 @@ pub struct Candidate {
     pub aerodynamic: bool,
     /// Channels it shows in (indices into [`CHANNELS`]).
     pub channels: &'static [usize],
+    /// Smallest departure from nominal worth naming (the diagnosis's resolution: a
+    /// statistically clear but smaller value is reported among the candidates, not named).
+    pub min_effect: f64,
 }
 
 /// Every candidate the diagnosis fits (the catalog of `../shared/spec/effects.md`).
@@ -115,6 +122,7 @@ pub fn candidates(aircraft: Option<&Aircraft>) -> Vec<Candidate> {
         range,
         aerodynamic,
         channels,
+        min_effect: min_effect(id),
     };
     vec![
         c("pitot_scale", 1.0, 1e-4, (0.3, 3.0), false, &[3]),
@@ -122,7 +130,7 @@ pub fn candidates(aircraft: Option<&Aircraft>) -> Vec<Candidate> {
         c(
             "gnss_latency_s",
             0.0,
-            2e-3,
+            0.03, // over several IMU rows: row-to-row noise would dominate a shorter difference
             (0.0, 1.0),
             false,
             &[0, 1, 2, 3, 4, 5, 6],
@@ -155,6 +163,24 @@ pub fn candidates(aircraft: Option<&Aircraft>) -> Vec<Candidate> {
         c("mass_scale", 1.0, 1e-4, (0.3, 3.0), true, &[4, 5, 6]),
         c("cy_beta", 0.0, 1e-3, (-5.0, 5.0), true, &[5]),
     ]
+}
+
+/// Smallest departure from nominal that the diagnosis names, per effect.
+pub fn min_effect(id: &str) -> f64 {
+    match id {
+        "pitot_scale" => 0.01,
+        "pitot_bias_pa" => 3.0,
+        "gnss_latency_s" => 0.03,
+        "accel_bias_x" | "accel_bias_y" | "accel_bias_z" => 0.05,
+        "roll_bias_rad" | "pitch_bias_rad" => 0.005,
+        "cl_delta_e" | "cy_beta" => 0.05,
+        "cl_q" => 1.0,
+        "stall_alpha0_rad" => 0.02,
+        "lift_scale" | "mass_scale" => 0.02,
+        "thrust_scale" => 0.03,
+        "drag_scale" => 0.05,
+        _ => 0.0,
+    }
 }
 
 /// Options of a diagnosis.
@@ -255,10 +281,10 @@ impl Dataset {
         let t_end = imu.last().map_or(0.0, |r| r.t_s);
         let duration = t_end - t_start;
         let mut segments = (duration / segment_s).floor() as usize;
-        if segments < 4 {
+        if segments < 2 {
             return Err(DiagnoseError::TooShort {
                 what: format!(
-                    "{duration:.0} s of flight: at least 4 wind segments of {segment_s} s (training and held-out) are needed"
+                    "{duration:.0} s of flight: at least 2 wind segments of {segment_s} s (one for training, one held out) are needed"
                 ),
             });
         }
@@ -595,13 +621,45 @@ impl Problem<'_> {
         self.data.residual(k, e, &p, self.ac, wind)
     }
 
-    /// RMS per channel (physical units) of the residuals of the given epochs.
+    /// RMS per channel (physical units) of the 1-s means of the residuals of the given
+    /// epochs ([`SMOOTH_EPOCHS`] consecutive epochs of one segment): white sensor noise,
+    /// which no model explains, averages out; what a missing effect leaves does not.
     fn channel_rms(
         &self,
         e: &Effects,
         winds: &[Vector3<f64>],
         epochs: &[usize],
     ) -> [Option<f64>; NCH] {
+        let mut s = [0.0; NCH];
+        let mut n = [0usize; NCH];
+        let res: Vec<(usize, [f64; NCH])> = epochs
+            .iter()
+            .map(|&k| {
+                let seg = self.data.epochs[k].seg;
+                (seg, self.residual(k, e, &winds[seg]).0)
+            })
+            .collect();
+        for chunk in res.chunk_by(|a, b| a.0 == b.0) {
+            for win in chunk.chunks(SMOOTH_EPOCHS) {
+                for c in 0..NCH {
+                    let v: Vec<f64> = win
+                        .iter()
+                        .map(|x| x.1[c])
+                        .filter(|x| x.is_finite())
+                        .collect();
+                    if v.len() * 2 > win.len() {
+                        let m = v.iter().sum::<f64>() / v.len() as f64;
+                        s[c] += m * m;
+                        n[c] += 1;
+                    }
+                }
+            }
+        }
+        std::array::from_fn(|c| (n[c] > 0).then(|| (s[c] / n[c] as f64).sqrt()))
+    }
+
+    /// RMS per channel of the raw residuals (every epoch).
+    fn raw_rms(&self, e: &Effects, winds: &[Vector3<f64>], epochs: &[usize]) -> [Option<f64>; NCH] {
         let mut s = [0.0; NCH];
         let mut n = [0usize; NCH];
         for &k in epochs {
@@ -699,14 +757,17 @@ impl Problem<'_> {
             let n = r.len();
             let mut j = DMatrix::<f64>::zeros(n, np + nw);
             for (c, cand) in fit.iter().enumerate() {
+                // central differences, one-sided at the ends of the physical range
+                let hi = (values[c] + cand.step).min(cand.range.1);
+                let lo = (values[c] - cand.step).max(cand.range.0);
                 let mut vp = values.clone();
                 let mut vm = values.clone();
-                vp[c] += cand.step;
-                vm[c] -= cand.step;
+                vp[c] = hi;
+                vm[c] = lo;
                 let (rp, _) = cost(&vp, &winds);
                 let (rm, _) = cost(&vm, &winds);
                 for i in 0..n {
-                    j[(i, c)] = (rp[i] - rm[i]) / (2.0 * cand.step);
+                    j[(i, c)] = (rp[i] - rm[i]) / (hi - lo).max(1e-12);
                 }
             }
             for axis in 0..3 {
@@ -778,7 +839,10 @@ impl Problem<'_> {
                 break;
             }
         }
-        let n = r_start.iter().filter(|x| x.is_finite() && **x != 0.0).count();
+        let n = r_start
+            .iter()
+            .filter(|x| x.is_finite() && **x != 0.0)
+            .count();
         let dof = (n as f64 - (np + nw) as f64).max(1.0);
         let scale = sse / dof;
         let sigmas = match jtj.clone().try_inverse() {
@@ -889,10 +953,14 @@ pub struct ResidualSeries {
 pub struct Diagnosis {
     /// Effects named, in the order they were selected.
     pub effects: Vec<FoundEffect>,
-    /// Residual RMS per channel, nominal model (winds fitted).
+    /// Residual RMS per channel (of 1-s means), nominal model (winds fitted).
     pub residual_rms_before: BTreeMap<String, f64>,
-    /// Residual RMS per channel, with the effects.
+    /// Residual RMS per channel (of 1-s means), with the effects.
     pub residual_rms_after: BTreeMap<String, f64>,
+    /// RMS of the raw residuals (every epoch), nominal model.
+    pub raw_rms_before: BTreeMap<String, f64>,
+    /// RMS of the raw residuals, with the effects.
+    pub raw_rms_after: BTreeMap<String, f64>,
     /// Every candidate fitted, per round.
     pub candidates: Vec<CandidateResult>,
     /// Residual RMS by time segment.
@@ -1032,7 +1100,10 @@ pub fn diagnose(
             let value = ft.values[fc.len() - 1];
             let sigma = ft.sigmas[fc.len() - 1] * n_ratio.sqrt();
             let z = (value - cand.nominal).abs() / sigma.max(1e-300);
-            let ok = gain >= MIN_HOLDOUT_GAIN && delta_bic < -MIN_BIC_DROP && z >= MIN_Z;
+            let ok = gain >= MIN_HOLDOUT_GAIN
+                && delta_bic < -MIN_BIC_DROP
+                && z >= MIN_Z
+                && (value - cand.nominal).abs() >= cand.min_effect;
             results.push(CandidateResult {
                 round,
                 id: cand.id.to_string(),
@@ -1147,6 +1218,8 @@ pub fn diagnose(
         effects: found,
         residual_rms_before: rms_map(&rms_before),
         residual_rms_after: rms_map(&rms_after),
+        raw_rms_before: rms_map(&p.raw_rms(&nominal, &base.winds, &all_epochs)),
+        raw_rms_after: rms_map(&p.raw_rms(&final_e, &final_w, &all_epochs)),
         candidates: results,
         segments,
         conditions,
