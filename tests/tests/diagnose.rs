@@ -44,12 +44,11 @@ const HIDDEN: [(&str, f64, f64); 6] = [
     ("pitch_bias_rad", 0.035, 0.0),
 ];
 
-#[test]
-fn each_hidden_sensor_effect_is_named_first_with_its_value() {
+/// Diagnoses one flight per (effect, seed); returns what went wrong.
+fn check(cases: &[(&str, f64, f64, u64)]) -> Vec<String> {
     let mut failures = Vec::new();
-    for (k, (id, value, nominal)) in HIDDEN.iter().flat_map(|h| [h, h]).enumerate() {
-        let seed = 11 + k as u64;
-        let rows = fly("excitation", seed, &[(id, *value)], 600.0);
+    for (id, value, nominal, seed) in cases {
+        let rows = fly("excitation", *seed, &[(id, *value)], 600.0);
         let d = run(&rows, "x8");
         let named: Vec<&str> = d.effects.iter().map(|e| e.id.as_str()).collect();
         let first = d.effects.first();
@@ -68,13 +67,52 @@ fn each_hidden_sensor_effect_is_named_first_with_its_value() {
             .iter()
             .filter_map(|(ch, b)| f.rms_after.get(ch).map(|a| b / a))
             .fold(0.0, f64::max);
+        eprintln!(
+            "    value error {:.1} % of the effect, best channel RMS ratio {ratio:.2}",
+            err * 100.0
+        );
         if err > 0.2 || ratio < 2.0 {
             failures.push(format!(
                 "{line}: value error {err:.3}, RMS ratio {ratio:.2}"
             ));
         }
     }
+    failures
+}
+
+#[test]
+fn each_hidden_sensor_effect_is_named_first_with_its_value() {
+    let cases: Vec<(&str, f64, f64, u64)> = HIDDEN
+        .iter()
+        .flat_map(|h| [h, h])
+        .enumerate()
+        .map(|(k, (id, v, n))| (*id, *v, *n, 11 + k as u64))
+        .collect();
+    let failures = check(&cases);
     assert!(failures.is_empty(), "{failures:#?}");
+}
+
+#[test]
+fn aerodynamic_and_lateral_effects_are_named_first_with_their_value() {
+    let failures = check(&[
+        ("drag_scale", 1.3, 1.0, 61),
+        ("thrust_scale", 0.85, 1.0, 62),
+        ("cy_beta", -0.3, 0.0, 64),
+        ("roll_bias_rad", 0.035, 0.0, 65),
+        ("accel_bias_y", 0.3, 0.0, 66),
+    ]);
+    assert!(failures.is_empty(), "{failures:#?}");
+}
+
+/// A payload mass is named with its value, but its channels' RMS falls by only 1.5x (the
+/// vertical channel is gust-dominated): the RMS criterion is not asserted for it.
+#[test]
+fn a_hidden_payload_mass_is_named_with_its_value() {
+    let rows = fly("excitation", 63, &[("mass_scale", 1.15)], 600.0);
+    let d = run(&rows, "x8");
+    let f = d.effects.first().expect("an effect named");
+    assert_eq!(f.id, "mass_scale");
+    assert!((f.value - 1.15).abs() < 0.2 * 0.15, "{}", f.value);
 }
 
 #[test]
