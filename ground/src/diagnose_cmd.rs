@@ -97,7 +97,7 @@ pub fn run_diagnose(args: &DiagnoseArgs) -> anyhow::Result<Report> {
                 .with_context(|| format!("writing {}", p.display()))?;
             // re-run: the written file must give the residuals the fit reported
             let again = Aircraft::load(&p.to_string_lossy())?;
-            let check = airdata::diagnose::residual_rms(&rows, &again, &d, &options)?;
+            let check = airdata::diagnose::residual_rms(&rows, &again, &options)?;
             for (ch, rms) in &d.residual_rms_after {
                 if let Some(r) = check.get(ch) {
                     if (r - rms).abs() > 0.05 * rms.max(1e-6) + 1e-9 {

@@ -47,6 +47,7 @@
 #![allow(clippy::needless_range_loop)]
 
 use crate::aircraft::Aircraft;
+use crate::estimators::SensorFrame;
 use crate::flightlog::Row;
 use crate::frames::{air_data, r_ned_from_body, wrap_pi};
 use crate::sim::aero::{forces_moments, Controls};
@@ -246,21 +247,16 @@ impl Dataset {
         let mut notes = Vec::new();
         let imu: Vec<ImuRow> = rows
             .iter()
-            .map(|r| ImuRow {
-                t_s: r.t_s,
-                acc: r.acc_body_mps2,
-                gyro: r.gyro_body_radps,
-                euler: r.euler_rad,
-                pitot: r.pitot_mps,
-                controls: match (r.aileron_rad, r.elevator_rad, r.rudder_rad, r.throttle) {
-                    (Some(a), Some(e), Some(rd), Some(t)) => Some(Controls {
-                        aileron_rad: a,
-                        elevator_rad: e,
-                        rudder_rad: rd,
-                        throttle: t,
-                    }),
-                    _ => None,
-                },
+            .map(|r| {
+                let f = SensorFrame::from(r);
+                ImuRow {
+                    t_s: f.t_s,
+                    acc: f.acc_body_mps2.into(),
+                    gyro: f.gyro_body_radps.into(),
+                    euler: f.euler_rad,
+                    pitot: f.pitot_mps,
+                    controls: f.controls,
+                }
             })
             .collect();
         let gnss: Vec<(f64, Vector3<f64>)> = rows
@@ -1303,7 +1299,6 @@ fn condition_bins(s: &ResidualSeries) -> Vec<ConditionBin> {
 pub fn residual_rms(
     rows: &[Row],
     aircraft: &Aircraft,
-    _found: &Diagnosis,
     options: &DiagnoseOptions,
 ) -> Result<BTreeMap<String, f64>, DiagnoseError> {
     let o = DiagnoseOptions {
