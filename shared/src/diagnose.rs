@@ -14,15 +14,23 @@
 //!   accelerometer biases, attitude biases; needs no aircraft model and no wind.
 //! - `pitot` (m/s): the pitot reading at `t_k - latency` minus the model's reading
 //!   (`pitot_scale`, `pitot_bias_pa`) of the body-x relative velocity `R^T (v_k - wind)`.
-//! - `acc_x` (m/s^2): the accelerometer at `t_k - latency` minus the specific force of the
-//!   aircraft model (`sim::aero::forces_moments` with the measured rates and controls, the
-//!   relative velocity above, divided by the mass) plus the accelerometer bias.
-//! - `acc_y`, `acc_z` (deg): the same comparison on the y and z axes, expressed as the
-//!   wind-triangle sideslip and AoA minus the sideslip and AoA at which the model produces
-//!   the measured specific force. Turbulence makes the wind-triangle angles noisy; as
-//!   model inputs, that noise would bias the fit of every lift and side-force effect
-//!   towards zero (regression dilution: a lift curve fitted to noisy AoA comes out too
-//!   flat); as the compared quantity it is only noise.
+//! - `acc_y`, `acc_z` (deg): the wind-triangle sideslip and AoA (from the relative
+//!   velocity above) minus the sideslip and AoA at which the aircraft model
+//!   (`sim::aero::forces_moments` with the measured rates and controls, divided by the mass,
+//!   plus the accelerometer bias) produces the measured y and z specific force. GNSS noise
+//!   and turbulence make the wind-triangle angles noisy; as model inputs, that noise would
+//!   bias the fit of every lift and side-force effect (regression dilution: a lift curve
+//!   fitted to noisy AoA comes out too flat); as the compared quantity it is only noise.
+//!   The AoA is solved on the attached-flow branch only (`solve_attached`): past stall
+//!   the force is not monotonic and the nearest root would follow the noise.
+//! - `acc_x` (m/s^2): the accelerometer minus the model's x specific force at the AoA and
+//!   sideslip solved above (the x force's slope with the AoA is about the weight, so the
+//!   wind triangle's AoA noise would otherwise dominate this channel).
+//!
+//! The model's forces use the airspeed of the pitot (through the model's pitot
+//! corrections): it sees the gusts along the body x axis, which the wind triangle with a
+//! segment's wind does not; with the wind triangle's airspeed, slow longitudinal gusts
+//! mimic a lift or drag scale of several percent on clean flights.
 //!
 //! The aerodynamic channels need the aircraft file and all four control inputs.
 //!
@@ -40,8 +48,15 @@
 //! (b) the Bayesian information criterion on the training set, with the sample count
 //! deflated by the residuals' autocorrelation, falls by more than [`MIN_BIC_DROP`], and
 //! (c) its value is at least [`MIN_Z`] standard deviations from nominal and (d) at least
-//! the effect's resolution ([`min_effect`]) from nominal. The best held-out
-//! gain wins the round; rounds repeat up to `max_effects` while something is accepted.
+//! the effect's resolution ([`min_effect`]) from nominal. The held-out gain of (a) is
+//! measured on the channels the effect shows in (a lift effect touches two of seven
+//! channels); among the accepted candidates the largest held-out gain on all channels wins
+//! the round; rounds repeat up to `max_effects` while something is accepted.
+//!
+//! A GNSS latency is fitted and judged on the three GNSS channels alone (they need no model
+//! and no wind); in turbulence the air-data channels' time alignment is confounded with the
+//! gusts' dynamics and shows an apparent latency of 15-50 ms on clean flights. Its cost is
+//! not convex in the latency, so its fit starts from the best of a 25 ms grid.
 
 // Numeric code over parallel per-channel arrays: indexed loops read better here.
 #![allow(clippy::needless_range_loop)]
@@ -480,8 +495,20 @@ impl Dataset {
             cond.throttle = ctrl.throttle;
             let omega = Vector3::from(row.gyro);
             let m = ac.mass.mass_kg * e.mass_scale;
+            // the airspeed that makes the forces: the pitot's (it sees the gusts along the
+            // body x axis, which the wind triangle with a segment's wind does not), through
+            // the model's pitot corrections; the wind triangle's where there is no reading
+            let airspeed = match row.pitot {
+                Some(p) => {
+                    let u = ((p / e.pitot_scale).powi(2) - 2.0 * e.pitot_bias_pa / self.rho)
+                        .max(0.0)
+                        .sqrt();
+                    u / (air.alpha_rad.cos() * air.beta_rad.cos()).max(0.5)
+                }
+                _ => air.airspeed_mps,
+            };
             let force = |alpha: f64, beta: f64| -> Vector3<f64> {
-                let v = air.airspeed_mps
+                let v = airspeed
                     * Vector3::new(
                         alpha.cos() * beta.cos(),
                         beta.sin(),
@@ -491,15 +518,21 @@ impl Dataset {
                     + Vector3::from(e.accel_bias_mps2)
             };
             let (a_kin, b_kin) = (air.alpha_rad, air.beta_rad);
-            r[4] = row.acc[0] - force(a_kin, b_kin).x;
             // y and z: the sideslip and AoA at which the model produces the measured specific
-            // force, against the wind triangle's (gusts are noise in the wind triangle's
-            // angles, so they stay out of the model's inputs: no regression dilution)
-            if let Some(b) = solve(b_kin, |b| force(a_kin, b).y - row.acc[1]) {
+            // force, against the wind triangle's (gusts and GNSS noise are noise in the wind
+            // triangle's angles, so they stay out of the model's inputs: no regression
+            // dilution)
+            let b_model = solve(b_kin, |b| force(a_kin, b).y - row.acc[1]);
+            if let Some(b) = b_model {
                 r[5] = (b_kin - b).to_degrees();
             }
-            if let Some(a) = solve(a_kin, |a| force(a, b_kin).z - row.acc[2]) {
+            let a_model = solve_attached(a_kin, |a| force(a, b_kin).z - row.acc[2]);
+            if let Some(a) = a_model {
                 r[6] = (a_kin - a).to_degrees();
+                // x: the axial force the model makes at that AoA (the x force's slope with
+                // the AoA is about the weight, so the wind triangle's AoA noise would
+                // dominate this channel and reward any effect that flattens it)
+                r[4] = row.acc[0] - force(a, b_model.unwrap_or(b_kin)).x;
             }
         }
         (r, cond)
@@ -527,6 +560,96 @@ fn solve(x0: f64, f: impl Fn(f64) -> f64) -> Option<f64> {
         }
     }
     (f(x).abs() < 1e-4).then_some(x)
+}
+
+/// The AoA at which the model's z force `f` (minus the measured one) is zero, on the
+/// attached-flow branch, where the z force falls as the AoA grows (more lift), searched near
+/// `x0`. Past stall the model's force is not monotonic: the root nearest to a noisy
+/// wind-triangle AoA would be on whichever branch the noise points to, and a model with an
+/// early stall would "explain" the noise. The inverse is therefore single-valued: when the
+/// measured force needs more lift than the model can make, the answer is the angle of
+/// maximum lift plus the missing force over the attached-flow slope (a continuous penalty,
+/// so that a fit cannot gain by lowering the maximum lift below what was flown).
+fn solve_attached(x0: f64, f: impl Fn(f64) -> f64) -> Option<f64> {
+    let h = 1e-4;
+    let slope = |x: f64| (f(x + h) - f(x - h)) / (2.0 * h);
+    // a point on the attached branch at or below x0
+    let mut lo = x0;
+    while slope(lo) >= -1e-3 {
+        lo -= 0.02;
+        if x0 - lo > 0.35 {
+            return None;
+        }
+    }
+    // Newton from there while the slope stays negative
+    let mut x = lo;
+    for _ in 0..12 {
+        let y = f(x);
+        if y.abs() < 1e-7 {
+            return Some(x);
+        }
+        let d = slope(x);
+        if d >= -1e-3 {
+            break; // past the maximum lift: bracket below
+        }
+        let next = x - (y / d).clamp(-0.1, 0.1);
+        if slope(next) >= -1e-3 {
+            break;
+        }
+        x = next;
+        if (x - x0).abs() > 0.35 {
+            return None;
+        }
+    }
+    if f(x).abs() < 1e-4 && slope(x) < -1e-3 {
+        return Some(x);
+    }
+    // the angle of maximum lift: slope changes sign between a and b
+    let mut a = lo.min(x);
+    while f(a) < 0.0 {
+        // the measured force needs less lift than at `a`: go lower on the branch
+        a -= 0.05;
+        if x0 - a > 0.5 {
+            return None;
+        }
+    }
+    let mut b = a;
+    while slope(b) < -1e-3 {
+        b += 0.02;
+        if b - x0 > 0.6 {
+            return None;
+        }
+    }
+    for _ in 0..30 {
+        let m = 0.5 * (a + b);
+        if slope(m) < -1e-3 {
+            a = m;
+        } else {
+            b = m;
+        }
+    }
+    let peak = a;
+    if f(peak) <= 0.0 {
+        // the root is on the branch below the peak: bisection (f falls with x there)
+        let (mut lo, mut hi) = (lo.min(peak - 1e-6), peak);
+        while f(lo) < 0.0 {
+            lo -= 0.05;
+            if x0 - lo > 0.5 {
+                return None;
+            }
+        }
+        for _ in 0..40 {
+            let m = 0.5 * (lo + hi);
+            if f(m) > 0.0 {
+                lo = m;
+            } else {
+                hi = m;
+            }
+        }
+        return Some(0.5 * (lo + hi));
+    }
+    let s_ref = slope(peak - 0.1);
+    (s_ref < -1e-3).then(|| peak + f(peak) / -s_ref)
 }
 
 /// Cumulative kinematic integral on the rows, for one set of sensor corrections.
@@ -572,7 +695,16 @@ struct Fit {
     winds: Vec<Vector3<f64>>,
     /// Weighted sum of squares over the fitted segments.
     sse: f64,
+    /// The same per channel (without the winds' priors).
+    sse_ch: [f64; NCH],
     n: usize,
+}
+
+impl Fit {
+    /// Weighted sum of squares on some channels.
+    fn sse_on(&self, channels: &[usize]) -> f64 {
+        channels.iter().map(|&c| self.sse_ch[c]).sum()
+    }
 }
 
 struct Problem<'a> {
@@ -847,11 +979,16 @@ impl Problem<'_> {
                 .collect(),
             None => vec![f64::INFINITY; np],
         };
+        let mut sse_ch = [0.0; NCH];
+        for (i, x) in r.iter().enumerate() {
+            sse_ch[i % NCH] += x * x;
+        }
         Fit {
             values: values[..np].to_vec(),
             sigmas,
             winds,
             sse,
+            sse_ch,
             n,
         }
     }
@@ -893,8 +1030,10 @@ pub struct CandidateResult {
     pub value: f64,
     /// Its standard deviation.
     pub sigma: f64,
-    /// Fractional fall of the held-out weighted sum of squares.
+    /// Fractional fall of the held-out weighted sum of squares on the effect's channels.
     pub holdout_gain: f64,
+    /// The same on all channels (ranks the candidates accepted in a round).
+    pub holdout_gain_total: f64,
     /// Change of the training BIC (negative: better).
     pub delta_bic: f64,
     /// Accepted in this round.
@@ -1061,37 +1200,119 @@ pub fn diagnose(
     let base = p.fit(&[], &[], &[], &every, &base0.winds);
     let rms_before = p.channel_rms(&nominal, &base.winds, &all_epochs);
 
-    let mut selected: Vec<(Candidate, f64)> = Vec::new();
+    // A GNSS latency is judged on the GNSS channels alone: they need no aircraft model and
+    // no wind, while in turbulence the air-data channels' time alignment is confounded with
+    // the gusts' dynamics (gust-driven accelerations lag the gusts), which shows as an
+    // apparent latency of tens of milliseconds on clean flights. Once selected it is held at
+    // that value in every later fit.
+    let gnss_only = |c: &Candidate| c.id == "gnss_latency_s";
+    let mut gnss_weights = weights;
+    for w in gnss_weights.iter_mut().skip(3) {
+        *w = 0.0;
+    }
+    let pg = Problem {
+        data: &data,
+        ac: aircraft,
+        base: nominal,
+        cache: Default::default(),
+        weights: gnss_weights,
+    };
+    // `free`: refitted with every new effect; `held`: fixed once selected
+    let mut free: Vec<(Candidate, f64)> = Vec::new();
+    let mut held: Vec<(Candidate, f64)> = Vec::new();
     let mut results = Vec::new();
     let mut found: Vec<FoundEffect> = Vec::new();
     let mut current_all = base.clone();
+    let train_ep = p.epochs_of(&train);
     for round in 0..options.max_effects {
-        let sel_c: Vec<Candidate> = selected.iter().map(|s| s.0).collect();
-        let sel_v: Vec<f64> = selected.iter().map(|s| s.1).collect();
-        let cur_train = p.fit(&sel_c, &sel_v, &[], &train, &current_all.winds);
-        let cur_hold = p.fit(&[], &[], &selected, &hold, &current_all.winds);
-        let train_ep = p.epochs_of(&train);
-        let r_cur = p.residuals(
-            &train_ep,
-            &effects_of(&p.base, &sel_c, &cur_train.values),
-            &cur_train.winds,
-        );
-        let n_eff = effective_n(&r_cur);
-        let n_ratio = (cur_train.n as f64 / n_eff).max(1.0);
+        let free_c: Vec<Candidate> = free.iter().map(|s| s.0).collect();
+        let free_v: Vec<f64> = free.iter().map(|s| s.1).collect();
+        let selected: Vec<(Candidate, f64)> = free.iter().chain(&held).copied().collect();
+        // the current model on the training and held-out segments, on all channels (`p`)
+        // and on the GNSS channels (`pg`)
+        // (on the GNSS channels the selected effects are held: `refit_free` false)
+        let current = |q: &Problem, refit_free: bool| -> (Fit, Fit, f64, f64) {
+            let tr = if refit_free {
+                q.fit(&free_c, &free_v, &held, &train, &current_all.winds)
+            } else {
+                let mut f = q.fit(&[], &[], &selected, &train, &current_all.winds);
+                f.values = free_v.clone();
+                f
+            };
+            let ho = q.fit(&[], &[], &selected, &hold, &current_all.winds);
+            let mut all = held.clone();
+            all.extend(free_c.iter().copied().zip(tr.values.iter().copied()));
+            let (c, v): (Vec<Candidate>, Vec<f64>) = all.into_iter().unzip();
+            let r = q.residuals(&train_ep, &effects_of(&q.base, &c, &v), &tr.winds);
+            let n_eff = effective_n(&r);
+            let ratio = (tr.n as f64 / n_eff).max(1.0);
+            (tr, ho, n_eff, ratio)
+        };
+        let cur = current(&p, true);
+        let cur_g = if cands
+            .iter()
+            .any(|c| gnss_only(c) && !selected.iter().any(|s| s.0.id == c.id))
+        {
+            Some(current(&pg, false))
+        } else {
+            None
+        };
         let mut best: Option<(usize, f64, Fit)> = None;
         for cand in cands
             .iter()
             .filter(|c| !selected.iter().any(|s| s.0.id == c.id))
         {
-            let mut fc = sel_c.clone();
-            fc.push(*cand);
-            let mut start = cur_train.values.clone();
-            start.push(cand.nominal);
-            let ft = p.fit(&fc, &start, &[], &train, &cur_train.winds);
-            let fixed: Vec<(Candidate, f64)> =
-                fc.iter().copied().zip(ft.values.iter().copied()).collect();
-            let fh = p.fit(&[], &[], &fixed, &hold, &cur_hold.winds);
-            let gain = 1.0 - fh.sse / cur_hold.sse.max(1e-300);
+            let (q, (cur_train, cur_hold, n_eff, n_ratio)) = match (&cur_g, gnss_only(cand)) {
+                (Some(g), true) => (&pg, g),
+                _ => (&p, &cur),
+            };
+            // the candidate and what it is fitted with: a GNSS-only candidate alone (the
+            // other effects held: the GNSS channels cannot see the aerodynamic ones)
+            let (fc, mut start, others): (Vec<Candidate>, Vec<f64>, Vec<(Candidate, f64)>) =
+                if gnss_only(cand) {
+                    let mut others = held.clone();
+                    others.extend(free_c.iter().copied().zip(cur_train.values.iter().copied()));
+                    (vec![*cand], vec![cand.nominal], others)
+                } else {
+                    let mut fc = free_c.clone();
+                    fc.push(*cand);
+                    let mut start = cur_train.values.clone();
+                    start.push(cand.nominal);
+                    (fc, start, held.clone())
+                };
+            // a latency's cost is not convex (it slides the IMU record past the GNSS
+            // epochs): start from the best of a coarse grid
+            if cand.id == "gnss_latency_s" {
+                let (oc, ov): (Vec<Candidate>, Vec<f64>) = others.iter().copied().unzip();
+                let cost = |v: f64| -> f64 {
+                    let mut vals = start.clone();
+                    if let Some(last) = vals.last_mut() {
+                        *last = v;
+                    }
+                    let e = effects_of(&effects_of(&q.base, &oc, &ov), &fc, &vals);
+                    q.residuals(&train_ep, &e, &cur_train.winds)
+                        .iter()
+                        .filter(|x| x.is_finite())
+                        .map(|x| x * x)
+                        .sum()
+                };
+                let best_start = (0..=20)
+                    .map(|k| 0.025 * k as f64)
+                    .map(|v| (v, cost(v)))
+                    .min_by(|a, b| a.1.total_cmp(&b.1))
+                    .map_or(cand.nominal, |b| b.0);
+                if let Some(last) = start.last_mut() {
+                    *last = best_start;
+                }
+            }
+            let ft = q.fit(&fc, &start, &others, &train, &cur_train.winds);
+            let mut fixed = others.clone();
+            fixed.extend(fc.iter().copied().zip(ft.values.iter().copied()));
+            let fh = q.fit(&[], &[], &fixed, &hold, &cur_hold.winds);
+            // judged on the channels the effect shows in (an effect on one channel cannot
+            // explain much of the total)
+            let gain = 1.0 - fh.sse_on(cand.channels) / cur_hold.sse_on(cand.channels).max(1e-300);
+            let total_gain = 1.0 - fh.sse / cur_hold.sse.max(1e-300);
             let delta_bic = n_eff * (ft.sse / cur_train.sse.max(1e-300)).ln() + n_eff.ln();
             let value = ft.values[fc.len() - 1];
             let sigma = ft.sigmas[fc.len() - 1] * n_ratio.sqrt();
@@ -1106,11 +1327,13 @@ pub fn diagnose(
                 value,
                 sigma,
                 holdout_gain: gain,
+                holdout_gain_total: total_gain,
                 delta_bic,
                 accepted: false,
             });
-            if ok && best.as_ref().is_none_or(|b| gain > b.1) {
-                best = Some((results.len() - 1, gain, ft));
+            // the round's winner: the most held-out evidence on all its problem's channels
+            if ok && best.as_ref().is_none_or(|b| total_gain > b.1) {
+                best = Some((results.len() - 1, total_gain, ft));
             }
         }
         let Some((idx, _, ft)) = best else {
@@ -1121,22 +1344,53 @@ pub fn diagnose(
         let Some(cand) = cands.iter().find(|c| c.id == id).copied() else {
             break;
         };
-        // refit everything selected on all the data
-        let mut fc = sel_c.clone();
-        fc.push(cand);
+        let (sel_c, sel_v): (Vec<Candidate>, Vec<f64>) = selected.iter().copied().unzip();
         let before_e = effects_of(&p.base, &sel_c, &sel_v);
         let before_rms = p.channel_rms(&before_e, &current_all.winds, &all_epochs);
-        let all_fit = p.fit(&fc, &ft.values, &[], &every, &current_all.winds);
-        let after_e = effects_of(&p.base, &fc, &all_fit.values);
-        let after_rms = p.channel_rms(&after_e, &all_fit.winds, &all_epochs);
-        selected = fc
-            .iter()
-            .copied()
-            .zip(all_fit.values.iter().copied())
-            .collect();
-        for (f, (_, v)) in found.iter_mut().zip(selected.iter()) {
-            f.value = *v;
+        // refit on all the data
+        let (value, sigma_fit, sigma_ratio, all_fit) = if gnss_only(&cand) {
+            let g = pg.fit(&[cand], &ft.values, &selected, &every, &current_all.winds);
+            let value = g.values.first().copied().unwrap_or(cand.nominal);
+            held.push((cand, value));
+            let all_fit = p.fit(&free_c, &free_v, &held, &every, &current_all.winds);
+            let mut all = held.clone();
+            all.extend(free_c.iter().copied().zip(all_fit.values.iter().copied()));
+            let (c, v): (Vec<Candidate>, Vec<f64>) = all.into_iter().unzip();
+            let ratio = g.n as f64
+                / effective_n(&pg.residuals(&all_epochs, &effects_of(&pg.base, &c, &v), &g.winds));
+            let s = g.sigmas.first().copied().unwrap_or(f64::INFINITY);
+            (value, s, ratio, all_fit)
+        } else {
+            let mut fc = free_c.clone();
+            fc.push(cand);
+            let all_fit = p.fit(&fc, &ft.values, &held, &every, &current_all.winds);
+            free = fc
+                .iter()
+                .copied()
+                .zip(all_fit.values.iter().copied())
+                .collect();
+            let mut all = held.clone();
+            all.extend(free.iter().copied());
+            let (c, v): (Vec<Candidate>, Vec<f64>) = all.into_iter().unzip();
+            let ratio = all_fit.n as f64
+                / effective_n(&p.residuals(
+                    &all_epochs,
+                    &effects_of(&p.base, &c, &v),
+                    &all_fit.winds,
+                ));
+            let value = all_fit.values.last().copied().unwrap_or(cand.nominal);
+            let s = all_fit.sigmas.last().copied().unwrap_or(f64::INFINITY);
+            (value, s, ratio, all_fit)
+        };
+        // the refit moves the effects selected earlier
+        for f in found.iter_mut() {
+            if let Some((_, v)) = free.iter().find(|(c, _)| c.id == f.id) {
+                f.value = *v;
+            }
         }
+        let (all_c, all_v): (Vec<Candidate>, Vec<f64>) = free.iter().chain(&held).copied().unzip();
+        let after_e = effects_of(&p.base, &all_c, &all_v);
+        let after_rms = p.channel_rms(&after_e, &all_fit.winds, &all_epochs);
         let pick = |m: &[Option<f64>; NCH]| -> BTreeMap<String, f64> {
             cand.channels
                 .iter()
@@ -1145,12 +1399,8 @@ pub fn diagnose(
         };
         found.push(FoundEffect {
             id: cand.id.to_string(),
-            value: *all_fit.values.last().unwrap_or(&cand.nominal),
-            sigma: *all_fit.sigmas.last().unwrap_or(&f64::INFINITY)
-                * (all_fit.n as f64
-                    / effective_n(&p.residuals(&all_epochs, &after_e, &all_fit.winds)))
-                .max(1.0)
-                .sqrt(),
+            value,
+            sigma: sigma_fit * sigma_ratio.max(1.0).sqrt(),
             channels: cand
                 .channels
                 .iter()
@@ -1160,13 +1410,9 @@ pub fn diagnose(
             rms_before: pick(&before_rms),
             rms_after: pick(&after_rms),
         });
-        for (f, s) in found.iter_mut().zip(all_fit.sigmas.iter()) {
-            if !s.is_finite() {
-                f.sigma = f64::INFINITY;
-            }
-        }
         current_all = all_fit;
     }
+    let selected: Vec<(Candidate, f64)> = free.iter().chain(&held).copied().collect();
     if found.is_empty() {
         notes.push("no candidate effect explains a significant part of the residual".into());
     }

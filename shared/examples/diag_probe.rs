@@ -1,0 +1,121 @@
+//! Research probe: fly a scenario with effects, diagnose, print every candidate.
+//! `cargo run --release -p airdata --example diag_probe -- excitation 21 [id=value ...]`
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+use airdata::aircraft::Aircraft;
+use airdata::diagnose::{diagnose, DiagnoseOptions};
+use airdata::sim::effects::EffectSetting;
+use airdata::sim::{Scenario, SimOptions, Simulation};
+
+fn main() {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let scenario = &args[0];
+    let seed: u64 = args[1].parse().unwrap();
+    let effects = args[2..]
+        .iter()
+        .map(|a| {
+            let (id, v) = a.split_once('=').unwrap();
+            EffectSetting {
+                id: id.into(),
+                value: v.parse().unwrap(),
+                from_t_s: 0.0,
+            }
+        })
+        .collect();
+    let options = SimOptions {
+        seed: Some(seed),
+        effects,
+        ..Default::default()
+    };
+    let sc = Scenario::load(scenario).unwrap();
+    let rows: Vec<_> = Simulation::new(&sc, &options).unwrap().collect();
+    if std::env::var("PRINT").is_ok() {
+        for r in rows
+            .iter()
+            .filter(|r| r.t_s >= 29.0 && r.t_s < 35.0)
+            .step_by(20)
+        {
+            println!(
+                "t {:.1} de {:.2} deg alpha {:.2} deg q {:.1} dps",
+                r.t_s,
+                r.elevator_rad.unwrap().to_degrees(),
+                r.truth.alpha_rad.unwrap().to_degrees(),
+                r.gyro_body_radps[1].to_degrees()
+            );
+        }
+        let a: Vec<f64> = rows
+            .iter()
+            .map(|r| r.truth.alpha_rad.unwrap().to_degrees())
+            .collect();
+        let m = a.iter().sum::<f64>() / a.len() as f64;
+        println!(
+            "alpha mean {m:.2} sd {:.2}",
+            (a.iter().map(|x| (x - m).powi(2)).sum::<f64>() / a.len() as f64).sqrt()
+        );
+    }
+    let ac = Aircraft::load(&sc.aircraft).unwrap();
+    let t = std::time::Instant::now();
+    let none = std::env::var("AIRCRAFT").is_ok_and(|v| v == "none");
+    let d = diagnose(
+        &rows,
+        if none { None } else { Some(&ac) },
+        &DiagnoseOptions::default(),
+    )
+    .unwrap();
+    eprintln!("diagnosis {:.1} s", t.elapsed().as_secs_f64());
+    for c in &d.candidates {
+        println!(
+            "r{} {:18} {:>10.4} ±{:<9.4} gain {:>7.4} tot {:>7.4} dBIC {:>9.1} {}",
+            c.round,
+            c.id,
+            c.value,
+            c.sigma,
+            c.holdout_gain,
+            c.holdout_gain_total,
+            c.delta_bic,
+            if c.accepted { "ACCEPTED" } else { "" }
+        );
+    }
+    println!("before {:?}", d.residual_rms_before);
+    println!("after  {:?}", d.residual_rms_after);
+    for b in d
+        .conditions
+        .iter()
+        .filter(|b| b.condition == "alpha_deg" || b.condition == "airspeed_mps")
+    {
+        println!(
+            "{} {:.1}..{:.1} n{} acc_z {:.3} acc_x {:.3} pitot {:.3}",
+            b.condition,
+            b.range.0,
+            b.range.1,
+            b.count,
+            b.rms_before.get("acc_z").unwrap_or(&f64::NAN),
+            b.rms_before.get("acc_x").unwrap_or(&f64::NAN),
+            b.rms_before.get("pitot").unwrap_or(&f64::NAN)
+        );
+    }
+    // mean residual per alpha bin
+    let s = &d.series;
+    let mut bins = [(0.0f64, 0usize, 0.0f64); 8];
+    for (k, c) in s.condition.iter().enumerate() {
+        let b = ((c.alpha_deg + 2.0) / 2.0).floor().clamp(0.0, 7.0) as usize;
+        let r = s.before[k][6];
+        if r.is_finite() {
+            bins[b].0 += r;
+            bins[b].1 += 1;
+            bins[b].2 += s.before[k][4];
+        }
+    }
+    for (b, (sum, n, sx)) in bins.iter().enumerate() {
+        if *n > 0 {
+            println!(
+                "alpha {:>3}..{:>3} deg: n {:5} mean acc_z res {:+.3} deg, acc_x {:+.3}",
+                -2 + 2 * b as i32,
+                b as i32 * 2,
+                n,
+                sum / *n as f64,
+                sx / *n as f64
+            );
+        }
+    }
+}
+// (no-aircraft variant is selected with AIRCRAFT=none)
