@@ -44,16 +44,27 @@ const HIDDEN: [(&str, f64, f64); 6] = [
     ("pitch_bias_rad", 0.035, 0.0),
 ];
 
-/// Diagnoses one flight per (effect, seed); returns what went wrong.
+/// Diagnoses one `excitation` flight per (effect, seed); returns what went wrong.
 fn check(cases: &[(&str, f64, f64, u64)]) -> Vec<String> {
+    check_on("excitation", 600.0, 2.0, cases)
+}
+
+/// The same on a scenario, with the smallest acceptable RMS ratio on the effect's best
+/// channel.
+fn check_on(
+    scenario: &str,
+    duration_s: f64,
+    min_ratio: f64,
+    cases: &[(&str, f64, f64, u64)],
+) -> Vec<String> {
     let mut failures = Vec::new();
     for (id, value, nominal, seed) in cases {
-        let rows = fly("excitation", *seed, &[(id, *value)], 600.0);
+        let rows = fly(scenario, *seed, &[(id, *value)], duration_s);
         let d = run(&rows, "x8");
         let named: Vec<&str> = d.effects.iter().map(|e| e.id.as_str()).collect();
         let first = d.effects.first();
         let line = format!(
-            "{id}={value} seed {seed}: named {named:?}, value {:?}",
+            "{scenario}: {id}={value} seed {seed}: named {named:?}, value {:?}",
             first.map(|e| (e.value, e.sigma))
         );
         eprintln!("{line}");
@@ -71,7 +82,7 @@ fn check(cases: &[(&str, f64, f64, u64)]) -> Vec<String> {
             "    value error {:.1} % of the effect, best channel RMS ratio {ratio:.2}",
             err * 100.0
         );
-        if err > 0.2 || ratio < 2.0 {
+        if err > 0.2 || ratio < min_ratio {
             failures.push(format!(
                 "{line}: value error {err:.3}, RMS ratio {ratio:.2}"
             ));
@@ -101,6 +112,59 @@ fn aerodynamic_and_lateral_effects_are_named_first_with_their_value() {
         ("roll_bias_rad", 0.035, 0.0, 65),
         ("accel_bias_y", 0.3, 0.0, 66),
     ]);
+    assert!(failures.is_empty(), "{failures:#?}");
+}
+
+/// Lift effects are named first with their value; the channels they show in are dominated
+/// by the vertical gusts (the AoA residual) and by noise (the x specific force), so their
+/// RMS falls by about 1.7x, not 2x: the ratio asserted is 1.4.
+#[test]
+fn lift_effects_are_named_first_with_their_value() {
+    let failures = check_on(
+        "excitation",
+        600.0,
+        1.4,
+        &[
+            ("lift_scale", 0.9, 1.0, 71),
+            ("cl_delta_e", 0.3, 0.0, 72),
+            ("lift_scale", 0.85, 1.0, 73),
+        ],
+    );
+    assert!(failures.is_empty(), "{failures:#?}");
+}
+
+/// A second scenario (the seed-001 flight: take-off, circles at constant airspeed, moderate
+/// turbulence 6 m/s at 6 m): effects its flight makes observable, and a clean flight. In
+/// the stronger turbulence the GNSS channels' RMS falls by 1.7x for a 0.2 s latency: the
+/// ratio asserted is 1.5.
+#[test]
+fn effects_are_named_on_the_wenz2016_flight_and_a_clean_one_names_nothing() {
+    let failures = check_on(
+        "wenz2016",
+        900.0,
+        1.5,
+        &[
+            ("accel_bias_z", -0.4, 0.0, 82),
+            ("gnss_latency_s", 0.2, 0.0, 83),
+            ("thrust_scale", 0.85, 1.0, 85),
+        ],
+    );
+    let clean = run(&fly("wenz2016", 84, &[], 900.0), "x8");
+    let named: Vec<(&str, f64)> = clean
+        .effects
+        .iter()
+        .map(|e| (e.id.as_str(), e.value))
+        .collect();
+    assert!(
+        failures.is_empty() && named.is_empty(),
+        "{failures:#?}; clean flight named {named:?}"
+    );
+}
+
+#[test]
+#[ignore = "issue 6 open: on wenz2016 (one airspeed) drag_scale=1.3 is named first, but later rounds name lift_scale and cl_delta_e and the refit of all three moves the drag value to 1.03: at one airspeed lift and drag effects are not separable"]
+fn a_drag_scale_on_the_wenz2016_flight() {
+    let failures = check_on("wenz2016", 900.0, 2.0, &[("drag_scale", 1.3, 1.0, 81)]);
     assert!(failures.is_empty(), "{failures:#?}");
 }
 
@@ -144,6 +208,41 @@ fn two_effects_at_once_are_both_named() {
     assert!(
         named.contains(&"pitot_scale") && named.contains(&"accel_bias_z"),
         "{named:?}"
+    );
+}
+
+/// The real ALFA flight (ArduPlane, an independent source, no aircraft model) with a z
+/// accelerometer bias of 0.4 m/s^2 hidden in the log: named first, and its value, less what
+/// the flight as flown already shows on that axis (its own fitted offset), within 20 %.
+#[test]
+fn a_real_flight_with_a_hidden_accelerometer_bias() {
+    let read = || -> Vec<Row> {
+        FlightLogReader::open(airdata_e2e::alfa_flight())
+            .unwrap()
+            .map(|r| r.unwrap())
+            .collect()
+    };
+    let base = diagnose(&read(), None, &DiagnoseOptions::default()).unwrap();
+    let own = base
+        .candidates
+        .iter()
+        .find(|c| c.round == 0 && c.id == "accel_bias_z")
+        .map(|c| c.value)
+        .expect("accel_bias_z fitted");
+    let mut rows = read();
+    for r in &mut rows {
+        r.acc_body_mps2[2] += 0.4;
+    }
+    let d = diagnose(&rows, None, &DiagnoseOptions::default()).unwrap();
+    let named: Vec<(&str, f64)> = d.effects.iter().map(|e| (e.id.as_str(), e.value)).collect();
+    eprintln!("ALFA with accel_bias_z +0.4: own offset {own:.3}, named {named:?}");
+    let f = d.effects.first().expect("an effect named");
+    assert_eq!(f.id, "accel_bias_z", "{named:?}");
+    let hidden = f.value - own;
+    assert!(
+        (hidden - 0.4).abs() < 0.2 * 0.4,
+        "{} - {own} = {hidden}",
+        f.value
     );
 }
 
