@@ -46,6 +46,78 @@ pub struct Report {
     pub model_out: Option<PathBuf>,
     /// Aircraft the model started from.
     pub aircraft: Option<String>,
+    /// The estimators' accuracy against the log's truth with the nominal and with the
+    /// corrected model (None: no truth in the log, no aircraft model or nothing found).
+    pub accuracy: Option<AccuracyReport>,
+}
+
+/// One estimator's errors against truth (after 60 s of convergence).
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct Accuracy {
+    /// AoA RMSE, deg.
+    pub alpha_rmse_deg: Option<f64>,
+    /// Sideslip RMSE, deg.
+    pub beta_rmse_deg: Option<f64>,
+    /// Airspeed RMSE, m/s.
+    pub airspeed_rmse_mps: Option<f64>,
+    /// Horizontal wind RMSE (north and east together), m/s.
+    pub wind_horizontal_rmse_mps: Option<f64>,
+}
+
+/// The estimators' accuracy before and after the corrections, per estimator.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct AccuracyReport {
+    /// Nominal model, rows as measured.
+    pub before: std::collections::BTreeMap<String, Accuracy>,
+    /// Corrected aircraft file, rows with the corrected sensor model's effects taken out.
+    pub after: std::collections::BTreeMap<String, Accuracy>,
+}
+
+/// Runs every estimator that can run on the rows with an aircraft file (its sensor
+/// corrections taken out of the rows first) and compares with the rows' truth.
+fn accuracy(
+    rows: &[airdata::flightlog::Row],
+    ac: &Aircraft,
+) -> anyhow::Result<std::collections::BTreeMap<String, Accuracy>> {
+    use airdata::estimators::{build_all, AircraftInfo};
+    let e = ac
+        .correction_effects()
+        .map_err(|what| anyhow::anyhow!("aircraft '{}': {what}", ac.name))?;
+    let rows = airdata::diagnose::correct_rows(rows, &e, ac.environment.rho_kgm3);
+    let has_controls = rows
+        .iter()
+        .all(|r| r.elevator_rad.is_some() && r.throttle.is_some());
+    let (mut ests, skipped) = build_all(&AircraftInfo::from_aircraft(ac), has_controls);
+    let eval = airdata::eval::evaluate(
+        &ac.name,
+        rows.into_iter(),
+        &mut ests,
+        skipped,
+        &airdata::eval::EvalOptions {
+            convergence_s: 60.0,
+            ..Default::default()
+        },
+        |_, _, _| {},
+    );
+    Ok(eval
+        .estimators
+        .into_iter()
+        .map(|(name, r)| {
+            let wind = match (r.wind_n_rmse_mps, r.wind_e_rmse_mps) {
+                (Some(n), Some(e)) => Some((n * n + e * e).sqrt()),
+                _ => None,
+            };
+            (
+                name,
+                Accuracy {
+                    alpha_rmse_deg: r.alpha_rmse_deg,
+                    beta_rmse_deg: r.beta_rmse_deg,
+                    airspeed_rmse_mps: r.airspeed_rmse_mps,
+                    wind_horizontal_rmse_mps: wind,
+                },
+            )
+        })
+        .collect())
 }
 
 /// Runs the diagnosis and writes its outputs.
@@ -74,7 +146,6 @@ pub fn run_diagnose(args: &DiagnoseArgs) -> anyhow::Result<Report> {
         only: (!args.only.is_empty()).then(|| args.only.clone()),
     };
     let d = diagnose(&rows, aircraft.as_ref(), &options)?;
-    bar.finish_and_clear();
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let model_out = match (&aircraft, d.effects.is_empty()) {
@@ -110,14 +181,28 @@ pub fn run_diagnose(args: &DiagnoseArgs) -> anyhow::Result<Report> {
                     }
                 }
             }
-            Some(p)
+            Some((p, again))
         }
         _ => None,
     };
+    // what the corrections are worth to the estimators, where the log has truth
+    let has_truth = rows.iter().filter(|r| r.truth.alpha_rad.is_some()).count() * 2 > rows.len();
+    let accuracy = match (&aircraft, &model_out, has_truth) {
+        (Some(ac), Some((_, corrected)), true) => {
+            bar.set_message("running the estimators with the nominal and the corrected model");
+            Some(AccuracyReport {
+                before: accuracy(&rows, ac)?,
+                after: accuracy(&rows, corrected)?,
+            })
+        }
+        _ => None,
+    };
+    bar.finish_and_clear();
     let report = Report {
         diagnosis: d,
-        model_out,
+        model_out: model_out.map(|m| m.0),
         aircraft: name,
+        accuracy,
     };
     std::fs::write(
         args.out.join("diagnosis.json"),
@@ -194,7 +279,37 @@ pub fn format_table(r: &Report) -> String {
     if let Some(p) = &r.model_out {
         let _ = writeln!(s, "corrected model: {}", p.display());
     }
+    if let Some(a) = &r.accuracy {
+        let _ = writeln!(
+            s,
+            "estimators against truth, nominal -> corrected model (RMSE: AoA deg, sideslip deg, airspeed m/s, horizontal wind m/s):"
+        );
+        for line in accuracy_lines(a) {
+            let _ = writeln!(s, "  {line}");
+        }
+    }
     s
+}
+
+fn accuracy_lines(a: &AccuracyReport) -> Vec<String> {
+    let f = |x: Option<f64>| x.map_or("-".to_string(), |v| format!("{v:.3}"));
+    a.before
+        .iter()
+        .map(|(name, b)| {
+            let after = a.after.get(name).cloned().unwrap_or_default();
+            format!(
+                "{name:<18} AoA {} -> {}  sideslip {} -> {}  airspeed {} -> {}  wind {} -> {}",
+                f(b.alpha_rmse_deg),
+                f(after.alpha_rmse_deg),
+                f(b.beta_rmse_deg),
+                f(after.beta_rmse_deg),
+                f(b.airspeed_rmse_mps),
+                f(after.airspeed_rmse_mps),
+                f(b.wind_horizontal_rmse_mps),
+                f(after.wind_horizontal_rmse_mps)
+            )
+        })
+        .collect()
 }
 
 fn markdown(r: &Report, log: &Path) -> String {
@@ -231,6 +346,13 @@ fn markdown(r: &Report, log: &Path) -> String {
     }
     if let Some(p) = &r.model_out {
         let _ = writeln!(s, "Corrected model: `{}`\n", p.display());
+    }
+    if let Some(a) = &r.accuracy {
+        let _ = writeln!(s, "## Estimators against truth, nominal -> corrected model\n\nRMSE after 60 s; the corrected run uses the corrected aircraft file and the rows with the found sensor effects taken out.\n\n```");
+        for line in accuracy_lines(a) {
+            let _ = writeln!(s, "{line}");
+        }
+        let _ = writeln!(s, "```\n");
     }
     let _ = writeln!(
         s,

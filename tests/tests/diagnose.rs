@@ -287,3 +287,108 @@ fn a_real_flight_with_a_hidden_pitot_scale() {
     let ratio = f.value / k0;
     assert!((ratio - 1.15).abs() < 0.03, "{} / {k0} = {ratio}", f.value);
 }
+
+/// `ground diagnose` end to end on a log file with two hidden effects: both named, the
+/// corrected aircraft file written and loadable with both corrections, report, plots and
+/// JSON in `--out`, and the model-based observer's AoA and wind errors against the log's
+/// truth at least halved by the corrected model; a too-short log is an error saying so.
+#[test]
+fn ground_diagnose_writes_the_corrected_model_and_the_estimators_improve() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("flight.csv");
+    onboard::run_sim(&onboard::SimArgs {
+        scenario: "excitation".into(),
+        out: log.clone(),
+        seed: Some(91),
+        duration: None,
+        aircraft: None,
+        effects: vec![
+            EffectSetting::parse("drag_scale=1.3").unwrap(),
+            EffectSetting::parse("accel_bias_z=0.3").unwrap(),
+        ],
+        quiet: true,
+    })
+    .unwrap();
+    let out = dir.path().join("diagnosis");
+    let args = ground::diagnose_cmd::DiagnoseArgs {
+        log: log.clone(),
+        aircraft: None,
+        out: out.clone(),
+        format: ground::eval_cmd::Format::Json,
+        max_effects: 3,
+        segment_s: 30.0,
+        only: Vec::new(),
+    };
+    let r = ground::diagnose_cmd::run_diagnose(&args).unwrap();
+    let named: Vec<(&str, f64)> = r
+        .diagnosis
+        .effects
+        .iter()
+        .map(|e| (e.id.as_str(), e.value))
+        .collect();
+    eprintln!("named {named:?}");
+    let value = |id: &str| named.iter().find(|n| n.0 == id).map(|n| n.1);
+    assert!((value("drag_scale").expect("drag named") - 1.3).abs() < 0.2 * 0.3);
+    assert!((value("accel_bias_z").expect("bias named") - 0.3).abs() < 0.2 * 0.3);
+    // the corrected file carries both and loads
+    let model = r.model_out.clone().expect("a corrected model");
+    let ac = Aircraft::load(&model.to_string_lossy()).unwrap();
+    assert!((ac.corrections["drag_scale"] - value("drag_scale").unwrap()).abs() < 1e-9);
+    assert!((ac.corrections["accel_bias_z"] - value("accel_bias_z").unwrap()).abs() < 1e-9);
+    for f in [
+        "diagnosis.json",
+        "report.md",
+        "residuals_time.png",
+        "residuals_condition.png",
+    ] {
+        assert!(out.join(f).metadata().unwrap().len() > 100, "{f}");
+    }
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("diagnosis.json")).unwrap())
+            .unwrap();
+    for k in [
+        "id",
+        "value",
+        "sigma",
+        "channels",
+        "rms_before",
+        "rms_after",
+    ] {
+        assert!(json["effects"][0].get(k).is_some(), "effects[0].{k}");
+    }
+    for k in [
+        "residual_rms_before",
+        "residual_rms_after",
+        "model_out",
+        "accuracy",
+    ] {
+        assert!(!json[k].is_null(), "{k}");
+    }
+    // what the corrections are worth to the model-based observer (truth in the log)
+    let acc = r.accuracy.expect("accuracy against truth");
+    let (b, a) = (&acc.before["borup2016"], &acc.after["borup2016"]);
+    eprintln!("borup2016 before {b:?}\n          after  {a:?}");
+    assert!(a.alpha_rmse_deg.unwrap() < 0.5 * b.alpha_rmse_deg.unwrap());
+    assert!(a.wind_horizontal_rmse_mps.unwrap() < 0.5 * b.wind_horizontal_rmse_mps.unwrap());
+    let md = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(md.contains("borup2016") && md.contains("drag_scale"));
+
+    // a log too short for two wind segments
+    let short = dir.path().join("short.csv");
+    onboard::run_sim(&onboard::SimArgs {
+        scenario: "excitation".into(),
+        out: short.clone(),
+        seed: Some(1),
+        duration: Some(40.0),
+        aircraft: None,
+        effects: Vec::new(),
+        quiet: true,
+    })
+    .unwrap();
+    let e = ground::diagnose_cmd::run_diagnose(&ground::diagnose_cmd::DiagnoseArgs {
+        log: short,
+        ..args
+    })
+    .unwrap_err();
+    assert!(e.to_string().contains("too short"), "{e}");
+}

@@ -113,6 +113,8 @@ pub struct ObserverConditions {
 pub struct Borup2016 {
     cfg: Borup2016Config,
     ac: Aircraft,
+    /// The aircraft file's corrections (`[corrections]`), applied to its forces.
+    effects: Effects,
     rho: f64,
     vr: Vector3<f64>,
     gamma: f64,
@@ -133,9 +135,13 @@ impl Borup2016 {
         let ac = info.model.clone().ok_or_else(|| {
             "needs an aircraft model (--aircraft or the log's aircraft metadata)".to_string()
         })?;
+        let effects = ac
+            .correction_effects()
+            .map_err(|e| format!("aircraft '{}': {e}", ac.name))?;
         Ok(Self {
             rho: info.rho_kgm3,
             ac,
+            effects,
             cfg,
             vr: Vector3::zeros(),
             gamma: 1.0,
@@ -167,8 +173,8 @@ impl Borup2016 {
         omega: &Vector3<f64>,
         ctrl: &Controls,
     ) -> Vector3<f64> {
-        forces_moments(&self.ac, &Effects::default(), self.rho, vr, omega, ctrl).force_body_n
-            / self.ac.mass.mass_kg
+        forces_moments(&self.ac, &self.effects, self.rho, vr, omega, ctrl).force_body_n
+            / (self.ac.mass.mass_kg * self.effects.mass_scale)
     }
 
     /// Right-hand side of (26) divided by m, plus the optional accelerometer aiding.
@@ -183,7 +189,7 @@ impl Borup2016 {
         um: f64,
         f_meas: &Vector3<f64>,
     ) -> Vector3<f64> {
-        let m = self.ac.mass.mass_kg;
+        let m = self.ac.mass.mass_kg * self.effects.mass_scale;
         let f = self.specific_force(vr, omega, ctrl);
         let g_body = r.transpose() * Vector3::new(0.0, 0.0, GRAVITY_MPS2);
         let corr = k_u * (vr.x - self.gamma * um);
