@@ -1,6 +1,6 @@
 //! `ground diagnose`: the model-discrepancy workflow on a measured flight (the library does
 //! the work: `airdata::diagnose`). Writes the corrected model, a Markdown report with PNG
-//! plots and the JSON result into `--out`.
+//! plots, the JSON result and a Rerun recording (`diagnosis.rrd`) into `--out`.
 
 use airdata::aircraft::Aircraft;
 use airdata::diagnose::{diagnose, DiagnoseOptions, Diagnosis, CHANNELS};
@@ -218,7 +218,9 @@ pub fn run_diagnose(args: &DiagnoseArgs) -> anyhow::Result<Report> {
         &args.out.join("residuals_condition.png"),
         true,
     )?;
-    std::fs::write(args.out.join("report.md"), markdown(&report, &args.log))?;
+    let md = markdown(&report, &args.log);
+    std::fs::write(args.out.join("report.md"), &md)?;
+    crate::record::record_diagnosis(&report.diagnosis, &md, &args.out.join("diagnosis.rrd"))?;
     Ok(report)
 }
 

@@ -687,6 +687,85 @@ pub struct RecordingSummary {
     pub application_id: Option<String>,
 }
 
+/// Writes a diagnosis as a Rerun recording (`diagnosis.rrd` of `ground diagnose`): on the
+/// `flight_time` timeline, `/residuals/<channel>` with the residual of every GNSS epoch
+/// before and after the corrections (the channels' units of `airdata::diagnose`), the
+/// flight condition under `/condition/<name>`, and the Markdown report as a static
+/// `/report` text document; with a blueprint (residuals, condition, report).
+pub fn record_diagnosis(
+    d: &airdata::diagnose::Diagnosis,
+    report_markdown: &str,
+    path: &Path,
+) -> Result<(), RecordError> {
+    use airdata::diagnose::CHANNELS;
+    use rerun::blueprint::TextDocumentView;
+    let err = |message: String| RecordError::Open {
+        path: path.to_path_buf(),
+        message,
+    };
+    let rec = RecordingStreamBuilder::new("airdata-diagnose")
+        .recording_name(format!("diagnosis {}", path.display()))
+        .save(path)
+        .map_err(|e| err(e.to_string()))?;
+    rec.set_log_time_enabled(false);
+    let ts = |name: &str, origin: &str| TimeSeriesView::new(name).with_origin(origin);
+    let residual_views: Vec<rerun::blueprint::ContainerLike> = CHANNELS
+        .iter()
+        .map(|c| ts(c, &format!("/residuals/{c}")).into())
+        .collect();
+    Blueprint::new(Horizontal::new([
+        Tabs::new(residual_views).into(),
+        Vertical::new([
+            ts("Flight condition", "/condition").into(),
+            TextDocumentView::new("Report")
+                .with_origin("/report")
+                .into(),
+        ])
+        .into(),
+    ]))
+    .send(
+        &rec,
+        BlueprintActivation {
+            make_active: true,
+            make_default: true,
+        },
+    )
+    .map_err(|e| err(e.to_string()))?;
+    let log = |r: rerun::RecordingStreamResult<()>| r.map_err(|e| err(e.to_string()));
+    log(rec.log_static(
+        "/report",
+        &rerun::TextDocument::from_markdown(report_markdown),
+    ))?;
+    for c in CHANNELS {
+        names(&rec, &format!("/residuals/{c}"), &["before", "after"]);
+    }
+    let s = &d.series;
+    for (k, t) in s.t_s.iter().enumerate() {
+        rec.set_duration_secs("flight_time", *t);
+        for (c, ch) in CHANNELS.iter().enumerate() {
+            let (b, a) = (s.before[k][c], s.after[k][c]);
+            if b.is_finite() || a.is_finite() {
+                log(rec.log(format!("/residuals/{ch}"), &rerun::Scalars::new([b, a])))?;
+            }
+        }
+        let cond = &s.condition[k];
+        for (name, v) in [
+            ("alpha_deg", cond.alpha_deg),
+            ("airspeed_mps", cond.airspeed_mps),
+            ("bank_deg", cond.bank_deg),
+            ("pitch_rate_dps", cond.pitch_rate_dps),
+            ("elevator_deg", cond.elevator_deg),
+            ("throttle", cond.throttle),
+        ] {
+            if v.is_finite() {
+                log(rec.log(format!("/condition/{name}"), &rerun::Scalars::new([v])))?;
+            }
+        }
+    }
+    rec.flush_blocking().map_err(|e| err(e.to_string()))?;
+    Ok(())
+}
+
 /// Reads a recording back (complete or cut short by a crash).
 pub fn summarize(path: &Path) -> Result<RecordingSummary, RecordError> {
     use rerun::external::re_log_encoding::DecoderApp;

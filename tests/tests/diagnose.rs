@@ -289,8 +289,8 @@ fn a_real_flight_with_a_hidden_pitot_scale() {
 }
 
 /// `ground diagnose` end to end on a log file with two hidden effects: both named, the
-/// corrected aircraft file written and loadable with both corrections, report, plots and
-/// JSON in `--out`, and the model-based observer's AoA and wind errors against the log's
+/// corrected aircraft file written and loadable with both corrections, report, plots,
+/// JSON and Rerun recording in `--out`, and the model-based observer's AoA and wind errors against the log's
 /// truth at least halved by the corrected model; a too-short log is an error saying so.
 #[test]
 fn ground_diagnose_writes_the_corrected_model_and_the_estimators_improve() {
@@ -372,6 +372,27 @@ fn ground_diagnose_writes_the_corrected_model_and_the_estimators_improve() {
     assert!(a.wind_horizontal_rmse_mps.unwrap() < 0.5 * b.wind_horizontal_rmse_mps.unwrap());
     let md = std::fs::read_to_string(out.join("report.md")).unwrap();
     assert!(md.contains("borup2016") && md.contains("drag_scale"));
+    // the Rerun recording of the same: every epoch's residuals, the report, a blueprint
+    let rrd = ground::record::summarize(&out.join("diagnosis.rrd")).unwrap();
+    let epochs = r.diagnosis.series.t_s.len() as u64;
+    assert!(epochs > 2000, "{epochs}");
+    assert_eq!(
+        rrd.rows.get("/residuals/gnss_n"),
+        Some(&epochs),
+        "{:?}",
+        rrd.rows
+    );
+    assert!(rrd
+        .rows
+        .get("/residuals/acc_z")
+        .is_some_and(|n| *n > epochs * 9 / 10));
+    assert!(rrd.rows.contains_key("/condition/alpha_deg"));
+    assert!(
+        rrd.static_entities.contains("/report"),
+        "{:?}",
+        rrd.static_entities
+    );
+    assert!(rrd.has_blueprint && rrd.timelines.iter().any(|t| t == "flight_time"));
 
     // a log too short for two wind segments
     let short = dir.path().join("short.csv");
