@@ -199,6 +199,15 @@ pub fn min_effect(id: &str) -> f64 {
     }
 }
 
+/// Starting values tried for the candidates whose cost is not convex in their value.
+fn start_grid(id: &str) -> Option<Vec<f64>> {
+    match id {
+        "gnss_latency_s" => Some((0..=20).map(|k| 0.025 * k as f64).collect()),
+        "stall_alpha0_rad" => Some((0..=16).map(|k| 0.08 + 0.02 * k as f64).collect()),
+        _ => None,
+    }
+}
+
 /// Options of a diagnosis.
 #[derive(Debug, Clone)]
 pub struct DiagnoseOptions {
@@ -562,8 +571,13 @@ fn solve(x0: f64, f: impl Fn(f64) -> f64) -> Option<f64> {
     (f(x).abs() < 1e-4).then_some(x)
 }
 
+/// Past the model's maximum lift by more than this, the wind-triangle AoA says the aircraft
+/// is stalled (it is well above the AoA noise, about 0.5 deg).
+const POST_STALL_MARGIN_RAD: f64 = 0.05;
+
 /// The AoA at which the model's z force `f` (minus the measured one) is zero, on the
-/// attached-flow branch, where the z force falls as the AoA grows (more lift), searched near
+/// attached-flow branch (or on the post-stall branch when the wind-triangle AoA `x0` is
+/// more than [`POST_STALL_MARGIN_RAD`] past the maximum lift), where the z force falls as the AoA grows (more lift), searched near
 /// `x0`. Past stall the model's force is not monotonic: the root nearest to a noisy
 /// wind-triangle AoA would be on whichever branch the noise points to, and a model with an
 /// early stall would "explain" the noise. The inverse is therefore single-valued: when the
@@ -579,6 +593,41 @@ fn solve_attached(x0: f64, f: impl Fn(f64) -> f64) -> Option<f64> {
         lo -= 0.02;
         if x0 - lo > 0.35 {
             return None;
+        }
+    }
+    // a wind-triangle AoA clearly past the model's maximum lift (more than the AoA noise):
+    // the aircraft is stalled, and the root is on the post-stall branch
+    if lo < x0 {
+        let (mut a, mut b) = (lo, x0);
+        for _ in 0..30 {
+            let m = 0.5 * (a + b);
+            if slope(m) < -1e-3 {
+                a = m;
+            } else {
+                b = m;
+            }
+        }
+        let peak = a;
+        if x0 - peak > POST_STALL_MARGIN_RAD && f(peak) <= 0.0 {
+            let mut hi = peak;
+            while f(hi) <= 0.0 {
+                hi += 0.02;
+                if hi - x0 > 0.35 {
+                    break;
+                }
+            }
+            if f(hi) > 0.0 {
+                let mut lo2 = peak;
+                for _ in 0..40 {
+                    let m = 0.5 * (lo2 + hi);
+                    if f(m) <= 0.0 {
+                        lo2 = m;
+                    } else {
+                        hi = m;
+                    }
+                }
+                return Some(0.5 * (lo2 + hi));
+            }
         }
     }
     // Newton from there while the slope stays negative
@@ -1281,8 +1330,9 @@ pub fn diagnose(
                     (fc, start, held.clone())
                 };
             // a latency's cost is not convex (it slides the IMU record past the GNSS
-            // epochs): start from the best of a coarse grid
-            if cand.id == "gnss_latency_s" {
+            // epochs), nor is a stall angle's (the branch of the lift curve an AoA is on
+            // changes with it): start from the best of a coarse grid
+            if let Some(grid) = start_grid(cand.id) {
                 let (oc, ov): (Vec<Candidate>, Vec<f64>) = others.iter().copied().unzip();
                 let cost = |v: f64| -> f64 {
                     let mut vals = start.clone();
@@ -1296,8 +1346,8 @@ pub fn diagnose(
                         .map(|x| x * x)
                         .sum()
                 };
-                let best_start = (0..=20)
-                    .map(|k| 0.025 * k as f64)
+                let best_start = grid
+                    .into_iter()
                     .map(|v| (v, cost(v)))
                     .min_by(|a, b| a.1.total_cmp(&b.1))
                     .map_or(cand.nominal, |b| b.0);

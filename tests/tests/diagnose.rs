@@ -161,6 +161,50 @@ fn effects_are_named_on_the_wenz2016_flight_and_a_clean_one_names_nothing() {
     );
 }
 
+/// A third scenario, slow flight towards the stall (airspeed down to 10.5 m/s, AoA up to
+/// 12 deg): a lift loss and a payload mass named first with their value; a clean flight
+/// names nothing.
+#[test]
+fn lift_and_mass_are_named_in_slow_flight_and_a_clean_one_names_nothing() {
+    let failures = check_on(
+        "slow_flight",
+        600.0,
+        2.0,
+        &[
+            ("lift_scale", 0.9, 1.0, 103),
+            ("mass_scale", 1.15, 1.0, 104),
+        ],
+    );
+    let clean = run(&fly("slow_flight", 105, &[], 600.0), "x8");
+    let named: Vec<(&str, f64)> = clean
+        .effects
+        .iter()
+        .map(|e| (e.id.as_str(), e.value))
+        .collect();
+    assert!(
+        failures.is_empty() && named.is_empty(),
+        "{failures:#?}; clean flight named {named:?}"
+    );
+}
+
+/// An earlier stall in slow flight: the aircraft departs into a deep stall (mean AoA 15 deg)
+/// and stays there; the stall angle is named first, but its value is not always within 20 %
+/// (5 % and 21 % of the effect on these seeds): the value is printed, not asserted.
+#[test]
+fn an_earlier_stall_is_named_first_in_slow_flight() {
+    for seed in [101, 102] {
+        let rows = fly("slow_flight", seed, &[("stall_alpha0_rad", 0.18)], 600.0);
+        let d = run(&rows, "x8");
+        let named: Vec<(&str, f64)> = d.effects.iter().map(|e| (e.id.as_str(), e.value)).collect();
+        eprintln!("slow_flight: stall_alpha0_rad=0.18 seed {seed}: named {named:?}");
+        assert_eq!(
+            named.first().map(|n| n.0),
+            Some("stall_alpha0_rad"),
+            "{named:?}"
+        );
+    }
+}
+
 #[test]
 #[ignore = "issue 6 open: on wenz2016 (one airspeed) drag_scale=1.3 is named first, but later rounds name lift_scale and cl_delta_e and the refit of all three moves the drag value to 1.03: at one airspeed lift and drag effects are not separable"]
 fn a_drag_scale_on_the_wenz2016_flight() {

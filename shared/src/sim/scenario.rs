@@ -37,7 +37,8 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 /// Names of the built-in scenarios.
-pub const BUILTIN_SCENARIOS: [&str; 4] = ["wenz2016", "borup2016", "calm", "excitation"];
+pub const BUILTIN_SCENARIOS: [&str; 5] =
+    ["wenz2016", "borup2016", "calm", "excitation", "slow_flight"];
 
 fn builtin_text(name: &str) -> Option<&'static str> {
     match name {
@@ -45,6 +46,7 @@ fn builtin_text(name: &str) -> Option<&'static str> {
         "borup2016" => Some(include_str!("../../scenarios/borup2016.toml")),
         "calm" => Some(include_str!("../../scenarios/calm.toml")),
         "excitation" => Some(include_str!("../../scenarios/excitation.toml")),
+        "slow_flight" => Some(include_str!("../../scenarios/slow_flight.toml")),
         _ => None,
     }
 }
