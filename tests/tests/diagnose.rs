@@ -188,8 +188,8 @@ fn lift_and_mass_are_named_in_slow_flight_and_a_clean_one_names_nothing() {
 }
 
 /// An earlier stall in slow flight: the aircraft departs into a deep stall (mean AoA 15 deg)
-/// and stays there; the stall angle is named first, but its value is not always within 20 %
-/// (5 % and 21 % of the effect on these seeds): the value is printed, not asserted.
+/// and stays there; the stall angle is named first with its value (the residual RMS falls
+/// by far more than half: a stalled flight is nothing like the nominal model's).
 #[test]
 fn an_earlier_stall_is_named_first_in_slow_flight() {
     for seed in [101, 102] {
@@ -202,6 +202,14 @@ fn an_earlier_stall_is_named_first_in_slow_flight() {
             Some("stall_alpha0_rad"),
             "{named:?}"
         );
+        let f = &d.effects[0];
+        assert!((f.value - 0.18).abs() < 0.2 * (0.267 - 0.18), "{}", f.value);
+        let ratio = f
+            .rms_before
+            .iter()
+            .filter_map(|(ch, b)| f.rms_after.get(ch).map(|a| b / a))
+            .fold(0.0, f64::max);
+        assert!(ratio > 2.0, "{ratio}");
     }
 }
 
