@@ -16,7 +16,7 @@ use std::path::PathBuf;
 /// Arguments of `onboard sim`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct SimArgs {
-    /// Built-in scenario (wenz2016, borup2016, calm, excitation, slow_flight) or path to a
+    /// Built-in scenario (wenz2016, borup2016, calm, excitation, slow_flight, sysid) or path to a
     /// scenario TOML file.
     #[arg(long)]
     pub scenario: String,

@@ -187,6 +187,30 @@ fn lift_and_mass_are_named_in_slow_flight_and_a_clean_one_names_nothing() {
     );
 }
 
+/// A fourth scenario, the excitation card with 3-2-1-1 elevator inputs (`sysid`): the
+/// pitch-rate lift derivative is named first with its value; a clean flight names nothing.
+/// Its channels are gust-dominated (the pitch-rate term is a few percent of the lift for
+/// 3 s per input), so the RMS ratio asserted is 1.0 (it must not grow).
+#[test]
+fn a_pitch_rate_lift_error_is_named_with_elevator_inputs() {
+    let failures = check_on(
+        "sysid",
+        600.0,
+        1.0,
+        &[("cl_q", 10.0, 0.0, 111), ("cl_q", 10.0, 0.0, 112)],
+    );
+    let clean = run(&fly("sysid", 113, &[], 600.0), "x8");
+    let named: Vec<(&str, f64)> = clean
+        .effects
+        .iter()
+        .map(|e| (e.id.as_str(), e.value))
+        .collect();
+    assert!(
+        failures.is_empty() && named.is_empty(),
+        "{failures:#?}; clean flight named {named:?}"
+    );
+}
+
 /// An earlier stall in slow flight: the aircraft departs into a deep stall (mean AoA 15 deg)
 /// and stays there; the stall angle is named first with its value (the residual RMS falls
 /// by far more than half: a stalled flight is nothing like the nominal model's).

@@ -23,6 +23,9 @@ pub struct Commands {
     pub altitude_m: f64,
     /// Airspeed, m/s.
     pub airspeed_mps: f64,
+    /// Open-loop elevator input added to the autopilot's elevator, rad (system
+    /// identification manoeuvres; 0 in normal flight).
+    pub elevator_input_rad: f64,
 }
 
 /// The part of the true state the autopilot uses.
@@ -215,7 +218,8 @@ impl Autopilot {
             self.altitude_int += e_h * dt_s;
         }
         let elevator = sat(
-            self.trim.controls.elevator_rad + k.pitch_kp * (theta_c - theta) - k.pitch_kd * q,
+            self.trim.controls.elevator_rad + k.pitch_kp * (theta_c - theta) - k.pitch_kd * q
+                + cmd.elevator_input_rad,
             self.elevator_max_rad,
         );
 

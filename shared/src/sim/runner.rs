@@ -57,6 +57,19 @@ struct CommandState {
     steps: Vec<CommandStep>,
     next: usize,
     cmd: Commands,
+    /// The 3-2-1-1 elevator input in progress: start, amplitude (rad), pulse length (s).
+    input: Option<(f64, f64, f64)>,
+}
+
+/// The 3-2-1-1 input's sign `x` pulses after its start (0 outside its 7 pulses).
+fn input_3211(x: f64) -> f64 {
+    match x {
+        x if !(0.0..7.0).contains(&x) => 0.0,
+        x if x < 3.0 => 1.0,
+        x if x < 5.0 => -1.0,
+        x if x < 6.0 => 1.0,
+        _ => -1.0,
+    }
 }
 
 impl CommandState {
@@ -77,8 +90,14 @@ impl CommandState {
             if let Some(r) = s.course_rate_dps {
                 self.cmd.course_rate_radps = r.to_radians();
             }
+            if let Some(a) = s.elevator_3211_deg {
+                self.input = Some((s.t_s, a.to_radians(), s.input_pulse_s.unwrap_or(0.4)));
+            }
             self.next += 1;
         }
+        self.cmd.elevator_input_rad = self
+            .input
+            .map_or(0.0, |(t0, a, pulse)| a * input_3211((t_s - t0) / pulse));
     }
 }
 
@@ -222,7 +241,9 @@ impl Simulation {
                 course_rate_radps: 0.0,
                 altitude_m: init.altitude_m,
                 airspeed_mps: init.airspeed_mps,
+                elevator_input_rad: 0.0,
             },
+            input: None,
         };
         commands.advance(0.0, 0.0);
         let mut rngs = Rngs::new(seed);
@@ -594,5 +615,37 @@ impl std::fmt::Display for FlightSummary {
             write!(f, ", airspeed {a:.1} to {b:.1} m/s")?;
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_3211_input_has_its_pulses() {
+        let signs: Vec<f64> = (0..8).map(|k| input_3211(k as f64 + 0.5)).collect();
+        assert_eq!(signs, [1.0, 1.0, 1.0, -1.0, -1.0, 1.0, -1.0, 0.0]);
+        assert_eq!(input_3211(-0.1), 0.0);
+    }
+
+    /// The sysid card's first 3-2-1-1 (8 deg from 30 s) excites the pitch rate: its largest
+    /// value during the input is several times the largest in the seconds before.
+    #[test]
+    fn the_sysid_card_excites_the_pitch_rate() {
+        let sc = Scenario::load("sysid").expect("sysid");
+        let o = SimOptions {
+            duration_s: Some(34.0),
+            ..Default::default()
+        };
+        let rows: Vec<Row> = Simulation::new(&sc, &o).expect("sim").collect();
+        let max_q = |a: f64, b: f64| {
+            rows.iter()
+                .filter(|r| r.t_s >= a && r.t_s < b)
+                .map(|r| r.gyro_body_radps[1].abs())
+                .fold(0.0, f64::max)
+        };
+        let (quiet, excited) = (max_q(25.0, 29.9), max_q(30.0, 33.0));
+        assert!(excited > 3.0 * quiet && excited > 0.1, "{quiet} {excited}");
     }
 }

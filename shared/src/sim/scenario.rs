@@ -37,8 +37,14 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 /// Names of the built-in scenarios.
-pub const BUILTIN_SCENARIOS: [&str; 5] =
-    ["wenz2016", "borup2016", "calm", "excitation", "slow_flight"];
+pub const BUILTIN_SCENARIOS: [&str; 6] = [
+    "wenz2016",
+    "borup2016",
+    "calm",
+    "excitation",
+    "slow_flight",
+    "sysid",
+];
 
 fn builtin_text(name: &str) -> Option<&'static str> {
     match name {
@@ -47,6 +53,7 @@ fn builtin_text(name: &str) -> Option<&'static str> {
         "calm" => Some(include_str!("../../scenarios/calm.toml")),
         "excitation" => Some(include_str!("../../scenarios/excitation.toml")),
         "slow_flight" => Some(include_str!("../../scenarios/slow_flight.toml")),
+        "sysid" => Some(include_str!("../../scenarios/sysid.toml")),
         _ => None,
     }
 }
@@ -179,6 +186,14 @@ pub struct CommandStep {
     /// Rate of the course command, deg/s (positive = clockwise seen from above).
     #[serde(default)]
     pub course_rate_dps: Option<f64>,
+    /// A 3-2-1-1 elevator input of this amplitude, deg, starting at `t_s`, added to the
+    /// autopilot's elevator (open loop, as a flight-test system-identification mode does):
+    /// +A for 3 pulses, -A for 2, +A for 1, -A for 1.
+    #[serde(default)]
+    pub elevator_3211_deg: Option<f64>,
+    /// Pulse length of the 3-2-1-1 input, s (default 0.4 s).
+    #[serde(default)]
+    pub input_pulse_s: Option<f64>,
 }
 
 fn default_physics_dt() -> f64 {
@@ -282,6 +297,22 @@ impl Scenario {
                 ));
             }
             last = c.t_s;
+            if c.elevator_3211_deg
+                .is_some_and(|a| !(a.is_finite() && a.abs() <= 20.0))
+            {
+                return Err(format!(
+                    "command at {} s: elevator_3211_deg must be within +-20 deg",
+                    c.t_s
+                ));
+            }
+            if c.input_pulse_s
+                .is_some_and(|p| !(p.is_finite() && p > 0.0 && p <= 10.0))
+            {
+                return Err(format!(
+                    "command at {} s: input_pulse_s must be in (0, 10] s",
+                    c.t_s
+                ));
+            }
             if c.airspeed_mps.is_some_and(|v| v.is_nan() || v <= 1.0) {
                 return Err(format!("command at {} s: airspeed must be > 1 m/s", c.t_s));
             }
