@@ -591,7 +591,13 @@ pub async fn run_node_with(
         }
     };
     report.input = input_counters(&guard.counts, &report.input);
-    // clean shutdown: stop answering, undeclare (the token last, so "alive" ends last)
+    // clean shutdown: linger two heartbeats first, so that the heartbeats announce the last
+    // samples and a subscriber that missed the final ones (dropped under congestion) recovers
+    // them from the cache; then stop answering, undeclare (the token last, so "alive" ends
+    // last)
+    if result.is_ok() {
+        tokio::time::sleep(2 * heartbeat).await;
+    }
     control_task.abort();
     let _ = raw_pub.undeclare().await;
     for p in est_pubs {

@@ -21,8 +21,9 @@
 //!   and turbulence make the wind-triangle angles noisy; as model inputs, that noise would
 //!   bias the fit of every lift and side-force effect (regression dilution: a lift curve
 //!   fitted to noisy AoA comes out too flat); as the compared quantity it is only noise.
-//!   The AoA is solved on the attached-flow branch only (`solve_attached`): past stall
-//!   the force is not monotonic and the nearest root would follow the noise.
+//!   The AoA is solved on the attached-flow branch (`solve_attached`) unless the wind
+//!   triangle's is 3 deg past the model's maximum lift: past stall the force is not
+//!   monotonic, and the root nearest a noisy AoA would follow the noise.
 //! - `acc_x` (m/s^2): the accelerometer minus the model's x specific force at the AoA and
 //!   sideslip solved above (the x force's slope with the AoA is about the weight, so the
 //!   wind triangle's AoA noise would otherwise dominate this channel).
@@ -502,7 +503,7 @@ impl Dataset {
         if let (true, Some(ac), Some(ctrl)) = (self.aero, ac, row.controls) {
             cond.elevator_deg = ctrl.elevator_rad.to_degrees();
             cond.throttle = ctrl.throttle;
-            let omega = Vector3::from(row.gyro);
+            let (acc, omega) = (row.acc, Vector3::from(row.gyro));
             let m = ac.mass.mass_kg * e.mass_scale;
             // the airspeed that makes the forces: the pitot's (it sees the gusts along the
             // body x axis, which the wind triangle with a segment's wind does not), through
@@ -531,17 +532,17 @@ impl Dataset {
             // force, against the wind triangle's (gusts and GNSS noise are noise in the wind
             // triangle's angles, so they stay out of the model's inputs: no regression
             // dilution)
-            let b_model = solve(b_kin, |b| force(a_kin, b).y - row.acc[1]);
+            let b_model = solve(b_kin, |b| force(a_kin, b).y - acc[1]);
             if let Some(b) = b_model {
                 r[5] = (b_kin - b).to_degrees();
             }
-            let a_model = solve_attached(a_kin, |a| force(a, b_kin).z - row.acc[2]);
+            let a_model = solve_attached(a_kin, |a| force(a, b_kin).z - acc[2]);
             if let Some(a) = a_model {
                 r[6] = (a_kin - a).to_degrees();
                 // x: the axial force the model makes at that AoA (the x force's slope with
                 // the AoA is about the weight, so the wind triangle's AoA noise would
                 // dominate this channel and reward any effect that flattens it)
-                r[4] = row.acc[0] - force(a, b_model.unwrap_or(b_kin)).x;
+                r[4] = acc[0] - force(a, b_model.unwrap_or(b_kin)).x;
             }
         }
         (r, cond)
@@ -576,10 +577,11 @@ fn solve(x0: f64, f: impl Fn(f64) -> f64) -> Option<f64> {
 const POST_STALL_MARGIN_RAD: f64 = 0.05;
 
 /// The AoA at which the model's z force `f` (minus the measured one) is zero, on the
-/// attached-flow branch (or on the post-stall branch when the wind-triangle AoA `x0` is
-/// more than [`POST_STALL_MARGIN_RAD`] past the maximum lift), where the z force falls as the AoA grows (more lift), searched near
-/// `x0`. Past stall the model's force is not monotonic: the root nearest to a noisy
-/// wind-triangle AoA would be on whichever branch the noise points to, and a model with an
+/// attached-flow branch, where the z force falls as the AoA grows (more lift), searched near
+/// the wind-triangle AoA `x0` (on the post-stall branch instead when `x0` is more than
+/// [`POST_STALL_MARGIN_RAD`] past the maximum lift: the aircraft is stalled). Past stall
+/// the model's force is not monotonic: the root nearest to a noisy wind-triangle AoA would
+/// be on whichever branch the noise points to, and a model with an
 /// early stall would "explain" the noise. The inverse is therefore single-valued: when the
 /// measured force needs more lift than the model can make, the answer is the angle of
 /// maximum lift plus the missing force over the attached-flow slope (a continuous penalty,

@@ -192,7 +192,19 @@ async fn serve_reports_vehicles_cross_checks_restarts_and_records_a_killed_vehic
     for n in nodes {
         reports.push(n.await.unwrap());
     }
-    tokio::time::sleep(Duration::from_millis(1500)).await;
+    // the last frames may still be in recovery from the vehicles' caches: wait (up to 10 s)
+    // until the station holds every frame published, then compare
+    for _ in 0..100 {
+        let list = call(addr, "GET", "/api/vehicles", None).await;
+        let done = [("uav-a", &reports[0]), ("uav-b", &reports[1])]
+            .iter()
+            .all(|(v, r)| vehicle(&list.json, v)["frames"] == r.frames_published);
+        if done {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    tokio::time::sleep(Duration::from_millis(500)).await;
 
     // onboard and ground estimates of the same frames agree (same data, same code: exactly;
     // the stated tolerance is 1e-9 in every quantity)
