@@ -600,16 +600,7 @@ fn solve_attached(x0: f64, f: impl Fn(f64) -> f64) -> Option<f64> {
     // a wind-triangle AoA clearly past the model's maximum lift (more than the AoA noise):
     // the aircraft is stalled, and the root is on the post-stall branch
     if lo < x0 {
-        let (mut a, mut b) = (lo, x0);
-        for _ in 0..30 {
-            let m = 0.5 * (a + b);
-            if slope(m) < -1e-3 {
-                a = m;
-            } else {
-                b = m;
-            }
-        }
-        let peak = a;
+        let peak = bisect(lo, x0, 30, |m| slope(m) < -1e-3).0;
         if x0 - peak > POST_STALL_MARGIN_RAD && f(peak) <= 0.0 {
             let mut hi = peak;
             while f(hi) <= 0.0 {
@@ -619,16 +610,8 @@ fn solve_attached(x0: f64, f: impl Fn(f64) -> f64) -> Option<f64> {
                 }
             }
             if f(hi) > 0.0 {
-                let mut lo2 = peak;
-                for _ in 0..40 {
-                    let m = 0.5 * (lo2 + hi);
-                    if f(m) <= 0.0 {
-                        lo2 = m;
-                    } else {
-                        hi = m;
-                    }
-                }
-                return Some(0.5 * (lo2 + hi));
+                let (a, b) = bisect(peak, hi, 40, |m| f(m) <= 0.0);
+                return Some(0.5 * (a + b));
             }
         }
     }
@@ -671,36 +654,34 @@ fn solve_attached(x0: f64, f: impl Fn(f64) -> f64) -> Option<f64> {
             return None;
         }
     }
-    for _ in 0..30 {
-        let m = 0.5 * (a + b);
-        if slope(m) < -1e-3 {
-            a = m;
-        } else {
-            b = m;
-        }
-    }
-    let peak = a;
+    let peak = bisect(a, b, 30, |m| slope(m) < -1e-3).0;
     if f(peak) <= 0.0 {
         // the root is on the branch below the peak: bisection (f falls with x there)
-        let (mut lo, mut hi) = (lo.min(peak - 1e-6), peak);
+        let (mut lo, hi) = (lo.min(peak - 1e-6), peak);
         while f(lo) < 0.0 {
             lo -= 0.05;
             if x0 - lo > 0.5 {
                 return None;
             }
         }
-        for _ in 0..40 {
-            let m = 0.5 * (lo + hi);
-            if f(m) > 0.0 {
-                lo = m;
-            } else {
-                hi = m;
-            }
-        }
-        return Some(0.5 * (lo + hi));
+        let (a, b) = bisect(lo, hi, 40, |m| f(m) > 0.0);
+        return Some(0.5 * (a + b));
     }
     let s_ref = slope(peak - 0.1);
     (s_ref < -1e-3).then(|| peak + f(peak) / -s_ref)
+}
+
+/// `n` halvings of `[a, b]`, the lower end kept where `low(m)` holds: the final bracket.
+fn bisect(mut a: f64, mut b: f64, n: usize, low: impl Fn(f64) -> bool) -> (f64, f64) {
+    for _ in 0..n {
+        let m = 0.5 * (a + b);
+        if low(m) {
+            a = m;
+        } else {
+            b = m;
+        }
+    }
+    (a, b)
 }
 
 /// Cumulative kinematic integral on the rows, for one set of sensor corrections.

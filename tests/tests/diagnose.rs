@@ -34,6 +34,11 @@ fn run(rows: &[Row], aircraft: &str) -> Diagnosis {
     diagnose(rows, Some(&ac), &DiagnoseOptions::default()).unwrap()
 }
 
+/// The effects a diagnosis names, with their values.
+fn named(d: &Diagnosis) -> Vec<(&str, f64)> {
+    d.effects.iter().map(|e| (e.id.as_str(), e.value)).collect()
+}
+
 /// Effects at a realistic magnitude, with the nominal value they are measured against.
 const HIDDEN: [(&str, f64, f64); 6] = [
     ("pitot_scale", 0.9, 1.0),
@@ -150,11 +155,7 @@ fn effects_are_named_on_the_wenz2016_flight_and_a_clean_one_names_nothing() {
         ],
     );
     let clean = run(&fly("wenz2016", 84, &[], 900.0), "x8");
-    let named: Vec<(&str, f64)> = clean
-        .effects
-        .iter()
-        .map(|e| (e.id.as_str(), e.value))
-        .collect();
+    let named = named(&clean);
     assert!(
         failures.is_empty() && named.is_empty(),
         "{failures:#?}; clean flight named {named:?}"
@@ -176,11 +177,7 @@ fn lift_and_mass_are_named_in_slow_flight_and_a_clean_one_names_nothing() {
         ],
     );
     let clean = run(&fly("slow_flight", 105, &[], 600.0), "x8");
-    let named: Vec<(&str, f64)> = clean
-        .effects
-        .iter()
-        .map(|e| (e.id.as_str(), e.value))
-        .collect();
+    let named = named(&clean);
     assert!(
         failures.is_empty() && named.is_empty(),
         "{failures:#?}; clean flight named {named:?}"
@@ -200,11 +197,7 @@ fn a_pitch_rate_lift_error_is_named_with_elevator_inputs() {
         &[("cl_q", 10.0, 0.0, 111), ("cl_q", 10.0, 0.0, 112)],
     );
     let clean = run(&fly("sysid", 113, &[], 600.0), "x8");
-    let named: Vec<(&str, f64)> = clean
-        .effects
-        .iter()
-        .map(|e| (e.id.as_str(), e.value))
-        .collect();
+    let named = named(&clean);
     assert!(
         failures.is_empty() && named.is_empty(),
         "{failures:#?}; clean flight named {named:?}"
@@ -219,7 +212,7 @@ fn an_earlier_stall_is_named_first_in_slow_flight() {
     for seed in [101, 102] {
         let rows = fly("slow_flight", seed, &[("stall_alpha0_rad", 0.18)], 600.0);
         let d = run(&rows, "x8");
-        let named: Vec<(&str, f64)> = d.effects.iter().map(|e| (e.id.as_str(), e.value)).collect();
+        let named = named(&d);
         eprintln!("slow_flight: stall_alpha0_rad=0.18 seed {seed}: named {named:?}");
         assert_eq!(
             named.first().map(|n| n.0),
@@ -310,7 +303,7 @@ fn a_real_flight_with_a_hidden_accelerometer_bias() {
         r.acc_body_mps2[2] += 0.4;
     }
     let d = diagnose(&rows, None, &DiagnoseOptions::default()).unwrap();
-    let named: Vec<(&str, f64)> = d.effects.iter().map(|e| (e.id.as_str(), e.value)).collect();
+    let named = named(&d);
     eprintln!("ALFA with accel_bias_z +0.4: own offset {own:.3}, named {named:?}");
     let f = d.effects.first().expect("an effect named");
     assert_eq!(f.id, "accel_bias_z", "{named:?}");
@@ -396,12 +389,7 @@ fn ground_diagnose_writes_the_corrected_model_and_the_estimators_improve() {
         only: Vec::new(),
     };
     let r = ground::diagnose_cmd::run_diagnose(&args).unwrap();
-    let named: Vec<(&str, f64)> = r
-        .diagnosis
-        .effects
-        .iter()
-        .map(|e| (e.id.as_str(), e.value))
-        .collect();
+    let named = named(&r.diagnosis);
     eprintln!("named {named:?}");
     let value = |id: &str| named.iter().find(|n| n.0 == id).map(|n| n.1);
     assert!((value("drag_scale").expect("drag named") - 1.3).abs() < 0.2 * 0.3);
