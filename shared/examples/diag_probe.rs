@@ -93,6 +93,9 @@ fn main() {
             b.rms_before.get("pitot").unwrap_or(&f64::NAN)
         );
     }
+    if std::env::var("DECOMPOSE").is_ok() {
+        decompose(&rows, &d);
+    }
     // mean residual per alpha bin
     let s = &d.series;
     let mut bins = [(0.0f64, 0usize, 0.0f64); 8];
@@ -119,3 +122,47 @@ fn main() {
     }
 }
 // (no-aircraft variant is selected with AIRCRAFT=none)
+/// The wind-triangle AoA's error budget at every epoch (DECOMPOSE=1): the gust part (the
+/// segment's wind instead of the true wind, with true velocity and attitude) and the
+/// sensor part (measured velocity and attitude against the true ones), as 1-s RMS.
+fn decompose(rows: &[airdata::flightlog::Row], d: &airdata::diagnose::Diagnosis) {
+    use airdata::frames::{air_data, r_ned_from_body};
+    use nalgebra::Vector3;
+    let s = &d.series;
+    let mut gust = Vec::new();
+    let mut sensor = Vec::new();
+    for (k, t) in s.t_s.iter().enumerate() {
+        let i = rows
+            .partition_point(|r| r.t_s < *t - 1e-9)
+            .min(rows.len() - 1);
+        let r = &rows[i];
+        let seg = d
+            .segments
+            .iter()
+            .find(|g| *t >= g.t_s.0 - 1e-9 && *t <= g.t_s.1 + 1e-9)
+            .unwrap_or(&d.segments[0]);
+        let w = Vector3::from(seg.wind_ned_mps);
+        let e = r.truth.euler_rad.unwrap();
+        let v = Vector3::from(r.truth.vel_ned_mps.unwrap());
+        let rm = r_ned_from_body(e[0], e[1], e[2]);
+        let a_seg = air_data(&(rm.transpose() * (v - w))).alpha_rad.to_degrees();
+        let a_true = r.truth.alpha_rad.unwrap().to_degrees();
+        gust.push(a_seg - a_true);
+        sensor.push(s.condition[k].alpha_deg - a_seg);
+    }
+    let rms1 = |x: &[f64]| {
+        let m: Vec<f64> = x
+            .chunks(5)
+            .map(|c| c.iter().sum::<f64>() / c.len() as f64)
+            .collect();
+        (m.iter().map(|v| v * v).sum::<f64>() / m.len() as f64).sqrt()
+    };
+    let raw = |x: &[f64]| (x.iter().map(|v| v * v).sum::<f64>() / x.len() as f64).sqrt();
+    println!(
+        "AoA error budget: gust 1-s {:.3} raw {:.3} deg; sensors 1-s {:.3} raw {:.3} deg",
+        rms1(&gust),
+        raw(&gust),
+        rms1(&sensor),
+        raw(&sensor)
+    );
+}

@@ -13,7 +13,9 @@
 //!   `[t_k - latency, t_{k+1} - latency]` (trapezoids on the IMU rows). Sees GNSS latency,
 //!   accelerometer biases, attitude biases; needs no aircraft model and no wind.
 //! - `pitot` (m/s): the pitot reading at `t_k - latency` minus the model's reading
-//!   (`pitot_scale`, `pitot_bias_pa`) of the body-x relative velocity `R^T (v_k - wind)`.
+//!   (`pitot_scale`, `pitot_bias_pa`) of the body-x relative velocity `R^T (v_k - wind)`,
+//!   where `v_k` is the GNSS velocity smoothed with the IMU over +-[`VEL_SMOOTH_S`]
+//!   (`Dataset::smoothed_velocity`: the wind triangle's angles get a third of the GNSS noise).
 //! - `acc_y`, `acc_z` (deg): the wind-triangle sideslip and AoA (from the relative
 //!   velocity above) minus the sideslip and AoA at which the aircraft model
 //!   (`sim::aero::forces_moments` with the measured rates and controls, divided by the mass,
@@ -76,6 +78,9 @@ use std::collections::BTreeMap;
 /// Epochs averaged for the residual RMS figures (1 s at 5 Hz GNSS).
 pub const SMOOTH_EPOCHS: usize = 5;
 
+/// Half-width of the window of GNSS samples that make the velocity of the wind triangle, s.
+pub const VEL_SMOOTH_S: f64 = 1.0;
+
 /// Residual channels.
 pub const CHANNELS: [&str; 7] = [
     "gnss_n", "gnss_e", "gnss_d", "pitot", "acc_x", "acc_y", "acc_z",
@@ -127,6 +132,20 @@ pub struct Candidate {
     /// Smallest departure from nominal worth naming (the diagnosis's resolution: a
     /// statistically clear but smaller value is reported among the candidates, not named).
     pub min_effect: f64,
+    /// Starting values tried first, `(from, to, step)`, where the cost is not convex in the
+    /// value (the fit starts from the best of them).
+    pub start_grid: Option<(f64, f64, f64)>,
+    /// Fitted and judged on the GNSS channels alone, then held at that value.
+    pub gnss_only: bool,
+}
+
+impl Candidate {
+    /// The starting values of [`Candidate::start_grid`].
+    fn grid(&self) -> Option<Vec<f64>> {
+        let (from, to, step) = self.start_grid?;
+        let n = ((to - from) / step + 1e-9).floor() as usize;
+        Some((0..=n).map(|k| from + step * k as f64).collect())
+    }
 }
 
 /// Every candidate the diagnosis fits (the catalog of `../shared/spec/effects.md`).
@@ -140,18 +159,29 @@ pub fn candidates(aircraft: Option<&Aircraft>) -> Vec<Candidate> {
         aerodynamic,
         channels,
         min_effect: min_effect(id),
+        start_grid: None,
+        gnss_only: false,
     };
     vec![
         c("pitot_scale", 1.0, 1e-4, (0.3, 3.0), false, &[3]),
         c("pitot_bias_pa", 0.0, 0.05, (-500.0, 500.0), false, &[3]),
-        c(
-            "gnss_latency_s",
-            0.0,
-            0.03, // over several IMU rows: row-to-row noise would dominate a shorter difference
-            (0.0, 1.0),
-            false,
-            &[0, 1, 2, 3, 4, 5, 6],
-        ),
+        // a latency's cost is not convex (it slides the IMU record past the GNSS epochs);
+        // in turbulence the air-data channels' time alignment is confounded with the gusts'
+        // dynamics (gust-driven accelerations lag the gusts), which shows as an apparent
+        // latency of tens of milliseconds on clean flights, while the GNSS channels need no
+        // aircraft model and no wind
+        Candidate {
+            start_grid: Some((0.0, 0.5, 0.025)),
+            gnss_only: true,
+            ..c(
+                "gnss_latency_s",
+                0.0,
+                0.03, // over several IMU rows: row-to-row noise would dominate a shorter difference
+                (0.0, 1.0),
+                false,
+                &[0, 1, 2, 3, 4, 5, 6],
+            )
+        },
         c("accel_bias_x", 0.0, 1e-3, (-5.0, 5.0), false, &[0, 1, 2, 4]),
         c("accel_bias_y", 0.0, 1e-3, (-5.0, 5.0), false, &[0, 1, 2, 5]),
         c("accel_bias_z", 0.0, 1e-3, (-5.0, 5.0), false, &[0, 1, 2, 6]),
@@ -173,7 +203,11 @@ pub fn candidates(aircraft: Option<&Aircraft>) -> Vec<Candidate> {
         ),
         c("cl_delta_e", 0.0, 1e-3, (-5.0, 5.0), true, &[4, 6]),
         c("cl_q", 0.0, 1e-2, (-50.0, 50.0), true, &[4, 6]),
-        c("stall_alpha0_rad", alpha0, 1e-3, (0.05, 1.0), true, &[4, 6]),
+        // nor is a stall angle's (the branch of the lift curve an AoA is on changes with it)
+        Candidate {
+            start_grid: Some((0.08, 0.40, 0.02)),
+            ..c("stall_alpha0_rad", alpha0, 1e-3, (0.05, 1.0), true, &[4, 6])
+        },
         c("lift_scale", 1.0, 1e-4, (0.3, 3.0), true, &[4, 6]),
         c("drag_scale", 1.0, 1e-4, (0.2, 5.0), true, &[4, 6]),
         c("thrust_scale", 1.0, 1e-4, (0.2, 5.0), true, &[4]),
@@ -197,15 +231,6 @@ pub fn min_effect(id: &str) -> f64 {
         "thrust_scale" => 0.03,
         "drag_scale" => 0.05,
         _ => 0.0,
-    }
-}
-
-/// Starting values tried for the candidates whose cost is not convex in their value.
-fn start_grid(id: &str) -> Option<Vec<f64>> {
-    match id {
-        "gnss_latency_s" => Some((0..=20).map(|k| 0.025 * k as f64).collect()),
-        "stall_alpha0_rad" => Some((0..=16).map(|k| 0.08 + 0.02 * k as f64).collect()),
-        _ => None,
     }
 }
 
@@ -242,6 +267,8 @@ struct ImuRow {
 
 #[derive(Debug, Clone, Copy)]
 struct Epoch {
+    /// Index of the first sample in `Dataset::gnss`.
+    i0: usize,
     t0: f64,
     v0: Vector3<f64>,
     t1: f64,
@@ -253,6 +280,8 @@ struct Epoch {
 #[derive(Debug, Clone)]
 pub struct Dataset {
     rows: Vec<ImuRow>,
+    /// GNSS velocity samples (time, NED velocity).
+    gnss: Vec<(f64, Vector3<f64>)>,
     epochs: Vec<Epoch>,
     segments: usize,
     rho: f64,
@@ -312,7 +341,7 @@ impl Dataset {
         // a last partial segment joins the one before
         segments = segments.max(1);
         let mut epochs = Vec::new();
-        for w in gnss.windows(2) {
+        for (i0, w) in gnss.windows(2).enumerate() {
             let (t0, v0) = w[0];
             let (t1, v1) = w[1];
             if t1 - t0 > 2.0 || t1 <= t0 {
@@ -320,6 +349,7 @@ impl Dataset {
             }
             let seg = (((t0 - t_start) / segment_s).floor() as usize).min(segments - 1);
             epochs.push(Epoch {
+                i0,
                 t0,
                 v0,
                 t1,
@@ -352,6 +382,7 @@ impl Dataset {
         let gravity = aircraft.map_or(9.80665, |a| a.environment.gravity_mps2);
         Ok(Self {
             rows: imu,
+            gnss,
             epochs,
             segments,
             rho,
@@ -464,6 +495,43 @@ impl Dataset {
         p.cum[i] + p.acc[i] * dt + 0.5 * slope * dt * dt
     }
 
+    /// The inertial velocity at GNSS sample `i` (at its time minus the latency `tau`): the
+    /// mean over the samples within [`VEL_SMOOTH_S`] of it of each sample carried to that
+    /// time by the kinematic acceleration's integral. GNSS velocity noise, which would be
+    /// noise in the wind triangle's angles (0.1 m/s vertical is 0.3 deg of AoA at 18 m/s),
+    /// falls with the square root of the samples; the window is symmetric, so a constant
+    /// accelerometer or attitude error carries the samples before and after by opposite
+    /// amounts and cancels in the mean.
+    fn smoothed_velocity(&self, prefix: &Prefix, i: usize, tau: f64) -> Vector3<f64> {
+        let (ti, _) = self.gnss[i];
+        let ci = self.cum_at(prefix, ti - tau);
+        let mut sum = Vector3::zeros();
+        let mut n = 0usize;
+        let mut add = |j: usize| {
+            let (tj, vj) = self.gnss[j];
+            sum += vj + ci - self.cum_at(prefix, tj - tau);
+            n += 1;
+        };
+        add(i);
+        // outwards while within the window and without a gap
+        let (mut lo, mut hi) = (i, i);
+        while lo > 0
+            && ti - self.gnss[lo - 1].0 <= VEL_SMOOTH_S
+            && self.gnss[lo].0 - self.gnss[lo - 1].0 <= 2.0
+        {
+            lo -= 1;
+            add(lo);
+        }
+        while hi + 1 < self.gnss.len()
+            && self.gnss[hi + 1].0 - ti <= VEL_SMOOTH_S
+            && self.gnss[hi + 1].0 - self.gnss[hi].0 <= 2.0
+        {
+            hi += 1;
+            add(hi);
+        }
+        sum / n as f64
+    }
+
     /// Residuals of one epoch (NaN: not available), and the flight condition there.
     fn residual(
         &self,
@@ -487,7 +555,7 @@ impl Dataset {
             row.euler[1] - e.pitch_bias_rad,
             row.euler[2],
         );
-        let v_rel = rm.transpose() * (ep.v0 - wind);
+        let v_rel = rm.transpose() * (self.smoothed_velocity(prefix, ep.i0, tau) - wind);
         let air = air_data(&v_rel);
         if let Some(p) = row.pitot {
             r[3] = p - pitot_reading(v_rel.x, self.rho, e.pitot_scale, e.pitot_bias_pa, 0.0);
@@ -1232,12 +1300,8 @@ pub fn diagnose(
     let base = p.fit(&[], &[], &[], &every, &base0.winds);
     let rms_before = p.channel_rms(&nominal, &base.winds, &all_epochs);
 
-    // A GNSS latency is judged on the GNSS channels alone: they need no aircraft model and
-    // no wind, while in turbulence the air-data channels' time alignment is confounded with
-    // the gusts' dynamics (gust-driven accelerations lag the gusts), which shows as an
-    // apparent latency of tens of milliseconds on clean flights. Once selected it is held at
-    // that value in every later fit.
-    let gnss_only = |c: &Candidate| c.id == "gnss_latency_s";
+    // A candidate judged on the GNSS channels alone (`Candidate::gnss_only`) is held at its
+    // value once selected.
     let mut gnss_weights = weights;
     for w in gnss_weights.iter_mut().skip(3) {
         *w = 0.0;
@@ -1283,7 +1347,7 @@ pub fn diagnose(
         let cur = current(&p, true);
         let cur_g = if cands
             .iter()
-            .any(|c| gnss_only(c) && !selected.iter().any(|s| s.0.id == c.id))
+            .any(|c| c.gnss_only && !selected.iter().any(|s| s.0.id == c.id))
         {
             Some(current(&pg, false))
         } else {
@@ -1294,14 +1358,14 @@ pub fn diagnose(
             .iter()
             .filter(|c| !selected.iter().any(|s| s.0.id == c.id))
         {
-            let (q, (cur_train, cur_hold, n_eff, n_ratio)) = match (&cur_g, gnss_only(cand)) {
+            let (q, (cur_train, cur_hold, n_eff, n_ratio)) = match (&cur_g, cand.gnss_only) {
                 (Some(g), true) => (&pg, g),
                 _ => (&p, &cur),
             };
             // the candidate and what it is fitted with: a GNSS-only candidate alone (the
             // other effects held: the GNSS channels cannot see the aerodynamic ones)
             let (fc, mut start, others): (Vec<Candidate>, Vec<f64>, Vec<(Candidate, f64)>) =
-                if gnss_only(cand) {
+                if cand.gnss_only {
                     let mut others = held.clone();
                     others.extend(free_c.iter().copied().zip(cur_train.values.iter().copied()));
                     (vec![*cand], vec![cand.nominal], others)
@@ -1312,10 +1376,8 @@ pub fn diagnose(
                     start.push(cand.nominal);
                     (fc, start, held.clone())
                 };
-            // a latency's cost is not convex (it slides the IMU record past the GNSS
-            // epochs), nor is a stall angle's (the branch of the lift curve an AoA is on
-            // changes with it): start from the best of a coarse grid
-            if let Some(grid) = start_grid(cand.id) {
+            // a cost that is not convex in the value: start from the best of a coarse grid
+            if let Some(grid) = cand.grid() {
                 let (oc, ov): (Vec<Candidate>, Vec<f64>) = others.iter().copied().unzip();
                 let cost = |v: f64| -> f64 {
                     let mut vals = start.clone();
@@ -1392,7 +1454,7 @@ pub fn diagnose(
         let before_e = effects_of(&p.base, &sel_c, &sel_v);
         let before_rms = p.channel_rms(&before_e, &current_all.winds, &all_epochs);
         // refit on all the data
-        let (value, sigma_fit, sigma_ratio, all_fit) = if gnss_only(&cand) {
+        let (value, sigma_fit, sigma_ratio, all_fit) = if cand.gnss_only {
             let g = pg.fit(&[cand], &ft.values, &selected, &every, &current_all.winds);
             let value = g.values.first().copied().unwrap_or(cand.nominal);
             held.push((cand, value));
