@@ -9,10 +9,20 @@ use airdata::aircraft::Aircraft;
 use airdata::diagnose::{diagnose, residual_rms, DiagnoseOptions, Diagnosis, FoundEffect};
 use airdata::flightlog::{FlightLogReader, Row};
 use airdata::sim::effects::EffectSetting;
+use airdata::sim::wind::Turbulence;
 use airdata::sim::{Scenario, SimOptions, Simulation};
 use std::collections::BTreeMap;
 
 fn fly(scenario: &str, seed: u64, effects: &[(&str, f64)], duration_s: f64) -> Vec<Row> {
+    fly_in(
+        &Scenario::load(scenario).unwrap(),
+        seed,
+        effects,
+        duration_s,
+    )
+}
+
+fn fly_in(sc: &Scenario, seed: u64, effects: &[(&str, f64)], duration_s: f64) -> Vec<Row> {
     let options = SimOptions {
         seed: Some(seed),
         duration_s: Some(duration_s),
@@ -26,8 +36,7 @@ fn fly(scenario: &str, seed: u64, effects: &[(&str, f64)], duration_s: f64) -> V
             .collect(),
         ..Default::default()
     };
-    let sc = Scenario::load(scenario).unwrap();
-    Simulation::new(&sc, &options).unwrap().collect()
+    Simulation::new(sc, &options).unwrap().collect()
 }
 
 fn run(rows: &[Row], aircraft: &str) -> Diagnosis {
@@ -82,10 +91,16 @@ fn gap_closed(f: &FoundEffect, floor: &BTreeMap<String, f64>) -> (String, f64, f
 /// the missing effect adds to the turbulence and sensor noise) must fall by at least half;
 /// where the floor is small, that is the RMS itself falling by half.
 fn check_on(scenario: &str, duration_s: f64, cases: &[(&str, f64, f64, u64)]) -> Vec<String> {
+    check_in(&Scenario::load(scenario).unwrap(), duration_s, cases)
+}
+
+/// The same on a scenario given as such.
+fn check_in(sc: &Scenario, duration_s: f64, cases: &[(&str, f64, f64, u64)]) -> Vec<String> {
+    let scenario = &sc.name;
     let mut failures = Vec::new();
     let ac = Aircraft::load("x8").unwrap();
     for (id, value, nominal, seed) in cases {
-        let rows = fly(scenario, *seed, &[(id, *value)], duration_s);
+        let rows = fly_in(sc, *seed, &[(id, *value)], duration_s);
         let d = run(&rows, "x8");
         let named: Vec<&str> = d.effects.iter().map(|e| e.id.as_str()).collect();
         let first = d.effects.first();
@@ -99,7 +114,7 @@ fn check_on(scenario: &str, duration_s: f64, cases: &[(&str, f64, f64, u64)]) ->
             continue;
         };
         let err = (f.value - value).abs() / (value - nominal).abs();
-        let clean = fly(scenario, *seed, &[], duration_s);
+        let clean = fly_in(sc, *seed, &[], duration_s);
         let floor = residual_rms(&clean, &ac, &DiagnoseOptions::default()).unwrap();
         let (ch, ratio, left) = gap_closed(f, &floor);
         eprintln!(
@@ -246,9 +261,26 @@ fn an_earlier_stall_is_named_first_in_slow_flight() {
     }
 }
 
+/// The same card in still air (a calm morning, as identification flights are flown): the
+/// turbulence is what biases `cl_q` low (the gusts drive pitch rates that correlate with the
+/// AoA the wind triangle misses); without it the fit is within its scatter of the hidden
+/// value, also on the seed that misses in turbulence (112).
+#[test]
+fn a_pitch_rate_lift_error_is_named_in_still_air() {
+    let mut sc = Scenario::load("sysid").unwrap();
+    sc.wind.turbulence = Turbulence::None;
+    sc.name = "sysid, still air".into();
+    let failures = check_in(
+        &sc,
+        600.0,
+        &[("cl_q", 10.0, 0.0, 112), ("cl_q", 10.0, 0.0, 113)],
+    );
+    assert!(failures.is_empty(), "{failures:#?}");
+}
+
 /// The same on a second seed.
 #[test]
-#[ignore = "issue 6 open: cl_q is fitted low on most seeds: 7.92 here (21 % error, above the 20 % bound); the training-set values on sysid seeds 111-116 are 6.6-10.4, mean 8.2 for a hidden 10 (the same within 0.3 without the GNSS velocity smoothing): a bias of about 18 %, not understood"]
+#[ignore = "issue 6 open: cl_q is fitted low on most seeds: 7.92 here (21 % error, above the 20 % bound); the training-set values on sysid seeds 111-116 are 6.6-10.4, mean 8.2 for a hidden 10 (the same within 0.3 without the GNSS velocity smoothing): a bias of about 18 % from the turbulence (in still air 10.7, 9.4, 9.4 on seeds 111-113: a_pitch_rate_lift_error_is_named_in_still_air)"]
 fn a_pitch_rate_lift_error_on_a_second_seed() {
     let failures = check_on("sysid", 600.0, &[("cl_q", 10.0, 0.0, 112)]);
     assert!(failures.is_empty(), "{failures:#?}");
