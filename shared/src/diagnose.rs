@@ -35,6 +35,12 @@
 //! segment's wind does not; with the wind triangle's airspeed, slow longitudinal gusts
 //! mimic a lift or drag scale of several percent on clean flights.
 //!
+//! The air-data channels (`pitot`, `acc_x`, `acc_y`, `acc_z`) are evaluated at
+//! [`AERO_SAMPLES`] instants across each epoch (the velocity carried there by the
+//! integrated accelerometer) and averaged: each instant is self-consistent, and the
+//! accelerometer's white noise, the floor of `acc_x`, falls with the square root of their
+//! number (one instant for now: see the constant).
+//!
 //! The aerodynamic channels need the aircraft file and all four control inputs.
 //!
 //! Every candidate effect is the simulator's own effect (`sim::Effects`), so the model the
@@ -80,6 +86,13 @@ pub const SMOOTH_EPOCHS: usize = 5;
 
 /// Half-width of the window of GNSS samples that make the velocity of the wind triangle, s.
 pub const VEL_SMOOTH_S: f64 = 1.0;
+
+/// Instants per GNSS epoch at which the air-data channels are evaluated (and averaged).
+/// With 4, the `acc_x` floor halves (clean excitation flight: 0.0126 -> 0.0063 m/s^2) and a
+/// lift scale of 0.9 halves `acc_x` (3.1x) and is fitted 0.897, but a deep-stall flight's
+/// diagnosis takes 337 s and fits the stall angle 0.161 for 0.18: kept at 1 until the
+/// stalled epochs are understood.
+pub const AERO_SAMPLES: usize = 1;
 
 /// Residual channels.
 pub const CHANNELS: [&str; 7] = [
@@ -549,13 +562,59 @@ impl Dataset {
         r[0] = dv.x;
         r[1] = dv.y;
         r[2] = dv.z;
-        let row = self.interp(ep.t0 - tau);
+        // the air-data channels at AERO_SAMPLES instants across the epoch, averaged: each
+        // instant is self-consistent (the x force follows the instantaneous controls and
+        // airspeed, so averaging the inputs instead would not be), and the accelerometer's
+        // and pitot's white noise falls with the square root of the instants
+        let v_start = self.smoothed_velocity(prefix, ep.i0, tau);
+        let c_start = self.cum_at(prefix, ep.t0 - tau);
+        let h = (ep.t1 - ep.t0) / AERO_SAMPLES as f64;
+        let mut sum = [0.0; 4];
+        let mut n = [0usize; 4];
+        let mut cond = Condition::default();
+        for j in 0..AERO_SAMPLES {
+            let t = ep.t0 - tau + h * j as f64;
+            let v = v_start + self.cum_at(prefix, t) - c_start;
+            let (a, c) = self.air_residual(t, &v, e, ac, wind);
+            if j == 0 {
+                cond = c;
+            }
+            for i in 0..4 {
+                if a[i].is_finite() {
+                    sum[i] += a[i];
+                    n[i] += 1;
+                }
+            }
+        }
+        for i in 0..4 {
+            // an instant the model cannot reproduce makes the epoch unavailable
+            if n[i] == AERO_SAMPLES {
+                r[3 + i] = sum[i] / n[i] as f64;
+            } else if i == 0 && n[i] * 2 >= AERO_SAMPLES {
+                r[3] = sum[0] / n[0] as f64; // pitot readings come at their own rate
+            }
+        }
+        (r, cond)
+    }
+
+    /// The air-data residuals `[pitot, acc_x, acc_y, acc_z]` at time `t` with the inertial
+    /// velocity `v_ned` there (NaN: not available), and the flight condition.
+    fn air_residual(
+        &self,
+        t: f64,
+        v_ned: &Vector3<f64>,
+        e: &Effects,
+        ac: Option<&Aircraft>,
+        wind: &Vector3<f64>,
+    ) -> ([f64; 4], Condition) {
+        let mut r = [f64::NAN; NCH];
+        let row = self.interp(t);
         let rm = r_ned_from_body(
             row.euler[0] - e.roll_bias_rad,
             row.euler[1] - e.pitch_bias_rad,
             row.euler[2],
         );
-        let v_rel = rm.transpose() * (self.smoothed_velocity(prefix, ep.i0, tau) - wind);
+        let v_rel = rm.transpose() * (v_ned - wind);
         let air = air_data(&v_rel);
         if let Some(p) = row.pitot {
             r[3] = p - pitot_reading(v_rel.x, self.rho, e.pitot_scale, e.pitot_bias_pa, 0.0);
@@ -613,7 +672,7 @@ impl Dataset {
                 r[4] = acc[0] - force(a, b_model.unwrap_or(b_kin)).x;
             }
         }
-        (r, cond)
+        ([r[3], r[4], r[5], r[6]], cond)
     }
 }
 
