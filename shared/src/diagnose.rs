@@ -607,7 +607,7 @@ impl Dataset {
         ac: Option<&Aircraft>,
         wind: &Vector3<f64>,
     ) -> ([f64; 4], Condition) {
-        let mut r = [f64::NAN; NCH];
+        let mut r = [f64::NAN; 4];
         let row = self.interp(t);
         let rm = r_ned_from_body(
             row.euler[0] - e.roll_bias_rad,
@@ -617,7 +617,7 @@ impl Dataset {
         let v_rel = rm.transpose() * (v_ned - wind);
         let air = air_data(&v_rel);
         if let Some(p) = row.pitot {
-            r[3] = p - pitot_reading(v_rel.x, self.rho, e.pitot_scale, e.pitot_bias_pa, 0.0);
+            r[0] = p - pitot_reading(v_rel.x, self.rho, e.pitot_scale, e.pitot_bias_pa, 0.0);
         }
         let mut cond = Condition {
             alpha_deg: air.alpha_rad.to_degrees(),
@@ -661,18 +661,18 @@ impl Dataset {
             // dilution)
             let b_model = solve(b_kin, |b| force(a_kin, b).y - acc[1]);
             if let Some(b) = b_model {
-                r[5] = (b_kin - b).to_degrees();
+                r[2] = (b_kin - b).to_degrees();
             }
             let a_model = solve_attached(a_kin, |a| force(a, b_kin).z - acc[2]);
             if let Some(a) = a_model {
-                r[6] = (a_kin - a).to_degrees();
+                r[3] = (a_kin - a).to_degrees();
                 // x: the axial force the model makes at that AoA (the x force's slope with
                 // the AoA is about the weight, so the wind triangle's AoA noise would
                 // dominate this channel and reward any effect that flattens it)
-                r[4] = acc[0] - force(a, b_model.unwrap_or(b_kin)).x;
+                r[1] = acc[0] - force(a, b_model.unwrap_or(b_kin)).x;
             }
         }
-        ([r[3], r[4], r[5], r[6]], cond)
+        (r, cond)
     }
 }
 
