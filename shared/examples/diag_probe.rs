@@ -26,7 +26,10 @@ fn main() {
         effects,
         ..Default::default()
     };
-    let sc = Scenario::load(scenario).unwrap();
+    let mut sc = Scenario::load(scenario).unwrap();
+    if std::env::var("STILL").is_ok() {
+        sc.wind.turbulence = airdata::sim::wind::Turbulence::None;
+    }
     let rows: Vec<_> = Simulation::new(&sc, &options).unwrap().collect();
     if std::env::var("PRINT").is_ok() {
         for r in rows
@@ -52,13 +55,25 @@ fn main() {
             (a.iter().map(|x| (x - m).powi(2)).sum::<f64>() / a.len() as f64).sqrt()
         );
     }
-    let ac = Aircraft::load(&sc.aircraft).unwrap();
+    let mut ac = Aircraft::load(&sc.aircraft).unwrap();
+    // CORRECT=id=value,...: the model starts from these corrections
+    if let Ok(c) = std::env::var("CORRECT") {
+        for kv in c.split(',') {
+            let (id, v) = kv.split_once('=').unwrap();
+            ac.corrections.insert(id.into(), v.parse().unwrap());
+        }
+    }
     let t = std::time::Instant::now();
     let none = std::env::var("AIRCRAFT").is_ok_and(|v| v == "none");
     let d = diagnose(
         &rows,
         if none { None } else { Some(&ac) },
-        &DiagnoseOptions::default(),
+        &DiagnoseOptions {
+            only: std::env::var("ONLY")
+                .ok()
+                .map(|v| v.split(',').map(String::from).collect()),
+            ..Default::default()
+        },
     )
     .unwrap();
     eprintln!("diagnosis {:.1} s", t.elapsed().as_secs_f64());
@@ -93,6 +108,49 @@ fn main() {
             b.rms_before.get("pitot").unwrap_or(&f64::NAN)
         );
     }
+    if let Ok(cond) = std::env::var("BINS") {
+        for b in d.conditions.iter().filter(|b| b.condition == cond) {
+            let f = |m: &std::collections::BTreeMap<String, f64>, c: &str| {
+                *m.get(c).unwrap_or(&f64::NAN)
+            };
+            println!(
+                "{} {:.1}..{:.1} n{} acc_z {:.3}->{:.3} acc_x {:.4}->{:.4} pitot {:.3}->{:.3}",
+                b.condition,
+                b.range.0,
+                b.range.1,
+                b.count,
+                f(&b.rms_before, "acc_z"),
+                f(&b.rms_after, "acc_z"),
+                f(&b.rms_before, "acc_x"),
+                f(&b.rms_after, "acc_x"),
+                f(&b.rms_before, "pitot"),
+                f(&b.rms_after, "pitot"),
+            );
+        }
+    }
+    if let Ok(thr) = std::env::var("QABS") {
+        let thr: f64 = thr.parse().unwrap();
+        let s = &d.series;
+        let idx: Vec<usize> = (0..s.t_s.len())
+            .filter(|&k| s.condition[k].pitch_rate_dps.abs() > thr)
+            .collect();
+        for (c, name) in [(6, "acc_z"), (4, "acc_x")] {
+            let rms = |rs: &Vec<[f64; 7]>| {
+                let x: Vec<f64> = idx
+                    .iter()
+                    .map(|&k| rs[k][c])
+                    .filter(|v| v.is_finite())
+                    .collect();
+                (x.iter().map(|v| v * v).sum::<f64>() / x.len() as f64).sqrt()
+            };
+            println!(
+                "|q| > {thr} dps: n {} {name} raw RMS {:.4} -> {:.4}",
+                idx.len(),
+                rms(&s.before),
+                rms(&s.after)
+            );
+        }
+    }
     if std::env::var("DECOMPOSE").is_ok() {
         decompose(&rows, &d);
     }
@@ -101,11 +159,16 @@ fn main() {
     let mut bins = [(0.0f64, 0usize, 0.0f64); 8];
     for (k, c) in s.condition.iter().enumerate() {
         let b = ((c.alpha_deg + 2.0) / 2.0).floor().clamp(0.0, 7.0) as usize;
-        let r = s.before[k][6];
+        let src = if std::env::var("AFTER").is_ok() {
+            &s.after
+        } else {
+            &s.before
+        };
+        let r = src[k][6];
         if r.is_finite() {
             bins[b].0 += r;
             bins[b].1 += 1;
-            bins[b].2 += s.before[k][4];
+            bins[b].2 += src[k][4];
         }
     }
     for (b, (sum, n, sx)) in bins.iter().enumerate() {

@@ -39,7 +39,8 @@
 //! [`AERO_SAMPLES`] instants across each epoch (the velocity carried there by the
 //! integrated accelerometer) and averaged: each instant is self-consistent, and the
 //! accelerometer's white noise, the floor of `acc_x`, falls with the square root of their
-//! number (one instant for now: see the constant).
+//! number. Whether the aircraft is stalled is decided once per epoch, at its first instant,
+//! and a stalled epoch is evaluated there only (see the constant).
 //!
 //! The aerodynamic channels need the aircraft file and all four control inputs.
 //!
@@ -88,11 +89,14 @@ pub const SMOOTH_EPOCHS: usize = 5;
 pub const VEL_SMOOTH_S: f64 = 1.0;
 
 /// Instants per GNSS epoch at which the air-data channels are evaluated (and averaged).
-/// With 4, the `acc_x` floor halves (clean excitation flight: 0.0126 -> 0.0063 m/s^2) and a
-/// lift scale of 0.9 halves `acc_x` (3.1x) and is fitted 0.897, but a deep-stall flight's
-/// diagnosis takes 337 s and fits the stall angle 0.161 for 0.18: kept at 1 until the
-/// stalled epochs are understood.
-pub const AERO_SAMPLES: usize = 1;
+/// With 4 instead of 1, the `acc_x` floor halves (clean excitation flight: 0.0126 -> 0.0063
+/// m/s^2), so lift effects halve `acc_x` (a lift scale of 0.9: 1.9x -> 3.1x) and the
+/// pitch-rate lift is fitted without most of its turbulence bias (`sysid` seed 111: 9.29
+/// -> 9.74 for 10). Stalled epochs are evaluated at their first instant only: past the stall
+/// the model's z force is nearly flat in the AoA, the solved AoA is ill-conditioned, and
+/// with four instants on them a deep-stall flight's stall angle was fitted 0.161 for 0.18
+/// (0.173 with one).
+pub const AERO_SAMPLES: usize = 4;
 
 /// Residual channels.
 pub const CHANNELS: [&str; 7] = [
@@ -412,10 +416,7 @@ impl Dataset {
 
     /// Index of the last row at or before `t`.
     fn row_at(&self, t: f64) -> usize {
-        self.rows
-            .partition_point(|r| r.t_s <= t)
-            .saturating_sub(1)
-            .min(self.rows.len().saturating_sub(1))
+        last_row_at(&self.rows, t)
     }
 
     /// Row values linearly interpolated at `t` (attitude with yaw unwrapped).
@@ -572,25 +573,39 @@ impl Dataset {
         let mut sum = [0.0; 4];
         let mut n = [0usize; 4];
         let mut cond = Condition::default();
+        let mut instants = AERO_SAMPLES;
         for j in 0..AERO_SAMPLES {
             let t = ep.t0 - tau + h * j as f64;
             let v = v_start + self.cum_at(prefix, t) - c_start;
-            let (a, c) = self.air_residual(t, &v, e, ac, wind);
-            if j == 0 {
-                cond = c;
-            }
+            // whether the aircraft is stalled is decided once per epoch, at its first
+            // instant (the smoothed velocity's), and the other instants are solved on the
+            // same branch
+            let branch = (j > 0).then(|| cond.alpha_deg.to_radians());
+            let (a, c, stalled) = self.air_residual(t, &v, e, ac, wind, branch);
             for i in 0..4 {
                 if a[i].is_finite() {
                     sum[i] += a[i];
                     n[i] += 1;
                 }
             }
+            if j == 0 {
+                cond = c;
+                if stalled {
+                    // a stalled epoch at its first instant only: past the stall the model's
+                    // z force is nearly flat in the AoA, the solved AoA is ill-conditioned
+                    // and its error is not white noise that more instants average out (with
+                    // four, a deep-stall flight's stall angle was fitted 0.161 for 0.18,
+                    // with one 0.173)
+                    instants = 1;
+                    break;
+                }
+            }
         }
         for i in 0..4 {
             // an instant the model cannot reproduce makes the epoch unavailable
-            if n[i] == AERO_SAMPLES {
+            if n[i] == instants {
                 r[3 + i] = sum[i] / n[i] as f64;
-            } else if i == 0 && n[i] * 2 >= AERO_SAMPLES {
+            } else if i == 0 && n[i] * 2 >= instants {
                 r[3] = sum[0] / n[0] as f64; // pitot readings come at their own rate
             }
         }
@@ -598,7 +613,9 @@ impl Dataset {
     }
 
     /// The air-data residuals `[pitot, acc_x, acc_y, acc_z]` at time `t` with the inertial
-    /// velocity `v_ned` there (NaN: not available), and the flight condition.
+    /// velocity `v_ned` there (NaN: not available), the flight condition, and whether the
+    /// AoA was solved on the post-stall branch. The AoA that decides whether the aircraft
+    /// is stalled is `alpha_branch_rad`, the wind triangle's here when `None`.
     fn air_residual(
         &self,
         t: f64,
@@ -606,8 +623,10 @@ impl Dataset {
         e: &Effects,
         ac: Option<&Aircraft>,
         wind: &Vector3<f64>,
-    ) -> ([f64; 4], Condition) {
+        alpha_branch_rad: Option<f64>,
+    ) -> ([f64; 4], Condition, bool) {
         let mut r = [f64::NAN; 4];
+        let mut stalled = false;
         let row = self.interp(t);
         let rm = r_ned_from_body(
             row.euler[0] - e.roll_bias_rad,
@@ -663,8 +682,11 @@ impl Dataset {
             if let Some(b) = b_model {
                 r[2] = (b_kin - b).to_degrees();
             }
-            let a_model = solve_attached(a_kin, |a| force(a, b_kin).z - acc[2]);
-            if let Some(a) = a_model {
+            let a_model = solve_attached(a_kin, alpha_branch_rad.unwrap_or(a_kin), |a| {
+                force(a, b_kin).z - acc[2]
+            });
+            if let Some((a, post_stall)) = a_model {
+                stalled = post_stall;
                 r[3] = (a_kin - a).to_degrees();
                 // x: the axial force the model makes at that AoA (the x force's slope with
                 // the AoA is about the weight, so the wind triangle's AoA noise would
@@ -672,8 +694,32 @@ impl Dataset {
                 r[1] = acc[0] - force(a, b_model.unwrap_or(b_kin)).x;
             }
         }
-        (r, cond)
+        (r, cond, stalled)
     }
+}
+
+/// Index of the last row at or before `t` (the first when none is), as a binary search
+/// would find it: from the index a uniform rate would give, walked to the right one (rows
+/// are in time order; a log at a steady rate needs a step or two).
+fn last_row_at(rows: &[ImuRow], t: f64) -> usize {
+    let n = rows.len();
+    if n < 2 {
+        return 0;
+    }
+    let (t_first, t_last) = (rows[0].t_s, rows[n - 1].t_s);
+    let guess = if t_last > t_first {
+        ((t - t_first) / (t_last - t_first) * (n - 1) as f64).clamp(0.0, (n - 1) as f64)
+    } else {
+        0.0
+    };
+    let mut i = guess as usize;
+    while i + 1 < n && rows[i + 1].t_s <= t {
+        i += 1;
+    }
+    while i > 0 && rows[i].t_s > t {
+        i -= 1;
+    }
+    i
 }
 
 /// A root of `f` near `x0` (Newton with a numerical derivative, steps of at most 0.1 rad,
@@ -705,30 +751,35 @@ const POST_STALL_MARGIN_RAD: f64 = 0.05;
 
 /// The AoA at which the model's z force `f` (minus the measured one) is zero, on the
 /// attached-flow branch, where the z force falls as the AoA grows (more lift), searched near
-/// the wind-triangle AoA `x0` (on the post-stall branch instead when `x0` is more than
-/// [`POST_STALL_MARGIN_RAD`] past the maximum lift: the aircraft is stalled). Past stall
+/// the wind-triangle AoA `x0` (on the post-stall branch instead when `x_branch`, the AoA
+/// that decides, is more than [`POST_STALL_MARGIN_RAD`] past the maximum lift: the aircraft
+/// is stalled). Past stall
 /// the model's force is not monotonic: the root nearest to a noisy wind-triangle AoA would
 /// be on whichever branch the noise points to, and a model with an
 /// early stall would "explain" the noise. The inverse is therefore single-valued: when the
 /// measured force needs more lift than the model can make, the answer is the angle of
 /// maximum lift plus the missing force over the attached-flow slope (a continuous penalty,
 /// so that a fit cannot gain by lowering the maximum lift below what was flown).
-fn solve_attached(x0: f64, f: impl Fn(f64) -> f64) -> Option<f64> {
+fn solve_attached(x0: f64, x_branch: f64, f: impl Fn(f64) -> f64) -> Option<(f64, bool)> {
     let h = 1e-4;
     let slope = |x: f64| (f(x + h) - f(x - h)) / (2.0 * h);
     // a point on the attached branch at or below x0
     let mut lo = x0;
-    while slope(lo) >= -1e-3 {
+    let mut d_lo = slope(lo);
+    while d_lo >= -1e-3 {
         lo -= 0.02;
         if x0 - lo > 0.35 {
             return None;
         }
+        d_lo = slope(lo);
     }
     // a wind-triangle AoA clearly past the model's maximum lift (more than the AoA noise):
     // the aircraft is stalled, and the root is on the post-stall branch
-    if lo < x0 {
-        let peak = bisect(lo, x0, 30, |m| slope(m) < -1e-3).0;
-        if x0 - peak > POST_STALL_MARGIN_RAD && f(peak) <= 0.0 {
+    // (the peak is at or above `lo`: only a deciding AoA more than the margin above `lo`
+    // can be past it)
+    if x_branch - lo > POST_STALL_MARGIN_RAD {
+        let peak = bisect(lo, x0.max(x_branch), 30, |m| slope(m) < -1e-3).0;
+        if x_branch - peak > POST_STALL_MARGIN_RAD && f(peak) <= 0.0 {
             let mut hi = peak;
             while f(hi) <= 0.0 {
                 hi += 0.02;
@@ -738,32 +789,30 @@ fn solve_attached(x0: f64, f: impl Fn(f64) -> f64) -> Option<f64> {
             }
             if f(hi) > 0.0 {
                 let (a, b) = bisect(peak, hi, 40, |m| f(m) <= 0.0);
-                return Some(0.5 * (a + b));
+                return Some((0.5 * (a + b), true));
             }
         }
     }
-    // Newton from there while the slope stays negative
-    let mut x = lo;
+    // Newton from there while the slope stays negative (`d` is the slope at `x`)
+    let (mut x, mut d) = (lo, d_lo);
+    let mut y = f(x);
     for _ in 0..12 {
-        let y = f(x);
         if y.abs() < 1e-7 {
-            return Some(x);
-        }
-        let d = slope(x);
-        if d >= -1e-3 {
-            break; // past the maximum lift: bracket below
+            return Some((x, false));
         }
         let next = x - (y / d).clamp(-0.1, 0.1);
-        if slope(next) >= -1e-3 {
-            break;
+        let d_next = slope(next);
+        if d_next >= -1e-3 {
+            break; // past the maximum lift: bracket below
         }
-        x = next;
+        (x, d) = (next, d_next);
         if (x - x0).abs() > 0.35 {
             return None;
         }
+        y = f(x);
     }
-    if f(x).abs() < 1e-4 && slope(x) < -1e-3 {
-        return Some(x);
+    if y.abs() < 1e-4 {
+        return Some((x, false)); // (the slope at `x` is negative)
     }
     // the angle of maximum lift: slope changes sign between a and b
     let mut a = lo.min(x);
@@ -792,10 +841,10 @@ fn solve_attached(x0: f64, f: impl Fn(f64) -> f64) -> Option<f64> {
             }
         }
         let (a, b) = bisect(lo, hi, 40, |m| f(m) > 0.0);
-        return Some(0.5 * (a + b));
+        return Some((0.5 * (a + b), false));
     }
     let s_ref = slope(peak - 0.1);
-    (s_ref < -1e-3).then(|| peak + f(peak) / -s_ref)
+    (s_ref < -1e-3).then(|| (peak + f(peak) / -s_ref, false))
 }
 
 /// `n` halvings of `[a, b]`, the lower end kept where `low(m)` holds: the final bracket.
@@ -1831,5 +1880,40 @@ mod correct_tests {
             gnss += 1;
         }
         assert!(gnss > 50, "{gnss}");
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_row_at_a_time_is_the_binary_search_one_on_irregular_rows() {
+        let row = |t_s: f64| ImuRow {
+            t_s,
+            acc: [0.0; 3],
+            gyro: [0.0; 3],
+            euler: [0.0; 3],
+            pitot: None,
+            controls: None,
+        };
+        // a steady rate, a gap, a burst and repeated times
+        let mut times: Vec<f64> = (0..100).map(|k| k as f64 * 0.01).collect();
+        times.extend((0..50).map(|k| 3.0 + k as f64 * 0.001));
+        times.extend([3.2, 3.2, 3.2, 7.5, 7.51]);
+        let rows: Vec<ImuRow> = times.iter().map(|&t| row(t)).collect();
+        let binary = |t: f64| {
+            rows.partition_point(|r| r.t_s <= t)
+                .saturating_sub(1)
+                .min(rows.len() - 1)
+        };
+        for k in -20..8000 {
+            let t = k as f64 * 0.001 + 0.00037 * (k % 3) as f64;
+            assert_eq!(last_row_at(&rows, t), binary(t), "t = {t}");
+        }
+        for &t in &times {
+            assert_eq!(last_row_at(&rows, t), binary(t), "t = {t}");
+        }
+        assert_eq!(last_row_at(&rows[..1], 5.0), 0);
     }
 }

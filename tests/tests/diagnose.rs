@@ -6,7 +6,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use airdata::aircraft::Aircraft;
-use airdata::diagnose::{diagnose, residual_rms, DiagnoseOptions, Diagnosis, FoundEffect};
+use airdata::diagnose::{diagnose, DiagnoseOptions, Diagnosis, FoundEffect};
 use airdata::flightlog::{FlightLogReader, Row};
 use airdata::sim::effects::EffectSetting;
 use airdata::sim::wind::Turbulence;
@@ -64,28 +64,60 @@ fn check(cases: &[(&str, f64, f64, u64)]) -> Vec<String> {
     check_on("excitation", 600.0, cases)
 }
 
-/// The named effect on its affected channel (of its channels, the one where the flight's
-/// residual RMS stands highest above the floor): `(channel, before / after, the part of the
-/// RMS above the floor that is left)`. The floor is the nominal model's residual RMS on the
-/// same flight without the effect (same seed: the same sensor noise and turbulence), what
-/// even an exact model leaves; the part above it is `sqrt(rms^2 - floor^2)` (the effect and
-/// the noise are independent, so their mean squares add).
-fn gap_closed(f: &FoundEffect, floor: &BTreeMap<String, f64>) -> (String, f64, f64) {
+/// The named effect's affected channel: of its channels, the one where the flight's
+/// residual RMS stands highest above the floor. The floor is the nominal model's residual
+/// RMS on the same flight without the effect (same seed: the same sensor noise and
+/// turbulence), what even an exact model leaves; the part of the RMS above it is
+/// `sqrt(rms^2 - floor^2)` (the effect and the noise are independent, so their mean squares
+/// add).
+fn affected_channel(f: &FoundEffect, floor: &BTreeMap<String, f64>) -> String {
     f.rms_before
         .iter()
-        .filter_map(|(ch, b)| {
-            let a = f.rms_after.get(ch)?;
-            let fl = floor.get(ch)?;
-            let above = |x: f64| (x * x - fl * fl).max(0.0).sqrt();
-            Some((
-                b / fl,
-                (ch.clone(), b / a, above(*a) / above(*b).max(1e-300)),
-            ))
-        })
+        .filter_map(|(ch, b)| Some((b / floor.get(ch)?, ch)))
         .max_by(|x, y| x.0.total_cmp(&y.0))
-        .map(|x| x.1)
+        .map(|x| x.1.clone())
         .unwrap_or_default()
 }
+
+/// Raw RMS of channel `ch` over the epochs whose flight condition satisfies `pred`, with
+/// the residuals `before` or after.
+fn rms_where(
+    d: &Diagnosis,
+    ch: &str,
+    before: bool,
+    pred: impl Fn(&airdata::diagnose::Condition) -> bool,
+) -> f64 {
+    let c = airdata::diagnose::CHANNELS
+        .iter()
+        .position(|n| *n == ch)
+        .unwrap();
+    let s = &d.series;
+    let rs = if before { &s.before } else { &s.after };
+    let x: Vec<f64> = (0..s.t_s.len())
+        .filter(|&k| pred(&s.condition[k]))
+        .map(|k| rs[k][c])
+        .filter(|v| v.is_finite())
+        .collect();
+    assert!(x.len() > 20, "{} epochs", x.len());
+    (x.iter().map(|v| v * v).sum::<f64>() / x.len() as f64).sqrt()
+}
+
+/// A flight condition where an effect acts, and the channel it shows in there.
+struct Region {
+    what: &'static str,
+    channel: &'static str,
+    pred: fn(&airdata::diagnose::Condition) -> bool,
+}
+
+/// Where a pitch-rate lift error acts: the epochs with a pitch rate above 10 deg/s (the
+/// elevator inputs, 4 % of a `sysid` flight; elsewhere the term is a fraction of a percent
+/// of the lift, and over the whole flight the clean flight's RMS is 70 % of the channel's),
+/// on the x specific force (the AoA residual carries the wind triangle's gusts).
+const FAST_PITCH: Region = Region {
+    what: "pitch rate above 10 deg/s",
+    channel: "acc_x",
+    pred: |c| c.pitch_rate_dps.abs() > 10.0,
+};
 
 /// The same on a scenario. On the affected channel, the residual RMS above the floor (what
 /// the missing effect adds to the turbulence and sensor noise) must fall by at least half;
@@ -96,6 +128,19 @@ fn check_on(scenario: &str, duration_s: f64, cases: &[(&str, f64, f64, u64)]) ->
 
 /// The same on a scenario given as such.
 fn check_in(sc: &Scenario, duration_s: f64, cases: &[(&str, f64, f64, u64)]) -> Vec<String> {
+    check_where(sc, duration_s, cases, None)
+}
+
+/// The same, with the RMS taken where the effect acts when `region` is given (raw RMS of
+/// the epochs in that condition, and the clean flight's in the same condition as floor).
+/// The RMS must fall by at least half; where the floor is more than half the RMS before
+/// (no model could halve it), the RMS above the floor must.
+fn check_where(
+    sc: &Scenario,
+    duration_s: f64,
+    cases: &[(&str, f64, f64, u64)],
+    region: Option<&Region>,
+) -> Vec<String> {
     let scenario = &sc.name;
     let mut failures = Vec::new();
     let ac = Aircraft::load("x8").unwrap();
@@ -114,18 +159,41 @@ fn check_in(sc: &Scenario, duration_s: f64, cases: &[(&str, f64, f64, u64)]) -> 
             continue;
         };
         let err = (f.value - value).abs() / (value - nominal).abs();
-        let clean = fly_in(sc, *seed, &[], duration_s);
-        let floor = residual_rms(&clean, &ac, &DiagnoseOptions::default()).unwrap();
-        let (ch, ratio, left) = gap_closed(f, &floor);
+        let clean = diagnose(
+            &fly_in(sc, *seed, &[], duration_s),
+            Some(&ac),
+            &DiagnoseOptions {
+                max_effects: 0,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let (ch, before, after, floor) = match region {
+            Some(r) => (
+                format!("{} ({})", r.channel, r.what),
+                rms_where(&d, r.channel, true, r.pred),
+                rms_where(&d, r.channel, false, r.pred),
+                rms_where(&clean, r.channel, true, r.pred),
+            ),
+            None => {
+                let fl = &clean.residual_rms_before;
+                let ch = affected_channel(f, fl);
+                let get = |m: &BTreeMap<String, f64>| *m.get(&ch).unwrap_or(&f64::NAN);
+                let v = (get(&f.rms_before), get(&f.rms_after), get(fl));
+                (ch, v.0, v.1, v.2)
+            }
+        };
+        let ratio = before / after;
+        let above = |x: f64| (x * x - floor * floor).max(0.0).sqrt();
+        let left = above(after) / above(before).max(1e-300);
+        let halvable = floor <= 0.5 * before;
         eprintln!(
-            "    value error {:.1} % of the effect; {ch}: RMS {:.4} -> {:.4} (ratio {ratio:.2}), clean flight {:.4}: {:.0} % of the RMS above it left",
+            "    value error {:.1} % of the effect; {ch}: RMS {before:.4} -> {after:.4} (ratio {ratio:.2}), clean flight {floor:.4}: {:.0} % of the RMS above it left{}",
             err * 100.0,
-            f.rms_before.get(&ch).unwrap_or(&f64::NAN),
-            f.rms_after.get(&ch).unwrap_or(&f64::NAN),
-            floor.get(&ch).unwrap_or(&f64::NAN),
-            left * 100.0
+            left * 100.0,
+            if halvable { "" } else { " (the clean flight's RMS is more than half: the RMS above it is judged)" }
         );
-        if err > 0.2 || left > 0.5 {
+        if err > 0.2 || (halvable && ratio < 2.0) || left > 0.5 {
             failures.push(format!(
                 "{line}: value error {err:.3}; {ch}: RMS ratio {ratio:.2}, {:.0} % above the clean flight's left",
                 left * 100.0
@@ -188,6 +256,7 @@ fn effects_are_named_on_the_wenz2016_flight_and_a_clean_one_names_nothing() {
             ("accel_bias_z", -0.4, 0.0, 82),
             ("gnss_latency_s", 0.2, 0.0, 83),
             ("thrust_scale", 0.85, 1.0, 85),
+            ("accel_bias_y", 0.3, 0.0, 86),
         ],
     );
     let clean = run(&fly("wenz2016", 84, &[], 900.0), "x8");
@@ -219,14 +288,36 @@ fn lift_and_mass_are_named_in_slow_flight_and_a_clean_one_names_nothing() {
     );
 }
 
+/// Drag, a roll misalignment and side force in slow flight: the effects of the excitation
+/// card on a second scenario.
+#[test]
+fn drag_roll_bias_and_side_force_are_named_in_slow_flight() {
+    let failures = check_on(
+        "slow_flight",
+        600.0,
+        &[
+            ("drag_scale", 1.3, 1.0, 106),
+            ("roll_bias_rad", 0.035, 0.0, 107),
+            ("cy_beta", -0.3, 0.0, 108),
+        ],
+    );
+    assert!(failures.is_empty(), "{failures:#?}");
+}
+
 /// A fourth scenario, the excitation card with 3-2-1-1 elevator inputs (`sysid`): the
-/// pitch-rate lift derivative is named first with its value; a clean flight names nothing.
-/// Its channels are gust-dominated (the pitch-rate term is a few percent of the lift for
-/// 3 s per input): the RMS itself falls by 1.1x, what the effect adds above the clean
-/// flight's by more than half.
+/// pitch-rate lift derivative is named first with its value, on two seeds (the RMS judged
+/// where the term acts, [`FAST_PITCH`]), an elevator lift error too; a clean flight names
+/// nothing.
 #[test]
 fn a_pitch_rate_lift_error_is_named_with_elevator_inputs() {
-    let failures = check_on("sysid", 600.0, &[("cl_q", 10.0, 0.0, 111)]);
+    let failures = check_where(
+        &Scenario::load("sysid").unwrap(),
+        600.0,
+        &[("cl_q", 10.0, 0.0, 111), ("cl_q", 10.0, 0.0, 112)],
+        Some(&FAST_PITCH),
+    );
+    let mut failures = failures;
+    failures.extend(check_on("sysid", 600.0, &[("cl_delta_e", 0.3, 0.0, 114)]));
     let clean = run(&fly("sysid", 113, &[], 600.0), "x8");
     let named = named(&clean);
     assert!(
@@ -261,28 +352,21 @@ fn an_earlier_stall_is_named_first_in_slow_flight() {
     }
 }
 
-/// The same card in still air (a calm morning, as identification flights are flown): the
-/// turbulence is what biases `cl_q` low (the gusts drive pitch rates that correlate with the
-/// AoA the wind triangle misses); without it the fit is within its scatter of the hidden
-/// value, also on the seed that misses in turbulence (112).
+/// The same card in still air (a calm morning, as identification flights are flown). In
+/// turbulence the gusts drive pitch rates that correlate with the AoA the wind triangle
+/// misses, which biases `cl_q` low through the `acc_z` channel (9.27 on seed 112); without
+/// them the fit is within a few percent of the hidden value.
 #[test]
 fn a_pitch_rate_lift_error_is_named_in_still_air() {
     let mut sc = Scenario::load("sysid").unwrap();
     sc.wind.turbulence = Turbulence::None;
     sc.name = "sysid, still air".into();
-    let failures = check_in(
+    let failures = check_where(
         &sc,
         600.0,
         &[("cl_q", 10.0, 0.0, 112), ("cl_q", 10.0, 0.0, 113)],
+        Some(&FAST_PITCH),
     );
-    assert!(failures.is_empty(), "{failures:#?}");
-}
-
-/// The same on a second seed.
-#[test]
-#[ignore = "issue 6 open: cl_q is fitted low on most seeds: 7.92 here (21 % error, above the 20 % bound); the training-set values on sysid seeds 111-116 are 6.6-10.4, mean 8.2 for a hidden 10 (the same within 0.3 without the GNSS velocity smoothing): a bias of about 18 % from the turbulence (in still air 10.7, 9.4, 9.4 on seeds 111-113: a_pitch_rate_lift_error_is_named_in_still_air)"]
-fn a_pitch_rate_lift_error_on_a_second_seed() {
-    let failures = check_on("sysid", 600.0, &[("cl_q", 10.0, 0.0, 112)]);
     assert!(failures.is_empty(), "{failures:#?}");
 }
 
