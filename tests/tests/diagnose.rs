@@ -119,9 +119,9 @@ const FAST_PITCH: Region = Region {
     pred: |c| c.pitch_rate_dps.abs() > 10.0,
 };
 
-/// The same on a scenario. On the affected channel, the residual RMS above the floor (what
-/// the missing effect adds to the turbulence and sensor noise) must fall by at least half;
-/// where the floor is small, that is the RMS itself falling by half.
+/// The same on a scenario: on the affected channel the residual RMS must fall by at least
+/// half, or, where the floor is more than half of it, the RMS above the floor (what the
+/// missing effect adds to the turbulence and sensor noise) must (see [`check_where`]).
 fn check_on(scenario: &str, duration_s: f64, cases: &[(&str, f64, f64, u64)]) -> Vec<String> {
     check_in(&Scenario::load(scenario).unwrap(), duration_s, cases)
 }
