@@ -96,7 +96,29 @@ async fn two_vehicles_cross_checked_without_alarm_and_a_faulty_tuning_raises_one
         reports.push(r);
         s.close().await.unwrap();
     }
-    tokio::time::sleep(Duration::from_millis(1500)).await;
+    // the station has everything once each vehicle's last frame is in and its token is gone;
+    // on a loaded machine that can take longer than a fixed pause (a CI run once saw 1499 of
+    // 1500 frames after 1.5 s), so wait for it, up to 20 s
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(20);
+    loop {
+        let done = {
+            let state = station.state.lock().unwrap();
+            ["uav-a", "uav-b", "uav-faulty"]
+                .iter()
+                .zip(&reports)
+                .all(|(v, r)| {
+                    state
+                        .vehicles
+                        .get(*v)
+                        .is_some_and(|vs| !vs.alive && vs.frames >= r.frames_published)
+                })
+        };
+        if done || tokio::time::Instant::now() > deadline {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    tokio::time::sleep(Duration::from_millis(300)).await;
     stop_tx.send(()).unwrap();
     let ground_s = ground.await.unwrap();
 
