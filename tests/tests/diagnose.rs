@@ -227,10 +227,9 @@ fn aerodynamic_and_lateral_effects_are_named_first_with_their_value() {
     assert!(failures.is_empty(), "{failures:#?}");
 }
 
-/// Lift effects are named first with their value. Their channels are dominated by the
-/// vertical gusts (the AoA residual: 0.5 deg of the 0.5 deg RMS) and by sensor noise (the x
-/// specific force), so the RMS itself falls by about 1.8x; what the effect adds above the
-/// clean flight's falls by far more than half.
+/// Lift effects are named first with their value. They show in the x specific force (the
+/// AoA residual is dominated by the vertical gusts: 0.5 deg of the 0.5 deg RMS), whose
+/// floor is the accelerometer's noise averaged over the epoch's instants.
 #[test]
 fn lift_effects_are_named_first_with_their_value() {
     let failures = check_on(
@@ -310,13 +309,12 @@ fn drag_roll_bias_and_side_force_are_named_in_slow_flight() {
 /// nothing.
 #[test]
 fn a_pitch_rate_lift_error_is_named_with_elevator_inputs() {
-    let failures = check_where(
+    let mut failures = check_where(
         &Scenario::load("sysid").unwrap(),
         600.0,
         &[("cl_q", 10.0, 0.0, 111), ("cl_q", 10.0, 0.0, 112)],
         Some(&FAST_PITCH),
     );
-    let mut failures = failures;
     failures.extend(check_on("sysid", 600.0, &[("cl_delta_e", 0.3, 0.0, 114)]));
     let clean = run(&fly("sysid", 113, &[], 600.0), "x8");
     let named = named(&clean);
