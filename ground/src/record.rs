@@ -46,7 +46,7 @@
 //! `wall_clock` (when the ground received it). The recording carries a blueprint (air data
 //! time series, the wind in 3-D, stall margin, sensors, alarms) so it opens on these views.
 
-use crate::station::{Observation, StationObserver, QUANTITIES};
+use crate::station::{differences, Observation, StationObserver, QUANTITIES};
 use airdata::estimators::{stall_margin, Estimate, SensorFrame};
 use rerun::blueprint::{
     Blueprint, BlueprintActivation, Horizontal, Spatial3DView, Tabs, TextLogView, TimeSeriesView,
@@ -588,17 +588,9 @@ impl Recorder {
             &rerun::Arrows3D::from_vectors([f32v(turb)]).with_origins([f32v(steady)]),
         );
         if let Some(g) = ground {
-            let (wa, wb) = (e.wind_ned_mps(), g.wind_ned_mps());
             let _ = rec.log(
                 format!("/crosscheck/{name}"),
-                &rerun::Scalars::new([
-                    deg(e.alpha_rad.value - g.alpha_rad.value),
-                    deg(e.beta_rad.value - g.beta_rad.value),
-                    e.airspeed_mps.value - g.airspeed_mps.value,
-                    wa[0] - wb[0],
-                    wa[1] - wb[1],
-                    wa[2] - wb[2],
-                ]),
+                &rerun::Scalars::new(differences(e, g)),
             );
         }
     }
@@ -617,7 +609,7 @@ impl StationObserver for Recorder {
         }
     }
 
-    fn observe(&mut self, o: &Observation<'_>) {
+    fn observe(&mut self, o: &Observation) {
         let vehicle = o.vehicle();
         match o {
             Observation::Alive { alive: false, .. } => {
@@ -664,7 +656,7 @@ impl StationObserver for Recorder {
                 let first = flight.named.insert(name.to_string());
                 flight.hold_until_aircraft(name, onboard);
                 if let Some(f) = self.flights.get(vehicle) {
-                    self.estimate(f, name, onboard, *ground, first);
+                    self.estimate(f, name, onboard, ground.as_ref(), first);
                 }
             }
             Observation::Alarm { alarm } => {
@@ -906,7 +898,7 @@ mod tests {
         .unwrap();
         let v = "uav/1"; // not a safe file name: sanitised
         r.observe(&Observation::Alive {
-            vehicle: v,
+            vehicle: v.into(),
             alive: true,
         });
         let mut e = Estimate::empty(0.0, 0);
@@ -916,21 +908,21 @@ mod tests {
             // recorded when it arrives
             if k == 50 {
                 r.observe(&Observation::Aircraft {
-                    vehicle: v,
+                    vehicle: v.into(),
                     alpha_stall_rad: Some(0.2),
                 });
             }
             r.observe(&Observation::Frame {
-                vehicle: v,
-                frame: &frame(t),
+                vehicle: v.into(),
+                frame: frame(t),
             });
             if k % 5 == 0 {
                 e.t_s = t;
                 r.observe(&Observation::Estimate {
-                    vehicle: v,
-                    name: "wenz2016",
-                    onboard: &e,
-                    ground: (k > 0).then_some(&e),
+                    vehicle: v.into(),
+                    name: "wenz2016".into(),
+                    onboard: e,
+                    ground: (k > 0).then_some(e),
                 });
             }
         }
@@ -943,15 +935,15 @@ mod tests {
             threshold: 0.5,
             active: true,
         };
-        r.observe(&Observation::Alarm { alarm: &alarm });
+        r.observe(&Observation::Alarm { alarm });
         r.observe(&Observation::Alive {
-            vehicle: v,
+            vehicle: v.into(),
             alive: false,
         });
         // a late frame after the loss goes into the same file
         r.observe(&Observation::Frame {
-            vehicle: v,
-            frame: &frame(2.0),
+            vehicle: v.into(),
+            frame: frame(2.0),
         });
         r.close_all();
         let files = r.files().to_vec();
@@ -991,12 +983,12 @@ mod tests {
         .unwrap();
         for alive in [true, false, true, false] {
             r.observe(&Observation::Alive {
-                vehicle: "a",
+                vehicle: "a".into(),
                 alive,
             });
             r.observe(&Observation::Frame {
-                vehicle: "a",
-                frame: &frame(0.5),
+                vehicle: "a".into(),
+                frame: frame(0.5),
             });
         }
         r.close_all();

@@ -1,0 +1,283 @@
+//! The station's core: one event in, the state updated and what was seen out (for the
+//! observer, shown once the state is unlocked). No Zenoh, no disk: unit-tested directly.
+
+use super::vehicle::GroundCopy;
+use super::{
+    differences, Alarm, CrossCheckConfig, Event, HistoryPoint, Observation, StationState,
+    VehicleState, QUANTITIES,
+};
+use airdata::estimators::{AircraftInfo, Estimate, SensorFrame};
+use airdata::protocol::FlightId;
+
+/// Raw frames held per vehicle until its configuration arrives (about 200 s at 50 Hz).
+const MAX_PENDING: usize = 10_000;
+
+/// Applies one event to the state; what it saw goes to `seen`, in order.
+pub(super) fn apply(
+    st: &mut StationState,
+    cfg: &CrossCheckConfig,
+    ev: Event,
+    seen: &mut Vec<Observation>,
+) {
+    if let Event::Miss(v, n) = &ev {
+        if v.is_empty() {
+            st.unattributed_missed += u64::from(*n);
+            tracing::warn!("{n} raw frames of a publisher not mapped to a vehicle lost");
+            return;
+        }
+    }
+    let vs = st.vehicles.entry(ev.vehicle().to_string()).or_default();
+    match ev {
+        Event::Alive(v, alive) => {
+            vs.token(alive);
+            seen.push(Observation::Alive { vehicle: v, alive });
+        }
+        Event::Config(v, cfg) => {
+            if let Some((flight, info, has_controls)) = *cfg {
+                configured(vs, v, flight, info, has_controls, seen);
+            } else if vs.ground.is_none() {
+                // (a copy that runs already goes on: the question was a dropout's)
+                vs.pending.clear();
+                vs.suspended = Some("the vehicle did not report its configuration".into());
+            }
+        }
+        Event::Miss(v, n) => {
+            vs.missed += u64::from(n);
+            vs.suspended = Some(format!("{n} raw frames lost and not recovered"));
+            vs.gap_t_s = vs
+                .ground
+                .as_ref()
+                .and_then(|g| g.frames.back().map(|f| f.t_s))
+                .or(Some(f64::INFINITY));
+            let t_s = vs.gap_t_s.filter(|t| t.is_finite());
+            seen.push(Observation::Gap {
+                vehicle: v,
+                missed: n,
+                t_s,
+            });
+        }
+        Event::Frame(v, frame) => {
+            vs.after_end();
+            match frame {
+                Ok(f) => {
+                    frame_in(vs, f);
+                    seen.push(Observation::Frame {
+                        vehicle: v,
+                        frame: f,
+                    });
+                }
+                Err(why) => vs.refuse(why),
+            }
+        }
+        Event::Estimate(v, estimate) => {
+            vs.after_end();
+            match estimate {
+                Ok((name, e)) => estimate_in(vs, cfg, v, name, e, seen),
+                Err(why) => vs.refuse(why),
+            }
+        }
+        Event::Status(_, status) => match status {
+            Ok(s) => vs.status = Some(s),
+            Err(why) => vs.refuse(why),
+        },
+        Event::End(v, end) => match end {
+            Ok(end) => {
+                seen.push(Observation::End {
+                    vehicle: v,
+                    end: end.clone(),
+                    frames_received: vs.frames,
+                });
+                vs.end = Some(end);
+            }
+            Err(why) => vs.refuse(why),
+        },
+    }
+}
+
+/// The vehicle's configuration arrived: its ground copy starts on exactly its model, from
+/// the frames held until now.
+fn configured(
+    vs: &mut VehicleState,
+    v: String,
+    flight: FlightId,
+    info: AircraftInfo,
+    has_controls: bool,
+    seen: &mut Vec<Observation>,
+) {
+    match &vs.flight_id {
+        // the same flight after a dropout: its ground copy goes on
+        Some(f) if *f == flight && vs.ground.is_some() => return,
+        // another flight, the last one never ended: what came since the token returned is
+        // mixed with it and goes too
+        Some(f) if *f != flight => {
+            vs.start_flight();
+            vs.config_asked = vs.flight;
+        }
+        _ => {}
+    }
+    vs.flight_id = Some(flight);
+    vs.alpha_stall_rad = info.model.as_ref().map(|m| m.alpha_stall_rad);
+    seen.push(Observation::Aircraft {
+        vehicle: v,
+        alpha_stall_rad: vs.alpha_stall_rad,
+    });
+    let mut g = GroundCopy::new(info, has_controls);
+    for f in vs.pending.drain(..) {
+        g.step(f);
+    }
+    vs.ground = Some(g);
+}
+
+/// A raw frame: counted, held until the configuration comes, or run through the ground copy.
+fn frame_in(vs: &mut VehicleState, f: SensorFrame) {
+    vs.frames += 1;
+    if vs.ground.is_none() && vs.suspended.is_none() {
+        if vs.pending.len() < MAX_PENDING {
+            vs.pending.push(f);
+        } else {
+            vs.pending.clear();
+            vs.suspended = Some(format!(
+                "no configuration after {MAX_PENDING} frames: no ground copy"
+            ));
+        }
+    }
+    if let Some(g) = vs.ground.as_mut() {
+        g.step(f);
+        for e in &g.estimators {
+            let last = g.by_t.get(e.name()).and_then(|m| m.last_key_value());
+            if let Some((_, last)) = last {
+                vs.latest_ground.insert(e.name().to_string(), *last);
+            }
+        }
+    }
+}
+
+/// An onboard estimate: kept, compared with the ground copy's, added to the history.
+fn estimate_in(
+    vs: &mut VehicleState,
+    cfg: &CrossCheckConfig,
+    v: String,
+    name: String,
+    e: Estimate,
+    seen: &mut Vec<Observation>,
+) {
+    vs.onboard_estimates += 1;
+    vs.latest_onboard.insert(name.clone(), e);
+    let ground = compare(cfg, &v, vs, &name, &e, seen);
+    let h = vs.history.entry(name.clone()).or_default();
+    h.push_back(HistoryPoint { onboard: e, ground });
+    while h
+        .front()
+        .is_some_and(|p| e.t_s - p.onboard.t_s > cfg.history_s)
+    {
+        h.pop_front();
+    }
+    seen.push(Observation::Estimate {
+        vehicle: v,
+        name,
+        onboard: e,
+        ground,
+    });
+}
+
+/// Compares an onboard estimate with the ground copy's estimate of the same frame,
+/// updates the cross-check and raises alarms; returns the ground estimate when the two
+/// were comparable.
+fn compare(
+    cfg: &CrossCheckConfig,
+    v: &str,
+    vs: &mut VehicleState,
+    name: &str,
+    e: &Estimate,
+    seen: &mut Vec<Observation>,
+) -> Option<Estimate> {
+    let g = vs.ground.as_mut()?;
+    // the ground copy must run on the same frames as onboard: from the epoch's first frame
+    // on, including onboard restarts
+    if !g.sync(name, e.epoch, e.epoch_start_t_s) {
+        vs.not_comparable += 1;
+        return None;
+    }
+    if vs.gap_t_s.is_some_and(|gap| e.epoch_start_t_s > gap) {
+        // an epoch that started after the gap runs on complete data again
+        vs.suspended = None;
+        vs.gap_t_s = None;
+    }
+    if vs.suspended.is_some() {
+        vs.not_comparable += 1;
+        return None;
+    }
+    let ge = *g.by_t.get(name).and_then(|m| m.get(&e.t_s.to_bits()))?;
+    let thresholds = cfg.thresholds();
+    for (k, d) in differences(e, &ge).into_iter().enumerate() {
+        check(
+            vs,
+            cfg,
+            v,
+            name,
+            e.t_s,
+            QUANTITIES[k],
+            d.abs(),
+            thresholds[k],
+            seen,
+        );
+    }
+    Some(ge)
+}
+
+/// One quantity's |difference| against its threshold: an alarm once it has lasted
+/// [`CrossCheckConfig::persist_s`], cleared when it is back under.
+#[allow(clippy::too_many_arguments)]
+fn check(
+    vs: &mut VehicleState,
+    cfg: &CrossCheckConfig,
+    v: &str,
+    name: &str,
+    t_s: f64,
+    q: &str,
+    d: f64,
+    th: f64,
+    seen: &mut Vec<Observation>,
+) {
+    let s = vs
+        .crosscheck
+        .entry(name.to_string())
+        .or_default()
+        .entry(q.to_string())
+        .or_default();
+    s.compared += 1;
+    s.last_difference = d;
+    let mut active = vs
+        .alarms
+        .iter_mut()
+        .filter(|a| a.active && a.estimator == name && a.quantity == q);
+    // (a NaN difference does not exceed: never an alarm of NaN)
+    let exceeding = d > th;
+    if !exceeding {
+        s.exceeding_since_t_s = None;
+        active.for_each(|a| a.active = false);
+        return;
+    }
+    let since = *s.exceeding_since_t_s.get_or_insert(t_s);
+    if t_s - since < cfg.persist_s {
+        return;
+    }
+    if let Some(a) = active.next() {
+        a.max_difference = a.max_difference.max(d);
+        return;
+    }
+    tracing::warn!(vehicle = %v, estimator = name, quantity = q, difference = d, "cross-check alarm");
+    let alarm = Alarm {
+        vehicle: v.to_string(),
+        estimator: name.to_string(),
+        quantity: q.to_string(),
+        since_t_s: since,
+        max_difference: d,
+        threshold: th,
+        active: true,
+    };
+    seen.push(Observation::Alarm {
+        alarm: alarm.clone(),
+    });
+    vs.alarms.push(alarm);
+}

@@ -1,0 +1,233 @@
+//! The station's Zenoh link: one subscription per kind of sample, from the start; samples
+//! decoded here become events for the core, whose actions (ask a configuration, acknowledge
+//! an end) are carried out here.
+
+use super::{Action, Event, NoObserver, Station, StationError, StationObserver};
+use airdata::keys;
+use airdata::protocol::{self, EndAck, NodeDescription};
+use std::future::Future;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+use tokio::sync::mpsc;
+use zenoh::sample::SampleKind;
+use zenoh_ext::{AdvancedSubscriberBuilderExt, HistoryConfig, RecoveryConfig};
+
+/// Runs the station on a session until `shutdown`: discovers vehicles, subscribes, re-runs
+/// and cross-checks. The returned [`Station`] handle can be read while it runs; pass one in
+/// to share it with an API.
+pub async fn run_station(
+    session: &zenoh::Session,
+    station: Station,
+    shutdown: impl Future<Output = ()>,
+) -> Result<(), StationError> {
+    run_station_with(session, station, &mut NoObserver, shutdown).await
+}
+
+/// [`run_station`] with an observer (the recorder) that sees every observation in order.
+///
+/// The station subscribes once, to every vehicle's keys, when it starts: a vehicle that
+/// starts later sends its samples from the first on, and one already flying is recovered
+/// from its publishers' caches. (Subscribing per vehicle when its liveliness token appears
+/// lost the first frames of a flight, silently, about one run in ten under load: the
+/// advanced subscriber delivers a live sample before the late-publisher history query of
+/// the same publisher answers, then drops the history as old.)
+pub async fn run_station_with(
+    session: &zenoh::Session,
+    station: Station,
+    observer: &mut dyn StationObserver,
+    shutdown: impl Future<Output = ()>,
+) -> Result<(), StationError> {
+    let (tx, mut rx) = mpsc::unbounded_channel::<Event>();
+    let subscriptions = subscribe_all(session, &tx).await?;
+    tokio::pin!(shutdown);
+    let mut ticks = tokio::time::interval(Duration::from_secs(1));
+    loop {
+        let ev = tokio::select! {
+            _ = &mut shutdown => break,
+            _ = ticks.tick() => {
+                observer.tick();
+                continue;
+            }
+            ev = rx.recv() => match ev { Some(ev) => ev, None => break },
+        };
+        for action in station.handle(ev, observer) {
+            match action {
+                Action::AskConfig(v) => spawn_config_query(session, &v, &tx),
+                Action::AckEnd(v, ack) => spawn_end_ack(session, &v, ack),
+            }
+        }
+    }
+    drop(subscriptions);
+    Ok(())
+}
+
+/// The vehicle a sample's key names, when it is one of ours.
+fn vehicle_of(key: &str) -> Option<String> {
+    match keys::parse(key) {
+        Ok(
+            keys::Key::Sensors(v)
+            | keys::Key::Estimate(v, _)
+            | keys::Key::Status(v)
+            | keys::Key::End(v),
+        ) => Some(v.to_string()),
+        _ => None,
+    }
+}
+
+/// At most this many raw-frame publishers are mapped to their vehicle (for naming the
+/// vehicle of a reported miss); beyond it, misses are counted as of an unknown vehicle.
+pub(super) const MAX_SOURCES: usize = 4096;
+
+/// Subscribes to every vehicle's liveliness, raw frames (with recovery and miss
+/// detection), estimates and status; each sample becomes an [`Event`] on `tx`.
+async fn subscribe_all(
+    session: &zenoh::Session,
+    tx: &mpsc::UnboundedSender<Event>,
+) -> Result<Vec<Box<dyn std::any::Any + Send>>, StationError> {
+    let ze = |e: zenoh::Error| StationError::Zenoh(e.to_string());
+    let t = tx.clone();
+    let alive = session
+        .liveliness()
+        .declare_subscriber(keys::ALL_ALIVE)
+        .history(true)
+        .callback(move |s| {
+            if let Ok(keys::Key::Alive(v)) = keys::parse(s.key_expr().as_str()) {
+                let _ = t.send(Event::Alive(v.to_string(), s.kind() == SampleKind::Put));
+            }
+        })
+        .await
+        .map_err(ze)?;
+    // raw-frame publisher -> vehicle, so that a miss (which names only its publisher) is
+    // charged to the right vehicle
+    let sources: Arc<Mutex<std::collections::HashMap<zenoh::session::EntityGlobalId, String>>> =
+        Arc::default();
+    let (t, src) = (tx.clone(), sources.clone());
+    let frames = session
+        .declare_subscriber(keys::ALL_SENSORS)
+        .history(HistoryConfig::default().detect_late_publishers())
+        .recovery(RecoveryConfig::default().heartbeat())
+        .subscriber_detection()
+        .callback(move |s| {
+            let Some(v) = vehicle_of(s.key_expr().as_str()) else {
+                return;
+            };
+            if let (Some(info), Ok(mut map)) = (s.source_info(), src.lock()) {
+                if map.len() < MAX_SOURCES || map.contains_key(info.source_id()) {
+                    map.entry(*info.source_id()).or_insert_with(|| v.clone());
+                }
+            }
+            let _ = t.send(Event::frame(v, &s.payload().to_bytes()));
+        })
+        .await
+        .map_err(ze)?;
+    let t = tx.clone();
+    let misses = frames
+        .sample_miss_listener()
+        .callback(move |m| {
+            let v = sources
+                .lock()
+                .ok()
+                .and_then(|map| map.get(&m.source()).cloned());
+            let _ = t.send(Event::Miss(v.unwrap_or_default(), m.nb()));
+        })
+        .await
+        .map_err(ze)?;
+    let t = tx.clone();
+    let estimates = session
+        .declare_subscriber(keys::ALL_ESTIMATES)
+        .history(HistoryConfig::default().detect_late_publishers())
+        .recovery(RecoveryConfig::default().heartbeat())
+        .callback(move |s| {
+            if let Some(v) = vehicle_of(s.key_expr().as_str()) {
+                let _ = t.send(Event::estimate(v, &s.payload().to_bytes()));
+            }
+        })
+        .await
+        .map_err(ze)?;
+    let status = subscribe_plain(session, keys::ALL_STATUS, tx, Event::status).await?;
+    let end = subscribe_plain(session, keys::ALL_END, tx, Event::end).await?;
+    Ok(vec![
+        Box::new(alive),
+        Box::new(frames),
+        Box::new(misses),
+        Box::new(estimates),
+        Box::new(status),
+        Box::new(end),
+    ])
+}
+
+/// A plain subscriber on `key` whose samples become `event(vehicle, payload)` on `tx`.
+async fn subscribe_plain(
+    session: &zenoh::Session,
+    key: &'static str,
+    tx: &mpsc::UnboundedSender<Event>,
+    event: fn(String, &[u8]) -> Event,
+) -> Result<zenoh::pubsub::Subscriber<()>, StationError> {
+    let t = tx.clone();
+    session
+        .declare_subscriber(key)
+        .callback(move |s| {
+            if let Some(v) = vehicle_of(s.key_expr().as_str()) {
+                let _ = t.send(event(v, &s.payload().to_bytes()));
+            }
+        })
+        .await
+        .map_err(|e| StationError::Zenoh(e.to_string()))
+}
+
+/// Tells a vehicle that the station holds its whole flight.
+fn spawn_end_ack(session: &zenoh::Session, vehicle: &str, ack: EndAck) {
+    let (key, sc, v) = (
+        keys::control_ack(vehicle),
+        session.clone(),
+        vehicle.to_string(),
+    );
+    tokio::spawn(async move {
+        let sent = sc
+            .get(key)
+            .payload(protocol::encode(&ack))
+            .timeout(Duration::from_secs(3))
+            .await;
+        match sent {
+            Ok(replies) => {
+                if let Ok(r) = replies.recv_async().await {
+                    if let Err(e) = r.result() {
+                        let why = e.payload().try_to_string().unwrap_or_default().into_owned();
+                        tracing::warn!(vehicle = %v, "end of flight acknowledgement refused: {why}");
+                    }
+                }
+            }
+            Err(e) => tracing::warn!(vehicle = %v, "end of flight acknowledgement not sent: {e}"),
+        }
+    });
+}
+
+/// Asks a vehicle for its configuration; the answer (or its absence after 3 s) comes back
+/// as an [`Event::Config`].
+fn spawn_config_query(session: &zenoh::Session, vehicle: &str, tx: &mpsc::UnboundedSender<Event>) {
+    let (tc, vc, sc) = (tx.clone(), vehicle.to_string(), session.clone());
+    tokio::spawn(async move {
+        let cfg = match sc
+            .get(keys::control_config(&vc))
+            .timeout(Duration::from_secs(3))
+            .await
+        {
+            Ok(replies) => match replies.recv_async().await {
+                Ok(r) => match r.result() {
+                    Ok(s) => match protocol::decode::<NodeDescription>(&s.payload().to_bytes()) {
+                        // the ground copy runs on exactly the model the vehicle flies
+                        Ok(d) => Some((d.flight, d.aircraft, d.has_controls)),
+                        Err(e) => {
+                            tracing::warn!(vehicle = %vc, "configuration refused: {e}");
+                            None
+                        }
+                    },
+                    Err(_) => None,
+                },
+                Err(_) => None,
+            },
+            Err(_) => None,
+        };
+        let _ = tc.send(Event::Config(vc, Box::new(cfg)));
+    });
+}

@@ -1,0 +1,372 @@
+//! The cross-checking ground station core: subscribes to every vehicle's raw frames,
+//! estimates and status (one subscription per kind, from the start), follows vehicles
+//! through liveliness, re-runs the estimators on the received raw stream and compares its
+//! estimates with the onboard ones.
+//!
+//! A cross-check only compares estimates computed from the same data: the ground copy of an
+//! estimator runs on exactly the frames the vehicle published (the wire carries them after
+//! the rounding the onboard estimators also see), and follows the onboard restarts at the
+//! frame where they happened (each estimate carries the time its epoch started). A gap in
+//! the raw stream that the advanced subscriber could not recover suspends the vehicle's
+//! cross-check until the next onboard restart brings both copies back to the same state.
+
+mod core;
+mod link;
+#[cfg(test)]
+mod tests;
+mod vehicle;
+
+pub use link::{run_station, run_station_with};
+pub use vehicle::VehicleState;
+
+use airdata::estimators::{AircraftInfo, Estimate, SensorFrame};
+use airdata::protocol::{self, EndAck, EndOfFlight, FlightId, Status};
+use airdata::wire;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex};
+
+/// Why the station or one of its requests failed.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum StationError {
+    /// Zenoh refused a declaration.
+    #[error("zenoh: {0}")]
+    Zenoh(String),
+    /// A thread panicked while holding the state.
+    #[error("station state poisoned")]
+    Poisoned,
+    /// No such vehicle.
+    #[error("unknown vehicle '{0}'")]
+    UnknownVehicle(String),
+    /// The vehicle has no ground copy (its configuration has not arrived).
+    #[error("vehicle '{0}' has no ground copy yet")]
+    NoGroundCopy(String),
+    /// The ground copy runs no such estimator.
+    #[error("unknown estimator '{0}'")]
+    UnknownEstimator(String),
+}
+
+/// Disagreement thresholds and the time a disagreement must last to raise an alarm.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct CrossCheckConfig {
+    /// |AoA difference|, deg.
+    pub alpha_deg: f64,
+    /// |sideslip difference|, deg.
+    pub beta_deg: f64,
+    /// |airspeed difference|, m/s.
+    pub airspeed_mps: f64,
+    /// |wind difference| per axis, m/s.
+    pub wind_mps: f64,
+    /// A difference beyond its threshold for this long raises an alarm, s (flight time).
+    pub persist_s: f64,
+    /// Flight time of estimate history kept per vehicle for the API, s.
+    pub history_s: f64,
+}
+
+impl Default for CrossCheckConfig {
+    fn default() -> Self {
+        Self {
+            alpha_deg: 0.5,
+            beta_deg: 1.0,
+            airspeed_mps: 0.5,
+            wind_mps: 0.5,
+            persist_s: 2.0,
+            history_s: 300.0,
+        }
+    }
+}
+
+impl CrossCheckConfig {
+    /// The threshold of each of [`QUANTITIES`].
+    pub fn thresholds(&self) -> [f64; 6] {
+        let w = self.wind_mps;
+        [self.alpha_deg, self.beta_deg, self.airspeed_mps, w, w, w]
+    }
+}
+
+/// The quantities compared.
+pub const QUANTITIES: [&str; 6] = ["alpha", "beta", "airspeed", "wind_n", "wind_e", "wind_d"];
+
+/// Onboard minus ground, per quantity of [`QUANTITIES`], in the thresholds' units (deg for
+/// the angles, m/s): the one definition of a cross-check difference, used by the station's
+/// alarms, the API and the recordings.
+pub fn differences(onboard: &Estimate, ground: &Estimate) -> [f64; 6] {
+    let (wa, wb) = (onboard.wind_ned_mps(), ground.wind_ned_mps());
+    [
+        (onboard.alpha_rad.value - ground.alpha_rad.value).to_degrees(),
+        (onboard.beta_rad.value - ground.beta_rad.value).to_degrees(),
+        onboard.airspeed_mps.value - ground.airspeed_mps.value,
+        wa[0] - wb[0],
+        wa[1] - wb[1],
+        wa[2] - wb[2],
+    ]
+}
+
+/// An alarm: a named estimator and quantity disagreeing between onboard and ground.
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct Alarm {
+    /// Vehicle id.
+    pub vehicle: String,
+    /// Estimator name.
+    pub estimator: String,
+    /// Quantity (one of [`QUANTITIES`]).
+    pub quantity: String,
+    /// Flight time the disagreement started, s.
+    pub since_t_s: f64,
+    /// Largest |difference| seen, in the quantity's unit (deg for angles).
+    pub max_difference: f64,
+    /// The threshold it exceeded.
+    pub threshold: f64,
+    /// Whether it still holds.
+    pub active: bool,
+}
+
+/// Cross-check state of one (estimator, quantity).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct CrossState {
+    /// Estimates compared.
+    pub compared: u64,
+    /// Latest |difference|.
+    pub last_difference: f64,
+    /// Since when the threshold has been exceeded (flight time), if it is.
+    pub exceeding_since_t_s: Option<f64>,
+}
+
+/// Something the station received or decided, as given to a [`StationObserver`] (the
+/// recorder): decoded, with the ground copy's matching estimate.
+// (an estimate is about 600 bytes: boxing it would allocate once per sample as well)
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug, Clone, PartialEq)]
+pub enum Observation {
+    /// Liveliness token appeared or went away.
+    Alive {
+        /// Vehicle id.
+        vehicle: String,
+        /// Present.
+        alive: bool,
+    },
+    /// The vehicle's configuration arrived.
+    Aircraft {
+        /// Vehicle id.
+        vehicle: String,
+        /// Stall angle of attack of its aircraft model, rad, when known.
+        alpha_stall_rad: Option<f64>,
+    },
+    /// A raw frame.
+    Frame {
+        /// Vehicle id.
+        vehicle: String,
+        /// The frame.
+        frame: SensorFrame,
+    },
+    /// An onboard estimate, with the ground copy's estimate of the same frame when they
+    /// are comparable.
+    Estimate {
+        /// Vehicle id.
+        vehicle: String,
+        /// Estimator name.
+        name: String,
+        /// Onboard estimate.
+        onboard: Estimate,
+        /// Ground estimate of the same frame, same data.
+        ground: Option<Estimate>,
+    },
+    /// A new alarm.
+    Alarm {
+        /// The alarm.
+        alarm: Alarm,
+    },
+    /// The vehicle's end-of-flight message.
+    End {
+        /// Vehicle id.
+        vehicle: String,
+        /// The message.
+        end: EndOfFlight,
+        /// Raw frames the station holds of the flight when the message came.
+        frames_received: u64,
+    },
+    /// Raw frames lost and not recovered.
+    Gap {
+        /// Vehicle id.
+        vehicle: String,
+        /// How many.
+        missed: u32,
+        /// Flight time of the last frame before the gap, s.
+        t_s: Option<f64>,
+    },
+}
+
+impl Observation {
+    /// The vehicle it concerns.
+    pub fn vehicle(&self) -> &str {
+        match self {
+            Observation::Alive { vehicle, .. }
+            | Observation::Aircraft { vehicle, .. }
+            | Observation::Frame { vehicle, .. }
+            | Observation::Estimate { vehicle, .. }
+            | Observation::Gap { vehicle, .. }
+            | Observation::End { vehicle, .. } => vehicle,
+            Observation::Alarm { alarm } => &alarm.vehicle,
+        }
+    }
+}
+
+/// Receives everything the station sees (the recorder is one), in order, on the station's
+/// event loop, after the station's state is unlocked (an observer may write to disk).
+pub trait StationObserver: Send {
+    /// One observation.
+    fn observe(&mut self, observation: &Observation);
+
+    /// Called about once a second (for time-based work such as closing files).
+    fn tick(&mut self) {}
+}
+
+/// An observer that ignores everything.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct NoObserver;
+
+impl StationObserver for NoObserver {
+    fn observe(&mut self, _: &Observation) {}
+}
+
+/// One point of a vehicle's history: an onboard estimate and, when it was compared, the
+/// ground copy's estimate of the same frame.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct HistoryPoint {
+    /// Onboard estimate.
+    pub onboard: Estimate,
+    /// Ground estimate of the same frame.
+    pub ground: Option<Estimate>,
+}
+
+/// The station's shared state.
+#[derive(Debug, Default)]
+pub struct StationState {
+    /// Vehicles by id (never forgotten, marked lost).
+    pub vehicles: BTreeMap<String, VehicleState>,
+    /// Raw frames reported lost by publishers not mapped to a vehicle (more than
+    /// [`link::MAX_SOURCES`] publishers seen).
+    pub unattributed_missed: u64,
+}
+
+/// A handle the API and tests read from.
+#[derive(Debug, Clone, Default)]
+pub struct Station {
+    /// The state.
+    pub state: Arc<Mutex<StationState>>,
+    /// Thresholds.
+    pub config: CrossCheckConfig,
+}
+
+/// What the station's core is told, payloads already decoded (outside the state lock; a
+/// payload that did not decode carries why, and is refused and counted).
+#[allow(clippy::large_enum_variant)]
+#[derive(Debug)]
+enum Event {
+    Alive(String, bool),
+    Frame(String, Result<SensorFrame, String>),
+    Estimate(String, Result<(String, Estimate), String>),
+    Status(String, Result<Status, String>),
+    End(String, Result<EndOfFlight, String>),
+    Miss(String, u32),
+    Config(String, Box<Option<(FlightId, AircraftInfo, bool)>>),
+}
+
+impl Event {
+    fn frame(vehicle: String, payload: &[u8]) -> Self {
+        let f = wire::decode_frame(payload).map_err(|e| format!("bad raw frame: {e}"));
+        Event::Frame(vehicle, f)
+    }
+
+    fn estimate(vehicle: String, payload: &[u8]) -> Self {
+        let e = wire::decode_estimate(payload)
+            .map(|(name, e)| (name.to_string(), e))
+            .map_err(|e| format!("bad estimate: {e}"));
+        Event::Estimate(vehicle, e)
+    }
+
+    fn status(vehicle: String, payload: &[u8]) -> Self {
+        Event::Status(
+            vehicle,
+            protocol::decode(payload).map_err(|e| e.to_string()),
+        )
+    }
+
+    fn end(vehicle: String, payload: &[u8]) -> Self {
+        Event::End(
+            vehicle,
+            protocol::decode(payload).map_err(|e| e.to_string()),
+        )
+    }
+
+    fn vehicle(&self) -> &str {
+        match self {
+            Event::Alive(v, _)
+            | Event::Frame(v, _)
+            | Event::Estimate(v, _)
+            | Event::Status(v, _)
+            | Event::End(v, _)
+            | Event::Miss(v, _)
+            | Event::Config(v, _) => v,
+        }
+    }
+}
+
+/// What the station's core asks its Zenoh link to do.
+#[derive(Debug, Clone, PartialEq)]
+enum Action {
+    /// Query the vehicle's configuration (a flight starts).
+    AskConfig(String),
+    /// Tell the vehicle the station holds its whole flight.
+    AckEnd(String, EndAck),
+}
+
+impl Station {
+    /// A station with thresholds.
+    pub fn new(config: CrossCheckConfig) -> Self {
+        Self {
+            state: Arc::default(),
+            config,
+        }
+    }
+
+    /// Restarts the ground copy of an estimator (or `all`) of a vehicle: it is rebuilt from
+    /// the buffered frames of the onboard epoch at the next onboard estimate. Returns the
+    /// estimators restarted.
+    pub fn restart_ground(
+        &self,
+        vehicle: &str,
+        estimator: &str,
+    ) -> Result<Vec<String>, StationError> {
+        let mut st = self.state.lock().map_err(|_| StationError::Poisoned)?;
+        let vs = st
+            .vehicles
+            .get_mut(vehicle)
+            .ok_or_else(|| StationError::UnknownVehicle(vehicle.to_string()))?;
+        vs.restart_ground(vehicle, estimator)
+    }
+
+    /// Handles one event: updates the state, then (the state unlocked) shows the observer
+    /// what it saw; returns what the Zenoh link is to do (ask a configuration, acknowledge
+    /// an end).
+    fn handle(&self, ev: Event, obs: &mut dyn StationObserver) -> Vec<Action> {
+        let mut seen = Vec::new();
+        let actions = match self.state.lock() {
+            Ok(mut st) => {
+                let vehicle = ev.vehicle().to_string();
+                core::apply(&mut st, &self.config, ev, &mut seen);
+                st.vehicles
+                    .get_mut(&vehicle)
+                    .map_or_else(Vec::new, |vs| vs.actions(&vehicle))
+            }
+            Err(_) => {
+                tracing::error!("station state poisoned: event dropped");
+                Vec::new()
+            }
+        };
+        for o in &seen {
+            obs.observe(o);
+        }
+        actions
+    }
+}

@@ -1,0 +1,201 @@
+//! The station's core without Zenoh: flights, dropouts, ends and their acknowledgement.
+
+use super::*;
+use airdata::protocol::PROTOCOL_VERSION;
+
+fn info() -> AircraftInfo {
+    AircraftInfo {
+        mass_kg: None,
+        wing_area_m2: None,
+        wing_span_m: None,
+        rho_kgm3: 1.225,
+        model: None,
+    }
+}
+
+fn frame(t_s: f64) -> Vec<u8> {
+    wire::encode_frame(&SensorFrame {
+        t_s,
+        acc_body_mps2: nalgebra::Vector3::new(0.1, 0.0, -9.8),
+        gyro_body_radps: nalgebra::Vector3::zeros(),
+        euler_rad: [0.0; 3],
+        alt_m: 100.0,
+        gnss_vel_ned_mps: Some(nalgebra::Vector3::new(18.0, 0.0, 0.0)),
+        pitot_mps: Some(18.0),
+        controls: None,
+        rho_kgm3: None,
+    })
+}
+
+fn fly(st: &Station, v: &str, flight: &FlightId, from: u32, to: u32) {
+    let obs = &mut NoObserver;
+    st.handle(Event::Alive(v.into(), true), obs);
+    let cfg = Some((flight.clone(), info(), false));
+    st.handle(Event::Config(v.into(), Box::new(cfg)), obs);
+    for k in from..to {
+        st.handle(Event::frame(v.into(), &frame(f64::from(k) * 0.04)), obs);
+    }
+}
+
+fn state(st: &Station, v: &str) -> (u32, u64, usize) {
+    let s = st.state.lock().unwrap();
+    let vs = &s.vehicles[v];
+    let buffered = vs.ground.as_ref().map_or(0, |g| g.frames.len());
+    (vs.flight, vs.frames, buffered)
+}
+
+#[test]
+fn a_dropout_keeps_the_flight_a_new_flight_id_or_an_end_starts_the_next() {
+    let st = Station::default();
+    let (v, first, second) = ("uav-1", FlightId::new(1, 1), FlightId::new(2, 2));
+    fly(&st, v, &first, 0, 10);
+    assert_eq!(state(&st, v), (1, 10, 10));
+    // the link drops and comes back: asked again, same flight id, the ground copy goes on
+    st.handle(Event::Alive(v.into(), false), &mut NoObserver);
+    let asked = st.handle(Event::Alive(v.into(), true), &mut NoObserver);
+    assert_eq!(asked, vec![Action::AskConfig(v.into())]);
+    fly(&st, v, &first, 10, 20);
+    assert_eq!(state(&st, v), (1, 20, 20));
+    // lost, then back with another flight id (it restarted without an end): a new flight
+    st.handle(Event::Alive(v.into(), false), &mut NoObserver);
+    fly(&st, v, &second, 0, 5);
+    assert_eq!(state(&st, v), (2, 5, 5));
+    // an end, then the token again: the next flight at once
+    let end = EndOfFlight {
+        v: PROTOCOL_VERSION,
+        vehicle: v.into(),
+        flight: second.clone(),
+        t_s: 0.16,
+        frames_published: 5,
+        estimates_published: 0,
+        reason: "source ended".into(),
+    };
+    let acks = st.handle(
+        Event::end(v.into(), &protocol::encode(&end)),
+        &mut NoObserver,
+    );
+    let [Action::AckEnd(_, ack)] = &acks[..] else {
+        panic!("every frame is here: acknowledged, not {acks:?}");
+    };
+    assert_eq!((&ack.flight, ack.frames_received), (&second, 5));
+    st.handle(Event::Alive(v.into(), false), &mut NoObserver);
+    st.handle(Event::Alive(v.into(), true), &mut NoObserver);
+    assert_eq!(state(&st, v), (3, 0, 0));
+}
+
+#[test]
+fn an_end_is_acknowledged_once_and_only_when_every_frame_is_here() {
+    let st = Station::default();
+    let (v, f) = ("uav-2", FlightId::new(1, 3));
+    fly(&st, v, &f, 0, 3);
+    let end = EndOfFlight {
+        v: PROTOCOL_VERSION,
+        vehicle: v.into(),
+        flight: f,
+        t_s: 0.16,
+        frames_published: 5,
+        estimates_published: 0,
+        reason: "source ended".into(),
+    };
+    let obs = &mut NoObserver;
+    assert!(st
+        .handle(Event::end(v.into(), &protocol::encode(&end)), obs)
+        .is_empty());
+    assert!(st.handle(Event::Miss(v.into(), 1), obs).is_empty());
+    // the fourth frame, recovered late, is still this flight's: every frame is here or
+    // counted lost, acknowledged once
+    let acks = st.handle(Event::frame(v.into(), &frame(0.12)), obs);
+    assert!(
+        matches!(&acks[..], [Action::AckEnd(_, a)] if (a.frames_received, a.frames_missed) == (4, 1)),
+        "{acks:?}"
+    );
+    // a forged end that does not parse is refused and counted
+    st.handle(Event::end(v.into(), b"{\"v\": 2}"), obs);
+    {
+        let s = st.state.lock().unwrap();
+        assert_eq!(s.vehicles[v].bad_payloads, 1);
+        let why = s.vehicles[v].last_refused.clone().unwrap();
+        assert!(why.contains("end of flight"), "{why}");
+    }
+    // a frame after the acknowledged end is the next flight's, whatever the tokens say
+    let actions = st.handle(Event::frame(v.into(), &frame(0.0)), obs);
+    assert_eq!(actions, vec![Action::AskConfig(v.into())]);
+    assert_eq!(state(&st, v), (2, 1, 0));
+}
+
+/// Keeps what it is shown.
+#[derive(Default)]
+struct Seen(Vec<Observation>);
+
+impl StationObserver for Seen {
+    fn observe(&mut self, o: &Observation) {
+        self.0.push(o.clone());
+    }
+}
+
+#[test]
+fn a_disagreement_that_lasts_raises_one_alarm_which_clears_when_it_ends() {
+    let st = Station::default(); // alpha 0.5 deg for 2 s
+    let (v, f) = ("uav-3", FlightId::new(1, 4));
+    fly(&st, v, &f, 0, 250); // 10 s at 25 Hz
+    let (name, ground) = {
+        let s = st.state.lock().unwrap();
+        let g = s.vehicles[v].ground.as_ref().unwrap();
+        let (name, by_t) = g.by_t.iter().next().unwrap();
+        (name.clone(), by_t.clone())
+    };
+    let mut seen = Seen::default();
+    for k in 0..250u32 {
+        let t = f64::from(k) * 0.04;
+        // onboard is the ground copy's own estimate, 1 deg more AoA from 2 s to 6 s
+        let mut e = ground[&t.to_bits()];
+        (e.epoch, e.epoch_start_t_s) = (0, 0.0);
+        if (50..150).contains(&k) {
+            e.alpha_rad.value += 1f64.to_radians();
+        }
+        let bytes = wire::encode_estimate(&name, &e).unwrap();
+        st.handle(Event::estimate(v.into(), &bytes), &mut seen);
+    }
+    let alarms: Vec<&Alarm> = seen
+        .0
+        .iter()
+        .filter_map(|o| match o {
+            Observation::Alarm { alarm } => Some(alarm),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(alarms.len(), 1, "{alarms:?}");
+    let a = alarms[0];
+    assert_eq!(
+        (a.estimator.as_str(), a.quantity.as_str()),
+        (name.as_str(), "alpha")
+    );
+    assert!((a.since_t_s - 2.0).abs() < 1e-9, "{}", a.since_t_s);
+    assert!(
+        (a.max_difference - 1.0).abs() < 1e-3,
+        "{}",
+        a.max_difference
+    );
+    let s = st.state.lock().unwrap();
+    let vs = &s.vehicles[v];
+    assert_eq!(vs.alarms.len(), 1);
+    assert!(!vs.alarms[0].active, "cleared once the difference ended");
+    assert_eq!(vs.crosscheck[&name]["alpha"].compared, 250);
+    assert_eq!(vs.crosscheck[&name]["beta"].last_difference, 0.0);
+    assert_eq!(vs.not_comparable, 0);
+    // every estimate was shown to the observer with the ground's estimate of its frame
+    let compared = seen
+        .0
+        .iter()
+        .filter(|o| {
+            matches!(
+                o,
+                Observation::Estimate {
+                    ground: Some(_),
+                    ..
+                }
+            )
+        })
+        .count();
+    assert_eq!(compared, 250);
+}

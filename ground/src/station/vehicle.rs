@@ -1,0 +1,274 @@
+//! What the station knows of one vehicle, and the ground copy of its estimators.
+
+use super::{Action, Alarm, CrossState, HistoryPoint, StationError};
+use airdata::estimators::{build_all, AircraftInfo, Estimate, Estimator, SensorFrame};
+use airdata::protocol::{EndAck, EndOfFlight, FlightId, Status, PROTOCOL_VERSION};
+use airdata::wire;
+use std::collections::{BTreeMap, VecDeque};
+
+/// What the station knows of one vehicle.
+#[derive(Debug, Default)]
+pub struct VehicleState {
+    /// Liveliness token present.
+    pub alive: bool,
+    /// Times the vehicle went away.
+    pub lost_count: u32,
+    /// Which flight of this vehicle id this is (1 = the first; a vehicle whose token comes
+    /// back after it landed, or whose configuration names another flight, starts the next).
+    pub flight: u32,
+    /// The flight's identity, from the vehicle's configuration.
+    pub flight_id: Option<FlightId>,
+    /// The flight whose configuration has been asked for.
+    pub(super) config_asked: u32,
+    /// Raw frames received.
+    pub frames: u64,
+    /// Samples reported missed by the advanced subscriber (not recovered).
+    pub missed: u64,
+    /// Frames that failed to decode.
+    pub bad_payloads: u64,
+    /// Onboard estimates received.
+    pub onboard_estimates: u64,
+    /// Latest onboard estimate per estimator.
+    pub latest_onboard: BTreeMap<String, Estimate>,
+    /// Latest ground estimate per estimator.
+    pub latest_ground: BTreeMap<String, Estimate>,
+    /// Latest status message.
+    pub status: Option<Status>,
+    /// The end-of-flight message, once it came.
+    pub end: Option<EndOfFlight>,
+    /// Whether the end has been acknowledged to the vehicle.
+    pub end_acked: bool,
+    /// Messages refused, the latest reason.
+    pub last_refused: Option<String>,
+    /// Cross-check per estimator and quantity.
+    pub crosscheck: BTreeMap<String, BTreeMap<String, CrossState>>,
+    /// Whether cross-checking is suspended (unrecovered gap), and why.
+    pub suspended: Option<String>,
+    /// Flight time of the latest frame when the gap was noticed.
+    pub(super) gap_t_s: Option<f64>,
+    /// Onboard estimates that could not be compared because the ground copy could not be
+    /// brought to the same data (joined mid-epoch, gap).
+    pub not_comparable: u64,
+    /// Frames received before the vehicle's configuration arrived.
+    pub(super) pending: Vec<SensorFrame>,
+    /// Alarms raised for this vehicle.
+    pub alarms: Vec<Alarm>,
+    /// Recent onboard estimates per estimator (oldest first), at most
+    /// [`CrossCheckConfig::history_s`] of flight time.
+    pub history: BTreeMap<String, VecDeque<HistoryPoint>>,
+    /// Stall angle of attack of the vehicle's aircraft model, rad, when known.
+    pub alpha_stall_rad: Option<f64>,
+    pub(super) ground: Option<GroundCopy>,
+}
+
+impl VehicleState {
+    /// A flight starts: the first, or a new one (then everything of the last flight goes:
+    /// ground copy, cross-check, alarms, history; the counts of flights and losses stay).
+    pub(super) fn start_flight(&mut self) {
+        if self.flight > 0 {
+            *self = VehicleState {
+                alive: self.alive,
+                flight: self.flight,
+                config_asked: self.config_asked,
+                lost_count: self.lost_count,
+                ..Default::default()
+            };
+        }
+        self.flight += 1;
+    }
+
+    /// Its liveliness token appeared or went away. Back after it landed: the next flight;
+    /// back after a loss without an end (a link dropout, or a restart after a crash), its
+    /// configuration's flight id tells which, so it is asked again.
+    pub(super) fn token(&mut self, alive: bool) {
+        if self.alive && !alive {
+            self.lost_count += 1;
+        }
+        if alive && !self.alive {
+            if self.flight == 0 || self.end.is_some() {
+                self.start_flight();
+            } else {
+                self.config_asked = 0;
+            }
+        }
+        self.alive = alive;
+    }
+
+    /// A frame or estimate came: once the ended flight is complete (acknowledged), it can
+    /// only be the next flight's, whatever order the tokens' comings and goings arrive in;
+    /// before that, it is one of the ended flight's last, recovered late.
+    pub(super) fn after_end(&mut self) {
+        if self.end_acked {
+            self.start_flight();
+        }
+    }
+
+    /// The acknowledgement of the flight's end, once: when the end message has come and
+    /// every frame it counts is here or counted lost, and every estimate is here.
+    fn end_ack(&mut self) -> Option<EndAck> {
+        let end = self.end.as_ref()?;
+        let complete = self.frames + self.missed >= end.frames_published
+            && self.onboard_estimates >= end.estimates_published;
+        if self.end_acked || !complete {
+            return None;
+        }
+        self.end_acked = true;
+        Some(EndAck {
+            v: PROTOCOL_VERSION,
+            flight: end.flight.clone(),
+            frames_received: self.frames,
+            frames_missed: self.missed,
+            estimates_received: self.onboard_estimates,
+        })
+    }
+
+    /// What the link is to do for this vehicle after an event: ask its configuration once
+    /// per flight (its frames wait for the answer), acknowledge its end once it is complete.
+    pub(super) fn actions(&mut self, vehicle: &str) -> Vec<Action> {
+        let mut actions = Vec::new();
+        if self.flight > 0 && self.config_asked != self.flight {
+            self.config_asked = self.flight;
+            actions.push(Action::AskConfig(vehicle.to_string()));
+        }
+        if let Some(ack) = self.end_ack() {
+            actions.push(Action::AckEnd(vehicle.to_string(), ack));
+        }
+        actions
+    }
+
+    /// Restarts the ground copy of an estimator (or `all`) at the next onboard estimate.
+    pub(super) fn restart_ground(
+        &mut self,
+        vehicle: &str,
+        estimator: &str,
+    ) -> Result<Vec<String>, StationError> {
+        let g = self
+            .ground
+            .as_mut()
+            .ok_or_else(|| StationError::NoGroundCopy(vehicle.to_string()))?;
+        let names: Vec<String> = g
+            .estimators
+            .iter()
+            .map(|e| e.name().to_string())
+            .filter(|n| estimator == "all" || n == estimator)
+            .collect();
+        if names.is_empty() {
+            return Err(StationError::UnknownEstimator(estimator.to_string()));
+        }
+        for n in &names {
+            g.epoch_start.remove(n);
+        }
+        Ok(names)
+    }
+
+    /// Counts a refused message and keeps its reason.
+    pub(super) fn refuse(&mut self, why: String) {
+        tracing::warn!("refused: {why}");
+        self.bad_payloads += 1;
+        self.last_refused = Some(why);
+    }
+
+    /// One line on the ground copy (for diagnostics).
+    pub fn debug_ground(&self) -> String {
+        match &self.ground {
+            None => format!("no ground copy ({} frames pending)", self.pending.len()),
+            Some(g) => format!(
+                "ground copy: {} frames buffered from t = {:?}, epochs {:?}",
+                g.frames.len(),
+                g.frames.front().map(|f| f.t_s),
+                g.epoch_start
+            ),
+        }
+    }
+}
+
+/// The ground's own estimators of a vehicle, with the frames needed to follow restarts.
+pub(super) struct GroundCopy {
+    pub(super) info: AircraftInfo,
+    pub(super) has_controls: bool,
+    pub(super) estimators: Vec<Box<dyn Estimator>>,
+    /// Epoch start the ground copy is at, per estimator.
+    pub(super) epoch_start: BTreeMap<String, (u32, f64)>,
+    /// Recent frames (for replay after a restart).
+    pub(super) frames: VecDeque<SensorFrame>,
+    /// Ground estimates by time (bits of t_s), per estimator, recent ones.
+    pub(super) by_t: BTreeMap<String, BTreeMap<u64, Estimate>>,
+}
+
+impl std::fmt::Debug for GroundCopy {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("GroundCopy")
+            .field("frames", &self.frames.len())
+            .finish()
+    }
+}
+
+const KEEP_FRAMES: usize = 3000;
+const KEEP_ESTIMATES: usize = 600;
+
+impl GroundCopy {
+    pub(super) fn new(info: AircraftInfo, has_controls: bool) -> Self {
+        let (estimators, _) = build_all(&info, has_controls);
+        Self {
+            info,
+            has_controls,
+            estimators,
+            epoch_start: BTreeMap::new(),
+            frames: VecDeque::new(),
+            by_t: BTreeMap::new(),
+        }
+    }
+
+    pub(super) fn step(&mut self, f: SensorFrame) {
+        self.frames.push_back(f);
+        if self.frames.len() > KEEP_FRAMES {
+            self.frames.pop_front();
+        }
+        for e in self.estimators.iter_mut() {
+            let est = e.step(&f);
+            let m = self.by_t.entry(e.name().to_string()).or_default();
+            m.insert(f.t_s.to_bits(), wire::wire_view(&est));
+            while m.len() > KEEP_ESTIMATES {
+                m.pop_first();
+            }
+        }
+    }
+
+    /// Brings the ground copy of `name` to the onboard epoch that started at `start_t_s`:
+    /// already there, or a fresh estimator replayed from that frame (possible while the
+    /// frame is still buffered).
+    pub(super) fn sync(&mut self, name: &str, epoch: u32, start_t_s: f64) -> bool {
+        if self.epoch_start.get(name) == Some(&(epoch, start_t_s)) {
+            return true;
+        }
+        self.follow_restart(name, epoch, start_t_s)
+    }
+
+    /// Follows an onboard restart: a fresh estimator replayed from the epoch's first frame.
+    fn follow_restart(&mut self, name: &str, epoch: u32, start_t_s: f64) -> bool {
+        let Some(k) = self.estimators.iter().position(|e| e.name() == name) else {
+            return false;
+        };
+        if !self.frames.front().is_some_and(|f| f.t_s <= start_t_s)
+            || !self.frames.iter().any(|f| f.t_s == start_t_s)
+        {
+            return false;
+        }
+        let (fresh, _) = build_all(&self.info, self.has_controls);
+        let Some(mut est) = fresh.into_iter().nth(k).filter(|e| e.name() == name) else {
+            return false;
+        };
+        let m = self.by_t.entry(name.to_string()).or_default();
+        m.clear();
+        for f in self.frames.iter().filter(|f| f.t_s >= start_t_s) {
+            let mut e = wire::wire_view(&est.step(f));
+            e.epoch = epoch;
+            e.epoch_start_t_s = start_t_s;
+            m.insert(f.t_s.to_bits(), e);
+        }
+        self.estimators[k] = est;
+        self.epoch_start
+            .insert(name.to_string(), (epoch, start_t_s));
+        true
+    }
+}
