@@ -1,0 +1,170 @@
+//! Finished recordings: compacting, the diagnosis recording, reading one back.
+
+use super::{names, RecordError};
+use rerun::blueprint::{
+    Blueprint, BlueprintActivation, Horizontal, Tabs, TimeSeriesView, Vertical,
+};
+use rerun::RecordingStreamBuilder;
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// Rewrites a finished recording with its chunks merged (the SDK streams small chunks, one
+/// per entity per batch; merged, the file is several times smaller and faster to open).
+/// The streamed file is replaced only once the compacted one is complete. Returns the sizes
+/// before and after, bytes.
+pub fn compact(path: &Path) -> Result<(u64, u64), RecordError> {
+    let err = |message: String| RecordError::Read {
+        path: path.to_path_buf(),
+        message,
+    };
+    let before = std::fs::metadata(path)
+        .map_err(|e| err(e.to_string()))?
+        .len();
+    let tmp = path.with_extension("rrd.compacting");
+    rerun::rrd::optimize_file(path, &tmp, &rerun::rrd::OptimizationProfile::OBJECT_STORE)
+        .map_err(|e| err(format!("compaction: {e:#}")))?;
+    let after = std::fs::metadata(&tmp)
+        .map_err(|e| err(e.to_string()))?
+        .len();
+    std::fs::rename(&tmp, path).map_err(|e| err(e.to_string()))?;
+    Ok((before, after))
+}
+
+/// What a recording holds: rows per entity of the recording store, and the blueprint.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RecordingSummary {
+    /// Rows (logged samples on the timelines) per entity path.
+    pub rows: BTreeMap<String, u64>,
+    /// Entities with static data (series names, view coordinates).
+    pub static_entities: std::collections::BTreeSet<String>,
+    /// Timelines seen.
+    pub timelines: Vec<String>,
+    /// Whether a blueprint store is in the file.
+    pub has_blueprint: bool,
+    /// Application id of the recording.
+    pub application_id: Option<String>,
+}
+
+/// Writes a diagnosis as a Rerun recording (`diagnosis.rrd` of `ground diagnose`): on the
+/// `flight_time` timeline, `/residuals/<channel>` with the residual of every GNSS epoch
+/// before and after the corrections (the channels' units of `airdata::diagnose`), the
+/// flight condition under `/condition/<name>`, and the Markdown report as a static
+/// `/report` text document; with a blueprint (residuals, condition, report).
+pub fn record_diagnosis(
+    d: &airdata::diagnose::Diagnosis,
+    report_markdown: &str,
+    path: &Path,
+) -> Result<(), RecordError> {
+    use airdata::diagnose::CHANNELS;
+    use rerun::blueprint::TextDocumentView;
+    let err = |message: String| RecordError::Open {
+        path: path.to_path_buf(),
+        message,
+    };
+    let rec = RecordingStreamBuilder::new("airdata-diagnose")
+        .recording_name(format!("diagnosis {}", path.display()))
+        .save(path)
+        .map_err(|e| err(e.to_string()))?;
+    rec.set_log_time_enabled(false);
+    let ts = |name: &str, origin: &str| TimeSeriesView::new(name).with_origin(origin);
+    let residual_views: Vec<rerun::blueprint::ContainerLike> = CHANNELS
+        .iter()
+        .map(|c| ts(c, &format!("/residuals/{c}")).into())
+        .collect();
+    Blueprint::new(Horizontal::new([
+        Tabs::new(residual_views).into(),
+        Vertical::new([
+            ts("Flight condition", "/condition").into(),
+            TextDocumentView::new("Report")
+                .with_origin("/report")
+                .into(),
+        ])
+        .into(),
+    ]))
+    .send(
+        &rec,
+        BlueprintActivation {
+            make_active: true,
+            make_default: true,
+        },
+    )
+    .map_err(|e| err(e.to_string()))?;
+    let log = |r: rerun::RecordingStreamResult<()>| r.map_err(|e| err(e.to_string()));
+    log(rec.log_static(
+        "/report",
+        &rerun::TextDocument::from_markdown(report_markdown),
+    ))?;
+    for c in CHANNELS {
+        names(&rec, &format!("/residuals/{c}"), &["before", "after"]);
+    }
+    let s = &d.series;
+    for (k, t) in s.t_s.iter().enumerate() {
+        rec.set_duration_secs("flight_time", *t);
+        for (c, ch) in CHANNELS.iter().enumerate() {
+            let (b, a) = (s.before[k][c], s.after[k][c]);
+            if b.is_finite() || a.is_finite() {
+                log(rec.log(format!("/residuals/{ch}"), &rerun::Scalars::new([b, a])))?;
+            }
+        }
+        let cond = &s.condition[k];
+        for (name, v) in [
+            ("alpha_deg", cond.alpha_deg),
+            ("airspeed_mps", cond.airspeed_mps),
+            ("bank_deg", cond.bank_deg),
+            ("pitch_rate_dps", cond.pitch_rate_dps),
+            ("elevator_deg", cond.elevator_deg),
+            ("throttle", cond.throttle),
+        ] {
+            if v.is_finite() {
+                log(rec.log(format!("/condition/{name}"), &rerun::Scalars::new([v])))?;
+            }
+        }
+    }
+    rec.flush_blocking().map_err(|e| err(e.to_string()))?;
+    Ok(())
+}
+
+/// Reads a recording back (complete or cut short by a crash).
+pub fn summarize(path: &Path) -> Result<RecordingSummary, RecordError> {
+    use rerun::external::re_log_encoding::DecoderApp;
+    use rerun::log::LogMsg;
+    let err = |message: String| RecordError::Read {
+        path: path.to_path_buf(),
+        message,
+    };
+    let file = std::fs::File::open(path).map_err(|e| err(e.to_string()))?;
+    let decoder =
+        DecoderApp::decode_eager(std::io::BufReader::new(file)).map_err(|e| err(e.to_string()))?;
+    let mut s = RecordingSummary::default();
+    let mut timelines = std::collections::BTreeSet::new();
+    for msg in decoder {
+        let msg = msg.map_err(|e| err(e.to_string()))?;
+        match msg {
+            LogMsg::SetStoreInfo(info) => match info.info.store_id.kind() {
+                rerun::StoreKind::Blueprint => s.has_blueprint = true,
+                rerun::StoreKind::Recording => {
+                    s.application_id = Some(info.info.application_id().to_string());
+                }
+            },
+            LogMsg::ArrowMsg(store_id, arrow) => {
+                if store_id.kind() != rerun::StoreKind::Recording {
+                    continue;
+                }
+                let chunk =
+                    rerun::log::Chunk::from_arrow_msg(&arrow).map_err(|e| err(e.to_string()))?;
+                let entity = chunk.entity_path().to_string();
+                if chunk.is_static() {
+                    s.static_entities.insert(entity);
+                    continue;
+                }
+                *s.rows.entry(entity).or_default() += chunk.num_rows() as u64;
+                for t in chunk.timelines().keys() {
+                    timelines.insert(t.to_string());
+                }
+            }
+            LogMsg::BlueprintActivationCommand(_) => {}
+        }
+    }
+    s.timelines = timelines.into_iter().collect();
+    Ok(s)
+}
