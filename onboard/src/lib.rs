@@ -2,9 +2,12 @@
 //!
 //! - `onboard sim` ([`run_sim`]): flies a scenario in the simulator and writes a flight log
 //!   with truth columns;
-//! - `onboard run` ([`node::run_node`]): the live pipeline over Zenoh.
+//! - `onboard run` ([`node::run_node`]): the live pipeline over Zenoh: [`pipeline`] is its
+//!   core (frames and control requests in, what to publish out, no Zenoh), [`node`] the
+//!   Zenoh link around it.
 
 pub mod node;
+pub mod pipeline;
 
 use airdata::flightlog::FlightLogWriter;
 use airdata::sim::effects::EffectSetting;

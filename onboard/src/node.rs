@@ -10,14 +10,14 @@
 //! exactly the published frames after the wire's f32 quantisation: a ground station that
 //! decodes them and re-runs the estimators gets the same numbers bit for bit.
 
-use airdata::estimators::{
-    build_all, AircraftInfo, Estimator, InputGuard, RejectCounts, SensorFrame,
-};
+pub use crate::pipeline::NodeReport;
+use crate::pipeline::{self, Output, Pipeline, Request};
+use airdata::estimators::{build_all, AircraftInfo, Estimator, SensorFrame};
 use airdata::flightlog::{FlightLogReader, Metadata};
 use airdata::keys;
 use airdata::protocol::{
-    self, ControlError, ControlErrorReply, EndAck, EndOfFlight, FlightId, NodeDescription,
-    ProtocolError, PROTOCOL_VERSION,
+    self, ControlError, ControlErrorReply, FlightId, NodeDescription, ProtocolError,
+    PROTOCOL_VERSION,
 };
 pub use airdata::protocol::{EstimatorStatus, InputCounters, NodeConfig, RestartReply, Status};
 use airdata::sim::{Scenario, SimOptions, Simulation};
@@ -30,7 +30,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tokio::sync::{mpsc, oneshot};
 use zenoh::bytes::Encoding;
-use zenoh_ext::{AdvancedPublisherBuilderExt, CacheConfig, MissDetectionConfig};
+use zenoh_ext::{AdvancedPublisher, AdvancedPublisherBuilderExt, CacheConfig, MissDetectionConfig};
 
 /// Why the node stopped with an error.
 #[derive(Debug, thiserror::Error)]
@@ -188,30 +188,6 @@ enum Command {
     },
 }
 
-/// What the node did, returned when it stops.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct NodeReport {
-    /// Frames read.
-    pub frames_in: u64,
-    /// Raw frames published.
-    pub frames_published: u64,
-    /// Estimates published.
-    pub estimates_published: u64,
-    /// Bytes published (raw + estimates + status).
-    pub bytes_published: u64,
-    /// Bad input by kind.
-    pub input: InputCounters,
-    /// Ground stations that acknowledged the end of the flight.
-    pub end_acks: u32,
-}
-
-fn health_str(h: airdata::estimators::Health) -> String {
-    serde_json::to_value(h)
-        .ok()
-        .and_then(|v| v.as_str().map(str::to_string))
-        .unwrap_or_default()
-}
-
 /// Runs the node with every applicable estimator until the source ends or `shutdown`
 /// completes.
 pub async fn run_node(
@@ -224,130 +200,174 @@ pub async fn run_node(
     run_node_with(session, source, ests, skipped, config, shutdown).await
 }
 
+/// The node's publishers.
+struct Publishers {
+    raw: AdvancedPublisher<'static>,
+    estimates: Vec<AdvancedPublisher<'static>>,
+    status: zenoh::pubsub::Publisher<'static>,
+    end: zenoh::pubsub::Publisher<'static>,
+}
+
+impl Publishers {
+    /// Declares them: raw frames and estimates with a cache for late joiners and miss
+    /// detection; status and end of flight plain.
+    async fn declare(
+        session: &zenoh::Session,
+        config: &NodeConfig,
+        names: &[&str],
+    ) -> Result<Self, NodeError> {
+        let v = &config.vehicle;
+        let advanced = |key: String, encoding: &'static str| {
+            session
+                .declare_publisher(key)
+                .encoding(Encoding::from(encoding))
+                .cache(CacheConfig::default().max_samples(config.cache_samples))
+                .sample_miss_detection(
+                    MissDetectionConfig::default()
+                        .heartbeat(Duration::from_secs_f64(config.heartbeat_s)),
+                )
+                .publisher_detection()
+        };
+        let raw = advanced(keys::sensors(v), wire::ENCODING_FRAME)
+            .await
+            .map_err(z)?;
+        let mut estimates = Vec::new();
+        for name in names {
+            let p = advanced(keys::estimate(v, name), wire::ENCODING_ESTIMATE);
+            estimates.push(p.await.map_err(z)?);
+        }
+        Ok(Self {
+            raw,
+            estimates,
+            status: json_publisher(session, keys::status(v)).await?,
+            end: json_publisher(session, keys::end(v)).await?,
+        })
+    }
+
+    async fn put(&self, out: Output) -> Result<(), NodeError> {
+        match out {
+            Output::Frame(b) => self.raw.put(b).await,
+            Output::Estimate(k, b) => match self.estimates.get(k) {
+                Some(p) => p.put(b).await,
+                None => return Err(NodeError::Zenoh(format!("no publisher of estimator {k}"))),
+            },
+            Output::Status(b) => self.status.put(b).await,
+        }
+        .map_err(z)
+    }
+
+    async fn undeclare(self) {
+        let _ = self.raw.undeclare().await;
+        for p in self.estimates {
+            let _ = p.undeclare().await;
+        }
+        let _ = self.status.undeclare().await;
+        let _ = self.end.undeclare().await;
+    }
+}
+
+/// Ground stations that asked what the vehicle flies, and the acknowledgements of the end
+/// of the flight: the node stays (serving its caches) until every one of them has.
+#[derive(Debug, Clone)]
+struct Handshake {
+    config_queries: Arc<AtomicU32>,
+    acks: tokio::sync::watch::Sender<u32>,
+}
+
+/// Serves the control queryable beside the pipeline (restarts go to it by channel).
+fn spawn_control(
+    queryable: zenoh::query::Queryable<zenoh::handlers::FifoChannelHandler<zenoh::query::Query>>,
+    vehicle: String,
+    flight: FlightId,
+    description: Vec<u8>,
+    commands: mpsc::Sender<Command>,
+    handshake: Handshake,
+) -> tokio::task::JoinHandle<()> {
+    tokio::spawn(async move {
+        while let Ok(query) = queryable.recv_async().await {
+            let key = query.key_expr().as_str().to_string();
+            tracing::debug!(%key, "control query");
+            let payload = query.payload().map(|p| p.to_bytes().into_owned());
+            let answer = match pipeline::request(&key, payload.as_deref(), &vehicle, &flight) {
+                Request::Restart(target) => restart_reply(&commands, target).await,
+                Request::Config => {
+                    handshake.config_queries.fetch_add(1, Ordering::Relaxed);
+                    Ok(description.clone())
+                }
+                Request::Ack(a) => {
+                    tracing::info!(
+                        vehicle = %vehicle,
+                        frames = a.frames_received,
+                        missed = a.frames_missed,
+                        "a ground station holds the flight"
+                    );
+                    handshake.acks.send_modify(|n| *n += 1);
+                    Ok(Vec::new())
+                }
+                Request::Refused(e) => Err(e),
+            };
+            let sent = match answer {
+                Ok(bytes) => query.reply(query.key_expr().clone(), bytes).await,
+                Err(e) => query.reply_err(control_error(e)).await,
+            };
+            if let Err(e) = sent {
+                tracing::warn!(vehicle = %vehicle, %key, "control reply not sent: {e}");
+            }
+        }
+    })
+}
+
+/// Asks the pipeline to restart `target`; its reply, encoded.
+async fn restart_reply(
+    commands: &mpsc::Sender<Command>,
+    target: String,
+) -> Result<Vec<u8>, ControlError> {
+    let (reply, rx) = oneshot::channel();
+    let sent = commands.send(Command::Restart { target, reply }).await;
+    match (sent, rx.await) {
+        (Ok(()), Ok(Ok(epochs))) => Ok(protocol::encode(&RestartReply {
+            v: PROTOCOL_VERSION,
+            epochs,
+        })),
+        (Ok(()), Ok(Err(e))) => Err(e),
+        _ => Err(ControlError::PipelineStopped),
+    }
+}
+
 /// Runs the node with the given estimators (e.g. with another tuning than the defaults);
 /// `skipped` names estimators that cannot run, with the reason, for the status.
 pub async fn run_node_with(
     session: &zenoh::Session,
     source: Source,
-    mut ests: Vec<Box<dyn Estimator>>,
+    ests: Vec<Box<dyn Estimator>>,
     skipped: BTreeMap<String, String>,
     config: NodeConfig,
     shutdown: impl Future<Output = ()>,
 ) -> Result<NodeReport, NodeError> {
     validate(&config)?;
     let v = config.vehicle.clone();
-    let heartbeat = Duration::from_secs_f64(config.heartbeat_s);
-    let cache = || CacheConfig::default().max_samples(config.cache_samples);
-    let miss = || MissDetectionConfig::default().heartbeat(heartbeat);
-    let raw_pub = session
-        .declare_publisher(keys::sensors(&v))
-        .encoding(Encoding::from(wire::ENCODING_FRAME))
-        .cache(cache())
-        .sample_miss_detection(miss())
-        .publisher_detection()
-        .await
-        .map_err(z)?;
-    let mut est_pubs = Vec::new();
-    for e in &ests {
-        let p = session
-            .declare_publisher(keys::estimate(&v, e.name()))
-            .encoding(Encoding::from(wire::ENCODING_ESTIMATE))
-            .cache(cache())
-            .sample_miss_detection(miss())
-            .publisher_detection()
-            .await
-            .map_err(z)?;
-        est_pubs.push(p);
-    }
-    let status_pub = json_publisher(session, keys::status(&v)).await?;
-    let end_pub = json_publisher(session, keys::end(&v)).await?;
+    let names: Vec<&str> = ests.iter().map(|e| e.name()).collect();
+    let publishers = Publishers::declare(session, &config, &names).await?;
     let queryable = session
         .declare_queryable(keys::control(&v))
         .await
         .map_err(z)?;
-    let (cmd_tx, mut cmd_rx) = mpsc::channel::<Command>(8);
+    let (cmd_tx, cmd_rx) = mpsc::channel::<Command>(8);
     let flight = new_flight_id();
     let description = protocol::encode(&describe(&config, &flight, &source, &ests, &skipped));
-    // ground stations that asked what the vehicle flies, and those that acknowledged the
-    // end of the flight: the node stays (serving its caches) until all of them have
-    let config_queries = Arc::new(AtomicU32::new(0));
-    let (ack_tx, mut ack_rx) = tokio::sync::watch::channel(0u32);
-    let (queries, this_flight) = (config_queries.clone(), flight.clone());
-    // the control queryable runs beside the pipeline and talks to it by channel
-    let vehicle = v.clone();
-    let control_task = tokio::spawn(async move {
-        while let Ok(query) = queryable.recv_async().await {
-            let key = query.key_expr().as_str().to_string();
-            tracing::debug!(%key, "control query");
-            match keys::parse(&key) {
-                Ok(keys::Key::Restart(_, target)) => {
-                    let (tx, rx) = oneshot::channel();
-                    let sent = cmd_tx
-                        .send(Command::Restart {
-                            target: target.to_string(),
-                            reply: tx,
-                        })
-                        .await;
-                    let answer = match (sent, rx.await) {
-                        (Ok(()), Ok(Ok(epochs))) => Ok(protocol::encode(&RestartReply {
-                            v: PROTOCOL_VERSION,
-                            epochs,
-                        })),
-                        (Ok(()), Ok(Err(e))) => Err(e),
-                        _ => Err(ControlError::PipelineStopped),
-                    };
-                    let _ = match answer {
-                        Ok(json) => query.reply(query.key_expr().clone(), json).await,
-                        Err(e) => query.reply_err(control_error(e)).await,
-                    };
-                }
-                Ok(keys::Key::Config(_)) => {
-                    queries.fetch_add(1, Ordering::Relaxed);
-                    let _ = query
-                        .reply(query.key_expr().clone(), description.clone())
-                        .await;
-                }
-                Ok(keys::Key::Ack(_)) => {
-                    let bytes = query.payload().map(|p| p.to_bytes().into_owned());
-                    let bad = |detail| ControlError::BadRequest { detail };
-                    let ack = protocol::decode::<EndAck>(bytes.as_deref().unwrap_or_default())
-                        .map_err(|e| bad(e.to_string()))
-                        .and_then(|a| match a.flight == this_flight {
-                            true => Ok(a),
-                            false => Err(bad(format!(
-                                "acknowledges flight {}, this is {this_flight}",
-                                a.flight
-                            ))),
-                        });
-                    match ack {
-                        Ok(a) => {
-                            tracing::info!(
-                                vehicle = %vehicle,
-                                frames = a.frames_received,
-                                missed = a.frames_missed,
-                                "a ground station holds the flight"
-                            );
-                            ack_tx.send_modify(|n| *n += 1);
-                            let _ = query
-                                .reply(query.key_expr().clone(), Vec::<u8>::new())
-                                .await;
-                        }
-                        Err(e) => {
-                            let _ = query.reply_err(control_error(e)).await;
-                        }
-                    }
-                }
-                _ => {
-                    let e = ControlError::NotAControlKey {
-                        key,
-                        vehicle: vehicle.clone(),
-                    };
-                    let _ = query.reply_err(control_error(e)).await;
-                }
-            }
-        }
-    });
-
+    let (ack_tx, ack_rx) = tokio::sync::watch::channel(0u32);
+    let handshake = Handshake {
+        config_queries: Arc::new(AtomicU32::new(0)),
+        acks: ack_tx,
+    };
+    let control = spawn_control(
+        queryable,
+        v.clone(),
+        flight.clone(),
+        description,
+        cmd_tx,
+        handshake.clone(),
+    );
     // the liveliness token last: when a ground station sees it, the publishers and the
     // control queryable already exist
     let token = session
@@ -355,222 +375,111 @@ pub async fn run_node_with(
         .declare_token(keys::alive(&v))
         .await
         .map_err(z)?;
-    let mut report = NodeReport::default();
-    let mut guard = InputGuard::default();
-    let mut frames = source.frames;
+    let mut pipeline = Pipeline::new(config.clone(), flight, ests, skipped, Instant::now());
+    let (result, by_shutdown) = fly(
+        &mut pipeline,
+        source.frames,
+        &publishers,
+        cmd_rx,
+        &config,
+        shutdown,
+    )
+    .await;
+    let mut report = pipeline.report();
+    let reason = match (&result, by_shutdown) {
+        (Err(e), _) => e.to_string(),
+        (Ok(()), true) => "shutdown".into(),
+        (Ok(()), false) => "source ended".into(),
+    };
+    let end = protocol::encode(&pipeline.end(reason));
+    if let Err(e) = publishers.end.put(end).await {
+        tracing::warn!(vehicle = %v, "end of flight not sent: {e}");
+    }
+    if result.is_ok() {
+        report.end_acks = linger(&config, &handshake, ack_rx).await;
+    }
+    control.abort();
+    publishers.undeclare().await;
+    let _ = token.undeclare().await;
+    result.map(|()| report)
+}
+
+/// Plays the source through the pipeline at its own timing (or as fast as possible) and
+/// publishes what it gives; restarts act between frames. Returns how it ended and whether
+/// `shutdown` ended it.
+async fn fly(
+    pipeline: &mut Pipeline,
+    mut frames: Box<dyn Iterator<Item = Result<SensorFrame, String>> + Send>,
+    publishers: &Publishers,
+    mut commands: mpsc::Receiver<Command>,
+    config: &NodeConfig,
+    shutdown: impl Future<Output = ()>,
+) -> (Result<(), NodeError>, bool) {
+    tokio::pin!(shutdown);
     let start = Instant::now();
     let mut t_first: Option<f64> = None;
-    let mut pending_gnss = None;
-    let mut pending_pitot = None;
-    let mut since_publish = 0u32;
-    let est_period = 1.0 / config.estimate_rate_hz;
-    let status_period = 1.0 / config.status_rate_hz;
-    let mut next_est_t = f64::NEG_INFINITY;
-    let mut next_status_t = f64::NEG_INFINITY;
-    let mut last_gnss_t: Option<f64> = None;
-    let mut last_pitot_t: Option<f64> = None;
-    let (mut gnss_missing_now, mut pitot_missing_now) = (false, false);
-    let mut latest_health: Vec<String> = vec![String::new(); ests.len()];
-    let (mut window_frames, mut window_bytes, mut window_start) = (0u64, 0u64, Instant::now());
-    let mut last_t = 0.0;
-    let mut by_shutdown = false;
-    tokio::pin!(shutdown);
-    let result: Result<(), NodeError> = loop {
-        // commands first: they act between frames
-        while let Ok(cmd) = cmd_rx.try_recv() {
-            let Command::Restart { target, reply } = cmd;
-            let _ = reply.send(restart(&mut ests, &target));
+    for n in 1u64.. {
+        while let Ok(Command::Restart { target, reply }) = commands.try_recv() {
+            let _ = reply.send(pipeline.restart(&target));
         }
-        let next = match frames.next() {
-            None => break Ok(()),
-            Some(Err(e)) => break Err(NodeError::Source(e)),
+        let frame = match frames.next() {
+            None => return (Ok(()), false),
+            Some(Err(e)) => return (Err(NodeError::Source(e)), false),
             Some(Ok(f)) => f,
         };
-        report.frames_in += 1;
-        // pacing
-        if config.speed.is_finite() && next.t_s.is_finite() {
-            let t0 = *t_first.get_or_insert(next.t_s);
-            let due = start + Duration::from_secs_f64(((next.t_s - t0) / config.speed).max(0.0));
+        if config.speed.is_finite() && frame.t_s.is_finite() {
+            let t0 = *t_first.get_or_insert(frame.t_s);
+            let due = start + Duration::from_secs_f64(((frame.t_s - t0) / config.speed).max(0.0));
             tokio::select! {
                 _ = tokio::time::sleep_until(due.into()) => {}
-                _ = &mut shutdown => { by_shutdown = true; break Ok(()) }
+                _ = &mut shutdown => return (Ok(()), true),
             }
-        } else if report.frames_in % 256 == 0 {
+        } else if n % 256 == 0 {
             // as fast as possible, but let the other tasks and shutdown in
             tokio::select! {
                 biased;
-                _ = &mut shutdown => { by_shutdown = true; break Ok(()) }
+                _ = &mut shutdown => return (Ok(()), true),
                 _ = tokio::task::yield_now() => {}
             }
         }
-        // count bad input by kind (the estimators reject it themselves)
-        let checked = guard.check(&next);
-        if checked.is_ok() {
-            last_t = next.t_s;
-            if next.gnss_vel_ned_mps.is_some() {
-                last_gnss_t = Some(next.t_s);
-                gnss_missing_now = false;
+        for out in pipeline.frame(frame, Instant::now()) {
+            if let Err(e) = publishers.put(out).await {
+                return (Err(e), false);
             }
-            if next.pitot_mps.is_some() {
-                last_pitot_t = Some(next.t_s);
-                pitot_missing_now = false;
-            }
-            if last_gnss_t.is_some_and(|t| next.t_s - t > config.sensor_timeout_s)
-                && !gnss_missing_now
-            {
-                gnss_missing_now = true;
-                report.input.gnss_missing += 1;
-            }
-            if last_pitot_t.is_some_and(|t| next.t_s - t > config.sensor_timeout_s)
-                && !pitot_missing_now
-            {
-                pitot_missing_now = true;
-                report.input.pitot_missing += 1;
-            }
-        }
-        // decimation: sparse samples of skipped frames ride on the next published frame
-        let mut frame = next;
-        if frame.gnss_vel_ned_mps.is_none() {
-            frame.gnss_vel_ned_mps = pending_gnss.take();
-        }
-        if frame.pitot_mps.is_none() {
-            frame.pitot_mps = pending_pitot.take();
-        }
-        since_publish += 1;
-        if since_publish < config.raw_decimation {
-            pending_gnss = frame.gnss_vel_ned_mps;
-            pending_pitot = frame.pitot_mps;
-            continue;
-        }
-        since_publish = 0;
-        let frame = wire::quantize_frame(&frame);
-        let bytes = wire::encode_frame(&frame);
-        let n = bytes.len() as u64;
-        if let Err(e) = raw_pub.put(bytes).await {
-            break Err(z(e));
-        }
-        report.frames_published += 1;
-        report.bytes_published += n;
-        window_frames += 1;
-        window_bytes += n;
-        let publish_estimates = frame.t_s.is_finite() && frame.t_s >= next_est_t;
-        if publish_estimates {
-            next_est_t = frame.t_s + est_period - 1e-9;
-        }
-        let mut put_error = None;
-        for (k, est) in ests.iter_mut().enumerate() {
-            let e = est.step(&frame);
-            latest_health[k] = health_str(e.health);
-            if publish_estimates {
-                if let Some(bytes) = wire::encode_estimate(est.name(), &e) {
-                    let n = bytes.len() as u64;
-                    match est_pubs[k].put(bytes).await {
-                        Ok(()) => {
-                            report.estimates_published += 1;
-                            report.bytes_published += n;
-                            window_bytes += n;
-                        }
-                        Err(e) => put_error = Some(z(e)),
-                    }
-                }
-            }
-        }
-        if let Some(e) = put_error {
-            break Err(e);
-        }
-        if frame.t_s.is_finite() && frame.t_s >= next_status_t {
-            next_status_t = frame.t_s + status_period - 1e-9;
-            let secs = window_start.elapsed().as_secs_f64().max(1e-6);
-            let status = Status {
-                v: PROTOCOL_VERSION,
-                vehicle: v.clone(),
-                flight: flight.clone(),
-                t_s: last_t,
-                frames_in: report.frames_in,
-                frames_published: report.frames_published,
-                estimates_published: report.estimates_published,
-                frame_rate_hz: window_frames as f64 / secs,
-                bytes_per_s: window_bytes as f64 / secs,
-                input: input_counters(&guard.counts, &report.input),
-                gnss_age_s: last_gnss_t.map(|t| last_t - t),
-                pitot_age_s: last_pitot_t.map(|t| last_t - t),
-                estimators: ests
-                    .iter()
-                    .zip(&latest_health)
-                    .map(|(e, h)| {
-                        (
-                            e.name().to_string(),
-                            EstimatorStatus {
-                                epoch: e.epoch(),
-                                health: h.clone(),
-                            },
-                        )
-                    })
-                    .collect(),
-                skipped: skipped.clone(),
-            };
-            let json = protocol::encode(&status);
-            report.bytes_published += json.len() as u64;
-            if let Err(e) = status_pub.put(json).await {
-                break Err(z(e));
-            }
-            window_frames = 0;
-            window_bytes = 0;
-            window_start = Instant::now();
-        }
-    };
-    report.input = input_counters(&guard.counts, &report.input);
-    // the end of the flight, after the last frame and estimate, with their counts
-    let end = EndOfFlight {
-        v: PROTOCOL_VERSION,
-        vehicle: v.clone(),
-        flight: flight.clone(),
-        t_s: last_t,
-        frames_published: report.frames_published,
-        estimates_published: report.estimates_published,
-        reason: match (&result, by_shutdown) {
-            (Err(e), _) => e.to_string(),
-            (Ok(()), true) => "shutdown".into(),
-            (Ok(()), false) => "source ended".into(),
-        },
-    };
-    if let Err(e) = end_pub.put(protocol::encode(&end)).await {
-        tracing::warn!(vehicle = %v, "end of flight not sent: {e}");
-    }
-    // clean shutdown: stay until every ground station that asked for the configuration
-    // acknowledges the end (it then holds every frame, recovered from the caches where
-    // needed), at most `end_wait_s`; with none, linger five heartbeats, so that another
-    // subscriber that missed the final samples learns of them and recovers them
-    if result.is_ok() {
-        let expected = config_queries.load(Ordering::Relaxed);
-        if expected > 0 {
-            let wait = Duration::from_secs_f64(config.end_wait_s);
-            // (an error: the control task has gone, no acknowledgement can come)
-            let acked = tokio::time::timeout(wait, ack_rx.wait_for(|n| *n >= expected))
-                .await
-                .is_ok_and(|r| r.is_ok());
-            report.end_acks = *ack_rx.borrow();
-            if !acked {
-                tracing::warn!(
-                    vehicle = %v,
-                    "{} of {expected} ground stations acknowledged the end of the flight within {} s",
-                    report.end_acks,
-                    config.end_wait_s
-                );
-            }
-        } else {
-            tokio::time::sleep(5 * heartbeat).await;
         }
     }
-    control_task.abort();
-    let _ = raw_pub.undeclare().await;
-    for p in est_pubs {
-        let _ = p.undeclare().await;
+    (Ok(()), false)
+}
+
+/// After a clean end: stays until every ground station that asked for the configuration
+/// acknowledges the end (it then holds every frame, recovered from the caches where
+/// needed), at most `end_wait_s`; with none, lingers five heartbeats, so that another
+/// subscriber that missed the final samples learns of them and recovers them. Returns the
+/// acknowledgements received.
+async fn linger(
+    config: &NodeConfig,
+    handshake: &Handshake,
+    mut acks: tokio::sync::watch::Receiver<u32>,
+) -> u32 {
+    let expected = handshake.config_queries.load(Ordering::Relaxed);
+    if expected == 0 {
+        tokio::time::sleep(Duration::from_secs_f64(5.0 * config.heartbeat_s)).await;
+        return 0;
     }
-    let _ = status_pub.undeclare().await;
-    let _ = end_pub.undeclare().await;
-    let _ = token.undeclare().await;
-    result.map(|()| report)
+    let wait = Duration::from_secs_f64(config.end_wait_s);
+    // (an error: the control task has gone, no acknowledgement can come)
+    let acked = tokio::time::timeout(wait, acks.wait_for(|n| *n >= expected))
+        .await
+        .is_ok_and(|r| r.is_ok());
+    let received = *acks.borrow();
+    if !acked {
+        tracing::warn!(
+            vehicle = %config.vehicle,
+            "{received} of {expected} ground stations acknowledged the end of the flight within {} s",
+            config.end_wait_s
+        );
+    }
+    received
 }
 
 /// A publisher of JSON messages (status, end of flight): small and rare, so it blocks rather
@@ -625,36 +534,6 @@ fn describe(
             .collect(),
         skipped: skipped.clone(),
     }
-}
-
-fn input_counters(c: &RejectCounts, sensors: &InputCounters) -> InputCounters {
-    InputCounters {
-        non_finite: c.non_finite,
-        out_of_range: c.out_of_range,
-        time_backwards: c.time_backwards,
-        gnss_missing: sensors.gnss_missing,
-        pitot_missing: sensors.pitot_missing,
-    }
-}
-
-fn restart(
-    ests: &mut [Box<dyn Estimator>],
-    target: &str,
-) -> Result<BTreeMap<String, u32>, ControlError> {
-    let mut epochs = BTreeMap::new();
-    for e in ests.iter_mut() {
-        if target == "all" || e.name() == target {
-            e.reset();
-            epochs.insert(e.name().to_string(), e.epoch());
-        }
-    }
-    if epochs.is_empty() {
-        return Err(ControlError::UnknownEstimator {
-            name: target.to_string(),
-            running: ests.iter().map(|e| e.name().to_string()).collect(),
-        });
-    }
-    Ok(epochs)
 }
 
 /// Zenoh configuration from a file and/or endpoints: peer mode, multicast scouting off
