@@ -152,11 +152,9 @@ pub fn run_diagnose(args: &DiagnoseArgs) -> anyhow::Result<Report> {
         (Some(ac), false) => {
             let mut corrected = ac.clone();
             for f in &d.effects {
-                let v = corrected
-                    .corrections
-                    .entry(f.id.clone())
-                    .or_insert(nominal(&f.id));
-                *v = compose_value(&f.id, *v, f.value);
+                let old = corrected.corrections.get(&f.id).copied();
+                let v = compose_value(&f.id, old, f.value);
+                corrected.corrections.insert(f.id.clone(), v);
             }
             corrected.description = format!(
                 "{} + corrections found by ground diagnose on {}",
@@ -224,20 +222,12 @@ pub fn run_diagnose(args: &DiagnoseArgs) -> anyhow::Result<Report> {
     Ok(report)
 }
 
-fn nominal(id: &str) -> f64 {
-    match id {
-        "pitot_scale" | "lift_scale" | "drag_scale" | "thrust_scale" | "mass_scale" => 1.0,
-        _ => 0.0,
-    }
-}
-
-/// A correction already in the file, composed with a newly found effect (as
-/// `Effects::compose` does).
-fn compose_value(id: &str, old: f64, new: f64) -> f64 {
-    match id {
-        "pitot_scale" | "lift_scale" | "drag_scale" | "thrust_scale" | "mass_scale" => old * new,
-        "stall_alpha0_rad" => new,
-        _ => old + new,
+/// A correction already in the file (or the nominal value), composed with a newly found
+/// effect as the catalog says (as `Effects::compose` does).
+fn compose_value(id: &str, old: Option<f64>, new: f64) -> f64 {
+    match airdata::catalog::effect(id) {
+        Some(e) => e.compose.apply(old.unwrap_or(e.nominal), new),
+        None => new,
     }
 }
 

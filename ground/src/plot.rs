@@ -122,11 +122,7 @@ pub fn plot_residuals(
     let channels: Vec<usize> = (0..CHANNELS.len())
         .filter(|&c| s.before.iter().any(|r| r[c].is_finite()))
         .collect();
-    let unit = |c: usize| match c {
-        4 => "m/s^2",
-        5 | 6 => "deg",
-        _ => "m/s",
-    };
+    let unit = |c: usize| airdata::diagnose::Residual::ALL[c].unit();
     if !vs_condition {
         let panels: Vec<Panel> = channels
             .iter()

@@ -12,6 +12,8 @@
 //! - [`keys`]: the Zenoh key space; [`wire`]: the versioned binary encoding of raw frames
 //!   and estimates; [`protocol`]: every other message of the two ends (status, node
 //!   description, control replies and errors, end of flight), typed and versioned;
+//! - [`catalog`]: the effect catalog as one table (and the diagnosis's residual channels),
+//!   from which the simulator, the diagnosis and the CLI derive what they need;
 //! - [`sim`]: a 6-DOF simulator with Dryden turbulence, an autopilot, sensor models and the
 //!   switchable effects of the effect catalog, producing flights with known truth.
 //!
@@ -19,6 +21,7 @@
 //! ambiguous (`wind_ned_mps`, `r_ned_from_body`).
 
 pub mod aircraft;
+pub mod catalog;
 pub mod diagnose;
 pub mod estimators;
 pub mod eval;

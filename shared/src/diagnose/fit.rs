@@ -45,8 +45,8 @@ pub(super) struct Fit {
 
 impl Fit {
     /// Weighted sum of squares on some channels.
-    pub(super) fn sse_on(&self, channels: &[usize]) -> f64 {
-        channels.iter().map(|&c| self.sse_ch[c]).sum()
+    pub(super) fn sse_on(&self, channels: &[Residual]) -> f64 {
+        channels.iter().map(|c| self.sse_ch[c.index()]).sum()
     }
 }
 

@@ -84,6 +84,7 @@
 #![allow(clippy::needless_range_loop)]
 
 use crate::aircraft::Aircraft;
+pub use crate::catalog::{Residual, N_RESIDUALS};
 use crate::estimators::SensorFrame;
 use crate::flightlog::Row;
 use crate::frames::{air_data, r_ned_from_body, wrap_pi};
@@ -110,11 +111,17 @@ pub const VEL_SMOOTH_S: f64 = 1.0;
 /// (0.173 with one).
 pub const AERO_SAMPLES: usize = 4;
 
-/// Residual channels.
-pub const CHANNELS: [&str; 7] = [
-    "gnss_n", "gnss_e", "gnss_d", "pitot", "acc_x", "acc_y", "acc_z",
-];
-const NCH: usize = 7;
+/// The residual channels' names ([`Residual::ALL`]'s, in its order).
+pub const CHANNELS: [&str; NCH] = {
+    let mut names = [""; NCH];
+    let mut k = 0;
+    while k < NCH {
+        names[k] = Residual::ALL[k].name();
+        k += 1;
+    }
+    names
+};
+const NCH: usize = N_RESIDUALS;
 
 /// Held-out weighted sum of squares must fall by at least this fraction.
 pub const MIN_HOLDOUT_GAIN: f64 = 0.05;

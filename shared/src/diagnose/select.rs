@@ -205,8 +205,9 @@ pub fn diagnose(
             let gain = if own > 0.0 {
                 cand.channels
                     .iter()
-                    .filter(|&&c| cur_hold.sse_ch[c] > 0.0)
-                    .map(|&c| 1.0 - fh.sse_ch[c] / cur_hold.sse_ch[c])
+                    .map(|c| c.index())
+                    .filter(|&c| cur_hold.sse_ch[c] > 0.0)
+                    .map(|c| 1.0 - fh.sse_ch[c] / cur_hold.sse_ch[c])
                     .fold(own, f64::max)
             } else {
                 own
@@ -293,7 +294,7 @@ pub fn diagnose(
         let pick = |m: &[Option<f64>; NCH]| -> BTreeMap<String, f64> {
             cand.channels
                 .iter()
-                .filter_map(|&c| m[c].map(|x| (CHANNELS[c].to_string(), x)))
+                .filter_map(|&c| m[c.index()].map(|x| (c.name().to_string(), x)))
                 .collect()
         };
         found.push(FoundEffect {
@@ -303,8 +304,8 @@ pub fn diagnose(
             channels: cand
                 .channels
                 .iter()
-                .filter(|&&c| before_rms[c].is_some())
-                .map(|&c| CHANNELS[c].to_string())
+                .filter(|c| before_rms[c.index()].is_some())
+                .map(|c| c.name().to_string())
                 .collect(),
             rms_before: pick(&before_rms),
             rms_after: pick(&after_rms),

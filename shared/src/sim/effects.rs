@@ -7,74 +7,12 @@
 
 use serde::{Deserialize, Serialize};
 
-/// Every effect ID, in catalog order.
-pub const EFFECT_IDS: [&str; 17] = [
-    "pitot_scale",
-    "pitot_bias_pa",
-    "gnss_latency_s",
-    "accel_bias_x",
-    "accel_bias_y",
-    "accel_bias_z",
-    "pitch_bias_rad",
-    "roll_bias_rad",
-    "cl_delta_e",
-    "cl_q",
-    "stall_alpha0_rad",
-    "lift_scale",
-    "drag_scale",
-    "thrust_scale",
-    "mass_scale",
-    "cy_beta",
-    "gyro_bias_z",
-];
-
-/// Which part of the truth an effect changes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum EffectChannel {
-    /// The pitot reading.
-    Pitot,
-    /// The GNSS velocity.
-    Gnss,
-    /// One accelerometer axis (0 = x, 1 = y, 2 = z).
-    Accel(usize),
-    /// One AHRS angle (0 = roll, 1 = pitch).
-    Attitude(usize),
-    /// One gyro axis.
-    Gyro(usize),
-    /// The lift force.
-    Lift,
-    /// The drag force.
-    Drag,
-    /// The side force.
-    SideForce,
-    /// Lift and drag (stall blending).
-    LiftDrag,
-    /// Propeller thrust.
-    Thrust,
-    /// The mass in the equations of motion.
-    Mass,
-}
+use crate::catalog::{effect, Compose};
+pub use crate::catalog::{EffectChannel, EFFECT_IDS};
 
 /// What an effect ID changes.
 pub fn channel_of(id: &str) -> Option<EffectChannel> {
-    use EffectChannel::*;
-    Some(match id {
-        "pitot_scale" | "pitot_bias_pa" => Pitot,
-        "gnss_latency_s" => Gnss,
-        "accel_bias_x" => Accel(0),
-        "accel_bias_y" => Accel(1),
-        "accel_bias_z" => Accel(2),
-        "roll_bias_rad" => Attitude(0),
-        "pitch_bias_rad" => Attitude(1),
-        "gyro_bias_z" => Gyro(2),
-        "cl_delta_e" | "cl_q" | "lift_scale" => Lift,
-        "drag_scale" => Drag,
-        "cy_beta" => SideForce,
-        "stall_alpha0_rad" => LiftDrag,
-        "thrust_scale" => Thrust,
-        "mass_scale" => Mass,
-        _ => return None,
-    })
+    effect(id).map(|e| e.changes)
 }
 
 /// Why an effect setting was refused.
@@ -142,82 +80,66 @@ impl Default for Effects {
 }
 
 impl Effects {
-    /// Adds an effect on top of the values already there: scale factors multiply, offsets,
-    /// delays and added coefficients add, the stall angle is replaced only where no effect
-    /// set it. Used to apply an aircraft file's `corrections` under a scenario's effects.
+    /// Adds an effect on top of the values already there, as the catalog says it composes
+    /// (scale factors multiply, offsets, delays and added coefficients add); the stall
+    /// angle is replaced only where no effect set it. Used to apply an aircraft file's
+    /// `corrections` under a scenario's effects.
     pub fn compose(&mut self, id: &str, value: f64) -> Result<(), EffectError> {
-        let mut single = Effects::default();
-        single.set(id, value)?;
-        let d = Effects::default();
-        self.pitot_scale *= single.pitot_scale;
-        self.pitot_bias_pa += single.pitot_bias_pa;
-        self.gnss_latency_s += single.gnss_latency_s;
-        for i in 0..3 {
-            self.accel_bias_mps2[i] += single.accel_bias_mps2[i];
+        let spec = checked(id, value)?;
+        match (spec.compose, self.slot(id)) {
+            (Compose::Replace, _) | (_, None) => {
+                if self.stall_alpha0_rad.is_none() {
+                    self.set(id, value)?;
+                }
+            }
+            (how, Some(v)) => *v = how.apply(*v, value),
         }
-        self.roll_bias_rad += single.roll_bias_rad;
-        self.pitch_bias_rad += single.pitch_bias_rad;
-        self.gyro_bias_z_radps += single.gyro_bias_z_radps;
-        self.cl_delta_e += single.cl_delta_e;
-        self.cl_q += single.cl_q;
-        if self.stall_alpha0_rad == d.stall_alpha0_rad {
-            self.stall_alpha0_rad = single.stall_alpha0_rad;
-        }
-        self.lift_scale *= single.lift_scale;
-        self.drag_scale *= single.drag_scale;
-        self.thrust_scale *= single.thrust_scale;
-        self.mass_scale *= single.mass_scale;
-        self.cy_beta += single.cy_beta;
         Ok(())
     }
 
     /// Sets one effect by ID after checking its range.
     pub fn set(&mut self, id: &str, value: f64) -> Result<(), EffectError> {
-        let bad = |message: &str| EffectError::BadValue {
-            id: id.to_string(),
-            message: message.to_string(),
-        };
-        if !value.is_finite() {
-            return Err(bad("value must be a finite number"));
-        }
-        let positive = |v: f64| {
-            if v > 0.0 {
-                Ok(v)
-            } else {
-                Err(bad("a scale factor must be > 0"))
-            }
-        };
-        match id {
-            "pitot_scale" => self.pitot_scale = positive(value)?,
-            "pitot_bias_pa" => self.pitot_bias_pa = value,
-            "gnss_latency_s" => {
-                if !(0.0..=5.0).contains(&value) {
-                    return Err(bad("latency must be between 0 and 5 s"));
-                }
-                self.gnss_latency_s = value;
-            }
-            "accel_bias_x" => self.accel_bias_mps2[0] = value,
-            "accel_bias_y" => self.accel_bias_mps2[1] = value,
-            "accel_bias_z" => self.accel_bias_mps2[2] = value,
-            "roll_bias_rad" => self.roll_bias_rad = value,
-            "pitch_bias_rad" => self.pitch_bias_rad = value,
-            "gyro_bias_z" => self.gyro_bias_z_radps = value,
-            "cl_delta_e" => self.cl_delta_e = value,
-            "cl_q" => self.cl_q = value,
-            "stall_alpha0_rad" => {
-                if !(0.05..=1.2).contains(&value) {
-                    return Err(bad("blending angle must be between 0.05 and 1.2 rad"));
-                }
-                self.stall_alpha0_rad = Some(value);
-            }
-            "lift_scale" => self.lift_scale = positive(value)?,
-            "drag_scale" => self.drag_scale = positive(value)?,
-            "thrust_scale" => self.thrust_scale = positive(value)?,
-            "mass_scale" => self.mass_scale = positive(value)?,
-            "cy_beta" => self.cy_beta = value,
-            _ => return Err(EffectError::Unknown(id.to_string())),
+        checked(id, value)?;
+        match self.slot(id) {
+            Some(v) => *v = value,
+            None => self.stall_alpha0_rad = Some(value),
         }
         Ok(())
+    }
+
+    /// The field of an effect's value (`None`: the stall angle, optional, or unknown).
+    fn slot(&mut self, id: &str) -> Option<&mut f64> {
+        Some(match id {
+            "pitot_scale" => &mut self.pitot_scale,
+            "pitot_bias_pa" => &mut self.pitot_bias_pa,
+            "gnss_latency_s" => &mut self.gnss_latency_s,
+            "accel_bias_x" => &mut self.accel_bias_mps2[0],
+            "accel_bias_y" => &mut self.accel_bias_mps2[1],
+            "accel_bias_z" => &mut self.accel_bias_mps2[2],
+            "roll_bias_rad" => &mut self.roll_bias_rad,
+            "pitch_bias_rad" => &mut self.pitch_bias_rad,
+            "gyro_bias_z" => &mut self.gyro_bias_z_radps,
+            "cl_delta_e" => &mut self.cl_delta_e,
+            "cl_q" => &mut self.cl_q,
+            "lift_scale" => &mut self.lift_scale,
+            "drag_scale" => &mut self.drag_scale,
+            "thrust_scale" => &mut self.thrust_scale,
+            "mass_scale" => &mut self.mass_scale,
+            "cy_beta" => &mut self.cy_beta,
+            _ => return None,
+        })
+    }
+}
+
+/// The catalog entry of `id`, when `value` is one the simulator accepts.
+fn checked(id: &str, value: f64) -> Result<&'static crate::catalog::EffectSpec, EffectError> {
+    let spec = effect(id).ok_or_else(|| EffectError::Unknown(id.to_string()))?;
+    match spec.accepts.refuse(value, spec.unit) {
+        Some(message) => Err(EffectError::BadValue {
+            id: id.to_string(),
+            message,
+        }),
+        None => Ok(spec),
     }
 }
 
