@@ -28,6 +28,26 @@ pub(super) fn effective_n(r: &[f64]) -> f64 {
     total.max(1.0)
 }
 
+/// The flight's segments split for selection: even ones train, odd ones are held out.
+struct Split {
+    train: Vec<bool>,
+    hold: Vec<bool>,
+    every: Vec<bool>,
+    all_epochs: Vec<usize>,
+}
+
+impl Split {
+    fn new(data: &Dataset) -> Self {
+        let nseg = data.segments;
+        Self {
+            train: (0..nseg).map(|s| s % 2 == 0).collect(),
+            hold: (0..nseg).map(|s| s % 2 == 1).collect(),
+            every: vec![true; nseg],
+            all_epochs: (0..data.epochs.len()).collect(),
+        }
+    }
+}
+
 /// Runs the diagnosis of a flight against a model.
 pub fn diagnose(
     rows: &[Row],
@@ -36,6 +56,60 @@ pub fn diagnose(
 ) -> Result<Diagnosis, DiagnoseError> {
     let data = Dataset::new(rows, aircraft, options.segment_s)?;
     let mut notes = data.notes.clone();
+    let cands = candidate_set(&data, aircraft, options)?;
+    let nominal = match aircraft {
+        Some(a) => a
+            .correction_effects()
+            .map_err(|what| DiagnoseError::Missing {
+                what: format!("valid corrections in the aircraft file ({what})"),
+            })?,
+        None => Effects::default(),
+    };
+    let split = Split::new(&data);
+    let (p, base) = baseline(&data, aircraft, nominal, &split);
+    // A candidate judged on the GNSS channels alone (`Candidate::gnss_only`) is held at its
+    // value once selected.
+    let mut gnss_weights = p.weights;
+    for w in gnss_weights.iter_mut().skip(3) {
+        *w = 0.0;
+    }
+    let pg = Problem {
+        data: &data,
+        ac: aircraft,
+        base: nominal,
+        cache: Default::default(),
+        weights: gnss_weights,
+    };
+    let mut sel = Selection {
+        p: &p,
+        pg: &pg,
+        cands: &cands,
+        split: &split,
+        train_ep: p.epochs_of(&split.train),
+        free: Vec::new(),
+        held: Vec::new(),
+        results: Vec::new(),
+        found: Vec::new(),
+        current_all: base.clone(),
+    };
+    for round in 0..options.max_effects {
+        if !sel.round(round) {
+            break;
+        }
+    }
+    if sel.found.is_empty() {
+        notes.push("no candidate effect explains a significant part of the residual".into());
+    }
+    Ok(conclude(&p, &split, &base, sel, notes))
+}
+
+/// The candidates that apply to this flight (aerodynamic ones need the model and the
+/// controls), or only those asked for.
+fn candidate_set(
+    data: &Dataset,
+    aircraft: Option<&Aircraft>,
+    options: &DiagnoseOptions,
+) -> Result<Vec<Candidate>, DiagnoseError> {
     let mut cands: Vec<Candidate> = candidates(aircraft)
         .into_iter()
         .filter(|c| data.aero || !c.aerodynamic)
@@ -48,33 +122,30 @@ pub fn diagnose(
         }
         cands.retain(|c| only.iter().any(|o| o == c.id));
     }
-    let nseg = data.segments;
-    let train: Vec<bool> = (0..nseg).map(|s| s % 2 == 0).collect();
-    let hold: Vec<bool> = (0..nseg).map(|s| s % 2 == 1).collect();
-    let every: Vec<bool> = vec![true; nseg];
-    let all_epochs: Vec<usize> = (0..data.epochs.len()).collect();
+    Ok(cands)
+}
 
-    let nominal = match aircraft {
-        Some(a) => a
-            .correction_effects()
-            .map_err(|what| DiagnoseError::Missing {
-                what: format!("valid corrections in the aircraft file ({what})"),
-            })?,
-        None => Effects::default(),
-    };
-    // baseline: winds only, unit weights, then robust weights from its residuals
+/// The baseline: winds only, unit weights, then robust weights (1 / MAD) from its residuals
+/// and the winds refitted with them. Returns the problem with those weights and its fit.
+fn baseline<'a>(
+    data: &'a Dataset,
+    aircraft: Option<&'a Aircraft>,
+    nominal: Effects,
+    split: &Split,
+) -> (Problem<'a>, Fit) {
     let mut p = Problem {
-        data: &data,
+        data,
         ac: aircraft,
         base: nominal,
         cache: Default::default(),
         weights: [1.0; NCH],
     };
-    let zero_w = vec![Vector3::zeros(); nseg];
-    let base0 = p.fit(&[], &[], &[], &every, &zero_w);
+    let zero_w = vec![Vector3::zeros(); data.segments];
+    let base0 = p.fit(&[], &[], &[], &split.every, &zero_w);
     let mut weights = [0.0; NCH];
     for (c, w) in weights.iter_mut().enumerate() {
-        let mut v: Vec<f64> = all_epochs
+        let mut v: Vec<f64> = split
+            .all_epochs
             .iter()
             .filter_map(|&k| {
                 let (r, _) = p.residual(k, &nominal, &base0.winds[data.epochs[k].seg]);
@@ -90,214 +161,253 @@ pub fn diagnose(
         *w = 1.0 / mad.max(1e-6);
     }
     p.weights = weights;
-    let base = p.fit(&[], &[], &[], &every, &base0.winds);
-    let rms_before = p.channel_rms(&nominal, &base.winds, &all_epochs);
+    let base = p.fit(&[], &[], &[], &split.every, &base0.winds);
+    (p, base)
+}
 
-    // A candidate judged on the GNSS channels alone (`Candidate::gnss_only`) is held at its
-    // value once selected.
-    let mut gnss_weights = weights;
-    for w in gnss_weights.iter_mut().skip(3) {
-        *w = 0.0;
+/// The current model on the training and held-out segments: its training fit, held-out
+/// fit, effective sample count and the ratio of samples to effective ones.
+type Current = (Fit, Fit, f64, f64);
+
+/// The state of the selection between rounds.
+struct Selection<'a, 'p> {
+    /// All channels.
+    p: &'p Problem<'a>,
+    /// The GNSS channels alone.
+    pg: &'p Problem<'a>,
+    cands: &'p [Candidate],
+    split: &'p Split,
+    train_ep: Vec<usize>,
+    /// Refitted with every new effect.
+    free: Vec<(Candidate, f64)>,
+    /// Fixed once selected.
+    held: Vec<(Candidate, f64)>,
+    results: Vec<CandidateResult>,
+    found: Vec<FoundEffect>,
+    /// The fit of the selected model on all the data.
+    current_all: Fit,
+}
+
+/// One candidate tried in a round: its result, whether it passes, its held-out gain on all
+/// channels and its training fit.
+struct Trial {
+    result: CandidateResult,
+    ok: bool,
+    total_gain: f64,
+    fit: Fit,
+}
+
+impl Selection<'_, '_> {
+    fn free_c(&self) -> Vec<Candidate> {
+        self.free.iter().map(|s| s.0).collect()
     }
-    let pg = Problem {
-        data: &data,
-        ac: aircraft,
-        base: nominal,
-        cache: Default::default(),
-        weights: gnss_weights,
-    };
-    // `free`: refitted with every new effect; `held`: fixed once selected
-    let mut free: Vec<(Candidate, f64)> = Vec::new();
-    let mut held: Vec<(Candidate, f64)> = Vec::new();
-    let mut results = Vec::new();
-    let mut found: Vec<FoundEffect> = Vec::new();
-    let mut current_all = base.clone();
-    let train_ep = p.epochs_of(&train);
-    for round in 0..options.max_effects {
-        let free_c: Vec<Candidate> = free.iter().map(|s| s.0).collect();
-        let free_v: Vec<f64> = free.iter().map(|s| s.1).collect();
-        let selected: Vec<(Candidate, f64)> = free.iter().chain(&held).copied().collect();
-        // the current model on the training and held-out segments, on all channels (`p`)
-        // and on the GNSS channels (`pg`)
-        // (on the GNSS channels the selected effects are held: `refit_free` false)
-        let current = |q: &Problem, refit_free: bool| -> (Fit, Fit, f64, f64) {
-            let tr = if refit_free {
-                q.fit(&free_c, &free_v, &held, &train, &current_all.winds)
-            } else {
-                let mut f = q.fit(&[], &[], &selected, &train, &current_all.winds);
-                f.values = free_v.clone();
-                f
-            };
-            let ho = q.fit(&[], &[], &selected, &hold, &current_all.winds);
-            let mut all = held.clone();
-            all.extend(free_c.iter().copied().zip(tr.values.iter().copied()));
-            let (c, v): (Vec<Candidate>, Vec<f64>) = all.into_iter().unzip();
-            let r = q.residuals(&train_ep, &effects_of(&q.base, &c, &v), &tr.winds);
-            let n_eff = effective_n(&r);
-            let ratio = (tr.n as f64 / n_eff).max(1.0);
-            (tr, ho, n_eff, ratio)
+
+    fn free_v(&self) -> Vec<f64> {
+        self.free.iter().map(|s| s.1).collect()
+    }
+
+    fn selected(&self) -> Vec<(Candidate, f64)> {
+        self.free.iter().chain(&self.held).copied().collect()
+    }
+
+    /// The current model on problem `q` (on the GNSS channels the selected effects are
+    /// held: `refit_free` false).
+    fn current(&self, q: &Problem, refit_free: bool) -> Current {
+        let (free_c, free_v) = (self.free_c(), self.free_v());
+        let (held, winds) = (&self.held, &self.current_all.winds);
+        let tr = if refit_free {
+            q.fit(&free_c, &free_v, held, &self.split.train, winds)
+        } else {
+            let mut f = q.fit(&[], &[], &self.selected(), &self.split.train, winds);
+            f.values = free_v.clone();
+            f
         };
-        let cur = current(&p, true);
-        let cur_g = if cands
+        let ho = q.fit(&[], &[], &self.selected(), &self.split.hold, winds);
+        let mut all = held.clone();
+        all.extend(free_c.iter().copied().zip(tr.values.iter().copied()));
+        let (c, v): (Vec<Candidate>, Vec<f64>) = all.into_iter().unzip();
+        let r = q.residuals(&self.train_ep, &effects_of(&q.base, &c, &v), &tr.winds);
+        let n_eff = effective_n(&r);
+        let ratio = (tr.n as f64 / n_eff).max(1.0);
+        (tr, ho, n_eff, ratio)
+    }
+
+    /// One round: every candidate not yet selected is tried; the best that passes is
+    /// selected and refitted on all the data. Returns false when none passes.
+    fn round(&mut self, round: usize) -> bool {
+        let selected = self.selected();
+        let cur = self.current(self.p, true);
+        let cur_g = self
+            .cands
             .iter()
             .any(|c| c.gnss_only && !selected.iter().any(|s| s.0.id == c.id))
-        {
-            Some(current(&pg, false))
-        } else {
-            None
-        };
+            .then(|| self.current(self.pg, false));
         let mut best: Option<(usize, f64, Fit)> = None;
-        for cand in cands
+        for cand in self
+            .cands
             .iter()
             .filter(|c| !selected.iter().any(|s| s.0.id == c.id))
         {
-            let (q, (cur_train, cur_hold, n_eff, n_ratio)) = match (&cur_g, cand.gnss_only) {
-                (Some(g), true) => (&pg, g),
-                _ => (&p, &cur),
+            let (q, current) = match (&cur_g, cand.gnss_only) {
+                (Some(g), true) => (self.pg, g),
+                _ => (self.p, &cur),
             };
-            // the candidate and what it is fitted with: a GNSS-only candidate alone (the
-            // other effects held: the GNSS channels cannot see the aerodynamic ones)
-            let (fc, mut start, others): (Vec<Candidate>, Vec<f64>, Vec<(Candidate, f64)>) =
-                if cand.gnss_only {
-                    let mut others = held.clone();
-                    others.extend(free_c.iter().copied().zip(cur_train.values.iter().copied()));
-                    (vec![*cand], vec![cand.nominal], others)
-                } else {
-                    let mut fc = free_c.clone();
-                    fc.push(*cand);
-                    let mut start = cur_train.values.clone();
-                    start.push(cand.nominal);
-                    (fc, start, held.clone())
-                };
-            // a cost that is not convex in the value: start from the best of a coarse grid
-            if let Some(grid) = cand.grid() {
-                let (oc, ov): (Vec<Candidate>, Vec<f64>) = others.iter().copied().unzip();
-                let cost = |v: f64| -> f64 {
-                    let mut vals = start.clone();
-                    if let Some(last) = vals.last_mut() {
-                        *last = v;
-                    }
-                    let e = effects_of(&effects_of(&q.base, &oc, &ov), &fc, &vals);
-                    q.residuals(&train_ep, &e, &cur_train.winds)
-                        .iter()
-                        .filter(|x| x.is_finite())
-                        .map(|x| x * x)
-                        .sum()
-                };
-                let best_start = grid
-                    .into_iter()
-                    .map(|v| (v, cost(v)))
-                    .min_by(|a, b| a.1.total_cmp(&b.1))
-                    .map_or(cand.nominal, |b| b.0);
-                if let Some(last) = start.last_mut() {
-                    *last = best_start;
-                }
-            }
-            let ft = q.fit(&fc, &start, &others, &train, &cur_train.winds);
-            let mut fixed = others.clone();
-            fixed.extend(fc.iter().copied().zip(ft.values.iter().copied()));
-            let fh = q.fit(&[], &[], &fixed, &hold, &cur_hold.winds);
-            // judged on the channels the effect shows in (an effect on one channel cannot
-            // explain much of the total): the best single channel's, provided its channels
-            // together gain (a channel dominated by gusts would otherwise hide what a bias
-            // does to the GNSS channels)
-            let own = 1.0 - fh.sse_on(cand.channels) / cur_hold.sse_on(cand.channels).max(1e-300);
-            let gain = if own > 0.0 {
-                cand.channels
-                    .iter()
-                    .map(|c| c.index())
-                    .filter(|&c| cur_hold.sse_ch[c] > 0.0)
-                    .map(|c| 1.0 - fh.sse_ch[c] / cur_hold.sse_ch[c])
-                    .fold(own, f64::max)
-            } else {
-                own
-            };
-            let total_gain = 1.0 - fh.sse / cur_hold.sse.max(1e-300);
-            let delta_bic = n_eff * (ft.sse / cur_train.sse.max(1e-300)).ln() + n_eff.ln();
-            let value = ft.values[fc.len() - 1];
-            let sigma = ft.sigmas[fc.len() - 1] * n_ratio.sqrt();
-            let z = (value - cand.nominal).abs() / sigma.max(1e-300);
-            let ok = gain >= MIN_HOLDOUT_GAIN
-                && delta_bic < -MIN_BIC_DROP
-                && z >= MIN_Z
-                && (value - cand.nominal).abs() >= cand.min_effect;
-            results.push(CandidateResult {
-                round,
-                id: cand.id.to_string(),
-                value,
-                sigma,
-                holdout_gain: gain,
-                holdout_gain_total: total_gain,
-                delta_bic,
-                accepted: false,
-            });
+            let trial = self.try_candidate(q, current, cand, round);
+            self.results.push(trial.result);
             // the round's winner: the most held-out evidence on all its problem's channels
-            if ok && best.as_ref().is_none_or(|b| total_gain > b.1) {
-                best = Some((results.len() - 1, total_gain, ft));
+            if trial.ok && best.as_ref().is_none_or(|b| trial.total_gain > b.1) {
+                best = Some((self.results.len() - 1, trial.total_gain, trial.fit));
             }
         }
         let Some((idx, _, ft)) = best else {
-            break;
+            return false;
         };
-        results[idx].accepted = true;
-        let id = results[idx].id.clone();
-        let Some(cand) = cands.iter().find(|c| c.id == id).copied() else {
-            break;
+        self.results[idx].accepted = true;
+        let id = self.results[idx].id.clone();
+        let Some(cand) = self.cands.iter().find(|c| c.id == id).copied() else {
+            return false;
         };
+        self.accept(cand, &ft, &selected);
+        true
+    }
+
+    /// Fits one candidate on the training segments with the current model and judges it
+    /// on the held-out ones.
+    fn try_candidate(
+        &self,
+        q: &Problem,
+        current: &Current,
+        cand: &Candidate,
+        round: usize,
+    ) -> Trial {
+        let (cur_train, cur_hold, n_eff, n_ratio) = current;
+        let (split, free_c) = (self.split, self.free_c());
+        // the candidate and what it is fitted with: a GNSS-only candidate alone (the other
+        // effects held: the GNSS channels cannot see the aerodynamic ones)
+        let (fc, mut start, others): (Vec<Candidate>, Vec<f64>, Vec<(Candidate, f64)>) =
+            if cand.gnss_only {
+                let mut others = self.held.clone();
+                others.extend(free_c.iter().copied().zip(cur_train.values.iter().copied()));
+                (vec![*cand], vec![cand.nominal], others)
+            } else {
+                let mut fc = free_c.clone();
+                fc.push(*cand);
+                let mut start = cur_train.values.clone();
+                start.push(cand.nominal);
+                (fc, start, self.held.clone())
+            };
+        // a cost that is not convex in the value: start from the best of a coarse grid
+        if let Some(grid) = cand.grid() {
+            let best_start = self.best_of_grid(q, grid, &fc, &start, &others, cur_train);
+            if let Some(last) = start.last_mut() {
+                *last = best_start.unwrap_or(cand.nominal);
+            }
+        }
+        let ft = q.fit(&fc, &start, &others, &split.train, &cur_train.winds);
+        let mut fixed = others.clone();
+        fixed.extend(fc.iter().copied().zip(ft.values.iter().copied()));
+        let fh = q.fit(&[], &[], &fixed, &split.hold, &cur_hold.winds);
+        // judged on the channels the effect shows in (an effect on one channel cannot
+        // explain much of the total): the best single channel's, provided its channels
+        // together gain (a channel dominated by gusts would otherwise hide what a bias
+        // does to the GNSS channels)
+        let own = 1.0 - fh.sse_on(cand.channels) / cur_hold.sse_on(cand.channels).max(1e-300);
+        let gain = if own > 0.0 {
+            cand.channels
+                .iter()
+                .map(|c| c.index())
+                .filter(|&c| cur_hold.sse_ch[c] > 0.0)
+                .map(|c| 1.0 - fh.sse_ch[c] / cur_hold.sse_ch[c])
+                .fold(own, f64::max)
+        } else {
+            own
+        };
+        let total_gain = 1.0 - fh.sse / cur_hold.sse.max(1e-300);
+        let delta_bic = n_eff * (ft.sse / cur_train.sse.max(1e-300)).ln() + n_eff.ln();
+        let value = ft.values[fc.len() - 1];
+        let sigma = ft.sigmas[fc.len() - 1] * n_ratio.sqrt();
+        let z = (value - cand.nominal).abs() / sigma.max(1e-300);
+        let ok = gain >= MIN_HOLDOUT_GAIN
+            && delta_bic < -MIN_BIC_DROP
+            && z >= MIN_Z
+            && (value - cand.nominal).abs() >= cand.min_effect;
+        let result = CandidateResult {
+            round,
+            id: cand.id.to_string(),
+            value,
+            sigma,
+            holdout_gain: gain,
+            holdout_gain_total: total_gain,
+            delta_bic,
+            accepted: false,
+        };
+        Trial {
+            result,
+            ok,
+            total_gain,
+            fit: ft,
+        }
+    }
+
+    /// The value of a coarse grid with the least training cost (the candidate is the last
+    /// of `fc`, the others held).
+    fn best_of_grid(
+        &self,
+        q: &Problem,
+        grid: Vec<f64>,
+        fc: &[Candidate],
+        start: &[f64],
+        others: &[(Candidate, f64)],
+        cur_train: &Fit,
+    ) -> Option<f64> {
+        let (oc, ov): (Vec<Candidate>, Vec<f64>) = others.iter().copied().unzip();
+        let cost = |v: f64| -> f64 {
+            let mut vals = start.to_vec();
+            if let Some(last) = vals.last_mut() {
+                *last = v;
+            }
+            let e = effects_of(&effects_of(&q.base, &oc, &ov), fc, &vals);
+            q.residuals(&self.train_ep, &e, &cur_train.winds)
+                .iter()
+                .filter(|x| x.is_finite())
+                .map(|x| x * x)
+                .sum()
+        };
+        grid.into_iter()
+            .map(|v| (v, cost(v)))
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .map(|b| b.0)
+    }
+
+    /// Selects the round's winner: refitted on all the data with the effects selected
+    /// before (which the refit moves), and reported with the residual RMS on its channels
+    /// before and after.
+    fn accept(&mut self, cand: Candidate, ft: &Fit, selected: &[(Candidate, f64)]) {
+        let (p, all_epochs) = (self.p, &self.split.all_epochs);
         let (sel_c, sel_v): (Vec<Candidate>, Vec<f64>) = selected.iter().copied().unzip();
         let before_e = effects_of(&p.base, &sel_c, &sel_v);
-        let before_rms = p.channel_rms(&before_e, &current_all.winds, &all_epochs);
-        // refit on all the data
+        let before_rms = p.channel_rms(&before_e, &self.current_all.winds, all_epochs);
         let (value, sigma_fit, sigma_ratio, all_fit) = if cand.gnss_only {
-            let g = pg.fit(&[cand], &ft.values, &selected, &every, &current_all.winds);
-            let value = g.values.first().copied().unwrap_or(cand.nominal);
-            held.push((cand, value));
-            let all_fit = p.fit(&free_c, &free_v, &held, &every, &current_all.winds);
-            let mut all = held.clone();
-            all.extend(free_c.iter().copied().zip(all_fit.values.iter().copied()));
-            let (c, v): (Vec<Candidate>, Vec<f64>) = all.into_iter().unzip();
-            let ratio = g.n as f64
-                / effective_n(&pg.residuals(&all_epochs, &effects_of(&pg.base, &c, &v), &g.winds));
-            let s = g.sigmas.first().copied().unwrap_or(f64::INFINITY);
-            (value, s, ratio, all_fit)
+            self.refit_held(cand, ft, selected)
         } else {
-            let mut fc = free_c.clone();
-            fc.push(cand);
-            let all_fit = p.fit(&fc, &ft.values, &held, &every, &current_all.winds);
-            free = fc
-                .iter()
-                .copied()
-                .zip(all_fit.values.iter().copied())
-                .collect();
-            let mut all = held.clone();
-            all.extend(free.iter().copied());
-            let (c, v): (Vec<Candidate>, Vec<f64>) = all.into_iter().unzip();
-            let ratio = all_fit.n as f64
-                / effective_n(&p.residuals(
-                    &all_epochs,
-                    &effects_of(&p.base, &c, &v),
-                    &all_fit.winds,
-                ));
-            let value = all_fit.values.last().copied().unwrap_or(cand.nominal);
-            let s = all_fit.sigmas.last().copied().unwrap_or(f64::INFINITY);
-            (value, s, ratio, all_fit)
+            self.refit_free(cand, ft)
         };
         // the refit moves the effects selected earlier
-        for f in found.iter_mut() {
-            if let Some((_, v)) = free.iter().find(|(c, _)| c.id == f.id) {
+        for f in self.found.iter_mut() {
+            if let Some((_, v)) = self.free.iter().find(|(c, _)| c.id == f.id) {
                 f.value = *v;
             }
         }
-        let (all_c, all_v): (Vec<Candidate>, Vec<f64>) = free.iter().chain(&held).copied().unzip();
+        let (all_c, all_v): (Vec<Candidate>, Vec<f64>) = self.selected().into_iter().unzip();
         let after_e = effects_of(&p.base, &all_c, &all_v);
-        let after_rms = p.channel_rms(&after_e, &all_fit.winds, &all_epochs);
+        let after_rms = p.channel_rms(&after_e, &all_fit.winds, all_epochs);
         let pick = |m: &[Option<f64>; NCH]| -> BTreeMap<String, f64> {
             cand.channels
                 .iter()
                 .filter_map(|&c| m[c.index()].map(|x| (c.name().to_string(), x)))
                 .collect()
         };
-        found.push(FoundEffect {
+        self.found.push(FoundEffect {
             id: cand.id.to_string(),
             value,
             sigma: sigma_fit * sigma_ratio.max(1.0).sqrt(),
@@ -310,22 +420,83 @@ pub fn diagnose(
             rms_before: pick(&before_rms),
             rms_after: pick(&after_rms),
         });
-        current_all = all_fit;
+        self.current_all = all_fit;
     }
-    let selected: Vec<(Candidate, f64)> = free.iter().chain(&held).copied().collect();
-    if found.is_empty() {
-        notes.push("no candidate effect explains a significant part of the residual".into());
+
+    /// A GNSS-only winner: fitted on the GNSS channels on all the data, then held; the
+    /// free effects refitted around it. Returns its value, sigma, sample ratio and the fit.
+    fn refit_held(
+        &mut self,
+        cand: Candidate,
+        ft: &Fit,
+        selected: &[(Candidate, f64)],
+    ) -> (f64, f64, f64, Fit) {
+        let (p, pg, every) = (self.p, self.pg, &self.split.every);
+        let (free_c, free_v) = (self.free_c(), self.free_v());
+        let winds = &self.current_all.winds;
+        let g = pg.fit(&[cand], &ft.values, selected, every, winds);
+        let value = g.values.first().copied().unwrap_or(cand.nominal);
+        self.held.push((cand, value));
+        let all_fit = p.fit(&free_c, &free_v, &self.held, every, winds);
+        let mut all = self.held.clone();
+        all.extend(free_c.iter().copied().zip(all_fit.values.iter().copied()));
+        let (c, v): (Vec<Candidate>, Vec<f64>) = all.into_iter().unzip();
+        let e = effects_of(&pg.base, &c, &v);
+        let ratio = g.n as f64 / effective_n(&pg.residuals(&self.split.all_epochs, &e, &g.winds));
+        let s = g.sigmas.first().copied().unwrap_or(f64::INFINITY);
+        (value, s, ratio, all_fit)
     }
+
+    /// A winner on all channels: the free effects and it refitted on all the data.
+    fn refit_free(&mut self, cand: Candidate, ft: &Fit) -> (f64, f64, f64, Fit) {
+        let p = self.p;
+        let mut fc = self.free_c();
+        fc.push(cand);
+        let all_fit = p.fit(
+            &fc,
+            &ft.values,
+            &self.held,
+            &self.split.every,
+            &self.current_all.winds,
+        );
+        self.free = fc
+            .iter()
+            .copied()
+            .zip(all_fit.values.iter().copied())
+            .collect();
+        let mut all = self.held.clone();
+        all.extend(self.free.iter().copied());
+        let (c, v): (Vec<Candidate>, Vec<f64>) = all.into_iter().unzip();
+        let e = effects_of(&p.base, &c, &v);
+        let ratio = all_fit.n as f64
+            / effective_n(&p.residuals(&self.split.all_epochs, &e, &all_fit.winds));
+        let value = all_fit.values.last().copied().unwrap_or(cand.nominal);
+        let s = all_fit.sigmas.last().copied().unwrap_or(f64::INFINITY);
+        (value, s, ratio, all_fit)
+    }
+}
+
+/// The diagnosis: the selected model's residuals against the nominal one's, overall, by
+/// segment and by flight condition.
+fn conclude(
+    p: &Problem,
+    split: &Split,
+    base: &Fit,
+    sel: Selection,
+    notes: Vec<String>,
+) -> Diagnosis {
+    let (data, nominal, all_epochs) = (p.data, p.base, &split.all_epochs);
+    let selected = sel.selected();
     let sel_c: Vec<Candidate> = selected.iter().map(|s| s.0).collect();
     let sel_v: Vec<f64> = selected.iter().map(|s| s.1).collect();
     let final_e = effects_of(&p.base, &sel_c, &sel_v);
     let final_w = if selected.is_empty() {
         base.winds.clone()
     } else {
-        current_all.winds.clone()
+        sel.current_all.winds.clone()
     };
-    let rms_after = p.channel_rms(&final_e, &final_w, &all_epochs);
-
+    let rms_before = p.channel_rms(&nominal, &base.winds, all_epochs);
+    let rms_after = p.channel_rms(&final_e, &final_w, all_epochs);
     // where: by segment and by flight condition
     let mut series = ResidualSeries::default();
     for k in 0..data.epochs.len() {
@@ -337,7 +508,7 @@ pub fn diagnose(
         series.before.push(rb);
         series.after.push(ra);
     }
-    let segments = (0..nseg)
+    let segments = (0..data.segments)
         .map(|s| {
             let ep: Vec<usize> = all_epochs
                 .iter()
@@ -348,7 +519,7 @@ pub fn diagnose(
             let t1 = ep.last().map_or(0.0, |&k| data.epochs[k].t1);
             SegmentStats {
                 t_s: (t0, t1),
-                held_out: hold[s],
+                held_out: split.hold[s],
                 wind_ned_mps: [final_w[s].x, final_w[s].y, final_w[s].z],
                 rms_before: rms_map(&p.channel_rms(&nominal, &base.winds, &ep)),
                 rms_after: rms_map(&p.channel_rms(&final_e, &final_w, &ep)),
@@ -356,16 +527,16 @@ pub fn diagnose(
         })
         .collect();
     let conditions = condition_bins(&series);
-    Ok(Diagnosis {
-        effects: found,
+    Diagnosis {
+        effects: sel.found,
         residual_rms_before: rms_map(&rms_before),
         residual_rms_after: rms_map(&rms_after),
-        raw_rms_before: rms_map(&p.raw_rms(&nominal, &base.winds, &all_epochs)),
-        raw_rms_after: rms_map(&p.raw_rms(&final_e, &final_w, &all_epochs)),
-        candidates: results,
+        raw_rms_before: rms_map(&p.raw_rms(&nominal, &base.winds, all_epochs)),
+        raw_rms_after: rms_map(&p.raw_rms(&final_e, &final_w, all_epochs)),
+        candidates: sel.results,
         segments,
         conditions,
         notes,
         series,
-    })
+    }
 }
