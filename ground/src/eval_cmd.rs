@@ -274,8 +274,7 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<Evaluation> {
         w.flush()?;
     }
     if let Some(p) = &args.plot {
-        crate::plot::plot_panels(p, &panels)
-            .map_err(|e| anyhow::anyhow!("cannot draw {}: {e}", p.display()))?;
+        crate::plot::plot_panels(p, &panels)?;
     }
     Ok(eval)
 }

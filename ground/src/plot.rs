@@ -10,12 +10,35 @@ use std::sync::OnceLock;
 const FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
 const FAMILY: &str = "airdata-sans";
 
-fn font() -> Result<(), String> {
+/// Why a plot could not be drawn.
+#[derive(Debug, thiserror::Error)]
+pub enum PlotError {
+    /// The embedded font did not load.
+    #[error("cannot load the embedded font")]
+    Font,
+    /// Drawing or writing the file failed.
+    #[error("cannot draw {path}: {message}")]
+    Draw {
+        /// The PNG.
+        path: std::path::PathBuf,
+        /// The drawing library's message.
+        message: String,
+    },
+}
+
+/// The error of drawing `path`.
+fn draw<E: std::fmt::Display>(path: &Path) -> impl Fn(E) -> PlotError + '_ {
+    move |e| PlotError::Draw {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    }
+}
+
+fn font() -> Result<(), PlotError> {
     static REGISTERED: OnceLock<bool> = OnceLock::new();
     let ok = *REGISTERED
         .get_or_init(|| plotters::style::register_font(FAMILY, FontStyle::Normal, FONT).is_ok());
-    ok.then_some(())
-        .ok_or_else(|| "cannot load the embedded font".to_string())
+    ok.then_some(()).ok_or(PlotError::Font)
 }
 
 /// One quantity over time: truth (optional) and one series per estimator.
@@ -60,11 +83,11 @@ fn range(panel: &Panel) -> (f64, f64, f64, f64) {
 }
 
 /// Draws the panels stacked in one PNG.
-pub fn plot_panels(path: &Path, panels: &[Panel]) -> Result<(), String> {
+pub fn plot_panels(path: &Path, panels: &[Panel]) -> Result<(), PlotError> {
     font()?;
     let height = 260 * panels.len().max(1) as u32;
     let root = BitMapBackend::new(path, (1400, height)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| e.to_string())?;
+    root.fill(&WHITE).map_err(draw(path))?;
     let areas = root.split_evenly((panels.len().max(1), 1));
     for (panel, area) in panels.iter().zip(areas.iter()) {
         let (t0, t1, y0, y1) = range(panel);
@@ -74,20 +97,20 @@ pub fn plot_panels(path: &Path, panels: &[Panel]) -> Result<(), String> {
             .x_label_area_size(28)
             .y_label_area_size(60)
             .build_cartesian_2d(t0..t1, y0..y1)
-            .map_err(|e| e.to_string())?;
+            .map_err(draw(path))?;
         chart
             .configure_mesh()
             .x_desc("t (s)")
             .label_style((FAMILY, 13))
             .draw()
-            .map_err(|e| e.to_string())?;
+            .map_err(draw(path))?;
         if !panel.truth.is_empty() {
             chart
                 .draw_series(LineSeries::new(
                     panel.truth.iter().copied(),
                     BLACK.stroke_width(2),
                 ))
-                .map_err(|e| e.to_string())?
+                .map_err(draw(path))?
                 .label("truth")
                 .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], BLACK));
         }
@@ -95,7 +118,7 @@ pub fn plot_panels(path: &Path, panels: &[Panel]) -> Result<(), String> {
             let color = COLORS[k % COLORS.len()];
             chart
                 .draw_series(LineSeries::new(data.iter().copied(), color))
-                .map_err(|e| e.to_string())?
+                .map_err(draw(path))?
                 .label(name.as_str())
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], color));
         }
@@ -105,9 +128,9 @@ pub fn plot_panels(path: &Path, panels: &[Panel]) -> Result<(), String> {
             .background_style(WHITE.mix(0.8))
             .border_style(BLACK)
             .draw()
-            .map_err(|e| e.to_string())?;
+            .map_err(draw(path))?;
     }
-    root.present().map_err(|e| e.to_string())
+    root.present().map_err(draw(path))
 }
 
 /// The residuals of a diagnosis, before and after, per channel: over time (`vs_condition`
@@ -116,7 +139,7 @@ pub fn plot_residuals(
     d: &airdata::diagnose::Diagnosis,
     path: &Path,
     vs_condition: bool,
-) -> anyhow::Result<()> {
+) -> Result<(), PlotError> {
     use airdata::diagnose::CHANNELS;
     let s = &d.series;
     let channels: Vec<usize> = (0..CHANNELS.len())
@@ -149,12 +172,12 @@ pub fn plot_residuals(
                 ],
             })
             .collect();
-        return plot_panels(path, &panels).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()));
+        return plot_panels(path, &panels);
     }
-    font().map_err(|e| anyhow::anyhow!(e))?;
+    font()?;
     let rows = channels.len().max(1);
     let root = BitMapBackend::new(path, (1400, 260 * rows as u32)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
+    root.fill(&WHITE).map_err(draw(path))?;
     let areas = root.split_evenly((rows, 2));
     type Getter = fn(&airdata::diagnose::Condition) -> f64;
     let conds: [(&str, Getter); 2] = [
@@ -188,18 +211,18 @@ pub fn plot_residuals(
                 .x_label_area_size(28)
                 .y_label_area_size(60)
                 .build_cartesian_2d(x0..x1, y0..y1)
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
+                .map_err(draw(path))?;
             chart
                 .configure_mesh()
                 .x_desc(*xname)
                 .label_style((FAMILY, 13))
                 .draw()
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
+                .map_err(draw(path))?;
             for (k, (label, data)) in [("before", b), ("after", a)].into_iter().enumerate() {
                 let color = COLORS[k];
                 chart
                     .draw_series(data.iter().map(|p| Circle::new(*p, 1, color.filled())))
-                    .map_err(|e| anyhow::anyhow!("{e}"))?
+                    .map_err(draw(path))?
                     .label(label)
                     .legend(move |(x, y)| Circle::new((x + 8, y), 3, color.filled()));
             }
@@ -209,8 +232,8 @@ pub fn plot_residuals(
                 .background_style(WHITE.mix(0.8))
                 .border_style(BLACK)
                 .draw()
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
+                .map_err(draw(path))?;
         }
     }
-    root.present().map_err(|e| anyhow::anyhow!("{e}"))
+    root.present().map_err(draw(path))
 }

@@ -4,13 +4,17 @@
 //! `cargo run --release -p onboard --example publish_rate`
 //!
 //! 1. encode + put of raw frames on an advanced publisher with a loopback subscriber;
-//! 2. the whole node (five estimators, decimation 1, estimates at 10 Hz) as fast as it goes;
+//! 2. the node's core alone (`onboard::pipeline`: every estimator, decimation 1, estimates at
+//!    10 Hz, wire encoding) on frames simulated beforehand, then the whole node on the same
+//!    frames with Zenoh, as fast as it goes (heartbeat 10 ms, so the end-of-flight linger
+//!    of five heartbeats adds 50 ms);
 //! 3. the node at its defaults on 60 s of `wenz2016`: bytes per second per vehicle.
 
 use airdata::estimators::SensorFrame;
 use airdata::sim::{Scenario, SimOptions, Simulation};
 use airdata::{keys, wire};
 use onboard::node::{run_node, zenoh_config, NodeConfig, Source, SourceSpec};
+use onboard::pipeline::Pipeline;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
@@ -24,6 +28,20 @@ fn source(duration_s: f64) -> Result<Source, Box<dyn std::error::Error + Send + 
             ..Default::default()
         },
     })?)
+}
+
+type Simulated = (airdata::estimators::AircraftInfo, bool, Vec<SensorFrame>);
+
+/// A `wenz2016` flight simulated beforehand (so the simulator's time is not the node's).
+fn simulated(duration_s: f64) -> Result<Simulated, Box<dyn std::error::Error + Send + Sync>> {
+    let sc = Scenario::load("wenz2016")?;
+    let options = SimOptions {
+        duration_s: Some(duration_s),
+        ..Default::default()
+    };
+    let sim = Simulation::new(&sc, &options)?;
+    let info = airdata::estimators::AircraftInfo::from_aircraft(sim.aircraft());
+    Ok((info, true, sim.map(|r| SensorFrame::from(&r)).collect()))
 }
 
 #[tokio::main(flavor = "multi_thread", worker_threads = 2)]
@@ -83,15 +101,37 @@ async fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
     );
     publisher.undeclare().await?;
 
-    // 2. whole node as fast as possible
+    // 2. the core alone, then the whole node, as fast as possible, on frames simulated first
+    let (info, has_controls, frames) = simulated(300.0)?;
     let mut cfg = NodeConfig::new("bench-fast");
     cfg.speed = f64::INFINITY;
     cfg.raw_decimation = 1;
+    cfg.heartbeat_s = 0.01;
+    let (ests, skipped) = airdata::estimators::build_all(&info, has_controls);
+    let n_est = ests.len();
+    let flight = airdata::protocol::FlightId::new(0, 0);
+    let mut core = Pipeline::new(cfg.clone(), flight, ests, skipped, Instant::now());
     let t0 = Instant::now();
-    let report = run_node(&node, source(300.0)?, cfg, std::future::pending()).await?;
+    let mut out = 0usize;
+    for f in &frames {
+        out += core.frame(*f, Instant::now()).len();
+    }
     let secs = t0.elapsed().as_secs_f64();
     println!(
-        "node, 5 estimators, every frame published: {} frames in {secs:.3} s = {:.0} frames/s",
+        "node core, {n_est} estimators, every frame encoded: {} frames in {secs:.3} s = {:.0} frames/s ({out} messages)",
+        frames.len(),
+        frames.len() as f64 / secs
+    );
+    let replay = Source {
+        info,
+        has_controls,
+        frames: Box::new(frames.into_iter().map(Ok)),
+    };
+    let t0 = Instant::now();
+    let report = run_node(&node, replay, cfg, std::future::pending()).await?;
+    let secs = t0.elapsed().as_secs_f64();
+    println!(
+        "node, {n_est} estimators, every frame published: {} frames in {secs:.3} s = {:.0} frames/s",
         report.frames_published,
         report.frames_published as f64 / secs
     );

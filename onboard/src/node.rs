@@ -13,7 +13,7 @@
 pub use crate::pipeline::NodeReport;
 use crate::pipeline::{self, Output, Pipeline, Request};
 use airdata::estimators::{build_all, AircraftInfo, Estimator, SensorFrame};
-use airdata::flightlog::{FlightLogReader, Metadata};
+use airdata::flightlog::{FlightLogReader, LogError, Metadata};
 use airdata::keys;
 use airdata::protocol::{
     self, ControlError, ControlErrorReply, FlightId, NodeDescription, ProtocolError,
@@ -64,10 +64,15 @@ pub enum SourceSpec {
     Replay(PathBuf),
 }
 
-impl std::str::FromStr for SourceSpec {
-    type Err = String;
+/// A source that is neither `sim:` nor `replay:`.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("source '{0}' must be sim:SCENARIO or replay:FLIGHT.csv")]
+pub struct BadSourceSpec(pub String);
 
-    fn from_str(s: &str) -> Result<Self, String> {
+impl std::str::FromStr for SourceSpec {
+    type Err = BadSourceSpec;
+
+    fn from_str(s: &str) -> Result<Self, BadSourceSpec> {
         if let Some(sc) = s.strip_prefix("sim:") {
             Ok(Self::Sim {
                 scenario: sc.to_string(),
@@ -76,12 +81,13 @@ impl std::str::FromStr for SourceSpec {
         } else if let Some(p) = s.strip_prefix("replay:") {
             Ok(Self::Replay(PathBuf::from(p)))
         } else {
-            Err(format!(
-                "source '{s}' must be sim:SCENARIO or replay:FLIGHT.csv"
-            ))
+            Err(BadSourceSpec(s.to_string()))
         }
     }
 }
+
+/// Frames in time order; an `Err` ends the stream (a read error of a replayed log).
+pub type Frames = Box<dyn Iterator<Item = Result<SensorFrame, LogError>> + Send>;
 
 /// A stream of frames with what is known about the aircraft.
 pub struct Source {
@@ -90,7 +96,7 @@ pub struct Source {
     /// Whether frames carry control inputs.
     pub has_controls: bool,
     /// The frames; an `Err` ends the stream (a read error of a replayed log).
-    pub frames: Box<dyn Iterator<Item = Result<SensorFrame, String>> + Send>,
+    pub frames: Frames,
 }
 
 impl std::fmt::Debug for Source {
@@ -139,10 +145,7 @@ impl Source {
                 Ok(Self {
                     info,
                     has_controls,
-                    frames: Box::new(reader.map(|r| {
-                        r.map(|row| SensorFrame::from(&row))
-                            .map_err(|e| e.to_string())
-                    })),
+                    frames: Box::new(reader.map(|r| r.map(|row| SensorFrame::from(&row)))),
                 })
             }
         }
@@ -409,7 +412,7 @@ pub async fn run_node_with(
 /// `shutdown` ended it.
 async fn fly(
     pipeline: &mut Pipeline,
-    mut frames: Box<dyn Iterator<Item = Result<SensorFrame, String>> + Send>,
+    mut frames: Frames,
     publishers: &Publishers,
     mut commands: mpsc::Receiver<Command>,
     config: &NodeConfig,
@@ -424,7 +427,7 @@ async fn fly(
         }
         let frame = match frames.next() {
             None => return (Ok(()), false),
-            Some(Err(e)) => return (Err(NodeError::Source(e)), false),
+            Some(Err(e)) => return (Err(NodeError::Source(e.to_string())), false),
             Some(Ok(f)) => f,
         };
         if config.speed.is_finite() && frame.t_s.is_finite() {

@@ -330,17 +330,19 @@ impl Aircraft {
     }
 
     /// The corrections as effect values (nominal where none).
-    pub fn correction_effects(&self) -> Result<crate::sim::effects::Effects, String> {
+    pub fn correction_effects(
+        &self,
+    ) -> Result<crate::sim::effects::Effects, crate::sim::effects::EffectError> {
         let mut e = crate::sim::effects::Effects::default();
         for (id, v) in &self.corrections {
-            e.compose(id, *v)
-                .map_err(|err| format!("corrections.{id}: {err}"))?;
+            e.compose(id, *v)?;
         }
         Ok(e)
     }
 
     fn validate(&self) -> Result<(), String> {
-        self.correction_effects()?;
+        self.correction_effects()
+            .map_err(|e| format!("corrections: {e}"))?;
         let m = &self.mass;
         let g = &self.geometry;
         let positive = [

@@ -202,30 +202,53 @@ async fn two_vehicles_cross_checked_without_alarm_and_a_faulty_tuning_raises_one
         }
     }
 
-    // uav-b flies again, now a custom aircraft file the ground has never heard of: a new
-    // flight (fresh ground copy, no state of the first), re-run on exactly that model
+    // uav-b flies again, now a custom aircraft file the ground has never heard of, then a
+    // `_corrected.toml` as `ground diagnose` writes it (corrections on top of the model): each
+    // a new flight (fresh ground copy, no state of the one before), re-run on exactly that
+    // model
     let dir = tempfile::tempdir().unwrap();
-    let custom = dir.path().join("x8_custom.toml");
-    let text = include_str!("../../shared/aircraft/x8.toml")
+    let x8 = include_str!("../../shared/aircraft/x8.toml");
+    let custom = x8
         .replace("name = \"x8\"", "name = \"x8_custom\"")
         .replace("c_l_0 = 0.08673556671610734", "c_l_0 = 0.1");
-    assert!(text.contains("x8_custom") && text.contains("c_l_0 = 0.1\n"));
-    std::fs::write(&custom, text).unwrap();
+    assert!(custom.contains("x8_custom") && custom.contains("c_l_0 = 0.1\n"));
+    let mut corrected = airdata::aircraft::Aircraft::load("x8").unwrap();
+    corrected.name = "x8_corrected".into();
+    corrected.corrections = [("lift_scale", 0.9), ("pitot_scale", 1.05)]
+        .into_iter()
+        .map(|(id, v)| (id.to_string(), v))
+        .collect();
+    for (k, (name, text)) in [("x8_custom", custom), ("x8_corrected", corrected.to_toml())]
+        .into_iter()
+        .enumerate()
+    {
+        let file = dir.path().join(format!("{name}.toml"));
+        std::fs::write(&file, text).unwrap();
+        fly_again(&station, &ep, &file, name, k as u32 + 2).await;
+    }
+    g.stop().await;
+}
+
+/// Flies uav-b again (its flight number `flight`) on the aircraft file `file`, and checks
+/// the ground re-ran every estimator on exactly that model: compared, zero differences.
+async fn fly_again(station: &Station, ep: &str, file: &std::path::Path, name: &str, flight: u32) {
     let src = Source::open(&SourceSpec::Sim {
         scenario: "wenz2016".into(),
         options: SimOptions {
             duration_s: Some(20.0),
             seed: Some(7),
-            aircraft: Some(custom.to_string_lossy().into_owned()),
+            aircraft: Some(file.to_string_lossy().into_owned()),
             ..Default::default()
         },
     })
     .unwrap();
-    assert_eq!(src.info.model.as_ref().unwrap().name, "x8_custom");
-    let s = peer(&ep).await;
+    let model = src.info.model.as_ref().unwrap();
+    assert_eq!(model.name, name);
+    let corrected = !model.corrections.is_empty();
+    let s = peer(ep).await;
     let mut cfg = NodeConfig::new("uav-b");
     cfg.speed = 10.0;
-    let second = run_node(&s, src, cfg, std::future::pending())
+    let report = run_node(&s, src, cfg, std::future::pending())
         .await
         .unwrap();
     s.close().await.unwrap();
@@ -234,40 +257,61 @@ async fn two_vehicles_cross_checked_without_alarm_and_a_faulty_tuning_raises_one
         let done = station.state.lock().unwrap().vehicles["uav-b"]
             .end
             .as_ref()
-            .is_some_and(|e| e.frames_published == second.frames_published);
+            .is_some_and(|e| e.frames_published == report.frames_published);
         if done {
             break;
         }
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
     tokio::time::sleep(Duration::from_millis(500)).await;
-    {
-        let state = station.state.lock().unwrap();
-        let vs = &state.vehicles["uav-b"];
-        assert_eq!(vs.flight, 2);
-        assert_eq!(
-            vs.frames, second.frames_published,
-            "second flight's frames only"
-        );
-        assert_eq!(vs.missed, 0);
-        assert!(vs.alarms.is_empty(), "{:?}", vs.alarms);
-        assert_eq!(vs.crosscheck.len(), ESTIMATOR_NAMES.len());
-        for (name, cc) in &vs.crosscheck {
-            for (q, c) in cc {
-                assert!(c.compared >= 150, "{name} {q}: {}", c.compared);
-                assert_eq!(c.last_difference, 0.0, "{name} {q}");
-            }
+    let state = station.state.lock().unwrap();
+    let vs = &state.vehicles["uav-b"];
+    assert_eq!(vs.flight, flight, "{name}");
+    assert_eq!(
+        vs.frames, report.frames_published,
+        "{name}: this flight's frames only"
+    );
+    assert_eq!(vs.missed, 0);
+    assert!(vs.alarms.is_empty(), "{name}: {:?}", vs.alarms);
+    assert_eq!(vs.crosscheck.len(), ESTIMATOR_NAMES.len(), "{name}");
+    for (est, cc) in &vs.crosscheck {
+        for (q, c) in cc {
+            assert!(c.compared >= 150, "{name} {est} {q}: {}", c.compared);
+            assert_eq!(c.last_difference, 0.0, "{name} {est} {q}");
         }
-        // the history holds the second flight (20 s at 10 Hz), not the first (30 s)
-        let h = &vs.history["wenz2016"];
-        assert!(
-            h.len() <= 201,
-            "history of the second flight only: {}",
-            h.len()
-        );
-        assert!(h.back().unwrap().onboard.t_s <= 20.0 + 1e-9);
     }
-    g.stop().await;
+    // the corrections matter (so a ground copy without them would have differed): on the
+    // same flight, borup2016 on the model without its corrections estimates otherwise
+    if corrected {
+        let [with, without] = [false, true].map(|strip| {
+            let src = Source::open(&SourceSpec::Sim {
+                scenario: "wenz2016".into(),
+                options: SimOptions {
+                    duration_s: Some(20.0),
+                    seed: Some(7),
+                    aircraft: Some(file.to_string_lossy().into_owned()),
+                    ..Default::default()
+                },
+            })
+            .unwrap();
+            let mut info = src.info.clone();
+            if strip {
+                info.model.as_mut().unwrap().corrections.clear();
+            }
+            let cfg = airdata::estimators::borup2016::Borup2016Config::default();
+            let mut b = airdata::estimators::borup2016::Borup2016::new(&info, cfg).unwrap();
+            let mut last = None;
+            for f in src.frames {
+                last = Some(airdata::estimators::Estimator::step(&mut b, &f.unwrap()));
+            }
+            last.unwrap().airspeed_mps.value
+        });
+        assert!((with - without).abs() > 0.05, "{name}: {with} vs {without}");
+    }
+    // the history holds this flight (20 s at 10 Hz), not the first (30 s)
+    let h = &vs.history["wenz2016"];
+    assert!(h.len() <= 201, "history of this flight only: {}", h.len());
+    assert!(h.back().unwrap().onboard.t_s <= 20.0 + 1e-9);
 }
 
 /// The end of a flight is the vehicle's end message and the station's acknowledgement, not

@@ -66,19 +66,19 @@ pub(super) fn apply(
                         frame: f,
                     });
                 }
-                Err(why) => vs.refuse(why),
+                Err(why) => vs.refuse(why.to_string()),
             }
         }
         Event::Estimate(v, estimate) => {
             vs.after_end();
             match estimate {
                 Ok((name, e)) => estimate_in(vs, cfg, v, name, e, seen),
-                Err(why) => vs.refuse(why),
+                Err(why) => vs.refuse(why.to_string()),
             }
         }
         Event::Status(_, status) => match status {
             Ok(s) => vs.status = Some(s),
-            Err(why) => vs.refuse(why),
+            Err(why) => vs.refuse(why.to_string()),
         },
         Event::End(v, end) => match end {
             Ok(end) => {
@@ -89,7 +89,7 @@ pub(super) fn apply(
                 });
                 vs.end = Some(end);
             }
-            Err(why) => vs.refuse(why),
+            Err(why) => vs.refuse(why.to_string()),
         },
     }
 }

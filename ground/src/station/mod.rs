@@ -258,45 +258,49 @@ pub struct Station {
     pub config: CrossCheckConfig,
 }
 
+/// Why a payload was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+enum Refused {
+    #[error("bad raw frame: {0}")]
+    Frame(wire::WireError),
+    #[error("bad estimate: {0}")]
+    Estimate(wire::WireError),
+    #[error(transparent)]
+    Message(#[from] protocol::ProtocolError),
+}
+
 /// What the station's core is told, payloads already decoded (outside the state lock; a
 /// payload that did not decode carries why, and is refused and counted).
 #[allow(clippy::large_enum_variant)]
 #[derive(Debug)]
 enum Event {
     Alive(String, bool),
-    Frame(String, Result<SensorFrame, String>),
-    Estimate(String, Result<(String, Estimate), String>),
-    Status(String, Result<Status, String>),
-    End(String, Result<EndOfFlight, String>),
+    Frame(String, Result<SensorFrame, Refused>),
+    Estimate(String, Result<(String, Estimate), Refused>),
+    Status(String, Result<Status, Refused>),
+    End(String, Result<EndOfFlight, Refused>),
     Miss(String, u32),
     Config(String, Box<Option<(FlightId, AircraftInfo, bool)>>),
 }
 
 impl Event {
     fn frame(vehicle: String, payload: &[u8]) -> Self {
-        let f = wire::decode_frame(payload).map_err(|e| format!("bad raw frame: {e}"));
-        Event::Frame(vehicle, f)
+        Event::Frame(vehicle, wire::decode_frame(payload).map_err(Refused::Frame))
     }
 
     fn estimate(vehicle: String, payload: &[u8]) -> Self {
         let e = wire::decode_estimate(payload)
             .map(|(name, e)| (name.to_string(), e))
-            .map_err(|e| format!("bad estimate: {e}"));
+            .map_err(Refused::Estimate);
         Event::Estimate(vehicle, e)
     }
 
     fn status(vehicle: String, payload: &[u8]) -> Self {
-        Event::Status(
-            vehicle,
-            protocol::decode(payload).map_err(|e| e.to_string()),
-        )
+        Event::Status(vehicle, protocol::decode(payload).map_err(Refused::from))
     }
 
     fn end(vehicle: String, payload: &[u8]) -> Self {
-        Event::End(
-            vehicle,
-            protocol::decode(payload).map_err(|e| e.to_string()),
-        )
+        Event::End(vehicle, protocol::decode(payload).map_err(Refused::from))
     }
 
     fn vehicle(&self) -> &str {

@@ -129,15 +129,32 @@ pub struct Borup2016 {
     last: Option<Estimate>,
 }
 
+/// Why the observer cannot run.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum Borup2016Error {
+    /// No aircraft model.
+    #[error("needs an aircraft model (--aircraft or the log's aircraft metadata)")]
+    NoModel,
+    /// The model's corrections are not valid effects.
+    #[error("aircraft '{aircraft}': corrections: {source}")]
+    Corrections {
+        /// The aircraft's name.
+        aircraft: String,
+        /// What is wrong with them.
+        source: crate::sim::effects::EffectError,
+    },
+}
+
 impl Borup2016 {
     /// An observer for an aircraft model; `Err` names what is missing.
-    pub fn new(info: &AircraftInfo, cfg: Borup2016Config) -> Result<Self, String> {
-        let ac = info.model.clone().ok_or_else(|| {
-            "needs an aircraft model (--aircraft or the log's aircraft metadata)".to_string()
-        })?;
+    pub fn new(info: &AircraftInfo, cfg: Borup2016Config) -> Result<Self, Borup2016Error> {
+        let ac = info.model.clone().ok_or(Borup2016Error::NoModel)?;
         let effects = ac
             .correction_effects()
-            .map_err(|e| format!("aircraft '{}': {e}", ac.name))?;
+            .map_err(|source| Borup2016Error::Corrections {
+                aircraft: ac.name.clone(),
+                source,
+            })?;
         Ok(Self {
             rho: info.rho_kgm3,
             ac,

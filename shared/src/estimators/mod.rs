@@ -611,7 +611,7 @@ pub fn build_all(
         match borup2016::Borup2016::new(info, cfg) {
             Ok(b) => ests.push(Box::new(b)),
             Err(reason) => {
-                skipped.insert(name.to_string(), reason);
+                skipped.insert(name.to_string(), reason.to_string());
             }
         }
     }

@@ -148,7 +148,7 @@ impl Default for WindConfig {
 
 impl WindConfig {
     /// The steady wind, NED, m/s.
-    pub fn steady_ned(&self) -> Result<[f64; 3], String> {
+    pub(crate) fn steady_ned(&self) -> Result<[f64; 3], String> {
         match (
             self.steady_ned_mps,
             self.steady_speed_mps,
@@ -271,8 +271,8 @@ impl Scenario {
         Ok(s)
     }
 
-    /// Checks ranges and consistency.
-    pub fn validate(&self) -> Result<(), String> {
+    /// Checks ranges and consistency (the message becomes a [`ScenarioError::Invalid`]).
+    pub(crate) fn validate(&self) -> Result<(), String> {
         if !(self.duration_s.is_finite() && self.duration_s > 0.0) {
             return Err(format!("duration_s must be > 0, got {}", self.duration_s));
         }

@@ -71,8 +71,8 @@ impl Default for SensorConfig {
 }
 
 impl SensorConfig {
-    /// Checks rates and noise levels.
-    pub fn validate(&self) -> Result<(), String> {
+    /// Checks rates and noise levels (the message becomes a scenario's error).
+    pub(crate) fn validate(&self) -> Result<(), String> {
         for (k, v) in [
             ("imu_rate_hz", self.imu_rate_hz),
             ("gnss_rate_hz", self.gnss_rate_hz),
