@@ -98,6 +98,7 @@ async fn start_ground(
             no_compact: std::env::var("NO_COMPACT").is_ok(),
         },
         crosscheck: Default::default(),
+        limits: Default::default(),
     };
     let h = tokio::spawn(ground::serve(session, listener, options, async {
         let _ = rx.await;

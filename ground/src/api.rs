@@ -8,6 +8,7 @@
 //! | `GET /api/vehicles/{id}/estimates` | latest estimate per estimator, onboard and ground |
 //! | `GET /api/vehicles/{id}/history?estimator=N&from_t_s=A&to_t_s=B&max_points=M` | a time window of onboard estimates, with the ground copy's where compared |
 //! | `GET /api/alarms` | every alarm of every vehicle |
+//! | `GET /api/station` | the station's limits (vehicles, time jumps, history, replays, queue) and what they refused |
 //! | `GET /api/openapi.json` | the OpenAPI 3.1 description of this API |
 //! | `GET /` | the web dashboard (assets of `web/`, embedded in the binary) |
 //! | `GET /api/stream?interval_ms=N` | server-sent events: a `vehicles` event every N ms (default 500) with each vehicle's summary and latest onboard air data |
@@ -82,6 +83,7 @@ pub fn app(state: AppState) -> Router {
         .route("/api/vehicles/{id}/estimates", get(estimates))
         .route("/api/vehicles/{id}/history", get(history))
         .route("/api/alarms", get(alarms))
+        .route("/api/station", get(station))
         .route("/api/openapi.json", get(openapi))
         .merge(crate::web::router())
         .route("/api/stream", get(stream))
@@ -212,6 +214,37 @@ async fn estimates(
         "onboard": vs.latest_onboard,
         "ground": vs.latest_ground,
     })))
+}
+
+/// The station itself: its limits and what they refused.
+#[derive(Debug, Serialize, ToSchema)]
+pub struct StationSummary {
+    /// Vehicles followed.
+    pub vehicles: usize,
+    /// What outside input may make the station hold or do.
+    pub limits: crate::station::StationLimits,
+    /// Samples of vehicle ids refused because `limits.max_vehicles` are followed.
+    pub refused_vehicles: u64,
+    /// The latest vehicle id refused so.
+    pub last_refused_vehicle: Option<String>,
+    /// Samples dropped on a full queue (`limits.max_queue`).
+    pub dropped_events: u64,
+    /// Raw frames lost of publishers not mapped to a vehicle.
+    pub unattributed_missed: u64,
+}
+
+#[utoipa::path(get, path = "/api/station", tag = "vehicles",
+    responses((status = 200, description = "The station's limits and what they refused", body = StationSummary)))]
+async fn station(State(s): State<AppState>) -> Result<Json<StationSummary>, ApiError> {
+    let st = locked(&s.station)?;
+    Ok(Json(StationSummary {
+        vehicles: st.vehicles.len(),
+        limits: s.station.limits,
+        refused_vehicles: st.refused_vehicles,
+        last_refused_vehicle: st.last_refused_vehicle.clone(),
+        dropped_events: st.dropped_events,
+        unattributed_missed: st.unattributed_missed,
+    }))
 }
 
 /// Every alarm.
@@ -386,8 +419,8 @@ async fn history(
 #[derive(Debug, OpenApi)]
 #[openapi(
     info(title = "airdata ground station API", description = "Vehicles, onboard and ground estimates, cross-check alarms, history, a live stream and remote estimator restarts. Angles in the history and stream are in degrees; estimates are in SI units and radians."),
-    paths(vehicles, vehicle, estimates, history, alarms, stream, restart, openapi),
-    components(schemas(ErrorBody, VehicleSummary, VehicleList, AlarmList, crate::station::Alarm, History, HistorySample, GroundSample)),
+    paths(vehicles, vehicle, estimates, history, alarms, station, stream, restart, openapi),
+    components(schemas(ErrorBody, VehicleSummary, VehicleList, AlarmList, StationSummary, crate::station::StationLimits, crate::station::Alarm, History, HistorySample, GroundSample)),
     modifiers(&BearerScheme),
 )]
 pub struct ApiDoc;
@@ -636,6 +669,7 @@ mod tests {
             [
                 "/api/alarms",
                 "/api/openapi.json",
+                "/api/station",
                 "/api/stream",
                 "/api/vehicles",
                 "/api/vehicles/{id}",
@@ -650,6 +684,21 @@ mod tests {
         }
         assert!(v["components"]["securitySchemes"]["bearer"].is_object());
         assert!(v["components"]["schemas"]["HistorySample"].is_object());
+    }
+
+    #[tokio::test]
+    async fn the_station_reports_its_limits_and_what_they_refused() {
+        let st = state();
+        st.station.state.lock().unwrap().refused_vehicles = 3;
+        let resp = app(st).oneshot(get("/api/station")).await.unwrap();
+        assert_eq!(resp.status(), StatusCode::OK);
+        let bytes = axum::body::to_bytes(resp.into_body(), 1 << 20)
+            .await
+            .unwrap();
+        let v: Value = serde_json::from_slice(&bytes).unwrap();
+        assert_eq!(v["refused_vehicles"], 3);
+        assert_eq!(v["limits"]["max_vehicles"], 256);
+        assert_eq!(v["vehicles"], 1);
     }
 
     #[tokio::test]

@@ -134,6 +134,10 @@ pub struct ServeArgs {
     /// viewer connects with `rerun --connect rerun+http://127.0.0.1:PORT/proxy`).
     #[arg(long, value_name = "PORT", num_args = 0..=1, default_missing_value = "9876")]
     pub rerun_serve: Option<u16>,
+    /// Vehicles followed at most; samples of another vehicle id are refused and counted
+    /// (`GET /api/station`).
+    #[arg(long, default_value_t = 256)]
+    pub max_vehicles: usize,
 }
 
 /// What `ground serve` runs with, beside the session and the listener.
@@ -145,6 +149,8 @@ pub struct ServeOptions {
     pub record: record::RecordOptions,
     /// Cross-check thresholds and history length.
     pub crosscheck: station::CrossCheckConfig,
+    /// What outside input may make the station hold or do.
+    pub limits: station::StationLimits,
 }
 
 impl ServeArgs {
@@ -159,6 +165,10 @@ impl ServeArgs {
                 no_compact: false,
             },
             crosscheck: station::CrossCheckConfig::default(),
+            limits: station::StationLimits {
+                max_vehicles: self.max_vehicles,
+                ..Default::default()
+            },
         }
     }
 }
@@ -171,7 +181,11 @@ pub async fn serve(
     options: ServeOptions,
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> anyhow::Result<()> {
-    let station = station::Station::new(options.crosscheck);
+    anyhow::ensure!(
+        !options.token.trim().is_empty(),
+        "the bearer token is empty: give --token or AIRDATA_TOKEN (restarts need it)"
+    );
+    let station = station::Station::with_limits(options.crosscheck, options.limits);
     let mut recorder = record::Recorder::new(&options.record)?;
     if let Some(uri) = recorder.live_uri() {
         println!("live Rerun stream: rerun --connect {uri}");
@@ -289,6 +303,7 @@ pub async fn demo(
             no_compact: false,
         },
         crosscheck: station::CrossCheckConfig::default(),
+        limits: station::StationLimits::default(),
     };
     let server = tokio::spawn(serve(session.clone(), listener, options, async move {
         let _ = rx.changed().await;

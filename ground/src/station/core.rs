@@ -1,10 +1,11 @@
 //! The station's core: one event in, the state updated and what was seen out (for the
 //! observer, shown once the state is unlocked). No Zenoh, no disk: unit-tested directly.
 
+use super::limits::FrameTime;
 use super::vehicle::GroundCopy;
 use super::{
-    differences, Alarm, CrossCheckConfig, Event, HistoryPoint, Observation, StationState,
-    VehicleState, QUANTITIES,
+    differences, Alarm, CrossCheckConfig, Event, HistoryPoint, Observation, StationLimits,
+    StationState, VehicleState, QUANTITIES,
 };
 use airdata::estimators::{AircraftInfo, Estimate, SensorFrame};
 use airdata::protocol::FlightId;
@@ -16,6 +17,7 @@ const MAX_PENDING: usize = 10_000;
 pub(super) fn apply(
     st: &mut StationState,
     cfg: &CrossCheckConfig,
+    limits: &StationLimits,
     ev: Event,
     seen: &mut Vec<Observation>,
 ) {
@@ -26,7 +28,19 @@ pub(super) fn apply(
             return;
         }
     }
-    let vs = st.vehicles.entry(ev.vehicle().to_string()).or_default();
+    let v = ev.vehicle();
+    if !st.vehicles.contains_key(v) && st.vehicles.len() >= limits.max_vehicles {
+        if st.refused_vehicles % 1000 == 0 {
+            tracing::warn!(
+                "vehicle '{v}' refused: {} vehicles followed already (the limit)",
+                st.vehicles.len()
+            );
+        }
+        st.refused_vehicles += 1;
+        st.last_refused_vehicle = Some(v.to_string());
+        return;
+    }
+    let vs = st.vehicles.entry(v.to_string()).or_default();
     match ev {
         Event::Alive(v, alive) => {
             vs.token(alive);
@@ -43,6 +57,7 @@ pub(super) fn apply(
         }
         Event::Miss(v, n) => {
             vs.missed += u64::from(n);
+            vs.timeline.expect_jump = true;
             vs.suspended = Some(format!("{n} raw frames lost and not recovered"));
             vs.gap_t_s = vs
                 .ground
@@ -58,21 +73,36 @@ pub(super) fn apply(
         }
         Event::Frame(v, frame) => {
             vs.after_end();
-            match frame {
-                Ok(f) => {
-                    frame_in(vs, f);
-                    seen.push(Observation::Frame {
-                        vehicle: v,
-                        frame: f,
-                    });
+            match frame.map(|f| vs.timeline.frame(f, limits)) {
+                Ok(FrameTime::Use(frames)) => {
+                    for f in frames {
+                        frame_in(vs, f);
+                        seen.push(Observation::Frame {
+                            vehicle: v.clone(),
+                            frame: f,
+                        });
+                    }
                 }
+                Ok(FrameTime::Held) => {}
+                Ok(FrameTime::Refuse(why)) => vs.refuse(why),
                 Err(why) => vs.refuse(why.to_string()),
+            }
+            let dropped = std::mem::take(&mut vs.timeline.dropped);
+            if dropped > 0 {
+                vs.refuse(format!(
+                    "{dropped} raw frames more than {} s ahead of the vehicle's time, not followed by its next frames",
+                    limits.max_time_jump_s
+                ));
+                vs.bad_payloads += dropped - 1;
             }
         }
         Event::Estimate(v, estimate) => {
             vs.after_end();
             match estimate {
-                Ok((name, e)) => estimate_in(vs, cfg, v, name, e, seen),
+                Ok((name, e)) => match vs.timeline.estimate(&e, limits) {
+                    None => estimate_in(vs, cfg, limits, v, name, e, seen),
+                    Some(why) => vs.refuse(format!("bad estimate of {name}: {why}")),
+                },
                 Err(why) => vs.refuse(why.to_string()),
             }
         }
@@ -152,23 +182,28 @@ fn frame_in(vs: &mut VehicleState, f: SensorFrame) {
     }
 }
 
-/// An onboard estimate: kept, compared with the ground copy's, added to the history.
+/// An onboard estimate: kept, compared with the ground copy's, added to the history
+/// (at most `history_s` of flight time and `max_history_points`).
 fn estimate_in(
     vs: &mut VehicleState,
     cfg: &CrossCheckConfig,
+    limits: &StationLimits,
     v: String,
     name: String,
     e: Estimate,
     seen: &mut Vec<Observation>,
 ) {
     vs.onboard_estimates += 1;
-    vs.latest_onboard.insert(name.clone(), e);
-    let ground = compare(cfg, &v, vs, &name, &e, seen);
+    // (the latest is the newest: one that came late does not replace it)
+    if vs.latest_onboard.get(&name).is_none_or(|l| e.t_s >= l.t_s) {
+        vs.latest_onboard.insert(name.clone(), e);
+    }
+    let ground = compare(cfg, limits, &v, vs, &name, &e, seen);
     let h = vs.history.entry(name.clone()).or_default();
     h.push_back(HistoryPoint { onboard: e, ground });
-    while h
-        .front()
-        .is_some_and(|p| e.t_s - p.onboard.t_s > cfg.history_s)
+    while h.len() > limits.max_history_points.max(1)
+        || h.front()
+            .is_some_and(|p| e.t_s - p.onboard.t_s > cfg.history_s)
     {
         h.pop_front();
     }
@@ -185,6 +220,7 @@ fn estimate_in(
 /// were comparable.
 fn compare(
     cfg: &CrossCheckConfig,
+    limits: &StationLimits,
     v: &str,
     vs: &mut VehicleState,
     name: &str,
@@ -194,7 +230,13 @@ fn compare(
     let g = vs.ground.as_mut()?;
     // the ground copy must run on the same frames as onboard: from the epoch's first frame
     // on, including onboard restarts
-    if !g.sync(name, e.epoch, e.epoch_start_t_s) {
+    if !g.sync(
+        name,
+        e.epoch,
+        e.epoch_start_t_s,
+        e.t_s,
+        limits.min_replay_interval_s,
+    ) {
         vs.not_comparable += 1;
         return None;
     }
@@ -223,6 +265,20 @@ fn compare(
         );
     }
     Some(ge)
+}
+
+/// The link dropped `n` samples on a full queue: whatever they were, no vehicle's ground copy
+/// can be trusted to hold the same frames until its next onboard restart.
+pub(super) fn overloaded(st: &mut StationState, n: u64) {
+    tracing::warn!("{n} samples dropped: the station's queue was full");
+    for vs in st.vehicles.values_mut().filter(|vs| vs.ground.is_some()) {
+        vs.suspended = Some(format!("station overloaded: {n} samples dropped"));
+        vs.gap_t_s = vs
+            .ground
+            .as_ref()
+            .and_then(|g| g.frames.back().map(|f| f.t_s))
+            .or(Some(f64::INFINITY));
+    }
 }
 
 /// One quantity's |difference| against its threshold: an alarm once it has lasted

@@ -12,6 +12,31 @@ use tokio::sync::mpsc;
 use zenoh::sample::SampleKind;
 use zenoh_ext::{AdvancedSubscriberBuilderExt, HistoryConfig, RecoveryConfig};
 
+/// The sending end of the station's queue: bounded, a full queue drops the sample and
+/// counts it (the core then suspends the cross-checks, see `core::overloaded`).
+#[derive(Debug, Clone)]
+struct Tx {
+    sender: mpsc::Sender<Event>,
+    dropped: Arc<std::sync::atomic::AtomicU64>,
+}
+
+impl Tx {
+    /// From a Zenoh callback: never blocks.
+    fn send(&self, ev: Event) {
+        if let Err(mpsc::error::TrySendError::Full(_)) = self.sender.try_send(ev) {
+            self.dropped
+                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        }
+        // (closed: the station has stopped)
+    }
+
+    /// From a task: waits for room.
+    async fn send_waiting(&self, ev: Event) {
+        // (an error: the station has stopped)
+        let _ = self.sender.send(ev).await;
+    }
+}
+
 /// Runs the station on a session until `shutdown`: discovers vehicles, subscribes, re-runs
 /// and cross-checks. The returned [`Station`] handle can be read while it runs; pass one in
 /// to share it with an API.
@@ -37,7 +62,11 @@ pub async fn run_station_with(
     observer: &mut dyn StationObserver,
     shutdown: impl Future<Output = ()>,
 ) -> Result<(), StationError> {
-    let (tx, mut rx) = mpsc::unbounded_channel::<Event>();
+    let (sender, mut rx) = mpsc::channel::<Event>(station.limits.max_queue.max(1));
+    let tx = Tx {
+        sender,
+        dropped: station.dropped.clone(),
+    };
     let subscriptions = subscribe_all(session, &tx).await?;
     tokio::pin!(shutdown);
     let mut ticks = tokio::time::interval(Duration::from_secs(1));
@@ -82,7 +111,7 @@ pub(super) const MAX_SOURCES: usize = 4096;
 /// detection), estimates and status; each sample becomes an [`Event`] on `tx`.
 async fn subscribe_all(
     session: &zenoh::Session,
-    tx: &mpsc::UnboundedSender<Event>,
+    tx: &Tx,
 ) -> Result<Vec<Box<dyn std::any::Any + Send>>, StationError> {
     let ze = |e: zenoh::Error| StationError::Zenoh(e.to_string());
     let t = tx.clone();
@@ -92,7 +121,7 @@ async fn subscribe_all(
         .history(true)
         .callback(move |s| {
             if let Ok(keys::Key::Alive(v)) = keys::parse(s.key_expr().as_str()) {
-                let _ = t.send(Event::Alive(v.to_string(), s.kind() == SampleKind::Put));
+                t.send(Event::Alive(v.to_string(), s.kind() == SampleKind::Put));
             }
         })
         .await
@@ -116,7 +145,7 @@ async fn subscribe_all(
                     map.entry(*info.source_id()).or_insert_with(|| v.clone());
                 }
             }
-            let _ = t.send(Event::frame(v, &s.payload().to_bytes()));
+            t.send(Event::frame(v, &s.payload().to_bytes()));
         })
         .await
         .map_err(ze)?;
@@ -128,7 +157,7 @@ async fn subscribe_all(
                 .lock()
                 .ok()
                 .and_then(|map| map.get(&m.source()).cloned());
-            let _ = t.send(Event::Miss(v.unwrap_or_default(), m.nb()));
+            t.send(Event::Miss(v.unwrap_or_default(), m.nb()));
         })
         .await
         .map_err(ze)?;
@@ -139,7 +168,7 @@ async fn subscribe_all(
         .recovery(RecoveryConfig::default().heartbeat())
         .callback(move |s| {
             if let Some(v) = vehicle_of(s.key_expr().as_str()) {
-                let _ = t.send(Event::estimate(v, &s.payload().to_bytes()));
+                t.send(Event::estimate(v, &s.payload().to_bytes()));
             }
         })
         .await
@@ -160,7 +189,7 @@ async fn subscribe_all(
 async fn subscribe_plain(
     session: &zenoh::Session,
     key: &'static str,
-    tx: &mpsc::UnboundedSender<Event>,
+    tx: &Tx,
     event: fn(String, &[u8]) -> Event,
 ) -> Result<zenoh::pubsub::Subscriber<()>, StationError> {
     let t = tx.clone();
@@ -168,7 +197,7 @@ async fn subscribe_plain(
         .declare_subscriber(key)
         .callback(move |s| {
             if let Some(v) = vehicle_of(s.key_expr().as_str()) {
-                let _ = t.send(event(v, &s.payload().to_bytes()));
+                t.send(event(v, &s.payload().to_bytes()));
             }
         })
         .await
@@ -204,7 +233,7 @@ fn spawn_end_ack(session: &zenoh::Session, vehicle: &str, ack: EndAck) {
 
 /// Asks a vehicle for its configuration; the answer (or its absence after 3 s) comes back
 /// as an [`Event::Config`].
-fn spawn_config_query(session: &zenoh::Session, vehicle: &str, tx: &mpsc::UnboundedSender<Event>) {
+fn spawn_config_query(session: &zenoh::Session, vehicle: &str, tx: &Tx) {
     let (tc, vc, sc) = (tx.clone(), vehicle.to_string(), session.clone());
     tokio::spawn(async move {
         let cfg = match sc
@@ -228,6 +257,6 @@ fn spawn_config_query(session: &zenoh::Session, vehicle: &str, tx: &mpsc::Unboun
             },
             Err(_) => None,
         };
-        let _ = tc.send(Event::Config(vc, Box::new(cfg)));
+        tc.send_waiting(Event::Config(vc, Box::new(cfg))).await;
     });
 }

@@ -11,11 +11,13 @@
 //! cross-check until the next onboard restart brings both copies back to the same state.
 
 mod core;
+mod limits;
 mod link;
 #[cfg(test)]
 mod tests;
 mod vehicle;
 
+pub use limits::StationLimits;
 pub use link::{run_station, run_station_with};
 pub use vehicle::VehicleState;
 
@@ -247,6 +249,12 @@ pub struct StationState {
     /// Raw frames reported lost by publishers not mapped to a vehicle (more than
     /// [`link::MAX_SOURCES`] publishers seen).
     pub unattributed_missed: u64,
+    /// Samples of vehicle ids refused because [`StationLimits::max_vehicles`] are followed.
+    pub refused_vehicles: u64,
+    /// The latest vehicle id refused so.
+    pub last_refused_vehicle: Option<String>,
+    /// Samples dropped because the station's queue was full ([`StationLimits::max_queue`]).
+    pub dropped_events: u64,
 }
 
 /// A handle the API and tests read from.
@@ -256,6 +264,10 @@ pub struct Station {
     pub state: Arc<Mutex<StationState>>,
     /// Thresholds.
     pub config: CrossCheckConfig,
+    /// What outside input may make it hold or do.
+    pub limits: StationLimits,
+    /// Samples the link dropped on a full queue (it counts, the core reacts).
+    pub(super) dropped: Arc<std::sync::atomic::AtomicU64>,
 }
 
 /// Why a payload was refused.
@@ -328,9 +340,16 @@ enum Action {
 impl Station {
     /// A station with thresholds.
     pub fn new(config: CrossCheckConfig) -> Self {
+        Self::with_limits(config, StationLimits::default())
+    }
+
+    /// A station with thresholds and limits.
+    pub fn with_limits(config: CrossCheckConfig, limits: StationLimits) -> Self {
         Self {
             state: Arc::default(),
             config,
+            limits,
+            dropped: Arc::default(),
         }
     }
 
@@ -357,8 +376,14 @@ impl Station {
         let mut seen = Vec::new();
         let actions = match self.state.lock() {
             Ok(mut st) => {
+                let dropped = self.dropped.load(std::sync::atomic::Ordering::Relaxed);
+                if dropped > st.dropped_events {
+                    let n = dropped - st.dropped_events;
+                    core::overloaded(&mut st, n);
+                    st.dropped_events = dropped;
+                }
                 let vehicle = ev.vehicle().to_string();
-                core::apply(&mut st, &self.config, ev, &mut seen);
+                core::apply(&mut st, &self.config, &self.limits, ev, &mut seen);
                 st.vehicles
                     .get_mut(&vehicle)
                     .map_or_else(Vec::new, |vs| vs.actions(&vehicle))

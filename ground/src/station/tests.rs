@@ -2,6 +2,7 @@
 
 use super::*;
 use airdata::protocol::PROTOCOL_VERSION;
+use std::collections::BTreeMap;
 
 fn info() -> AircraftInfo {
     AircraftInfo {
@@ -198,4 +199,120 @@ fn a_disagreement_that_lasts_raises_one_alarm_which_clears_when_it_ends() {
         })
         .count();
     assert_eq!(compared, 250);
+}
+
+/// The ground copy's estimates of the first estimator, by frame time, and its name.
+fn ground_estimates(st: &Station, v: &str) -> (String, BTreeMap<u64, Estimate>) {
+    let s = st.state.lock().unwrap();
+    let g = s.vehicles[v].ground.as_ref().unwrap();
+    let (name, by_t) = g.by_t.iter().next().unwrap();
+    (name.clone(), by_t.clone())
+}
+
+fn estimate_bytes(name: &str, mut e: Estimate, epoch: u32, start_t_s: f64) -> Vec<u8> {
+    (e.epoch, e.epoch_start_t_s) = (epoch, start_t_s);
+    wire::encode_estimate(name, &e).unwrap()
+}
+
+#[test]
+fn a_forged_frame_or_estimate_far_ahead_is_refused_and_the_flight_goes_on() {
+    let st = Station::default();
+    let (v, f) = ("uav-4", FlightId::new(1, 5));
+    fly(&st, v, &f, 0, 100);
+    let obs = &mut NoObserver;
+    // a forged frame at t = 1e9, one with no time, then the real flight goes on
+    st.handle(Event::frame(v.into(), &frame(1e9)), obs);
+    st.handle(Event::frame(v.into(), &frame(f64::NAN)), obs);
+    for k in 100..250 {
+        st.handle(Event::frame(v.into(), &frame(f64::from(k) * 0.04)), obs);
+    }
+    let (name, ground) = ground_estimates(&st, v);
+    let mut e = ground[&0f64.to_bits()];
+    e.t_s = 1e9;
+    st.handle(
+        Event::estimate(v.into(), &estimate_bytes(&name, e, 0, 0.0)),
+        obs,
+    );
+    for k in 0..250u32 {
+        let t = f64::from(k) * 0.04;
+        let bytes = estimate_bytes(&name, ground[&t.to_bits()], 0, 0.0);
+        st.handle(Event::estimate(v.into(), &bytes), obs);
+    }
+    let s = st.state.lock().unwrap();
+    let vs = &s.vehicles[v];
+    assert_eq!(vs.frames, 250, "every real frame, neither forged one");
+    assert_eq!(vs.ground.as_ref().unwrap().frames.len(), 250);
+    assert_eq!(vs.bad_payloads, 3, "{:?}", vs.last_refused);
+    assert!((vs.latest_onboard[&name].t_s - 9.96).abs() < 1e-9);
+    assert!(vs.alarms.is_empty(), "{:?}", vs.alarms);
+    assert_eq!(vs.crosscheck[&name]["alpha"].compared, 250);
+    assert_eq!(vs.not_comparable, 0);
+}
+
+#[test]
+fn a_real_time_jump_is_followed_once_confirmed_without_losing_a_frame() {
+    let st = Station::default();
+    let (v, f) = ("uav-5", FlightId::new(1, 6));
+    fly(&st, v, &f, 0, 100);
+    // the log's time jumps by 200 s (no loss reported): held, then all used
+    let mut seen = Seen::default();
+    for k in 0..60 {
+        let t = 200.0 + f64::from(k) * 0.04;
+        st.handle(Event::frame(v.into(), &frame(t)), &mut seen);
+        let shown = seen.0.len();
+        assert_eq!(shown, if k < 49 { 0 } else { k as usize + 1 }, "at {k}");
+    }
+    let s = st.state.lock().unwrap();
+    let vs = &s.vehicles[v];
+    assert_eq!((vs.frames, vs.bad_payloads), (160, 0));
+}
+
+#[test]
+fn vehicles_beyond_the_limit_are_refused_and_counted() {
+    let limits = StationLimits {
+        max_vehicles: 2,
+        ..Default::default()
+    };
+    let st = Station::with_limits(CrossCheckConfig::default(), limits);
+    let mut seen = Seen::default();
+    for v in ["a", "b", "c", "c"] {
+        st.handle(Event::Alive(v.into(), true), &mut seen);
+        st.handle(Event::frame(v.into(), &frame(0.0)), &mut seen);
+    }
+    let s = st.state.lock().unwrap();
+    assert_eq!(s.vehicles.keys().collect::<Vec<_>>(), ["a", "b"]);
+    assert_eq!(s.refused_vehicles, 4);
+    assert_eq!(s.last_refused_vehicle.as_deref(), Some("c"));
+    assert!(seen.0.iter().all(|o| o.vehicle() != "c"));
+}
+
+#[test]
+fn alternating_epochs_replay_at_most_once_a_second_and_history_is_bounded() {
+    let limits = StationLimits {
+        max_history_points: 100,
+        ..Default::default()
+    };
+    let st = Station::with_limits(CrossCheckConfig::default(), limits);
+    let (v, f) = ("uav-6", FlightId::new(1, 7));
+    fly(&st, v, &f, 0, 250);
+    let (name, ground) = ground_estimates(&st, v);
+    // 10 s of estimates whose epoch alternates (0 from t = 0, 1 from t = 2 s)
+    for k in 0..250u32 {
+        let t = f64::from(k) * 0.04;
+        let (epoch, start) = if k % 2 == 0 { (0, 0.0) } else { (1, 2.0) };
+        let bytes = estimate_bytes(&name, ground[&t.to_bits()], epoch, start);
+        st.handle(Event::estimate(v.into(), &bytes), &mut NoObserver);
+    }
+    // and 1000 with the time frozen
+    for _ in 0..1000 {
+        let bytes = estimate_bytes(&name, ground[&4f64.to_bits()], 0, 0.0);
+        st.handle(Event::estimate(v.into(), &bytes), &mut NoObserver);
+    }
+    let s = st.state.lock().unwrap();
+    let vs = &s.vehicles[v];
+    let replays = vs.ground.as_ref().unwrap().replays;
+    assert!((1..=11).contains(&replays), "{replays} replays");
+    // (half of them wanted a replay within the second after one)
+    assert!(vs.not_comparable >= 100, "{}", vs.not_comparable);
+    assert_eq!(vs.history[&name].len(), 100);
 }

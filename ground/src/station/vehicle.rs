@@ -1,5 +1,6 @@
 //! What the station knows of one vehicle, and the ground copy of its estimators.
 
+use super::limits::Timeline;
 use super::{Action, Alarm, CrossState, HistoryPoint, StationError};
 use airdata::estimators::{build_all, AircraftInfo, Estimate, Estimator, SensorFrame};
 use airdata::protocol::{EndAck, EndOfFlight, FlightId, Status, PROTOCOL_VERSION};
@@ -59,6 +60,8 @@ pub struct VehicleState {
     /// Stall angle of attack of the vehicle's aircraft model, rad, when known.
     pub alpha_stall_rad: Option<f64>,
     pub(super) ground: Option<GroundCopy>,
+    /// Its frames' timeline (time jumps held until confirmed).
+    pub(super) timeline: Timeline,
 }
 
 impl VehicleState {
@@ -193,6 +196,10 @@ pub(super) struct GroundCopy {
     pub(super) frames: VecDeque<SensorFrame>,
     /// Ground estimates by time (bits of t_s), per estimator, recent ones.
     pub(super) by_t: BTreeMap<String, BTreeMap<u64, Estimate>>,
+    /// Flight time of the latest replay, per estimator (replays are rate-limited).
+    last_replay_t_s: BTreeMap<String, f64>,
+    /// Replays done.
+    pub(super) replays: u64,
 }
 
 impl std::fmt::Debug for GroundCopy {
@@ -216,6 +223,8 @@ impl GroundCopy {
             epoch_start: BTreeMap::new(),
             frames: VecDeque::new(),
             by_t: BTreeMap::new(),
+            last_replay_t_s: BTreeMap::new(),
+            replays: 0,
         }
     }
 
@@ -237,11 +246,33 @@ impl GroundCopy {
     /// Brings the ground copy of `name` to the onboard epoch that started at `start_t_s`:
     /// already there, or a fresh estimator replayed from that frame (possible while the
     /// frame is still buffered).
-    pub(super) fn sync(&mut self, name: &str, epoch: u32, start_t_s: f64) -> bool {
+    /// A replay happens at most once per `min_interval_s` of flight time (`t_s`, the
+    /// estimate's) per estimator: an estimate that would need another one sooner is not
+    /// comparable (alternating epochs cannot make the station replay on every estimate).
+    pub(super) fn sync(
+        &mut self,
+        name: &str,
+        epoch: u32,
+        start_t_s: f64,
+        t_s: f64,
+        min_interval_s: f64,
+    ) -> bool {
         if self.epoch_start.get(name) == Some(&(epoch, start_t_s)) {
             return true;
         }
-        self.follow_restart(name, epoch, start_t_s)
+        if self
+            .last_replay_t_s
+            .get(name)
+            .is_some_and(|&last| (t_s - last).abs() < min_interval_s)
+        {
+            return false;
+        }
+        let replayed = self.follow_restart(name, epoch, start_t_s);
+        if replayed {
+            self.last_replay_t_s.insert(name.to_string(), t_s);
+            self.replays += 1;
+        }
+        replayed
     }
 
     /// Follows an onboard restart: a fresh estimator replayed from the epoch's first frame.
