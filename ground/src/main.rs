@@ -56,10 +56,7 @@ fn main() -> anyhow::Result<()> {
                     args.scenario,
                     if args.no_record { "off".to_string() } else { format!("{}/", args.record.display()) },
                 );
-                ground::demo(&args, listener, async {
-                    let _ = tokio::signal::ctrl_c().await;
-                })
-                .await
+                ground::demo(&args, listener, onboard::stop_signal()).await
             })?;
         }
         Command::Serve(args) => {
@@ -73,10 +70,7 @@ fn main() -> anyhow::Result<()> {
                     .map_err(|e| anyhow::anyhow!("cannot open zenoh session: {e}"))?;
                 let listener = tokio::net::TcpListener::bind(args.http).await?;
                 println!("ground station API on http://{}", listener.local_addr()?);
-                ground::serve(session, listener, args.options(), async {
-                    let _ = tokio::signal::ctrl_c().await;
-                })
-                .await
+                ground::serve(session, listener, args.options(), onboard::stop_signal()).await
             })?;
         }
         Command::Diagnose(args) => {

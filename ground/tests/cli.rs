@@ -78,3 +78,81 @@ fn json_output_parses_with_logging_on() {
         "diagnose: with RUST_LOG=debug the log lines must be on stderr"
     );
 }
+
+/// SIGTERM (what `systemctl stop`, `docker stop` and `kill` send) stops `ground demo` as
+/// Ctrl-C does: it exits cleanly and every recording is closed, compacted and readable.
+#[cfg(unix)]
+#[test]
+fn sigterm_stops_cleanly_and_closes_the_recordings() {
+    use std::io::{BufRead, BufReader};
+    let dir = tempfile::tempdir().unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_ground"))
+        .args(["demo", "--vehicles", "1", "--duration-s", "120", "--http"])
+        .arg("127.0.0.1:0")
+        .arg("--record")
+        .arg(dir.path())
+        .env("RUST_LOG", "info,zenoh=warn")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let stderr = child.stderr.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stderr).lines().map_while(Result::ok) {
+            let _ = tx.send(line);
+        }
+    });
+    // the recording has started and holds a few seconds of flight
+    let started = std::time::Instant::now();
+    let mut log = Vec::new();
+    while !log.iter().any(|l: &String| l.contains("recording started")) {
+        assert!(started.elapsed().as_secs() < 60, "no recording: {log:?}");
+        if let Ok(l) = rx.recv_timeout(std::time::Duration::from_millis(100)) {
+            log.push(l);
+        }
+    }
+    std::thread::sleep(std::time::Duration::from_secs(3));
+    let pid = child.id().to_string();
+    assert!(Command::new("kill")
+        .args(["-TERM", &pid])
+        .status()
+        .unwrap()
+        .success());
+    let stopping = std::time::Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(
+            stopping.elapsed().as_secs() < 30,
+            "still running 30 s after SIGTERM"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    log.extend(rx.try_iter());
+    assert!(status.success(), "{status}: {log:?}");
+    assert!(log.iter().any(|l| l.contains("SIGTERM")), "{log:?}");
+    assert!(
+        log.iter().any(|l| l.contains("recording closed")),
+        "{log:?}"
+    );
+    assert!(
+        log.iter().any(|l| l.contains("recording compacted")),
+        "{log:?}"
+    );
+    let files: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    assert!(!files.is_empty());
+    for f in &files {
+        assert_eq!(f.extension().and_then(|e| e.to_str()), Some("rrd"), "{f:?}");
+        let s = ground::record::summarize(f).unwrap();
+        assert!(
+            s.rows["/sensors/accel_body_mps2"] > 100,
+            "{f:?}: {:?}",
+            s.rows
+        );
+    }
+}

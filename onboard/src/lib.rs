@@ -153,7 +153,32 @@ pub struct RunArgs {
     pub duration: Option<f64>,
 }
 
-/// Runs `onboard run` until the source ends or Ctrl-C.
+/// Completes on SIGINT (Ctrl-C) or SIGTERM (what `systemctl stop`, `docker stop` and `kill`
+/// send), so that both stop the binaries cleanly: the end-of-flight message goes out, the
+/// recordings are closed with their footer.
+pub async fn stop_signal() {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{signal, SignalKind};
+        match signal(SignalKind::terminate()) {
+            Ok(mut term) => {
+                tokio::select! {
+                    _ = tokio::signal::ctrl_c() => tracing::info!("SIGINT: stopping"),
+                    _ = term.recv() => tracing::info!("SIGTERM: stopping"),
+                }
+                return;
+            }
+            Err(e) => tracing::warn!("cannot listen for SIGTERM ({e}); Ctrl-C stops"),
+        }
+    }
+    // (an error: no signal can come, so never stop by one)
+    if tokio::signal::ctrl_c().await.is_err() {
+        std::future::pending::<()>().await;
+    }
+    tracing::info!("SIGINT: stopping");
+}
+
+/// Runs `onboard run` until the source ends, Ctrl-C or SIGTERM.
 pub async fn run_live(args: &RunArgs) -> anyhow::Result<node::NodeReport> {
     airdata::keys::check_vehicle(&args.vehicle)?;
     let mut spec = args.source.clone();
@@ -170,11 +195,8 @@ pub async fn run_live(args: &RunArgs) -> anyhow::Result<node::NodeReport> {
     cfg.speed = if args.fast { f64::INFINITY } else { 1.0 };
     cfg.raw_decimation = args.raw_decimation;
     cfg.estimate_rate_hz = args.estimate_rate;
-    tracing::info!(vehicle = %args.vehicle, "onboard node running; Ctrl-C stops it");
-    let shutdown = async {
-        let _ = tokio::signal::ctrl_c().await;
-        tracing::info!("shutting down");
-    };
+    tracing::info!(vehicle = %args.vehicle, "onboard node running; Ctrl-C or SIGTERM stops it");
+    let shutdown = stop_signal();
     let report = node::run_node(&session, source, cfg, shutdown).await?;
     session
         .close()
