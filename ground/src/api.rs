@@ -453,17 +453,21 @@ pub struct RestartQuery {
     pub target: Option<String>,
 }
 
+/// Checks the bearer token (the scheme's name in any case, RFC 7235), in constant time.
 fn authorised(headers: &HeaderMap, token: &str) -> Result<(), ApiError> {
+    use subtle::ConstantTimeEq;
     let given = headers
         .get(axum::http::header::AUTHORIZATION)
         .and_then(|h| h.to_str().ok())
-        .and_then(|h| h.strip_prefix("Bearer "));
+        .and_then(|h| h.split_once(' '))
+        .filter(|(scheme, _)| scheme.eq_ignore_ascii_case("bearer"))
+        .map(|(_, t)| t.trim());
     match given {
         None => Err(ApiError::new(
             StatusCode::UNAUTHORIZED,
             "missing bearer token (Authorization: Bearer TOKEN)",
         )),
-        Some(t) if t == token => Ok(()),
+        Some(t) if !token.is_empty() && bool::from(t.as_bytes().ct_eq(token.as_bytes())) => Ok(()),
         Some(_) => Err(ApiError::new(
             StatusCode::UNAUTHORIZED,
             "wrong bearer token",
@@ -684,6 +688,22 @@ mod tests {
         }
         assert!(v["components"]["securitySchemes"]["bearer"].is_object());
         assert!(v["components"]["schemas"]["HistorySample"].is_object());
+    }
+
+    #[test]
+    fn the_token_is_checked_in_any_scheme_case_and_an_empty_one_opens_nothing() {
+        let with = |value: &str| {
+            let mut h = HeaderMap::new();
+            h.insert(axum::http::header::AUTHORIZATION, value.parse().unwrap());
+            h
+        };
+        assert!(authorised(&with("Bearer secret"), "secret").is_ok());
+        assert!(authorised(&with("bearer secret"), "secret").is_ok());
+        assert!(authorised(&with("Bearer secre"), "secret").is_err());
+        assert!(authorised(&with("Bearer secrets"), "secret").is_err());
+        assert!(authorised(&with("Basic secret"), "secret").is_err());
+        assert!(authorised(&with("Bearer "), "").is_err());
+        assert!(authorised(&HeaderMap::new(), "secret").is_err());
     }
 
     #[tokio::test]

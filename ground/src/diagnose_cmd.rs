@@ -124,11 +124,16 @@ fn accuracy(
 pub fn run_diagnose(args: &DiagnoseArgs) -> anyhow::Result<Report> {
     let mut reader = FlightLogReader::open(&args.log)?;
     let meta = reader.metadata().clone();
-    let name = args.aircraft.clone().or_else(|| meta.aircraft.clone());
-    let aircraft = match &name {
-        Some(n) => Some(Aircraft::load(n).with_context(|| format!("aircraft '{n}'"))?),
-        None => None,
+    // a file needs --aircraft: the log's metadata may name a built-in aircraft only (a
+    // log must not make the tool read a file of its choosing)
+    let aircraft = match (&args.aircraft, &meta.aircraft) {
+        (Some(n), _) => Some(Aircraft::load(n).with_context(|| format!("aircraft '{n}'"))?),
+        (None, Some(n)) => Some(Aircraft::builtin(n).with_context(|| {
+            format!("the log's aircraft '{n}' is not a built-in one: give its file with --aircraft")
+        })?),
+        (None, None) => None,
     };
+    let name = args.aircraft.clone().or_else(|| meta.aircraft.clone());
     let bar = indicatif::ProgressBar::new_spinner();
     bar.set_message(format!("reading {}", args.log.display()));
     let mut rows = Vec::new();
@@ -161,7 +166,7 @@ pub fn run_diagnose(args: &DiagnoseArgs) -> anyhow::Result<Report> {
                 ac.description,
                 args.log.display()
             );
-            let p = args.out.join(format!("{}_corrected.toml", ac.name));
+            let p = corrected_path(&args.out, &ac.name);
             std::fs::write(&p, corrected.to_toml())
                 .with_context(|| format!("writing {}", p.display()))?;
             // re-run: the written file must give the residuals the fit reported
@@ -220,6 +225,19 @@ pub fn run_diagnose(args: &DiagnoseArgs) -> anyhow::Result<Report> {
     std::fs::write(args.out.join("report.md"), &md)?;
     crate::record::record_diagnosis(&report.diagnosis, &md, &args.out.join("diagnosis.rrd"))?;
     Ok(report)
+}
+
+/// Where the corrected model goes: in `out`, whatever the aircraft's name holds (a name is
+/// the file's own content, so `..`, `/` and other characters become `_`).
+fn corrected_path(out: &Path, name: &str) -> std::path::PathBuf {
+    let safe: String = name
+        .chars()
+        .map(|c| match c {
+            'a'..='z' | 'A'..='Z' | '0'..='9' | '-' | '_' => c,
+            _ => '_',
+        })
+        .collect();
+    out.join(format!("{safe}_corrected.toml"))
 }
 
 /// A correction already in the file (or the nominal value), composed with a newly found
@@ -403,4 +421,20 @@ fn markdown(r: &Report, log: &Path) -> String {
         let _ = writeln!(s, "\nNote: {n}");
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_corrected_model_stays_in_the_output_folder_whatever_its_name() {
+        let out = Path::new("/tmp/diagnosis");
+        for name in ["../../etc/evil", "/abs/path", "a b", "x8"] {
+            let p = corrected_path(out, name);
+            assert_eq!(p.parent(), Some(out), "{name}: {p:?}");
+            assert!(!p.to_string_lossy().contains(".."), "{p:?}");
+        }
+        assert_eq!(corrected_path(out, "x8"), out.join("x8_corrected.toml"));
+    }
 }

@@ -124,9 +124,13 @@ pub struct ServeArgs {
     /// HTTP address of the API.
     #[arg(long, default_value = "127.0.0.1:8080")]
     pub http: std::net::SocketAddr,
-    /// Bearer token for mutating endpoints (default: the AIRDATA_TOKEN environment variable).
-    #[arg(long, env = "AIRDATA_TOKEN")]
-    pub token: String,
+    /// Bearer token for mutating endpoints (better: --token-file or the AIRDATA_TOKEN
+    /// environment variable; a command line is readable by every local user).
+    #[arg(long, env = "AIRDATA_TOKEN", hide_env_values = true)]
+    pub token: Option<String>,
+    /// File holding the bearer token (its first line).
+    #[arg(long, conflicts_with = "token")]
+    pub token_file: Option<std::path::PathBuf>,
     /// Write one Rerun recording (.rrd) per vehicle per flight into this directory.
     #[arg(long)]
     pub record: Option<std::path::PathBuf>,
@@ -154,10 +158,21 @@ pub struct ServeOptions {
 }
 
 impl ServeArgs {
-    /// The options these arguments ask for.
-    pub fn options(&self) -> ServeOptions {
-        ServeOptions {
-            token: self.token.clone(),
+    /// The options these arguments ask for (reads the token file).
+    pub fn options(&self) -> anyhow::Result<ServeOptions> {
+        let token = match (&self.token_file, &self.token) {
+            (Some(p), _) => std::fs::read_to_string(p)
+                .map_err(|e| anyhow::anyhow!("token file {}: {e}", p.display()))?
+                .lines()
+                .next()
+                .unwrap_or_default()
+                .trim()
+                .to_string(),
+            (None, Some(t)) => t.clone(),
+            (None, None) => anyhow::bail!("give --token-file, AIRDATA_TOKEN or --token"),
+        };
+        Ok(ServeOptions {
+            token,
             record: record::RecordOptions {
                 dir: self.record.clone(),
                 serve_port: self.rerun_serve,
@@ -169,7 +184,7 @@ impl ServeArgs {
                 max_vehicles: self.max_vehicles,
                 ..Default::default()
             },
-        }
+        })
     }
 }
 

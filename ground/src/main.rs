@@ -70,7 +70,7 @@ fn main() -> anyhow::Result<()> {
                     .map_err(|e| anyhow::anyhow!("cannot open zenoh session: {e}"))?;
                 let listener = tokio::net::TcpListener::bind(args.http).await?;
                 println!("ground station API on http://{}", listener.local_addr()?);
-                ground::serve(session, listener, args.options(), onboard::stop_signal()).await
+                ground::serve(session, listener, args.options()?, onboard::stop_signal()).await
             })?;
         }
         Command::Diagnose(args) => {

@@ -156,3 +156,38 @@ fn sigterm_stops_cleanly_and_closes_the_recordings() {
         );
     }
 }
+
+/// A log's metadata may name a built-in aircraft only: one naming a file is refused before
+/// the file is read (a log must not make the tool read, and echo, a file of its choosing).
+#[test]
+fn a_log_naming_an_aircraft_file_is_refused_without_reading_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let secret = dir.path().join("secret.toml");
+    std::fs::write(&secret, "name = \"top secret content\"\n").unwrap();
+    let log = dir.path().join("f.csv");
+    let sc = Scenario::load("wenz2016").unwrap();
+    let options = SimOptions {
+        duration_s: Some(5.0),
+        ..Default::default()
+    };
+    let sim = Simulation::new(&sc, &options).unwrap();
+    let mut meta = sim.metadata();
+    meta.aircraft = Some(secret.to_string_lossy().into_owned());
+    let cols = sim.columns();
+    let mut w = FlightLogWriter::new(std::fs::File::create(&log).unwrap(), &meta, cols).unwrap();
+    for r in sim {
+        w.write_row(&r).unwrap();
+    }
+    w.finish().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_ground"))
+        .args(["diagnose", "--log"])
+        .arg(&log)
+        .arg("--out")
+        .arg(dir.path().join("d"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(stderr.contains("not a built-in one"), "{stderr}");
+    assert!(!stderr.contains("top secret"), "{stderr}");
+}
