@@ -229,10 +229,9 @@ async fn two_vehicles_cross_checked_without_alarm_and_a_faulty_tuning_raises_one
     g.stop().await;
 }
 
-/// Flies uav-b again (its flight number `flight`) on the aircraft file `file`, and checks
-/// the ground re-ran every estimator on exactly that model: compared, zero differences.
-async fn fly_again(station: &Station, ep: &str, file: &std::path::Path, name: &str, flight: u32) {
-    let src = Source::open(&SourceSpec::Sim {
+/// 20 s of `wenz2016` (seed 7) on the aircraft file `file`.
+fn flight_on(file: &std::path::Path) -> Source {
+    Source::open(&SourceSpec::Sim {
         scenario: "wenz2016".into(),
         options: SimOptions {
             duration_s: Some(20.0),
@@ -241,7 +240,13 @@ async fn fly_again(station: &Station, ep: &str, file: &std::path::Path, name: &s
             ..Default::default()
         },
     })
-    .unwrap();
+    .unwrap()
+}
+
+/// Flies uav-b again (its flight number `flight`) on the aircraft file `file`, and checks
+/// the ground re-ran every estimator on exactly that model: compared, zero differences.
+async fn fly_again(station: &Station, ep: &str, file: &std::path::Path, name: &str, flight: u32) {
+    let src = flight_on(file);
     let model = src.info.model.as_ref().unwrap();
     assert_eq!(model.name, name);
     let corrected = !model.corrections.is_empty();
@@ -284,16 +289,7 @@ async fn fly_again(station: &Station, ep: &str, file: &std::path::Path, name: &s
     // same flight, borup2016 on the model without its corrections estimates otherwise
     if corrected {
         let [with, without] = [false, true].map(|strip| {
-            let src = Source::open(&SourceSpec::Sim {
-                scenario: "wenz2016".into(),
-                options: SimOptions {
-                    duration_s: Some(20.0),
-                    seed: Some(7),
-                    aircraft: Some(file.to_string_lossy().into_owned()),
-                    ..Default::default()
-                },
-            })
-            .unwrap();
+            let src = flight_on(file);
             let mut info = src.info.clone();
             if strip {
                 info.model.as_mut().unwrap().corrections.clear();

@@ -58,12 +58,7 @@ pub(super) fn apply(
         Event::Miss(v, n) => {
             vs.missed += u64::from(n);
             vs.timeline.expect_jump = true;
-            vs.suspended = Some(format!("{n} raw frames lost and not recovered"));
-            vs.gap_t_s = vs
-                .ground
-                .as_ref()
-                .and_then(|g| g.frames.back().map(|f| f.t_s))
-                .or(Some(f64::INFINITY));
+            vs.gap(format!("{n} raw frames lost and not recovered"));
             let t_s = vs.gap_t_s.filter(|t| t.is_finite());
             seen.push(Observation::Gap {
                 vehicle: v,
@@ -272,12 +267,7 @@ fn compare(
 pub(super) fn overloaded(st: &mut StationState, n: u64) {
     tracing::warn!("{n} samples dropped: the station's queue was full");
     for vs in st.vehicles.values_mut().filter(|vs| vs.ground.is_some()) {
-        vs.suspended = Some(format!("station overloaded: {n} samples dropped"));
-        vs.gap_t_s = vs
-            .ground
-            .as_ref()
-            .and_then(|g| g.frames.back().map(|f| f.t_s))
-            .or(Some(f64::INFINITY));
+        vs.gap(format!("station overloaded: {n} samples dropped"));
     }
 }
 

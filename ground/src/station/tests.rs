@@ -316,3 +316,22 @@ fn alternating_epochs_replay_at_most_once_a_second_and_history_is_bounded() {
     assert!(vs.not_comparable >= 100, "{}", vs.not_comparable);
     assert_eq!(vs.history[&name].len(), 100);
 }
+
+#[test]
+fn a_huge_junk_payload_is_refused_in_the_callback_and_not_held() {
+    let junk = vec![0xA5u8; 100_000_000];
+    let t = std::time::Instant::now();
+    let ev = Event::frame("uav-7".into(), &junk);
+    assert!(t.elapsed().as_millis() < 100, "{:?}", t.elapsed());
+    assert!(
+        matches!(ev, Event::Frame(_, Err(Refused::Frame(_)))),
+        "{ev:?}"
+    );
+    // what is queued is the reason, not the payload
+    assert!(std::mem::size_of_val(&ev) < 1024);
+    let st = Station::default();
+    st.handle(Event::Alive("uav-7".into(), true), &mut NoObserver);
+    st.handle(ev, &mut NoObserver);
+    let s = st.state.lock().unwrap();
+    assert_eq!(s.vehicles["uav-7"].bad_payloads, 1);
+}

@@ -164,6 +164,17 @@ impl VehicleState {
         Ok(names)
     }
 
+    /// The raw stream has a gap (`why`): the cross-check is suspended from the latest frame
+    /// on, until an onboard restart after it brings both copies back to the same data.
+    pub(super) fn gap(&mut self, why: String) {
+        self.suspended = Some(why);
+        self.gap_t_s = self
+            .ground
+            .as_ref()
+            .and_then(|g| g.frames.back().map(|f| f.t_s))
+            .or(Some(f64::INFINITY));
+    }
+
     /// Counts a refused message and keeps its reason.
     pub(super) fn refuse(&mut self, why: String) {
         tracing::warn!("refused: {why}");
