@@ -82,7 +82,10 @@ impl Timeline {
             // on the timeline: what was held is given up
             self.dropped += self.held.len() as u64;
             self.held.clear();
-            self.last_t_s = Some(f.t_s);
+            // (a frame back in time is used, and the ground copy's input guard refuses it,
+            // but it does not move the timeline back: one forged frame at t = 0 must not
+            // make the real ones look like a jump)
+            self.last_t_s = Some(self.last_t_s.map_or(f.t_s, |l| l.max(f.t_s)));
             return FrameTime::Use(vec![f]);
         }
         let follows = self
@@ -118,5 +121,41 @@ impl Timeline {
                 e.t_s - last
             )
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn at(t_s: f64) -> SensorFrame {
+        SensorFrame {
+            t_s,
+            acc_body_mps2: nalgebra::Vector3::zeros(),
+            gyro_body_radps: nalgebra::Vector3::zeros(),
+            euler_rad: [0.0; 3],
+            alt_m: 100.0,
+            gnss_vel_ned_mps: None,
+            pitot_mps: None,
+            controls: None,
+            rho_kgm3: None,
+        }
+    }
+
+    #[test]
+    fn a_frame_back_in_time_does_not_move_the_timeline_back() {
+        let (mut tl, limits) = (Timeline::default(), StationLimits::default());
+        assert_eq!(
+            tl.frame(at(100.0), &limits),
+            FrameTime::Use(vec![at(100.0)])
+        );
+        // a forged frame at t = 0 (used: the ground copy's guard refuses it)
+        assert_eq!(tl.frame(at(0.0), &limits), FrameTime::Use(vec![at(0.0)]));
+        // the real frames go on at once, not held as a jump from t = 0
+        assert_eq!(
+            tl.frame(at(100.04), &limits),
+            FrameTime::Use(vec![at(100.04)])
+        );
+        assert_eq!(tl.dropped, 0);
     }
 }
