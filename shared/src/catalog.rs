@@ -219,7 +219,7 @@ const fn offset(
     }
 }
 
-/// A factor on a model term.
+/// A factor on a model term (a sensor's factor overrides `aerodynamic`).
 const fn factor(
     id: &'static str,
     changes: EffectChannel,
@@ -232,7 +232,6 @@ const fn factor(
         accepts: Accepts::Positive,
         compose: Compose::Multiply,
         aerodynamic: true,
-        fd_step: 1e-4,
         ..offset(id, "factor", changes, shows_in, resolution, 1e-4, search)
     }
 }
@@ -255,17 +254,14 @@ const fn coefficient(
 /// The catalog: the spec's effects (roll before pitch, the order the diagnosis has always
 /// tried them in), then the project's additions.
 pub const CATALOG: [EffectSpec; 17] = [
+    // a factor on a sensor, not on the model
     EffectSpec {
-        nominal: 1.0,
-        accepts: Accepts::Positive,
-        compose: Compose::Multiply,
-        ..offset(
+        aerodynamic: false,
+        ..factor(
             "pitot_scale",
-            "factor",
             EffectChannel::Pitot,
             &[Pitot],
             0.01,
-            1e-4,
             (0.3, 3.0),
         )
     },

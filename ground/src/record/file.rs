@@ -1,9 +1,7 @@
 //! Finished recordings: compacting, the diagnosis recording, reading one back.
 
-use super::{names, RecordError};
-use rerun::blueprint::{
-    Blueprint, BlueprintActivation, Horizontal, Tabs, TimeSeriesView, Vertical,
-};
+use super::{activate, names, RecordError};
+use rerun::blueprint::{Blueprint, Horizontal, Tabs, TimeSeriesView, Vertical};
 use rerun::RecordingStreamBuilder;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -71,7 +69,7 @@ pub fn record_diagnosis(
         .iter()
         .map(|c| ts(c, &format!("/residuals/{c}")).into())
         .collect();
-    Blueprint::new(Horizontal::new([
+    let blueprint = Blueprint::new(Horizontal::new([
         Tabs::new(residual_views).into(),
         Vertical::new([
             ts("Flight condition", "/condition").into(),
@@ -80,15 +78,8 @@ pub fn record_diagnosis(
                 .into(),
         ])
         .into(),
-    ]))
-    .send(
-        &rec,
-        BlueprintActivation {
-            make_active: true,
-            make_default: true,
-        },
-    )
-    .map_err(|e| err(e.to_string()))?;
+    ]));
+    activate(blueprint, &rec).map_err(|e| err(e.to_string()))?;
     let log = |r: rerun::RecordingStreamResult<()>| r.map_err(|e| err(e.to_string()));
     log(rec.log_static(
         "/report",

@@ -289,6 +289,17 @@ fn blueprint() -> Blueprint {
     ]))
 }
 
+/// Sends a blueprint as the recording's active and default one.
+fn activate(blueprint: Blueprint, rec: &RecordingStream) -> rerun::RecordingStreamResult<()> {
+    blueprint.send(
+        rec,
+        BlueprintActivation {
+            make_active: true,
+            make_default: true,
+        },
+    )
+}
+
 fn names(rec: &RecordingStream, path: &str, names: &[&str]) {
     let _ = rec.log_static(
         path,
@@ -400,15 +411,7 @@ impl Recorder {
         rec.set_sinks(sinks);
         // the SDK's `log_time` would duplicate `wall_clock`
         rec.set_log_time_enabled(false);
-        blueprint()
-            .send(
-                &rec,
-                BlueprintActivation {
-                    make_active: true,
-                    make_default: true,
-                },
-            )
-            .map_err(|e| err(e.to_string()))?;
+        activate(blueprint(), &rec).map_err(|e| err(e.to_string()))?;
         let _ = rec.log_static("/world", &rerun::ViewCoordinates::FRD());
         names(&rec, "/sensors/accel_body_mps2", &["x", "y", "z"]);
         names(&rec, "/sensors/gyro_body_degps", &["p", "q", "r"]);

@@ -84,11 +84,10 @@ pub(super) fn apply(
             }
             let dropped = std::mem::take(&mut vs.timeline.dropped);
             if dropped > 0 {
-                vs.refuse(format!(
+                vs.refuse_many(dropped, format!(
                     "{dropped} raw frames more than {} s ahead of the vehicle's time, not followed by its next frames",
                     limits.max_time_jump_s
                 ));
-                vs.bad_payloads += dropped - 1;
             }
         }
         Event::Estimate(v, estimate) => {

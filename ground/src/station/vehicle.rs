@@ -177,8 +177,13 @@ impl VehicleState {
 
     /// Counts a refused message and keeps its reason.
     pub(super) fn refuse(&mut self, why: String) {
+        self.refuse_many(1, why);
+    }
+
+    /// Counts `n` messages refused for one reason and keeps it.
+    pub(super) fn refuse_many(&mut self, n: u64, why: String) {
         tracing::warn!("refused: {why}");
-        self.bad_payloads += 1;
+        self.bad_payloads += n;
         self.last_refused = Some(why);
     }
 

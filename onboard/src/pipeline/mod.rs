@@ -204,32 +204,25 @@ impl Pipeline {
                 out.push(Output::Estimate(k, bytes));
             }
         }
-        if frame.t_s.is_finite() && frame.t_s >= self.next_status_t {
-            self.next_status_t = frame.t_s + 1.0 / self.config.status_rate_hz - 1e-9;
-            out.push(Output::Status(Vec::new()));
-        }
-        self.count(&mut out, now);
-        out
-    }
-
-    /// Counts the bytes of what goes out and fills in the status (last: it reports them).
-    fn count(&mut self, out: &mut [Output], now: Instant) {
-        let frames = out.iter().filter(|o| matches!(o, Output::Frame(_))).count();
+        // (one frame goes out here: it and its estimates count in the window)
         let bytes: usize = out
             .iter()
             .map(|o| match o {
-                Output::Frame(b) | Output::Estimate(_, b) => b.len(),
-                Output::Status(_) => 0,
+                Output::Frame(b) | Output::Estimate(_, b) | Output::Status(b) => b.len(),
             })
             .sum();
-        self.window.0 += frames as u64;
+        self.window.0 += 1;
         self.window.1 += bytes as u64;
         self.report.bytes_published += bytes as u64;
-        if let Some(Output::Status(json)) = out.last_mut() {
-            *json = protocol::encode(&self.status(now));
+        // the status last: it reports them
+        if frame.t_s.is_finite() && frame.t_s >= self.next_status_t {
+            self.next_status_t = frame.t_s + 1.0 / self.config.status_rate_hz - 1e-9;
+            let json = protocol::encode(&self.status(now));
             self.report.bytes_published += json.len() as u64;
             self.window = (0, 0, now);
+            out.push(Output::Status(json));
         }
+        out
     }
 
     /// The status message at wall-clock `now`.

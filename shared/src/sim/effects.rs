@@ -7,7 +7,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::catalog::{effect, Compose};
+use crate::catalog::effect;
 pub use crate::catalog::{EffectChannel, EFFECT_IDS};
 
 /// What an effect ID changes.
@@ -86,13 +86,12 @@ impl Effects {
     /// `corrections` under a scenario's effects.
     pub fn compose(&mut self, id: &str, value: f64) -> Result<(), EffectError> {
         let spec = checked(id, value)?;
-        match (spec.compose, self.slot(id)) {
-            (Compose::Replace, _) | (_, None) => {
-                if self.stall_alpha0_rad.is_none() {
-                    self.set(id, value)?;
-                }
+        match self.slot(id) {
+            Some(v) => *v = spec.compose.apply(*v, value),
+            // the stall angle (the one without a slot): only where no effect set it
+            None => {
+                self.stall_alpha0_rad.get_or_insert(value);
             }
-            (how, Some(v)) => *v = how.apply(*v, value),
         }
         Ok(())
     }
