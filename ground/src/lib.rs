@@ -12,6 +12,7 @@ pub mod diagnose_cmd;
 pub mod eval_cmd;
 pub mod plot;
 pub mod record;
+pub mod secure;
 pub mod station;
 pub mod web;
 

@@ -28,6 +28,11 @@ enum Command {
     /// One process, no external server: simulated vehicles, onboard pipelines, the station
     /// and its API.
     Demo(ground::DemoArgs),
+    /// Make a certificate authority, certificates and Zenoh configurations (mutual TLS and
+    /// an access-control list) for a router, this ground station and its vehicles.
+    SecureSetup(ground::secure::SetupArgs),
+    /// Run a Zenoh router (e.g. on the configuration `secure-setup` wrote).
+    Router(onboard::ZenohArgs),
 }
 
 fn main() -> anyhow::Result<()> {
@@ -65,12 +70,33 @@ fn main() -> anyhow::Result<()> {
                 .build()?;
             rt.block_on(async {
                 let zc = args.zenoh.config()?;
+                onboard::zconfig::warn_if_open(&zc, "ground");
                 let session = zenoh::open(zc)
                     .await
                     .map_err(|e| anyhow::anyhow!("cannot open zenoh session: {e}"))?;
                 let listener = tokio::net::TcpListener::bind(args.http).await?;
                 println!("ground station API on http://{}", listener.local_addr()?);
                 ground::serve(session, listener, args.options()?, onboard::stop_signal()).await
+            })?;
+        }
+        Command::SecureSetup(args) => {
+            let setup = ground::secure::setup(&args)?;
+            println!("router:  --zenoh-config {}", setup.router.display());
+            println!("ground:  --zenoh-config {}", setup.ground.display());
+            for (v, p) in &setup.vehicles {
+                println!("{v}: --zenoh-config {}", p.display());
+            }
+        }
+        Command::Router(zenoh) => {
+            let rt = tokio::runtime::Builder::new_multi_thread()
+                .enable_all()
+                .build()?;
+            rt.block_on(async {
+                let zc = zenoh.config()?;
+                onboard::zconfig::warn_if_open(&zc, "router");
+                ground::secure::router(zc, onboard::stop_signal())
+                    .await
+                    .map_err(|e| anyhow::anyhow!("zenoh router: {e}"))
             })?;
         }
         Command::Diagnose(args) => {

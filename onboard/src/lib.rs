@@ -4,10 +4,11 @@
 //!   with truth columns;
 //! - `onboard run` ([`node::run_node`]): the live pipeline over Zenoh: [`pipeline`] is its
 //!   core (frames and control requests in, what to publish out, no Zenoh), [`node`] the
-//!   Zenoh link around it.
+//!   Zenoh link around it; [`zconfig`] its Zenoh configuration and safe defaults.
 
 pub mod node;
 pub mod pipeline;
+pub mod zconfig;
 
 use airdata::flightlog::FlightLogWriter;
 use airdata::sim::effects::EffectSetting;
@@ -112,7 +113,7 @@ pub struct ZenohArgs {
 impl ZenohArgs {
     /// The Zenoh configuration these options describe.
     pub fn config(&self) -> Result<zenoh::Config, node::NodeError> {
-        node::zenoh_config(
+        zconfig::zenoh_config(
             self.zenoh_config.as_deref(),
             &self.connect,
             &self.listen,
@@ -188,6 +189,7 @@ pub async fn run_live(args: &RunArgs) -> anyhow::Result<node::NodeReport> {
     }
     let source = node::Source::open(&spec)?;
     let zc = args.zenoh.config()?;
+    zconfig::warn_if_open(&zc, &format!("vehicle {}", args.vehicle));
     let session = zenoh::open(zc)
         .await
         .map_err(|e| anyhow::anyhow!("cannot open zenoh session: {e}"))?;

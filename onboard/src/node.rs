@@ -12,6 +12,7 @@
 
 pub use crate::pipeline::NodeReport;
 use crate::pipeline::{self, Output, Pipeline, Request};
+pub use crate::zconfig::zenoh_config;
 use airdata::estimators::{build_all, AircraftInfo, Estimator, SensorFrame};
 use airdata::flightlog::{FlightLogReader, LogError, Metadata};
 use airdata::keys;
@@ -537,47 +538,4 @@ fn describe(
             .collect(),
         skipped: skipped.clone(),
     }
-}
-
-/// Zenoh configuration from a file and/or endpoints: peer mode, multicast scouting off
-/// unless the file turns it on; `connect` switches to client mode when `client` is set.
-pub fn zenoh_config(
-    file: Option<&std::path::Path>,
-    connect: &[String],
-    listen: &[String],
-    client: bool,
-) -> Result<zenoh::Config, NodeError> {
-    let mut c = match file {
-        Some(p) => zenoh::Config::from_file(p)
-            .map_err(|e| NodeError::Config(format!("{}: {e}", p.display())))?,
-        None => {
-            let mut c = zenoh::Config::default();
-            c.insert_json5("scouting/multicast/enabled", "false")
-                .map_err(|e| NodeError::Config(e.to_string()))?;
-            // 16 batches (Zenoh's maximum, about 1 MB) instead of 2 in the data queue: a link
-            // or a peer that stalls for a moment fills the queue instead of dropping samples
-            // (what is dropped is recovered from the publisher's cache, but each loss is a
-            // chance to lose a sample for good when a second one comes during its recovery)
-            c.insert_json5("transport/link/tx/queue/size/data", "16")
-                .map_err(|e| NodeError::Config(e.to_string()))?;
-            c
-        }
-    };
-    let list = |v: &[String]| serde_json::to_string(v).unwrap_or_else(|_| "[]".into());
-    if client {
-        c.insert_json5("mode", "\"client\"")
-            .map_err(|e| NodeError::Config(e.to_string()))?;
-    } else if file.is_none() {
-        c.insert_json5("mode", "\"peer\"")
-            .map_err(|e| NodeError::Config(e.to_string()))?;
-    }
-    if !connect.is_empty() {
-        c.insert_json5("connect/endpoints", &list(connect))
-            .map_err(|e| NodeError::Config(e.to_string()))?;
-    }
-    if !listen.is_empty() {
-        c.insert_json5("listen/endpoints", &list(listen))
-            .map_err(|e| NodeError::Config(e.to_string()))?;
-    }
-    Ok(c)
 }
