@@ -14,6 +14,7 @@ pub mod plot;
 pub mod record;
 pub mod secure;
 pub mod station;
+pub mod throttle;
 pub mod web;
 
 use airdata::flightlog::{FlightLogReader, Row};
@@ -206,12 +207,12 @@ pub async fn serve(
     if let Some(uri) = recorder.live_uri() {
         println!("live Rerun stream: rerun --connect {uri}");
     }
-    let app = api::app(api::AppState {
-        station: station.clone(),
-        session: Some(session.clone()),
-        token: options.token.clone(),
-        query_timeout: std::time::Duration::from_secs(3),
-    });
+    let app = api::app(api::AppState::new(
+        station.clone(),
+        Some(session.clone()),
+        &options.token,
+    ))
+    .into_make_service_with_connect_info::<std::net::SocketAddr>();
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
     let mut rx1 = stop_rx.clone();
     let mut rx2 = stop_rx;

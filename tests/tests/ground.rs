@@ -67,12 +67,11 @@ impl Ground {
 async fn two_vehicles_cross_checked_without_alarm_and_a_faulty_tuning_raises_one() {
     let g = start_ground().await;
     let (station, ep) = (g.station.clone(), g.ep.clone());
-    let api = ground::api::app(ground::api::AppState {
-        station: station.clone(),
-        session: Some(g.session.clone()),
-        token: "t0ken".into(),
-        query_timeout: Duration::from_secs(3),
-    });
+    let api = ground::api::app(ground::api::AppState::new(
+        station.clone(),
+        Some(g.session.clone()),
+        "t0ken",
+    ));
 
     let mut nodes = Vec::new();
     for (v, seed) in [("uav-a", 1), ("uav-b", 2)] {

@@ -15,19 +15,22 @@
 //! | `POST /api/vehicles/{id}/estimators/{name}/restart?target=onboard\|ground\|both` | restart (bearer token) |
 //!
 //! Errors are JSON `{"error": message}` with 400 (bad request), 401 (missing or wrong
-//! token), 404 (unknown vehicle or estimator), 502 (the vehicle's answer could not be read), 504 (the
+//! token), 429 (too many wrong tokens from this address, 5 a minute, or from all, 100 a
+//! minute; `Retry-After` says when), 404 (unknown vehicle or estimator), 502 (the vehicle's answer could not be read), 504 (the
 //! vehicle did not answer).
 
 use crate::station::{Station, StationError};
+use crate::throttle::{Throttle, ThrottleLimits};
 use airdata::keys;
 use airdata::protocol::{self, ControlError, ControlErrorReply, RestartReply};
-use axum::extract::{Path, Query, State};
+use axum::extract::{ConnectInfo, Path, Query, State};
 use axum::http::{HeaderMap, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
-use axum::{Json, Router};
+use axum::{Extension, Json, Router};
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
+use std::net::{IpAddr, SocketAddr};
 use std::time::Duration;
 use utoipa::{IntoParams, OpenApi, ToSchema};
 
@@ -42,6 +45,48 @@ pub struct AppState {
     pub token: String,
     /// How long to wait for a vehicle's answer.
     pub query_timeout: Duration,
+    /// Wrong tokens seen, per address.
+    pub throttle: std::sync::Arc<Throttle>,
+}
+
+impl AppState {
+    /// The state of a station's API: vehicles answer within 3 s, wrong tokens are
+    /// throttled with the default limits.
+    pub fn new(station: Station, session: Option<zenoh::Session>, token: &str) -> Self {
+        Self {
+            station,
+            session,
+            token: token.to_string(),
+            query_timeout: Duration::from_secs(3),
+            throttle: std::sync::Arc::new(Throttle::new(
+                ThrottleLimits::default(),
+                std::time::Instant::now(),
+            )),
+        }
+    }
+
+    /// Checks the bearer token of a request from `addr`, throttled.
+    fn authorise(&self, headers: &HeaderMap, addr: Option<IpAddr>) -> Result<(), ApiError> {
+        let now = std::time::Instant::now();
+        if let Err(wait) = self.throttle.check(addr, now) {
+            tracing::warn!(?addr, "too many wrong API tokens: refused for {wait:?}");
+            return Err(ApiError {
+                retry_after_s: Some(wait.as_secs().max(1)),
+                ..ApiError::new(
+                    StatusCode::TOO_MANY_REQUESTS,
+                    format!(
+                        "too many wrong tokens: retry in {} s",
+                        wait.as_secs().max(1)
+                    ),
+                )
+            });
+        }
+        let r = authorised(headers, &self.token);
+        if r.as_ref().is_err_and(|e| e.message == WRONG_TOKEN) {
+            self.throttle.failed(addr, now);
+        }
+        r
+    }
 }
 
 /// An API error: status and message, rendered as JSON.
@@ -51,6 +96,8 @@ pub struct ApiError {
     pub status: StatusCode,
     /// What went wrong.
     pub message: String,
+    /// When to try again (429), s.
+    pub retry_after_s: Option<u64>,
 }
 
 impl ApiError {
@@ -58,9 +105,12 @@ impl ApiError {
         Self {
             status,
             message: message.into(),
+            retry_after_s: None,
         }
     }
 }
+
+const WRONG_TOKEN: &str = "wrong bearer token";
 
 /// The body of every error.
 #[derive(Debug, Serialize, ToSchema)]
@@ -71,7 +121,12 @@ pub struct ErrorBody {
 
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
-        (self.status, Json(json!({"error": self.message}))).into_response()
+        let mut r = (self.status, Json(json!({"error": self.message}))).into_response();
+        if let Some(s) = self.retry_after_s {
+            r.headers_mut()
+                .insert(axum::http::header::RETRY_AFTER, s.into());
+        }
+        r
     }
 }
 
@@ -231,6 +286,9 @@ pub struct StationSummary {
     pub dropped_events: u64,
     /// Raw frames lost of publishers not mapped to a vehicle.
     pub unattributed_missed: u64,
+    /// Restart requests refused (429) after too many wrong tokens from their address or
+    /// from everyone.
+    pub throttled_token_checks: u64,
 }
 
 #[utoipa::path(get, path = "/api/station", tag = "vehicles",
@@ -244,6 +302,7 @@ async fn station(State(s): State<AppState>) -> Result<Json<StationSummary>, ApiE
         last_refused_vehicle: st.last_refused_vehicle.clone(),
         dropped_events: st.dropped_events,
         unattributed_missed: st.unattributed_missed,
+        throttled_token_checks: s.throttle.refused(),
     }))
 }
 
@@ -468,10 +527,7 @@ fn authorised(headers: &HeaderMap, token: &str) -> Result<(), ApiError> {
             "missing bearer token (Authorization: Bearer TOKEN)",
         )),
         Some(t) if !token.is_empty() && bool::from(t.as_bytes().ct_eq(token.as_bytes())) => Ok(()),
-        Some(_) => Err(ApiError::new(
-            StatusCode::UNAUTHORIZED,
-            "wrong bearer token",
-        )),
+        Some(_) => Err(ApiError::new(StatusCode::UNAUTHORIZED, WRONG_TOKEN)),
     }
 }
 
@@ -484,16 +540,18 @@ fn authorised(headers: &HeaderMap, token: &str) -> Result<(), ApiError> {
         (status = 200, description = "`{vehicle, estimator, target, onboard_epochs: {name: epoch}, ground_restarted: [name]}`: the new onboard epochs (from the vehicle's answer) and the ground copies restarted", body = Object),
         (status = 400, description = "Bad target", body = ErrorBody),
         (status = 401, description = "Missing or wrong bearer token", body = ErrorBody),
+        (status = 429, description = "Too many wrong tokens (Retry-After)", body = ErrorBody),
         (status = 404, description = "Unknown vehicle or estimator, or no ground copy yet", body = ErrorBody),
         (status = 502, description = "The vehicle's answer could not be read", body = ErrorBody),
         (status = 504, description = "The vehicle did not answer or its pipeline has stopped", body = ErrorBody)))]
 async fn restart(
     State(s): State<AppState>,
+    peer: Option<Extension<ConnectInfo<SocketAddr>>>,
     headers: HeaderMap,
     Path((id, name)): Path<(String, String)>,
     Query(q): Query<RestartQuery>,
 ) -> Result<Json<Value>, ApiError> {
-    authorised(&headers, &s.token)?;
+    s.authorise(&headers, peer.map(|Extension(ConnectInfo(a))| a.ip()))?;
     let target = q.target.as_deref().unwrap_or("both");
     if !matches!(target, "onboard" | "ground" | "both") {
         return Err(ApiError::new(
@@ -568,252 +626,6 @@ async fn restart(
         out["ground_restarted"] = json!(restarted);
     }
     Ok(Json(out))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use axum::body::Body;
-    use axum::http::Request;
-    use tower::ServiceExt;
-
-    fn state() -> AppState {
-        let station = Station::default();
-        station
-            .state
-            .lock()
-            .unwrap()
-            .vehicles
-            .insert("uav-1".into(), Default::default());
-        AppState {
-            station,
-            session: None,
-            token: "secret".into(),
-            query_timeout: Duration::from_millis(200),
-        }
-    }
-
-    async fn call(req: Request<Body>) -> (StatusCode, Value) {
-        let resp = app(state()).oneshot(req).await.unwrap();
-        let status = resp.status();
-        let bytes = axum::body::to_bytes(resp.into_body(), 1 << 20)
-            .await
-            .unwrap();
-        (
-            status,
-            serde_json::from_slice(&bytes).unwrap_or(Value::Null),
-        )
-    }
-
-    fn get(uri: &str) -> Request<Body> {
-        Request::get(uri).body(Body::empty()).unwrap()
-    }
-
-    fn post(uri: &str, token: Option<&str>) -> Request<Body> {
-        let mut b = Request::post(uri);
-        if let Some(t) = token {
-            b = b.header("authorization", format!("Bearer {t}"));
-        }
-        b.body(Body::empty()).unwrap()
-    }
-
-    #[tokio::test]
-    async fn lists_and_describes_vehicles() {
-        let (s, v) = call(get("/api/vehicles")).await;
-        assert_eq!(s, StatusCode::OK);
-        assert_eq!(v["vehicles"][0]["id"], "uav-1");
-        let (s, v) = call(get("/api/vehicles/uav-1")).await;
-        assert_eq!(s, StatusCode::OK);
-        assert_eq!(v["alive"], false);
-        let (s, v) = call(get("/api/vehicles/uav-1/estimates")).await;
-        assert_eq!(s, StatusCode::OK);
-        assert!(v["onboard"].is_object());
-        let (s, v) = call(get("/api/alarms")).await;
-        assert_eq!(s, StatusCode::OK);
-        assert_eq!(v["alarms"], json!([]));
-    }
-
-    #[tokio::test]
-    async fn stream_sends_vehicle_events() {
-        use http_body_util::BodyExt;
-        let resp = app(state())
-            .oneshot(get("/api/stream?interval_ms=50"))
-            .await
-            .unwrap();
-        assert_eq!(resp.status(), StatusCode::OK);
-        assert_eq!(resp.headers()["content-type"], "text/event-stream");
-        let mut body = resp.into_body();
-        let mut text = String::new();
-        while !text.contains("\n\n") {
-            let frame = body.frame().await.unwrap().unwrap();
-            text.push_str(&String::from_utf8_lossy(&frame.into_data().unwrap()));
-        }
-        assert!(text.starts_with("event: vehicles\n"), "{text}");
-        let data = text.lines().find_map(|l| l.strip_prefix("data: ")).unwrap();
-        let v: Value = serde_json::from_str(data).unwrap();
-        assert_eq!(v["vehicles"][0]["id"], "uav-1");
-        let (s, _) = call(get("/api/stream?interval_ms=1")).await;
-        assert_eq!(s, StatusCode::BAD_REQUEST);
-    }
-
-    #[tokio::test]
-    async fn the_openapi_description_covers_every_route() {
-        let (s, v) = call(get("/api/openapi.json")).await;
-        assert_eq!(s, StatusCode::OK);
-        assert_eq!(v["openapi"].as_str().unwrap().split('.').next(), Some("3"));
-        let mut paths: Vec<&str> = v["paths"]
-            .as_object()
-            .unwrap()
-            .keys()
-            .map(String::as_str)
-            .collect();
-        paths.sort();
-        assert_eq!(
-            paths,
-            [
-                "/api/alarms",
-                "/api/openapi.json",
-                "/api/station",
-                "/api/stream",
-                "/api/vehicles",
-                "/api/vehicles/{id}",
-                "/api/vehicles/{id}/estimates",
-                "/api/vehicles/{id}/estimators/{name}/restart",
-                "/api/vehicles/{id}/history",
-            ]
-        );
-        let restart = &v["paths"]["/api/vehicles/{id}/estimators/{name}/restart"]["post"];
-        for code in ["200", "400", "401", "404", "504"] {
-            assert!(restart["responses"][code].is_object(), "{code}");
-        }
-        assert!(v["components"]["securitySchemes"]["bearer"].is_object());
-        assert!(v["components"]["schemas"]["HistorySample"].is_object());
-    }
-
-    #[test]
-    fn the_token_is_checked_in_any_scheme_case_and_an_empty_one_opens_nothing() {
-        let with = |value: &str| {
-            let mut h = HeaderMap::new();
-            h.insert(axum::http::header::AUTHORIZATION, value.parse().unwrap());
-            h
-        };
-        assert!(authorised(&with("Bearer secret"), "secret").is_ok());
-        assert!(authorised(&with("bearer secret"), "secret").is_ok());
-        assert!(authorised(&with("Bearer secre"), "secret").is_err());
-        assert!(authorised(&with("Bearer secrets"), "secret").is_err());
-        assert!(authorised(&with("Basic secret"), "secret").is_err());
-        assert!(authorised(&with("Bearer "), "").is_err());
-        assert!(authorised(&HeaderMap::new(), "secret").is_err());
-    }
-
-    #[tokio::test]
-    async fn the_station_reports_its_limits_and_what_they_refused() {
-        let st = state();
-        st.station.state.lock().unwrap().refused_vehicles = 3;
-        let resp = app(st).oneshot(get("/api/station")).await.unwrap();
-        assert_eq!(resp.status(), StatusCode::OK);
-        let bytes = axum::body::to_bytes(resp.into_body(), 1 << 20)
-            .await
-            .unwrap();
-        let v: Value = serde_json::from_slice(&bytes).unwrap();
-        assert_eq!(v["refused_vehicles"], 3);
-        assert_eq!(v["limits"]["max_vehicles"], 256);
-        assert_eq!(v["vehicles"], 1);
-    }
-
-    #[tokio::test]
-    async fn history_returns_the_window_thinned() {
-        let st = state();
-        {
-            let mut g = st.station.state.lock().unwrap();
-            let vs = g.vehicles.get_mut("uav-1").unwrap();
-            let h = vs.history.entry("wenz2016".into()).or_default();
-            for k in 0..100 {
-                let mut e = airdata::estimators::Estimate::empty(k as f64 * 0.1, 0);
-                e.alpha_rad.value = 0.01 * k as f64;
-                h.push_back(crate::station::HistoryPoint {
-                    onboard: e,
-                    ground: None,
-                });
-            }
-        }
-        let resp = app(st)
-            .oneshot(get(
-                "/api/vehicles/uav-1/history?estimator=wenz2016&from_t_s=2&to_t_s=5.05&max_points=10",
-            ))
-            .await
-            .unwrap();
-        assert_eq!(resp.status(), StatusCode::OK);
-        let v: Value = serde_json::from_slice(
-            &axum::body::to_bytes(resp.into_body(), 1 << 20)
-                .await
-                .unwrap(),
-        )
-        .unwrap();
-        let w = v["estimators"]["wenz2016"].as_array().unwrap();
-        // 31 points in [2, 5.05] (t = 2.0 .. 5.0), thinned by 4 to 8
-        assert_eq!(w.len(), 8, "{w:?}");
-        assert!((w[0]["t_s"].as_f64().unwrap() - 2.0).abs() < 1e-9);
-        assert!((w[1]["t_s"].as_f64().unwrap() - 2.4).abs() < 1e-9);
-        let a = w[1]["alpha_deg"].as_f64().unwrap();
-        assert!((a - 0.24f64.to_degrees()).abs() < 1e-9, "{a}");
-    }
-
-    #[tokio::test]
-    async fn the_dashboard_is_served() {
-        for (path, ty) in [
-            ("/", "text/html"),
-            ("/app.js", "text/javascript"),
-            ("/vendor/uplot/uPlot.iife.min.js", "text/javascript"),
-        ] {
-            let resp = app(state()).oneshot(get(path)).await.unwrap();
-            assert_eq!(resp.status(), StatusCode::OK, "{path}");
-            assert!(resp.headers()["content-type"]
-                .to_str()
-                .unwrap()
-                .starts_with(ty));
-        }
-    }
-
-    #[tokio::test]
-    async fn errors_are_json_with_the_right_status() {
-        let (s, v) = call(get("/api/vehicles/nope")).await;
-        assert_eq!(s, StatusCode::NOT_FOUND);
-        assert!(v["error"].as_str().unwrap().contains("nope"));
-        let (s, v) = call(get("/api/nothing")).await;
-        assert_eq!(s, StatusCode::NOT_FOUND);
-        assert!(v["error"].is_string());
-        let restart = "/api/vehicles/uav-1/estimators/wenz2016/restart";
-        let (s, v) = call(post(restart, None)).await;
-        assert_eq!(s, StatusCode::UNAUTHORIZED);
-        assert!(v["error"].as_str().unwrap().contains("bearer"));
-        let (s, _) = call(post(restart, Some("guess"))).await;
-        assert_eq!(s, StatusCode::UNAUTHORIZED);
-        let (s, v) = call(post(&format!("{restart}?target=moon"), Some("secret"))).await;
-        assert_eq!(s, StatusCode::BAD_REQUEST);
-        assert!(v["error"].as_str().unwrap().contains("moon"));
-        let (s, v) = call(post(
-            "/api/vehicles/uav-1/estimators/kalman9/restart",
-            Some("secret"),
-        ))
-        .await;
-        assert_eq!(s, StatusCode::NOT_FOUND);
-        assert!(v["error"].as_str().unwrap().contains("kalman9"));
-        let (s, _) = call(post(
-            "/api/vehicles/ghost/estimators/wenz2016/restart",
-            Some("secret"),
-        ))
-        .await;
-        assert_eq!(s, StatusCode::NOT_FOUND);
-        // no way to reach the vehicle: 504 with a message
-        let (s, v) = call(post(&format!("{restart}?target=onboard"), Some("secret"))).await;
-        assert_eq!(s, StatusCode::GATEWAY_TIMEOUT);
-        assert!(v["error"].is_string());
-        // a ground restart needs a ground copy
-        let (s, v) = call(post(&format!("{restart}?target=ground"), Some("secret"))).await;
-        assert_eq!(s, StatusCode::NOT_FOUND);
-        assert!(v["error"].as_str().unwrap().contains("ground copy"));
-    }
 }
 
 /// Query of the stream endpoint.
@@ -897,3 +709,6 @@ async fn stream(
     });
     Ok(Sse::new(events).keep_alive(KeepAlive::default()))
 }
+
+#[cfg(test)]
+mod tests;
