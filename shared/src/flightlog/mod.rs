@@ -721,15 +721,18 @@ impl<R: Read> Iterator for FlightLogReader<R> {
         if self.failed {
             return None;
         }
-        let result = match self.csv.read_record(&mut self.record) {
-            Ok(false) => return None,
-            Ok(true) => {
-                // A blank line (all cells empty, one cell) at the very end is not a row.
-                if self.record.len() == 1 && self.record.get(0) == Some("") && self.width > 1 {
-                    return self.next();
-                }
-                self.parse_record()
+        let read = loop {
+            let r = self.csv.read_record(&mut self.record);
+            // a blank line (one empty cell, e.g. `""`) is not a row: skipped in a loop (a
+            // recursion would overflow the stack on a file of many)
+            let blank = self.record.len() == 1 && self.record.get(0) == Some("");
+            if !(matches!(r, Ok(true)) && blank && self.width > 1) {
+                break r;
             }
+        };
+        let result = match read {
+            Ok(false) => return None,
+            Ok(true) => self.parse_record(),
             Err(e) => {
                 let line = e.position().map(|p| self.header_line + p.line());
                 Err(LogError {
