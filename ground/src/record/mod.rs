@@ -289,6 +289,60 @@ fn blueprint() -> Blueprint {
     ]))
 }
 
+/// Collects what a recording stream sends (no reference back to the stream, so the stream
+/// and its threads end when it is dropped).
+#[derive(Default, Clone)]
+struct Capture(Arc<std::sync::Mutex<Vec<rerun::log::LogMsg>>>);
+
+impl rerun::sink::LogSink for Capture {
+    fn send(&self, msg: rerun::log::LogMsg) {
+        if let Ok(mut v) = self.0.lock() {
+            v.push(msg);
+        }
+    }
+
+    fn flush_blocking(&self, _timeout: Duration) -> Result<(), rerun::sink::SinkFlushError> {
+        Ok(())
+    }
+}
+
+/// The flights' blueprint as messages, with its activation command.
+type BlueprintMsgs = (
+    Vec<rerun::log::LogMsg>,
+    rerun::external::re_log_types::BlueprintActivationCommand,
+);
+
+/// The flights' blueprint, made once per process and sent to every flight's recording.
+/// (Rerun 0.36's `Blueprint::send` builds the messages in an in-memory recording stream
+/// whose sink holds the stream itself: it never ends, and each call left two threads
+/// behind, so a station leaked two threads per flight.)
+fn flight_blueprint() -> Result<&'static BlueprintMsgs, String> {
+    static MSGS: std::sync::OnceLock<BlueprintMsgs> = std::sync::OnceLock::new();
+    if let Some(m) = MSGS.get() {
+        return Ok(m);
+    }
+    let capture = Capture::default();
+    let rec = RecordingStreamBuilder::new(APPLICATION_ID)
+        .buffered()
+        .map_err(|e| e.to_string())?;
+    rec.set_sink(Box::new(capture.clone()));
+    activate(blueprint(), &rec).map_err(|e| e.to_string())?;
+    rec.flush_blocking().map_err(|e| e.to_string())?;
+    drop(rec);
+    let msgs = std::mem::take(&mut *capture.0.lock().map_err(|e| e.to_string())?);
+    let mut cmd = None;
+    let mut store = Vec::new();
+    for m in msgs {
+        match m {
+            rerun::log::LogMsg::BlueprintActivationCommand(c) => cmd = Some(c),
+            m if m.store_id().kind() == rerun::StoreKind::Blueprint => store.push(m),
+            _ => {}
+        }
+    }
+    let cmd = cmd.ok_or("the blueprint came without its activation")?;
+    Ok(MSGS.get_or_init(|| (store, cmd)))
+}
+
 /// Sends a blueprint as the recording's active and default one.
 fn activate(blueprint: Blueprint, rec: &RecordingStream) -> rerun::RecordingStreamResult<()> {
     blueprint.send(
@@ -411,7 +465,8 @@ impl Recorder {
         rec.set_sinks(sinks);
         // the SDK's `log_time` would duplicate `wall_clock`
         rec.set_log_time_enabled(false);
-        activate(blueprint(), &rec).map_err(|e| err(e.to_string()))?;
+        let (msgs, cmd) = flight_blueprint().map_err(err)?;
+        rec.send_blueprint(msgs.clone(), cmd.clone());
         let _ = rec.log_static("/world", &rerun::ViewCoordinates::FRD());
         names(&rec, "/sensors/accel_body_mps2", &["x", "y", "z"]);
         names(&rec, "/sensors/gyro_body_degps", &["p", "q", "r"]);
@@ -464,6 +519,16 @@ impl Recorder {
             // dropping the stream finalizes the file (footer)
             drop(f.rec);
             tracing::info!(vehicle, path = ?f.path, "recording closed");
+            // compactions that have finished are joined (their threads released)
+            let (done, running) = std::mem::take(&mut self.compactions)
+                .into_iter()
+                .partition::<Vec<_>, _>(|h| h.is_finished());
+            self.compactions = running;
+            for h in done {
+                if h.join().is_err() {
+                    tracing::error!("a compaction thread panicked");
+                }
+            }
             if let (true, Some(path)) = (self.compact, f.path) {
                 self.compactions
                     .push(std::thread::spawn(move || match compact(&path) {
