@@ -117,6 +117,37 @@ pub fn log_info(path: &Path) -> Result<LogInfo, airdata::flightlog::LogError> {
     Ok(info)
 }
 
+/// `ground repair`: repairs recordings (files) and the recordings a crash left open
+/// (folders); prints one JSON line per recording.
+pub fn repair_cmd(paths: &[std::path::PathBuf]) -> anyhow::Result<()> {
+    let mut failed = 0;
+    for p in paths {
+        let done = if p.is_dir() {
+            record::recover(p)?
+        } else {
+            vec![record::Recovered {
+                path: p.clone(),
+                result: record::repair(p),
+            }]
+        };
+        for r in done {
+            let line = match &r.result {
+                Ok(v) => serde_json::json!({
+                    "path": r.path, "messages": v.messages, "had_footer": v.footer,
+                    "stopped_at": v.error,
+                }),
+                Err(e) => {
+                    failed += 1;
+                    serde_json::json!({"path": r.path, "error": e.to_string()})
+                }
+            };
+            println!("{line}");
+        }
+    }
+    anyhow::ensure!(failed == 0, "{failed} recordings could not be repaired");
+    Ok(())
+}
+
 /// Arguments of `ground serve`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct ServeArgs {

@@ -31,6 +31,13 @@ enum Command {
     /// Make a certificate authority, certificates and Zenoh configurations (mutual TLS and
     /// an access-control list) for a router, this ground station and its vehicles.
     SecureSetup(ground::secure::SetupArgs),
+    /// Repair recordings cut short by a crash (a folder: those a crash left open; a file:
+    /// that file): every message that decodes is kept and the footer written.
+    Repair {
+        /// Recordings (.rrd) or folders of recordings.
+        #[arg(required = true)]
+        paths: Vec<PathBuf>,
+    },
     /// Run a Zenoh router (e.g. on the configuration `secure-setup` wrote).
     Router(onboard::ZenohArgs),
 }
@@ -79,6 +86,7 @@ fn main() -> anyhow::Result<()> {
                 ground::serve(session, listener, args.options()?, onboard::stop_signal()).await
             })?;
         }
+        Command::Repair { paths } => ground::repair_cmd(&paths)?,
         Command::SecureSetup(args) => {
             let setup = ground::secure::setup(&args)?;
             println!("router:  --zenoh-config {}", setup.router.display());

@@ -79,18 +79,21 @@ fn json_output_parses_with_logging_on() {
     );
 }
 
-/// SIGTERM (what `systemctl stop`, `docker stop` and `kill` send) stops `ground demo` as
-/// Ctrl-C does: it exits cleanly and every recording is closed, compacted and readable.
+/// `ground demo` recording into `dir`, once its recording has started; its log lines.
 #[cfg(unix)]
-#[test]
-fn sigterm_stops_cleanly_and_closes_the_recordings() {
+fn recording_demo(
+    dir: &std::path::Path,
+) -> (
+    std::process::Child,
+    std::sync::mpsc::Receiver<String>,
+    Vec<String>,
+) {
     use std::io::{BufRead, BufReader};
-    let dir = tempfile::tempdir().unwrap();
     let mut child = Command::new(env!("CARGO_BIN_EXE_ground"))
         .args(["demo", "--vehicles", "1", "--duration-s", "120", "--http"])
         .arg("127.0.0.1:0")
         .arg("--record")
-        .arg(dir.path())
+        .arg(dir)
         .env("RUST_LOG", "info,zenoh=warn")
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::piped())
@@ -103,7 +106,6 @@ fn sigterm_stops_cleanly_and_closes_the_recordings() {
             let _ = tx.send(line);
         }
     });
-    // the recording has started and holds a few seconds of flight
     let started = std::time::Instant::now();
     let mut log = Vec::new();
     while !log.iter().any(|l: &String| l.contains("recording started")) {
@@ -112,13 +114,38 @@ fn sigterm_stops_cleanly_and_closes_the_recordings() {
             log.push(l);
         }
     }
-    std::thread::sleep(std::time::Duration::from_secs(3));
+    (child, rx, log)
+}
+
+#[cfg(unix)]
+fn kill(child: &std::process::Child, signal: &str) {
     let pid = child.id().to_string();
     assert!(Command::new("kill")
-        .args(["-TERM", &pid])
+        .args([signal, &pid])
         .status()
         .unwrap()
         .success());
+}
+
+fn recordings(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
+    let mut v: Vec<_> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    v.sort();
+    v
+}
+
+/// SIGTERM (what `systemctl stop`, `docker stop` and `kill` send) stops `ground demo` as
+/// Ctrl-C does: it exits cleanly and every recording is closed, compacted and complete
+/// (footer and all, what `rerun rrd verify` asks).
+#[cfg(unix)]
+#[test]
+fn sigterm_stops_cleanly_and_closes_the_recordings() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut child, rx, mut log) = recording_demo(dir.path());
+    std::thread::sleep(std::time::Duration::from_secs(3));
+    kill(&child, "-TERM");
     let stopping = std::time::Instant::now();
     let status = loop {
         if let Some(s) = child.try_wait().unwrap() {
@@ -141,13 +168,11 @@ fn sigterm_stops_cleanly_and_closes_the_recordings() {
         log.iter().any(|l| l.contains("recording compacted")),
         "{log:?}"
     );
-    let files: Vec<_> = std::fs::read_dir(dir.path())
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .collect();
+    let files = recordings(dir.path());
     assert!(!files.is_empty());
     for f in &files {
         assert_eq!(f.extension().and_then(|e| e.to_str()), Some("rrd"), "{f:?}");
+        assert!(ground::record::verify(f).unwrap().complete(), "{f:?}");
         let s = ground::record::summarize(f).unwrap();
         assert!(
             s.rows["/sensors/accel_body_mps2"] > 100,
@@ -155,6 +180,48 @@ fn sigterm_stops_cleanly_and_closes_the_recordings() {
             s.rows
         );
     }
+}
+
+/// SIGKILL mid-flight leaves a recording without its footer; `ground repair` on the folder
+/// (and `ground serve` or `demo` at start) makes it complete again with all but at most the
+/// last second or so of flight.
+#[cfg(unix)]
+#[test]
+fn a_recording_killed_mid_flight_is_repaired_with_all_but_the_last_second() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut child, _rx, _log) = recording_demo(dir.path());
+    let started = std::time::Instant::now();
+    std::thread::sleep(std::time::Duration::from_secs(4));
+    kill(&child, "-KILL");
+    let flown_s = started.elapsed().as_secs_f64();
+    child.wait().unwrap();
+    let files = recordings(dir.path());
+    let rrd = files
+        .iter()
+        .find(|f| f.extension().and_then(|e| e.to_str()) == Some("rrd"))
+        .unwrap()
+        .clone();
+    assert!(files.contains(&rrd.with_extension("rrd.open")), "{files:?}");
+    assert!(!ground::record::verify(&rrd).unwrap().footer);
+    let out = Command::new(env!("CARGO_BIN_EXE_ground"))
+        .arg("repair")
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{out:?}");
+    let line: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(line["had_footer"], false, "{line}");
+    assert_eq!(
+        recordings(dir.path()),
+        vec![rrd.clone()],
+        "the marker is gone"
+    );
+    assert!(ground::record::verify(&rrd).unwrap().complete());
+    // raw frames at 50 Hz: all but the last 1.5 s (batching, the flight's start)
+    let rows = ground::record::summarize(&rrd).unwrap().rows["/sensors/accel_body_mps2"];
+    let expected = 50.0 * (flown_s - 1.5);
+    eprintln!("repaired: {rows} raw frames after {flown_s:.1} s of recording");
+    assert!(rows as f64 >= expected, "{rows} rows after {flown_s:.1} s");
 }
 
 /// A log's metadata may name a built-in aircraft only: one naming a file is refused before

@@ -1,4 +1,5 @@
-//! Finished recordings: compacting, the diagnosis recording, reading one back.
+//! Finished recordings: compacting, the diagnosis recording, reading one back, verifying
+//! and repairing one cut short by a crash.
 
 use super::{activate, names, RecordError};
 use rerun::blueprint::{Blueprint, Horizontal, Tabs, TimeSeriesView, Vertical};
@@ -18,14 +19,132 @@ pub fn compact(path: &Path) -> Result<(u64, u64), RecordError> {
     let before = std::fs::metadata(path)
         .map_err(|e| err(e.to_string()))?
         .len();
+    sync(path).map_err(|e| err(e.to_string()))?;
     let tmp = path.with_extension("rrd.compacting");
-    rerun::rrd::optimize_file(path, &tmp, &rerun::rrd::OptimizationProfile::OBJECT_STORE)
-        .map_err(|e| err(format!("compaction: {e:#}")))?;
-    let after = std::fs::metadata(&tmp)
+    let done =
+        rerun::rrd::optimize_file(path, &tmp, &rerun::rrd::OptimizationProfile::OBJECT_STORE)
+            .map_err(|e| err(format!("compaction: {e:#}")))
+            .and_then(|_| replace(&tmp, path).map_err(|e| err(e.to_string())));
+    if let Err(e) = done {
+        // (a full disk: the streamed file stays, the partial copy goes)
+        let _ = std::fs::remove_file(&tmp);
+        return Err(e);
+    }
+    let after = std::fs::metadata(path)
         .map_err(|e| err(e.to_string()))?
         .len();
-    std::fs::rename(&tmp, path).map_err(|e| err(e.to_string()))?;
     Ok((before, after))
+}
+
+/// Flushes a file's data to the disk.
+fn sync(path: &Path) -> std::io::Result<()> {
+    std::fs::File::open(path)?.sync_all()
+}
+
+/// Replaces `path` by the complete file `tmp`: synced, renamed, the rename synced.
+fn replace(tmp: &Path, path: &Path) -> std::io::Result<()> {
+    sync(tmp)?;
+    std::fs::rename(tmp, path)?;
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::File::open(dir)?.sync_all()?;
+    }
+    Ok(())
+}
+
+/// What [`verify`] found in a recording.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Verification {
+    /// Messages decoded.
+    pub messages: u64,
+    /// Whether the file ends with its footer (what `rerun rrd verify` asks for).
+    pub footer: bool,
+    /// Where decoding stopped before the end, if it did.
+    pub error: Option<String>,
+}
+
+impl Verification {
+    /// Complete: every message decodes and the footer is there.
+    pub fn complete(&self) -> bool {
+        self.footer && self.error.is_none()
+    }
+}
+
+/// Decodes a recording to its end: how many messages, whether it has its footer.
+pub fn verify(path: &Path) -> Result<Verification, RecordError> {
+    use rerun::external::re_log_encoding::DecoderApp;
+    let err = |message: String| RecordError::Read {
+        path: path.to_path_buf(),
+        message,
+    };
+    let file = std::fs::File::open(path).map_err(|e| err(e.to_string()))?;
+    let mut decoder =
+        DecoderApp::decode_eager(std::io::BufReader::new(file)).map_err(|e| err(e.to_string()))?;
+    let mut v = Verification {
+        messages: 0,
+        footer: false,
+        error: None,
+    };
+    for msg in decoder.by_ref() {
+        match msg {
+            Ok(_) => v.messages += 1,
+            Err(e) => {
+                v.error = Some(e.to_string());
+                break;
+            }
+        }
+    }
+    v.footer = decoder.rrd_manifests().is_ok_and(|m| !m.is_empty());
+    Ok(v)
+}
+
+/// Rewrites a recording cut short (a crash, a kill, a full disk) with every message that
+/// decodes and a footer; the original is replaced only once the copy is complete. Returns
+/// the verification of the original.
+pub fn repair(path: &Path) -> Result<Verification, RecordError> {
+    use rerun::external::re_log_encoding::{DecoderApp, Encoder, EncodingOptions};
+    let err = |message: String| RecordError::Read {
+        path: path.to_path_buf(),
+        message,
+    };
+    let file = std::fs::File::open(path).map_err(|e| err(e.to_string()))?;
+    let decoder =
+        DecoderApp::decode_eager(std::io::BufReader::new(file)).map_err(|e| err(e.to_string()))?;
+    let tmp = path.with_extension("rrd.repairing");
+    let out = std::fs::File::create(&tmp).map_err(|e| err(e.to_string()))?;
+    let mut v = Verification {
+        messages: 0,
+        footer: false,
+        error: None,
+    };
+    let written = (|| {
+        let mut enc = Encoder::new_eager(
+            re_build_info::CrateVersion::LOCAL,
+            EncodingOptions::PROTOBUF_COMPRESSED,
+            std::io::BufWriter::new(out),
+        )
+        .map_err(|e| e.to_string())?;
+        for msg in decoder {
+            match msg {
+                Ok(m) => {
+                    enc.append(&m).map_err(|e| e.to_string())?;
+                    v.messages += 1;
+                }
+                Err(e) => {
+                    v.error = Some(e.to_string());
+                    break;
+                }
+            }
+        }
+        enc.finish().map_err(|e| e.to_string())?;
+        let mut w = enc.into_inner().map_err(|e| e.to_string())?;
+        std::io::Write::flush(&mut w).map_err(|e| e.to_string())
+    })()
+    .and_then(|()| replace(&tmp, path).map_err(|e| e.to_string()));
+    if let Err(e) = written {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(err(format!("repair: {e}")));
+    }
+    Ok(v)
 }
 
 /// What a recording holds: rows per entity of the recording store, and the blueprint.

@@ -50,7 +50,9 @@ mod file;
 #[cfg(test)]
 mod tests;
 
-pub use file::{compact, record_diagnosis, summarize, RecordingSummary};
+pub use file::{
+    compact, record_diagnosis, repair, summarize, verify, RecordingSummary, Verification,
+};
 
 use crate::station::{differences, Observation, StationObserver, QUANTITIES};
 use airdata::estimators::{stall_margin, Estimate, SensorFrame};
@@ -77,7 +79,7 @@ pub const APPLICATION_ID: &str = "airdata";
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
     /// The recording directory could not be created.
-    #[error("cannot create the recording directory {path}: {source}")]
+    #[error("cannot create or write to the recording directory {path}: {source}")]
     CreateDir {
         /// Directory.
         path: PathBuf,
@@ -379,14 +381,81 @@ fn with_band(value: f64, sigma: f64) -> [f64; 3] {
     [value, value - 2.0 * sigma, value + 2.0 * sigma]
 }
 
+/// The marker beside a recording being written (`X.rrd.open`).
+fn marker(rrd: &std::path::Path) -> PathBuf {
+    rrd.with_extension("rrd.open")
+}
+
+/// Checks that `dir` can be written to: a file is created, written, synced and removed.
+fn check_writable(dir: &std::path::Path) -> Result<(), RecordError> {
+    let probe = dir.join(".airdata-write-probe");
+    let r = std::fs::File::create(&probe).and_then(|mut f| {
+        std::io::Write::write_all(&mut f, &[0u8; 4096])?;
+        f.sync_all()
+    });
+    let _ = std::fs::remove_file(&probe);
+    r.map_err(|source| RecordError::CreateDir {
+        path: dir.to_path_buf(),
+        source,
+    })
+}
+
+/// What [`recover`] did to one recording.
+#[derive(Debug)]
+pub struct Recovered {
+    /// The recording.
+    pub path: PathBuf,
+    /// What the file held before the repair, or why it could not be repaired.
+    pub result: Result<Verification, RecordError>,
+}
+
+/// Repairs the recordings of `dir` that a crash left open (their `.rrd.open` marker is
+/// there) and removes what an interrupted compaction or repair left behind.
+pub fn recover(dir: &std::path::Path) -> Result<Vec<Recovered>, RecordError> {
+    let read_err = |e: std::io::Error| RecordError::Read {
+        path: dir.to_path_buf(),
+        message: e.to_string(),
+    };
+    let mut out = Vec::new();
+    for entry in std::fs::read_dir(dir).map_err(read_err)? {
+        let p = entry.map_err(read_err)?.path();
+        let name = p.file_name().and_then(|n| n.to_str()).unwrap_or_default();
+        if name.ends_with(".rrd.compacting") || name.ends_with(".rrd.repairing") {
+            tracing::warn!(?p, "removing what an interrupted compaction or repair left");
+            let _ = std::fs::remove_file(&p);
+        } else if let Some(rrd) = name.strip_suffix(".open").filter(|n| n.ends_with(".rrd")) {
+            let rrd = dir.join(rrd);
+            if rrd.exists() {
+                let result = repair(&rrd);
+                out.push(Recovered { path: rrd, result });
+            }
+            let _ = std::fs::remove_file(&p);
+        }
+    }
+    Ok(out)
+}
+
 impl Recorder {
-    /// A recorder; starts the live server when asked.
+    /// A recorder; checks that the directory can be written to and repairs the recordings
+    /// a crash left open there; starts the live server when asked.
     pub fn new(options: &RecordOptions) -> Result<Self, RecordError> {
         if let Some(dir) = &options.dir {
             std::fs::create_dir_all(dir).map_err(|source| RecordError::CreateDir {
                 path: dir.clone(),
                 source,
             })?;
+            check_writable(dir)?;
+            for r in recover(dir)? {
+                match r.result {
+                    Ok(v) => tracing::warn!(
+                        path = ?r.path,
+                        messages = v.messages,
+                        stopped_at = ?v.error,
+                        "a recording cut short by a crash was repaired"
+                    ),
+                    Err(e) => tracing::error!("{e}"),
+                }
+            }
         }
         let live = match options.serve_port {
             None => None,
@@ -457,6 +526,8 @@ impl Recorder {
             sinks.push(Box::new(
                 rerun::sink::FileSink::new(p).map_err(|e| err(e.to_string()))?,
             ));
+            // "being written": a recording found with its marker after a crash is repaired
+            std::fs::File::create(marker(p)).map_err(|e| err(format!("marker: {e}")))?;
             self.files.push(p.clone());
         }
         if let Some(live) = &self.live {
@@ -518,6 +589,16 @@ impl Recorder {
             }
             // dropping the stream finalizes the file (footer)
             drop(f.rec);
+            if let Some(p) = &f.path {
+                match std::fs::File::open(p).and_then(|file| file.sync_all()) {
+                    Ok(()) => {
+                        if let Err(e) = std::fs::remove_file(marker(p)) {
+                            tracing::warn!(?p, "removing the recording's marker: {e}");
+                        }
+                    }
+                    Err(e) => tracing::error!(?p, "the recording may be incomplete: {e}"),
+                }
+            }
             tracing::info!(vehicle, path = ?f.path, "recording closed");
             // compactions that have finished are joined (their threads released)
             let (done, running) = std::mem::take(&mut self.compactions)
