@@ -125,6 +125,13 @@ function update(v) {
   if (v.active_alarms > 0) { cross.textContent = `${v.active_alarms} alarm(s)`; cross.className = "badge cross alarm"; }
   else if (v.suspended) { cross.textContent = "cross-check suspended"; cross.className = "badge cross warn"; cross.title = v.suspended; }
   else { cross.textContent = "cross-check ok"; cross.className = "badge cross ok"; }
+  const rec = $(".rec", el), r = v.recording;
+  rec.hidden = !r;
+  if (r) {
+    rec.textContent = r.state === "failed" ? "recording failed" : r.state === "recording" ? "recording" : "recorded";
+    rec.className = "badge rec " + (r.state === "failed" ? "alarm" : r.error ? "warn" : "ok");
+    rec.title = [r.path, r.error].filter(Boolean).join(": ");
+  }
   $(".counters", el).textContent = `${v.frames} frames, ${v.missed} missed, ${v.onboard_estimates} onboard estimates, ${v.not_comparable} not comparable`;
   $(".est-name", el).textContent = estimator();
   const e = v.latest[estimator()];

@@ -235,6 +235,7 @@ pub async fn serve(
     );
     let station = station::Station::with_limits(options.crosscheck, options.limits);
     let mut recorder = record::Recorder::new(&options.record)?;
+    recorder.report_to(station.recordings.clone());
     if let Some(uri) = recorder.live_uri() {
         println!("live Rerun stream: rerun --connect {uri}");
     }

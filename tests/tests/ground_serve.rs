@@ -94,7 +94,12 @@ async fn serve_reports_vehicles_cross_checks_restarts_and_records_a_killed_vehic
     let list = call(addr, "GET", "/api/vehicles", None).await;
     assert_eq!(list.status, 200, "{}", list.text);
     for v in ["uav-a", "uav-b", "uav-killed"] {
-        assert_eq!(vehicle(&list.json, v)["alive"], true, "{v}");
+        let s = vehicle(&list.json, v);
+        assert_eq!(s["alive"], true, "{v}");
+        // its recording is being written, into the record folder
+        assert_eq!(s["recording"]["state"], "recording", "{v}: {s}");
+        let path = std::path::PathBuf::from(s["recording"]["path"].as_str().unwrap());
+        assert_eq!(path.parent(), Some(dir.path()), "{v}: {s}");
     }
     // restart through the API increments the onboard epoch
     let r = call(
@@ -157,10 +162,8 @@ async fn serve_reports_vehicles_cross_checks_restarts_and_records_a_killed_vehic
         .unwrap()
         .map(|e| e.unwrap().path())
         .find(|p| {
-            p.file_name()
-                .unwrap()
-                .to_string_lossy()
-                .starts_with("uav-killed_")
+            let name = p.file_name().unwrap().to_string_lossy().into_owned();
+            name.starts_with("uav-killed_") && name.ends_with(".rrd")
         })
         .expect("a recording for uav-killed");
     let partial = summarize(&killed_file).unwrap();
@@ -208,6 +211,19 @@ async fn serve_reports_vehicles_cross_checks_restarts_and_records_a_killed_vehic
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
     tokio::time::sleep(Duration::from_millis(500)).await;
+    // the landed vehicles' recordings close (once the grace for late samples is over)
+    let mut closed = false;
+    for _ in 0..100 {
+        let list = call(addr, "GET", "/api/vehicles", None).await;
+        closed = ["uav-a", "uav-b"]
+            .iter()
+            .all(|v| vehicle(&list.json, v)["recording"]["state"] == "closed");
+        if closed {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    assert!(closed, "the landed vehicles' recordings did not close");
 
     // onboard and ground estimates of the same frames agree (same data, same code: exactly;
     // the stated tolerance is 1e-9 in every quantity)

@@ -30,6 +30,7 @@ use axum::routing::{get, post};
 use axum::{Extension, Json, Router};
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
+use std::collections::BTreeMap;
 use std::net::{IpAddr, SocketAddr};
 use std::time::Duration;
 use utoipa::{IntoParams, OpenApi, ToSchema};
@@ -183,9 +184,24 @@ pub struct VehicleSummary {
     pub frames_published: Option<u64>,
     /// Why the latest refused message was refused.
     pub last_refused: Option<String>,
+    /// Its recording (none when the station does not record).
+    pub recording: Option<crate::station::RecordingState>,
 }
 
-fn summary(id: &str, vs: &crate::station::VehicleState) -> VehicleSummary {
+/// A copy of the recorder's board (taken before the station's lock, never inside it).
+fn recordings(station: &Station) -> BTreeMap<String, crate::station::RecordingState> {
+    station
+        .recordings
+        .lock()
+        .map(|b| b.clone())
+        .unwrap_or_default()
+}
+
+fn summary(
+    id: &str,
+    vs: &crate::station::VehicleState,
+    recordings: &BTreeMap<String, crate::station::RecordingState>,
+) -> VehicleSummary {
     VehicleSummary {
         id: id.to_string(),
         alive: vs.alive,
@@ -202,6 +218,7 @@ fn summary(id: &str, vs: &crate::station::VehicleState) -> VehicleSummary {
         ended: vs.end.is_some(),
         frames_published: vs.end.as_ref().map(|e| e.frames_published),
         last_refused: vs.last_refused.clone(),
+        recording: recordings.get(id).cloned(),
     }
 }
 
@@ -224,9 +241,14 @@ fn locked(
 #[utoipa::path(get, path = "/api/vehicles", tag = "vehicles",
     responses((status = 200, description = "Every vehicle seen, alive or lost", body = VehicleList)))]
 async fn vehicles(State(s): State<AppState>) -> Result<Json<VehicleList>, ApiError> {
+    let rec = recordings(&s.station);
     let st = locked(&s.station)?;
     Ok(Json(VehicleList {
-        vehicles: st.vehicles.iter().map(|(id, vs)| summary(id, vs)).collect(),
+        vehicles: st
+            .vehicles
+            .iter()
+            .map(|(id, vs)| summary(id, vs, &rec))
+            .collect(),
     }))
 }
 
@@ -243,9 +265,10 @@ async fn vehicle(
     State(s): State<AppState>,
     Path(id): Path<String>,
 ) -> Result<Json<Value>, ApiError> {
+    let rec = recordings(&s.station);
     let st = locked(&s.station)?;
     let vs = st.vehicles.get(&id).ok_or_else(|| not_found(&id))?;
-    let mut v = json!(summary(&id, vs));
+    let mut v = json!(summary(&id, vs, &rec));
     v["crosscheck"] = json!(vs.crosscheck);
     v["alarms"] = json!(vs.alarms);
     v["status"] = json!(vs.status);
@@ -638,12 +661,13 @@ pub struct StreamQuery {
 
 /// A snapshot for the live stream: summaries with the latest onboard air data.
 fn snapshot(station: &Station) -> Result<Value, ApiError> {
+    let rec = recordings(station);
     let st = locked(station)?;
     let vehicles: Vec<Value> = st
         .vehicles
         .iter()
         .map(|(id, vs)| {
-            let mut v = json!(summary(id, vs));
+            let mut v = json!(summary(id, vs, &rec));
             let stall = vs.alpha_stall_rad;
             v["latest"] = vs
                 .latest_onboard

@@ -54,7 +54,9 @@ pub use file::{
     compact, record_diagnosis, repair, summarize, verify, RecordingSummary, Verification,
 };
 
-use crate::station::{differences, Observation, StationObserver, QUANTITIES};
+use crate::station::{
+    differences, Observation, RecordingBoard, RecordingState, StationObserver, QUANTITIES,
+};
 use airdata::estimators::{stall_margin, Estimate, SensorFrame};
 use rerun::blueprint::{
     Blueprint, BlueprintActivation, Horizontal, Spatial3DView, Tabs, TextLogView, TimeSeriesView,
@@ -215,6 +217,33 @@ pub struct Recorder {
     flights: BTreeMap<String, Flight>,
     /// Files written so far (closed and open), in order of creation.
     files: Vec<PathBuf>,
+    /// Where the API sees each vehicle's recording state.
+    board: RecordingBoard,
+    /// Vehicles whose recording could not be opened, and when it was last tried.
+    failed: BTreeMap<String, std::time::Instant>,
+}
+
+/// How long after a recording failed to open it is tried again.
+const RETRY_OPEN: Duration = Duration::from_secs(10);
+
+/// Sets a vehicle's recording state on the board.
+fn post(
+    board: &RecordingBoard,
+    vehicle: &str,
+    state: &'static str,
+    path: Option<&PathBuf>,
+    error: Option<String>,
+) {
+    if let Ok(mut b) = board.lock() {
+        b.insert(
+            vehicle.to_string(),
+            RecordingState {
+                state,
+                path: path.map(|p| p.display().to_string()),
+                error,
+            },
+        );
+    }
 }
 
 impl std::fmt::Debug for Recorder {
@@ -480,7 +509,14 @@ impl Recorder {
             live,
             flights: BTreeMap::new(),
             files: Vec::new(),
+            board: RecordingBoard::default(),
+            failed: BTreeMap::new(),
         })
+    }
+
+    /// Reports each vehicle's recording state on `board` (the station's, for the API).
+    pub fn report_to(&mut self, board: RecordingBoard) {
+        self.board = board;
     }
 
     /// The address a viewer connects to (`rerun --connect <this>`), when serving live.
@@ -559,6 +595,7 @@ impl Recorder {
             rerun::TextLogLevel::INFO,
         );
         tracing::info!(vehicle, path = ?path, "recording started");
+        post(&self.board, vehicle, "recording", path.as_ref(), None);
         self.flights.insert(
             vehicle.to_string(),
             Flight {
@@ -595,9 +632,16 @@ impl Recorder {
                         if let Err(e) = std::fs::remove_file(marker(p)) {
                             tracing::warn!(?p, "removing the recording's marker: {e}");
                         }
+                        post(&self.board, vehicle, "closed", Some(p), None);
                     }
-                    Err(e) => tracing::error!(?p, "the recording may be incomplete: {e}"),
+                    Err(e) => {
+                        tracing::error!(?p, "the recording may be incomplete: {e}");
+                        let e = format!("not synced to the disk: {e}");
+                        post(&self.board, vehicle, "failed", Some(p), Some(e));
+                    }
                 }
+            } else {
+                post(&self.board, vehicle, "closed", None, None);
             }
             tracing::info!(vehicle, path = ?f.path, "recording closed");
             // compactions that have finished are joined (their threads released)
@@ -611,6 +655,7 @@ impl Recorder {
                 }
             }
             if let (true, Some(path)) = (self.compact, f.path) {
+                let (board, v) = (self.board.clone(), vehicle.to_string());
                 self.compactions
                     .push(std::thread::spawn(move || match compact(&path) {
                         Ok((before, after)) => tracing::info!(
@@ -619,7 +664,11 @@ impl Recorder {
                             after_bytes = after,
                             "recording compacted"
                         ),
-                        Err(e) => tracing::warn!("{e} (the streamed file is kept as it is)"),
+                        Err(e) => {
+                            tracing::warn!("{e} (the streamed file is kept as it is)");
+                            let e = format!("{e} (complete, not compacted)");
+                            post(&board, &v, "closed", Some(&path), Some(e));
+                        }
                     }));
             }
         }
@@ -786,10 +835,31 @@ impl StationObserver for Recorder {
             }
             _ => {}
         }
-        if let Err(e) = self.open(vehicle) {
-            tracing::error!("{e}");
+        if self
+            .failed
+            .get(vehicle)
+            .is_some_and(|t| t.elapsed() < RETRY_OPEN)
+        {
             return;
         }
+        if let Err(e) = self.open(vehicle) {
+            tracing::error!("{e} (tried again in {RETRY_OPEN:?})");
+            let path = match &e {
+                RecordError::Open { path, .. } => Some(path.clone()),
+                _ => None,
+            };
+            post(
+                &self.board,
+                vehicle,
+                "failed",
+                path.as_ref(),
+                Some(e.to_string()),
+            );
+            self.failed
+                .insert(vehicle.to_string(), std::time::Instant::now());
+            return;
+        }
+        self.failed.remove(vehicle);
         let Some(flight) = self.flights.get_mut(vehicle) else {
             return;
         };

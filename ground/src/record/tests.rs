@@ -163,3 +163,31 @@ fn a_missing_or_garbage_file_is_an_error_naming_it() {
     std::fs::write(&p, b"not a recording at all").unwrap();
     assert!(summarize(&p).is_err());
 }
+
+#[test]
+fn a_recording_that_cannot_be_opened_is_reported_failed_and_not_retried_per_sample() {
+    let dir = tempfile::tempdir().unwrap();
+    let rec_dir = dir.path().join("rec");
+    let mut r = Recorder::new(&RecordOptions {
+        dir: Some(rec_dir.clone()),
+        ..Default::default()
+    })
+    .unwrap();
+    let board = RecordingBoard::default();
+    r.report_to(board.clone());
+    // the folder goes away under the recorder (a disk unmounted, a folder removed)
+    std::fs::remove_dir(&rec_dir).unwrap();
+    std::fs::write(&rec_dir, b"not a folder").unwrap();
+    for k in 0..50 {
+        r.observe(&Observation::Frame {
+            vehicle: "uav-1".into(),
+            frame: frame(k as f64 * 0.02),
+        });
+    }
+    let b = board.lock().unwrap();
+    let s = &b["uav-1"];
+    assert_eq!(s.state, "failed", "{s:?}");
+    assert!(s.error.as_deref().unwrap_or("").contains("rec"), "{s:?}");
+    assert!(r.files().is_empty());
+    assert_eq!(r.failed.len(), 1);
+}

@@ -257,11 +257,28 @@ pub struct StationState {
     pub dropped_events: u64,
 }
 
+/// What the recorder does with a vehicle's flight, for the API and the dashboard.
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct RecordingState {
+    /// `recording`, `closed` (complete, footer written) or `failed`.
+    pub state: &'static str,
+    /// The file (none when only served live).
+    pub path: Option<String>,
+    /// What went wrong, when it failed.
+    pub error: Option<String>,
+}
+
+/// The recorder's state per vehicle (one entry per vehicle the station follows, so bounded
+/// by [`StationLimits::max_vehicles`]); the recorder writes it, the API reads it.
+pub type RecordingBoard = Arc<Mutex<BTreeMap<String, RecordingState>>>;
+
 /// A handle the API and tests read from.
 #[derive(Debug, Clone, Default)]
 pub struct Station {
     /// The state.
     pub state: Arc<Mutex<StationState>>,
+    /// What the recorder does per vehicle.
+    pub recordings: RecordingBoard,
     /// Thresholds.
     pub config: CrossCheckConfig,
     /// What outside input may make it hold or do.
@@ -347,6 +364,7 @@ impl Station {
     pub fn with_limits(config: CrossCheckConfig, limits: StationLimits) -> Self {
         Self {
             state: Arc::default(),
+            recordings: Arc::default(),
             config,
             limits,
             dropped: Arc::default(),
