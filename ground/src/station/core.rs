@@ -9,6 +9,7 @@ use super::{
 };
 use airdata::estimators::{AircraftInfo, Estimate, SensorFrame};
 use airdata::protocol::FlightId;
+use std::time::Instant;
 
 /// Raw frames held per vehicle until its configuration arrives (about 200 s at 50 Hz).
 const MAX_PENDING: usize = 10_000;
@@ -24,14 +25,20 @@ pub(super) fn apply(
     if let Event::Miss(v, n) = &ev {
         if v.is_empty() {
             st.unattributed_missed += u64::from(*n);
-            tracing::warn!("{n} raw frames of a publisher not mapped to a vehicle lost");
+            if st.log_limit.unattributed.allow(Instant::now()).is_some() {
+                tracing::warn!(
+                    total = st.unattributed_missed,
+                    "{n} raw frames of a publisher not mapped to a vehicle lost"
+                );
+            }
             return;
         }
     }
     let v = ev.vehicle();
     if !st.vehicles.contains_key(v) && st.vehicles.len() >= limits.max_vehicles {
-        if st.refused_vehicles % 1000 == 0 {
+        if let Some(held) = st.log_limit.refused_vehicle.allow(Instant::now()) {
             tracing::warn!(
+                refused_since_last_line = held,
                 "vehicle '{v}' refused: {} vehicles followed already (the limit)",
                 st.vehicles.len()
             );
@@ -264,7 +271,13 @@ fn compare(
 /// The link dropped `n` samples on a full queue: whatever they were, no vehicle's ground copy
 /// can be trusted to hold the same frames until its next onboard restart.
 pub(super) fn overloaded(st: &mut StationState, n: u64) {
-    tracing::warn!("{n} samples dropped: the station's queue was full");
+    if let Some(held) = st.log_limit.overloaded.allow(Instant::now()) {
+        tracing::warn!(
+            drops_since_last_line = held,
+            total = st.dropped_events,
+            "{n} samples dropped: the station's queue was full"
+        );
+    }
     for vs in st.vehicles.values_mut().filter(|vs| vs.ground.is_some()) {
         vs.gap(format!("station overloaded: {n} samples dropped"));
     }

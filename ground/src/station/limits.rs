@@ -159,3 +159,49 @@ mod tests {
         assert_eq!(tl.dropped, 0);
     }
 }
+
+/// At most one log line per [`LogLimiter::PERIOD`] for a condition that outside input can
+/// repeat at will (refused payloads, drops): a flood of junk must not become a flood of
+/// log lines. What it holds back is counted in the next line.
+#[derive(Debug, Default)]
+pub(crate) struct LogLimiter {
+    last: Option<std::time::Instant>,
+    held: u64,
+}
+
+impl LogLimiter {
+    /// Shortest time between two lines.
+    pub(crate) const PERIOD: std::time::Duration = std::time::Duration::from_secs(10);
+
+    /// `Some(lines held back since the last one)` when a line may be logged at `now`.
+    pub(crate) fn allow(&mut self, now: std::time::Instant) -> Option<u64> {
+        match self.last {
+            Some(t) if now.saturating_duration_since(t) < Self::PERIOD => {
+                self.held += 1;
+                None
+            }
+            _ => {
+                self.last = Some(now);
+                Some(std::mem::take(&mut self.held))
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod log_tests {
+    use super::*;
+    use std::time::{Duration, Instant};
+
+    #[test]
+    fn one_line_per_period_and_the_rest_counted() {
+        let t0 = Instant::now();
+        let mut l = LogLimiter::default();
+        assert_eq!(l.allow(t0), Some(0));
+        for k in 1..=1000 {
+            assert_eq!(l.allow(t0 + Duration::from_millis(k)), None);
+        }
+        assert_eq!(l.allow(t0 + Duration::from_secs(10)), Some(1000));
+        assert_eq!(l.allow(t0 + Duration::from_secs(11)), None);
+    }
+}

@@ -255,6 +255,17 @@ pub struct StationState {
     pub last_refused_vehicle: Option<String>,
     /// Samples dropped because the station's queue was full ([`StationLimits::max_queue`]).
     pub dropped_events: u64,
+    /// Station-wide conditions logged at most once per period.
+    pub(crate) log_limit: StationLogs,
+}
+
+/// The station-wide conditions that outside input can repeat, each logged at most once per
+/// period.
+#[derive(Debug, Default)]
+pub(crate) struct StationLogs {
+    pub(crate) refused_vehicle: limits::LogLimiter,
+    pub(crate) unattributed: limits::LogLimiter,
+    pub(crate) overloaded: limits::LogLimiter,
 }
 
 /// What the recorder does with a vehicle's flight, for the API and the dashboard.

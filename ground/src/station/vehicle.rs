@@ -62,6 +62,8 @@ pub struct VehicleState {
     pub(super) ground: Option<GroundCopy>,
     /// Its frames' timeline (time jumps held until confirmed).
     pub(super) timeline: Timeline,
+    /// Refusals logged at most once per period.
+    pub(super) refusal_log: super::limits::LogLimiter,
 }
 
 impl VehicleState {
@@ -182,7 +184,9 @@ impl VehicleState {
 
     /// Counts `n` messages refused for one reason and keeps it.
     pub(super) fn refuse_many(&mut self, n: u64, why: String) {
-        tracing::warn!("refused: {why}");
+        if let Some(held) = self.refusal_log.allow(std::time::Instant::now()) {
+            tracing::warn!(refused_since_last_line = held, "refused: {why}");
+        }
         self.bad_payloads += n;
         self.last_refused = Some(why);
     }
