@@ -312,6 +312,8 @@ pub struct StationSummary {
     /// Restart requests refused (429) after too many wrong tokens from their address or
     /// from everyone.
     pub throttled_token_checks: u64,
+    /// Lost vehicles forgotten to make room for new ones (at `limits.max_vehicles`).
+    pub forgotten_vehicles: u64,
 }
 
 #[utoipa::path(get, path = "/api/station", tag = "vehicles",
@@ -326,6 +328,7 @@ async fn station(State(s): State<AppState>) -> Result<Json<StationSummary>, ApiE
         dropped_events: st.dropped_events,
         unattributed_missed: st.unattributed_missed,
         throttled_token_checks: s.throttle.refused(),
+        forgotten_vehicles: st.forgotten_vehicles,
     }))
 }
 

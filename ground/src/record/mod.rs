@@ -816,6 +816,14 @@ impl StationObserver for Recorder {
     fn observe(&mut self, o: &Observation) {
         let vehicle = o.vehicle();
         match o {
+            Observation::Forgotten { .. } => {
+                self.close(vehicle);
+                self.failed.remove(vehicle);
+                if let Ok(mut b) = self.board.lock() {
+                    b.remove(vehicle);
+                }
+                return;
+            }
             Observation::Alive { alive: false, .. } => {
                 if let Some(f) = self.flights.get_mut(vehicle) {
                     f.lost_at.get_or_insert_with(std::time::Instant::now);
@@ -907,6 +915,7 @@ impl StationObserver for Recorder {
                     rerun::TextLogLevel::WARN,
                 );
             }
+            Observation::Forgotten { .. } => {}
             Observation::End {
                 end,
                 frames_received,

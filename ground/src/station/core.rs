@@ -36,6 +36,20 @@ pub(super) fn apply(
     }
     let v = ev.vehicle();
     if !st.vehicles.contains_key(v) && st.vehicles.len() >= limits.max_vehicles {
+        // room for it: the vehicle lost longest ago is forgotten (never one that is alive)
+        let oldest = st
+            .vehicles
+            .iter()
+            .filter(|(_, vs)| !vs.alive)
+            .min_by_key(|(_, vs)| vs.last_seen)
+            .map(|(id, _)| id.clone());
+        if let Some(id) = oldest {
+            st.vehicles.remove(&id);
+            st.forgotten_vehicles += 1;
+            seen.push(Observation::Forgotten { vehicle: id });
+        }
+    }
+    if !st.vehicles.contains_key(v) && st.vehicles.len() >= limits.max_vehicles {
         if let Some(held) = st.log_limit.refused_vehicle.allow(Instant::now()) {
             tracing::warn!(
                 refused_since_last_line = held,
@@ -47,7 +61,10 @@ pub(super) fn apply(
         st.last_refused_vehicle = Some(v.to_string());
         return;
     }
+    st.events += 1;
+    let event_no = st.events;
     let vs = st.vehicles.entry(v.to_string()).or_default();
+    vs.last_seen = event_no;
     match ev {
         Event::Alive(v, alive) => {
             vs.token(alive);

@@ -187,6 +187,11 @@ pub enum Observation {
         /// Raw frames the station holds of the flight when the message came.
         frames_received: u64,
     },
+    /// A lost vehicle was forgotten to make room for a new one.
+    Forgotten {
+        /// Vehicle id.
+        vehicle: String,
+    },
     /// Raw frames lost and not recovered.
     Gap {
         /// Vehicle id.
@@ -207,6 +212,7 @@ impl Observation {
             | Observation::Frame { vehicle, .. }
             | Observation::Estimate { vehicle, .. }
             | Observation::Gap { vehicle, .. }
+            | Observation::Forgotten { vehicle }
             | Observation::End { vehicle, .. } => vehicle,
             Observation::Alarm { alarm } => &alarm.vehicle,
         }
@@ -244,7 +250,8 @@ pub struct HistoryPoint {
 /// The station's shared state.
 #[derive(Debug, Default)]
 pub struct StationState {
-    /// Vehicles by id (never forgotten, marked lost).
+    /// Vehicles by id: alive and lost ones (a lost one is forgotten only to make room for a
+    /// new one when [`StationLimits::max_vehicles`] are followed).
     pub vehicles: BTreeMap<String, VehicleState>,
     /// Raw frames reported lost by publishers not mapped to a vehicle (more than
     /// [`link::MAX_SOURCES`] publishers seen).
@@ -257,6 +264,10 @@ pub struct StationState {
     pub dropped_events: u64,
     /// Station-wide conditions logged at most once per period.
     pub(crate) log_limit: StationLogs,
+    /// Lost vehicles forgotten to make room for new ones ([`StationLimits::max_vehicles`]).
+    pub forgotten_vehicles: u64,
+    /// Events applied (orders the vehicles by their latest).
+    pub(crate) events: u64,
 }
 
 /// The station-wide conditions that outside input can repeat, each logged at most once per

@@ -287,6 +287,38 @@ fn vehicles_beyond_the_limit_are_refused_and_counted() {
 }
 
 #[test]
+fn at_the_limit_the_vehicle_lost_longest_ago_makes_room_never_a_live_one() {
+    let limits = StationLimits {
+        max_vehicles: 3,
+        ..Default::default()
+    };
+    let st = Station::with_limits(CrossCheckConfig::default(), limits);
+    let mut seen = Seen::default();
+    for v in ["a", "b", "c"] {
+        st.handle(Event::Alive(v.into(), true), &mut seen);
+    }
+    // b goes first, then c; a stays
+    st.handle(Event::Alive("b".into(), false), &mut seen);
+    st.handle(Event::Alive("c".into(), false), &mut seen);
+    st.handle(Event::Alive("d".into(), true), &mut seen);
+    st.handle(Event::Alive("e".into(), true), &mut seen);
+    // d took b's place, e took c's; now a, d and e are alive: c's return and f are refused
+    st.handle(Event::Alive("c".into(), true), &mut seen);
+    st.handle(Event::Alive("f".into(), true), &mut seen);
+    let s = st.state.lock().unwrap();
+    assert_eq!(s.vehicles.keys().collect::<Vec<_>>(), ["a", "d", "e"]);
+    assert_eq!(s.forgotten_vehicles, 2);
+    assert_eq!(s.refused_vehicles, 2);
+    let forgotten: Vec<&str> = seen
+        .0
+        .iter()
+        .filter(|o| matches!(o, Observation::Forgotten { .. }))
+        .map(|o| o.vehicle())
+        .collect();
+    assert_eq!(forgotten, ["b", "c"]);
+}
+
+#[test]
 fn alternating_epochs_replay_at_most_once_a_second_and_history_is_bounded() {
     let limits = StationLimits {
         max_history_points: 100,

@@ -62,6 +62,8 @@ pub struct VehicleState {
     pub(super) ground: Option<GroundCopy>,
     /// Its frames' timeline (time jumps held until confirmed).
     pub(super) timeline: Timeline,
+    /// The station's event count at this vehicle's latest event (which was lost longest ago).
+    pub(super) last_seen: u64,
     /// Refusals logged at most once per period.
     pub(super) refusal_log: super::limits::LogLimiter,
 }
