@@ -2,9 +2,10 @@
 //! certificate per node and the Zenoh configurations of a router, a ground station and its
 //! vehicles; `ground router` runs the router.
 //!
-//! Every node connects to the router over mutual TLS (a peer without a certificate of this
-//! authority gets no link at all); the router's access-control list, keyed on the
-//! certificates' common names, lets
+//! Every node connects to the router over TLS and proves who it is with a certificate of
+//! this authority (mutual TLS, the default: a peer without one gets no link at all) or with
+//! a user name and password (`--auth usrpwd`); the router's access-control list, keyed on
+//! the certificates' common names or the user names, lets
 //! - the ground (common name [`GROUND_NAME`]) do anything under `airdata/**`,
 //! - a vehicle publish, declare queryables and liveliness tokens, and reply, only under its
 //!   own `airdata/<id>/**`, and send no query at all (so no vehicle reaches another's
@@ -73,6 +74,21 @@ pub struct SetupArgs {
     /// Validity of the certificates, days.
     #[arg(long, default_value_t = 365)]
     pub days: u32,
+    /// How nodes prove who they are to the router.
+    #[arg(long, value_enum, default_value_t = Auth::Mtls)]
+    pub auth: Auth,
+}
+
+/// How nodes authenticate to the router (the router always proves itself with its
+/// certificate, and every link is TLS).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Auth {
+    /// A certificate per node (mutual TLS); the access-control list knows nodes by their
+    /// certificates' common names.
+    Mtls,
+    /// A user name and a random password per node (Zenoh's `usrpwd`), held in the node's
+    /// configuration file; the access-control list knows nodes by their user names.
+    Usrpwd,
 }
 
 /// The configuration files a setup wrote.
@@ -109,33 +125,42 @@ pub fn setup(args: &SetupArgs) -> Result<Setup, SecureError> {
     let issuer = Issuer::new(ca_params, ca_key);
     let mut names = vec![ROUTER_NAME.to_string(), GROUND_NAME.to_string()];
     names.extend(args.vehicles.iter().cloned());
-    for name in &names {
+    let mtls = args.auth == Auth::Mtls;
+    for name in names.iter().filter(|n| mtls || *n == ROUTER_NAME) {
         let host = (name == ROUTER_NAME).then_some(args.router_host.as_str());
         let (params, key) = leaf(name, host, args.days)?;
-        write(
-            &out.join(format!("{name}.pem")),
-            &cert_pem(name, &params, &key, Some(&issuer))?,
-            false,
-        )?;
+        let pem = cert_pem(name, &params, &key, Some(&issuer))?;
+        write(&out.join(format!("{name}.pem")), &pem, false)?;
         write(&out.join(format!("{name}.key")), &key.serialize_pem(), true)?;
+    }
+    // user/password: one random password per node, the router's dictionary of them all
+    let passwords: std::collections::BTreeMap<&str, String> = names[1..]
+        .iter()
+        .map(|n| (n.as_str(), format!("{:032x}", rand::random::<u128>())))
+        .collect();
+    let users = (!mtls).then(|| out.join("router-users.txt"));
+    if let Some(u) = &users {
+        let lines: String = passwords
+            .iter()
+            .map(|(n, p)| format!("{n}:{p}\n"))
+            .collect();
+        write(u, &lines, true)?;
     }
     let endpoint = format!("tls/{}:{}", args.router_host, args.router_port);
     let router = out.join("router.json5");
-    write(
-        &router,
-        &pretty(&router_config(out, &endpoint, &args.vehicles)),
-        false,
-    )?;
+    let rc = router_config(out, &endpoint, &args.vehicles, users.as_deref());
+    write(&router, &pretty(&rc), false)?;
+    let client = |name: &str, file: &Path| {
+        let password = (!mtls).then(|| passwords[name].as_str());
+        let c = client_config(out, name, &endpoint, password);
+        write(file, &pretty(&c), password.is_some())
+    };
     let ground = out.join("ground.json5");
-    write(
-        &ground,
-        &pretty(&client_config(out, GROUND_NAME, &endpoint)),
-        false,
-    )?;
+    client(GROUND_NAME, &ground)?;
     let mut vehicles = Vec::new();
     for v in &args.vehicles {
         let p = out.join(format!("vehicle-{v}.json5"));
-        write(&p, &pretty(&client_config(out, v, &endpoint)), false)?;
+        client(v, &p)?;
         vehicles.push((v.clone(), p));
     }
     Ok(Setup {
@@ -242,20 +267,34 @@ fn pretty(v: &Value) -> String {
     s
 }
 
-/// A vehicle's or the ground's configuration: a client of the router over mutual TLS.
-pub fn client_config(dir: &Path, name: &str, endpoint: &str) -> Value {
-    json!({
+/// A vehicle's or the ground's configuration: a client of the router over TLS, proving
+/// itself with its certificate (mutual TLS) or, given a password, with its user name and
+/// password.
+pub fn client_config(dir: &Path, name: &str, endpoint: &str, password: Option<&str>) -> Value {
+    let mut tls = json!({
+        "root_ca_certificate": path(dir, "ca.pem"),
+        "enable_mtls": password.is_none(),
+        "verify_name_on_connect": true,
+    });
+    let mut c = json!({
         "mode": "client",
         "connect": { "endpoints": [endpoint] },
         "scouting": { "multicast": { "enabled": false }, "gossip": { "enabled": false } },
-        "transport": { "link": { "tls": {
-            "root_ca_certificate": path(dir, "ca.pem"),
-            "enable_mtls": true,
-            "connect_private_key": path(dir, &format!("{name}.key")),
-            "connect_certificate": path(dir, &format!("{name}.pem")),
-            "verify_name_on_connect": true,
-        } } },
-    })
+    });
+    match password {
+        None => {
+            tls["connect_private_key"] = json!(path(dir, &format!("{name}.key")));
+            tls["connect_certificate"] = json!(path(dir, &format!("{name}.pem")));
+            c["transport"] = json!({ "link": { "tls": tls } });
+        }
+        Some(p) => {
+            c["transport"] = json!({
+                "link": { "tls": tls },
+                "auth": { "usrpwd": { "user": name, "password": p } },
+            });
+        }
+    }
+    c
 }
 
 const ALL_MESSAGES: [&str; 9] = [
@@ -270,14 +309,25 @@ const ALL_MESSAGES: [&str; 9] = [
     "declare_liveliness_subscriber",
 ];
 
-/// The router's configuration: mutual TLS only, and the access-control list.
-pub fn router_config(dir: &Path, endpoint: &str, vehicles: &[String]) -> Value {
+/// The router's configuration: TLS only, its clients authenticated by their certificates
+/// (mutual TLS) or, given the dictionary file, by user name and password; and the
+/// access-control list.
+pub fn router_config(
+    dir: &Path,
+    endpoint: &str,
+    vehicles: &[String],
+    users: Option<&Path>,
+) -> Value {
+    let who = |name: &str| match users {
+        None => json!({ "id": name, "cert_common_names": [name] }),
+        Some(_) => json!({ "id": name, "usernames": [name] }),
+    };
     let mut rules = vec![json!({
         "id": "ground", "permission": "allow", "flows": ["ingress", "egress"],
         "messages": ALL_MESSAGES, "key_exprs": [format!("{}/**", keys::ROOT)],
     })];
-    let mut subjects = vec![json!({ "id": "ground", "cert_common_names": [GROUND_NAME] })];
-    let mut policies = vec![json!({ "rules": ["ground"], "subjects": ["ground"] })];
+    let mut subjects = vec![who(GROUND_NAME)];
+    let mut policies = vec![json!({ "rules": ["ground"], "subjects": [GROUND_NAME] })];
     for v in vehicles {
         // what a vehicle may send: its own keys, no queries
         let own: Vec<&str> = ALL_MESSAGES
@@ -295,10 +345,10 @@ pub fn router_config(dir: &Path, endpoint: &str, vehicles: &[String]) -> Value {
             "id": format!("{v}-in"), "permission": "allow", "flows": ["egress"],
             "messages": ALL_MESSAGES, "key_exprs": [format!("{}/**", keys::ROOT)],
         }));
-        subjects.push(json!({ "id": v, "cert_common_names": [v] }));
+        subjects.push(who(v));
         policies.push(json!({ "rules": [format!("{v}-out"), format!("{v}-in")], "subjects": [v] }));
     }
-    json!({
+    let mut c = json!({
         "mode": "router",
         "listen": { "endpoints": [endpoint] },
         "connect": { "endpoints": [] },
@@ -307,7 +357,7 @@ pub fn router_config(dir: &Path, endpoint: &str, vehicles: &[String]) -> Value {
             "root_ca_certificate": path(dir, "ca.pem"),
             "listen_private_key": path(dir, &format!("{ROUTER_NAME}.key")),
             "listen_certificate": path(dir, &format!("{ROUTER_NAME}.pem")),
-            "enable_mtls": true,
+            "enable_mtls": users.is_none(),
             "close_link_on_expiration": true,
         } } },
         "access_control": {
@@ -317,7 +367,12 @@ pub fn router_config(dir: &Path, endpoint: &str, vehicles: &[String]) -> Value {
             "subjects": subjects,
             "policies": policies,
         },
-    })
+    });
+    if let Some(u) = users {
+        c["transport"]["auth"] =
+            json!({ "usrpwd": { "dictionary_file": u.display().to_string() } });
+    }
+    c
 }
 
 /// `ground router`: a Zenoh router on `config` until `shutdown`.
@@ -347,6 +402,7 @@ mod tests {
             router_host: "127.0.0.1".into(),
             router_port: 7447,
             days: 1,
+            auth: Auth::Mtls,
         }
     }
 
@@ -357,9 +413,9 @@ mod tests {
         let ep = "tls/127.0.0.1:7447";
         let vehicles = ["uav-1".to_string()];
         for (file, v) in [
-            ("router.json5", router_config(ex, ep, &vehicles)),
-            ("ground.json5", client_config(ex, GROUND_NAME, ep)),
-            ("vehicle-uav-1.json5", client_config(ex, "uav-1", ep)),
+            ("router.json5", router_config(ex, ep, &vehicles, None)),
+            ("ground.json5", client_config(ex, GROUND_NAME, ep, None)),
+            ("vehicle-uav-1.json5", client_config(ex, "uav-1", ep, None)),
         ] {
             let p = dir.join(file);
             if std::env::var_os("UPDATE_EXAMPLES").is_some() {

@@ -9,8 +9,9 @@
 
 use airdata::sim::SimOptions;
 use airdata_e2e::http::{request, Response};
-use ground::secure::{setup, SetupArgs};
+use ground::secure::{setup, Auth, SetupArgs};
 use onboard::node::{run_node, zenoh_config, NodeConfig, Source, SourceSpec};
+use onboard::zconfig::Authentication;
 use serde_json::Value;
 use std::net::SocketAddr;
 use std::path::Path;
@@ -32,12 +33,13 @@ fn listed<'a>(list: &'a Value, id: &str) -> Option<&'a Value> {
 }
 
 /// A client of the router at `ep` on the configuration file `file`.
-async fn client(file: &Path, ep: &str) -> zenoh::Session {
+async fn client(file: &Path, ep: &str, auth: Auth) -> zenoh::Session {
     let c = zenoh_config(Some(file), &[ep.to_string()], &[], false).unwrap();
-    assert_eq!(
-        onboard::zconfig::authentication(&c),
-        onboard::zconfig::Authentication::MutualTls
-    );
+    let expected = match auth {
+        Auth::Mtls => Authentication::MutualTls,
+        Auth::Usrpwd => Authentication::UserPassword,
+    };
+    assert_eq!(onboard::zconfig::authentication(&c), expected);
     zenoh::open(c).await.unwrap()
 }
 
@@ -78,7 +80,16 @@ async fn vehicle_listed(addr: SocketAddr, id: &str, want: bool) -> Value {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn only_the_ground_controls_a_vehicle_and_a_vehicle_publishes_only_as_itself() {
+async fn with_mutual_tls_only_the_ground_controls_a_vehicle_and_a_vehicle_is_only_itself() {
+    only_the_ground_controls_a_vehicle_and_a_vehicle_is_only_itself(Auth::Mtls).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn with_passwords_only_the_ground_controls_a_vehicle_and_a_vehicle_is_only_itself() {
+    only_the_ground_controls_a_vehicle_and_a_vehicle_is_only_itself(Auth::Usrpwd).await;
+}
+
+async fn only_the_ground_controls_a_vehicle_and_a_vehicle_is_only_itself(auth: Auth) {
     let dir = tempfile::tempdir().unwrap();
     let files = setup(&SetupArgs {
         out: dir.path().join("secure"),
@@ -86,6 +97,7 @@ async fn only_the_ground_controls_a_vehicle_and_a_vehicle_publishes_only_as_itse
         router_host: "127.0.0.1".into(),
         router_port: 7447,
         days: 2,
+        auth,
     })
     .unwrap();
     // the router on a free port (the file's endpoint replaced)
@@ -94,7 +106,7 @@ async fn only_the_ground_controls_a_vehicle_and_a_vehicle_publishes_only_as_itse
     let ep = router.info().locators().await[0].to_string();
     assert!(ep.starts_with("tls/127.0.0.1:"), "{ep}");
 
-    let ground_s = client(&files.ground, &ep).await;
+    let ground_s = client(&files.ground, &ep, auth).await;
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
@@ -105,7 +117,7 @@ async fn only_the_ground_controls_a_vehicle_and_a_vehicle_publishes_only_as_itse
     let server = tokio::spawn(ground::serve(ground_s.clone(), listener, options, async {
         let _ = stop_rx.await;
     }));
-    let uav1 = client(&files.vehicles[0].1, &ep).await;
+    let uav1 = client(&files.vehicles[0].1, &ep, auth).await;
     let u1 = uav1.clone();
     let node = tokio::spawn(async move {
         let source = Source::open(&SourceSpec::Sim {
@@ -132,7 +144,7 @@ async fn only_the_ground_controls_a_vehicle_and_a_vehicle_publishes_only_as_itse
     assert!(replies(&ground_s, "airdata/uav-1/control/config").await >= 1);
 
     // the second vehicle, with a valid certificate of its own
-    let uav2 = client(&files.vehicles[1].1, &ep).await;
+    let uav2 = client(&files.vehicles[1].1, &ep, auth).await;
     assert_eq!(replies(&uav2, "airdata/uav-1/control/restart/all").await, 0);
     assert_eq!(replies(&uav2, "airdata/uav-1/control/config").await, 0);
     assert_eq!(replies(&uav2, "airdata/*/control/config").await, 0);
@@ -184,19 +196,21 @@ async fn only_the_ground_controls_a_vehicle_and_a_vehicle_publishes_only_as_itse
     drop((own, forged));
 
     // a peer with the authority's certificate to check the router by, but no certificate
-    // of its own
+    // or password of its own
     let mut anon = zenoh_config(None, &[ep.clone()], &[], true).unwrap();
     let ca = dir.path().join("secure/ca.pem").display().to_string();
     anon.insert_json5("transport/link/tls/root_ca_certificate", &format!("{ca:?}"))
         .unwrap();
     refused(anon).await;
-    // a certificate that says "ground" from an authority of the attacker's own
+    // a certificate (or a user name) that says "ground", from an authority (or with a
+    // password) of the attacker's own
     let fake = setup(&SetupArgs {
         out: dir.path().join("fake"),
         vehicles: vec!["uav-x".into()],
         router_host: "127.0.0.1".into(),
         router_port: 7447,
         days: 2,
+        auth,
     })
     .unwrap();
     let mut impostor = zenoh_config(Some(&fake.ground), &[ep.clone()], &[], false).unwrap();

@@ -314,6 +314,8 @@ pub struct StationSummary {
     pub throttled_token_checks: u64,
     /// Lost vehicles forgotten to make room for new ones (at `limits.max_vehicles`).
     pub forgotten_vehicles: u64,
+    /// Payloads that did not decode, of every vehicle id.
+    pub malformed_payloads: u64,
 }
 
 #[utoipa::path(get, path = "/api/station", tag = "vehicles",
@@ -329,6 +331,7 @@ async fn station(State(s): State<AppState>) -> Result<Json<StationSummary>, ApiE
         unattributed_missed: st.unattributed_missed,
         throttled_token_checks: s.throttle.refused(),
         forgotten_vehicles: st.forgotten_vehicles,
+        malformed_payloads: st.malformed_payloads,
     }))
 }
 

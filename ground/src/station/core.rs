@@ -34,6 +34,7 @@ pub(super) fn apply(
             return;
         }
     }
+    st.malformed_payloads += u64::from(ev.is_malformed());
     let v = ev.vehicle();
     if !st.vehicles.contains_key(v) && st.vehicles.len() >= limits.max_vehicles {
         // room for it: the vehicle lost longest ago is forgotten (never one that is alive)

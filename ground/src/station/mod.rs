@@ -266,6 +266,8 @@ pub struct StationState {
     pub(crate) log_limit: StationLogs,
     /// Lost vehicles forgotten to make room for new ones ([`StationLimits::max_vehicles`]).
     pub forgotten_vehicles: u64,
+    /// Payloads that did not decode, of every vehicle id (followed, refused or forgotten).
+    pub malformed_payloads: u64,
     /// Events applied (orders the vehicles by their latest).
     pub(crate) events: u64,
 }
@@ -335,6 +337,17 @@ enum Event {
 }
 
 impl Event {
+    /// A payload that did not decode.
+    fn is_malformed(&self) -> bool {
+        matches!(
+            self,
+            Event::Frame(_, Err(_))
+                | Event::Estimate(_, Err(_))
+                | Event::Status(_, Err(_))
+                | Event::End(_, Err(_))
+        )
+    }
+
     fn frame(vehicle: String, payload: &[u8]) -> Self {
         Event::Frame(vehicle, wire::decode_frame(payload).map_err(Refused::Frame))
     }
