@@ -4,7 +4,8 @@
 //! takes its place), while junk payloads (random bytes, 1 byte to 2 kB, and one 1 MB
 //! payload a second) arrive at `--junk-per-s` on the live vehicles' keys. The ground
 //! records every flight and re-runs the estimators where it can. Every 10 s one JSON line:
-//! the process's resident memory and threads, the station's counters; at the end, whether
+//! the process's resident memory, heap in use and threads, the station's counters; at the
+//! end, whether
 //! every malformed payload was counted.
 //!
 //! `cargo run --release -p ground --example soak -- --vehicles 200 --duration-s 600 --junk-per-s 1000`
@@ -15,6 +16,7 @@ use airdata::{keys, wire};
 use onboard::node::zenoh_config;
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
+use zenoh::qos::CongestionControl::Block;
 
 struct Args {
     vehicles: usize,
@@ -46,6 +48,17 @@ fn args() -> anyhow::Result<Args> {
         }
     }
     Ok(a)
+}
+
+/// The system allocator, counting the heap in use (a leak, as opposed to the allocator's
+/// slack in the resident size).
+#[global_allocator]
+static ALLOCATOR: &stats_alloc::StatsAlloc<std::alloc::System> = &stats_alloc::INSTRUMENTED_SYSTEM;
+
+/// Heap in use, MB.
+fn heap_mb() -> f64 {
+    let s = ALLOCATOR.stats();
+    (s.bytes_allocated as f64 - s.bytes_deallocated as f64) / 1e6
 }
 
 /// Resident memory (MB) and threads of this process.
@@ -172,7 +185,10 @@ async fn main() -> anyhow::Result<()> {
         // every vehicle's next frame; those whose time is up leave, a new one joins
         for v in vehicles.iter_mut() {
             let f = &frames[v.frame % frames.len()];
-            load.put(keys::sensors(&v.id), f.clone()).await.map_err(z)?;
+            load.put(keys::sensors(&v.id), f.clone())
+                .congestion_control(Block)
+                .await
+                .map_err(z)?;
             v.frame += 1;
             sent_frames += 1;
         }
@@ -197,7 +213,12 @@ async fn main() -> anyhow::Result<()> {
                 1 + rng.below(2000) as usize
             };
             let bytes: Vec<u8> = (0..len).map(|_| rng.next() as u8).collect();
-            load.put(key, bytes).await.map_err(z)?;
+            // blocking, not dropped in Zenoh's queue when the machine is saturated: every
+            // payload sent reaches the station, so the count can be checked
+            load.put(key, bytes)
+                .congestion_control(Block)
+                .await
+                .map_err(z)?;
             junk += 1;
         }
         let t = start.elapsed().as_secs_f64();
@@ -207,7 +228,8 @@ async fn main() -> anyhow::Result<()> {
             let s = station(addr).await;
             println!(
                 "{}",
-                serde_json::json!({"t_s": t.round(), "rss_mb": rss.round(), "threads": threads,
+                serde_json::json!({"t_s": t.round(), "rss_mb": rss.round(),
+                    "heap_mb": heap_mb().round(), "threads": threads,
                     "flights_started": n, "frames_sent": sent_frames, "junk_sent": junk,
                     "vehicles_followed": s["vehicles"], "forgotten": s["forgotten_vehicles"],
                     "refused_vehicles": s["refused_vehicles"],
@@ -218,16 +240,28 @@ async fn main() -> anyhow::Result<()> {
         tokio::time::sleep_until(next.into()).await;
     }
     drop(vehicles);
-    tokio::time::sleep(Duration::from_secs(3)).await;
-    let s = station(addr).await;
-    let counted = s["malformed_payloads"].as_u64().unwrap_or(0);
-    let dropped = s["dropped_events"].as_u64().unwrap_or(0);
+    // the station works through what is queued: until every payload is counted, or the
+    // count stops moving for 10 s
+    let (mut counted, mut dropped, mut last, mut still) = (0, 0, u64::MAX, Instant::now());
+    let drain = Instant::now();
+    while counted + dropped < junk && still.elapsed() < Duration::from_secs(10) {
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        let s = station(addr).await;
+        counted = s["malformed_payloads"].as_u64().unwrap_or(0);
+        dropped = s["dropped_events"].as_u64().unwrap_or(0);
+        if counted != last {
+            (last, still) = (counted, Instant::now());
+        }
+    }
+    let drain_s = drain.elapsed().as_secs_f64();
     let (rss, threads) = usage();
     println!(
         "{}",
         serde_json::json!({"end": true, "junk_sent": junk, "malformed_counted": counted,
             "dropped_events": dropped, "every_malformed_counted": counted + dropped >= junk,
-            "flights_started": n, "rss_mb": rss.round(), "threads": threads,
+            "drain_s": (drain_s * 10.0).round() / 10.0,
+            "flights_started": n, "rss_mb": rss.round(), "heap_mb": heap_mb().round(),
+            "threads": threads,
             "files": std::fs::read_dir(dir.path())?.count()})
     );
     let _ = stop_tx.send(());

@@ -171,10 +171,29 @@ pub struct ServeArgs {
     /// viewer connects with `rerun --connect rerun+http://127.0.0.1:PORT/proxy`).
     #[arg(long, value_name = "PORT", num_args = 0..=1, default_missing_value = "9876")]
     pub rerun_serve: Option<u16>,
-    /// Vehicles followed at most; samples of another vehicle id are refused and counted
-    /// (`GET /api/station`).
+    /// Vehicles followed at most; at the limit the vehicle lost longest ago is forgotten to
+    /// make room, and with every one alive, samples of another vehicle id are refused and
+    /// counted (`GET /api/station`).
     #[arg(long, default_value_t = 256)]
     pub max_vehicles: usize,
+    /// A raw frame this far ahead of the vehicle's time (s) is held until confirmed.
+    #[arg(long, default_value_t = 60.0)]
+    pub max_time_jump_s: f64,
+    /// Frames on a new timeline that confirm it.
+    #[arg(long, default_value_t = 50)]
+    pub confirm_jump_frames: usize,
+    /// An onboard estimate this far ahead of the vehicle's frames (s) is refused.
+    #[arg(long, default_value_t = 5.0)]
+    pub max_estimate_lead_s: f64,
+    /// Estimates of history kept per estimator and vehicle.
+    #[arg(long, default_value_t = 10_000)]
+    pub max_history_points: usize,
+    /// Flight time between two replays of one estimator's ground copy (s).
+    #[arg(long, default_value_t = 1.0)]
+    pub min_replay_interval_s: f64,
+    /// Samples queued between Zenoh and the station's core.
+    #[arg(long, default_value_t = 100_000)]
+    pub max_queue: usize,
 }
 
 /// What `ground serve` runs with, beside the session and the listener.
@@ -215,7 +234,12 @@ impl ServeArgs {
             crosscheck: station::CrossCheckConfig::default(),
             limits: station::StationLimits {
                 max_vehicles: self.max_vehicles,
-                ..Default::default()
+                max_time_jump_s: self.max_time_jump_s,
+                confirm_jump_frames: self.confirm_jump_frames,
+                max_estimate_lead_s: self.max_estimate_lead_s,
+                max_history_points: self.max_history_points,
+                min_replay_interval_s: self.min_replay_interval_s,
+                max_queue: self.max_queue,
             },
         })
     }

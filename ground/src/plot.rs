@@ -61,25 +61,43 @@ const COLORS: [RGBColor; 6] = [
     RGBColor(140, 86, 75),
 ];
 
-fn range(panel: &Panel) -> (f64, f64, f64, f64) {
-    let all = panel
-        .truth
-        .iter()
-        .chain(panel.estimates.iter().flat_map(|(_, v)| v.iter()));
-    let (mut t0, mut t1, mut y0, mut y1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
-    for &(t, y) in all {
-        if t.is_finite() && y.is_finite() {
-            t0 = t0.min(t);
-            t1 = t1.max(t);
-            y0 = y0.min(y);
-            y1 = y1.max(y);
+/// The largest span an axis shows; beyond it the axis shows the central 98 % of the
+/// values (a log with values near 1e308 made the span infinite and plotting never ended).
+const MAX_SPAN: f64 = 1e9;
+
+/// An axis range that holds the finite values, padded by `pad_frac`, never infinite.
+fn axis(mut v: Vec<f64>, pad_frac: f64, min_span: f64) -> Option<(f64, f64)> {
+    v.retain(|x| x.is_finite());
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    let (mut lo, mut hi) = (v[0], v[v.len() - 1]);
+    if !(hi - lo).is_finite() || hi - lo > MAX_SPAN {
+        let q = |f: f64| v[((v.len() - 1) as f64 * f).round() as usize];
+        (lo, hi) = (q(0.01), q(0.99));
+        if !(hi - lo).is_finite() || hi - lo > MAX_SPAN {
+            return None;
         }
     }
-    if t0 > t1 {
-        return (0.0, 1.0, -1.0, 1.0);
+    let pad = ((hi - lo) * pad_frac).max(min_span);
+    Some((lo - pad, hi + pad))
+}
+
+fn range(panel: &Panel) -> (f64, f64, f64, f64) {
+    let all: Vec<(f64, f64)> = panel
+        .truth
+        .iter()
+        .chain(panel.estimates.iter().flat_map(|(_, v)| v.iter()))
+        .copied()
+        .filter(|(t, y)| t.is_finite() && y.is_finite())
+        .collect();
+    let t = axis(all.iter().map(|p| p.0).collect(), 0.0, 1e-3);
+    let y = axis(all.iter().map(|p| p.1).collect(), 0.05, 1e-3);
+    match (t, y) {
+        (Some((t0, t1)), Some((y0, y1))) => (t0, t1, y0, y1),
+        _ => (0.0, 1.0, -1.0, 1.0),
     }
-    let pad = ((y1 - y0) * 0.05).max(1e-3);
-    (t0, t1.max(t0 + 1e-3), y0 - pad, y1 + pad)
 }
 
 /// Draws the panels stacked in one PNG.
@@ -236,4 +254,37 @@ pub fn plot_residuals(
         }
     }
     root.present().map_err(draw(path))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn extreme_values_give_a_finite_axis_and_a_figure() {
+        let panel = Panel {
+            title: "alpha (deg)".into(),
+            truth: (0..100).map(|k| (f64::from(k), f64::from(k % 7))).collect(),
+            estimates: vec![(
+                "wenz2016".into(),
+                vec![(1.0, 1e308), (2.0, -1e308), (3.0, f64::NAN), (4.0, 2.0)],
+            )],
+        };
+        let (t0, t1, y0, y1) = range(&panel);
+        assert!([t0, t1, y0, y1].iter().all(|x| x.is_finite()));
+        assert!(y1 - y0 < 100.0, "{y0} {y1}");
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("f.png");
+        let started = std::time::Instant::now();
+        plot_panels(&path, &[panel]).unwrap();
+        assert!(started.elapsed().as_secs() < 30);
+        assert!(std::fs::metadata(&path).unwrap().len() > 1000);
+        // nothing finite: a default axis
+        let empty = Panel {
+            title: "x".into(),
+            truth: vec![(f64::INFINITY, 1.0), (1.0, f64::NAN)],
+            estimates: vec![],
+        };
+        assert_eq!(range(&empty), (0.0, 1.0, -1.0, 1.0));
+    }
 }

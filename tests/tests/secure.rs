@@ -197,7 +197,7 @@ async fn only_the_ground_controls_a_vehicle_and_a_vehicle_is_only_itself(auth: A
 
     // a peer with the authority's certificate to check the router by, but no certificate
     // or password of its own
-    let mut anon = zenoh_config(None, &[ep.clone()], &[], true).unwrap();
+    let mut anon = zenoh_config(None, std::slice::from_ref(&ep), &[], true).unwrap();
     let ca = dir.path().join("secure/ca.pem").display().to_string();
     anon.insert_json5("transport/link/tls/root_ca_certificate", &format!("{ca:?}"))
         .unwrap();
@@ -213,7 +213,7 @@ async fn only_the_ground_controls_a_vehicle_and_a_vehicle_is_only_itself(auth: A
         auth,
     })
     .unwrap();
-    let mut impostor = zenoh_config(Some(&fake.ground), &[ep.clone()], &[], false).unwrap();
+    let mut impostor = zenoh_config(Some(&fake.ground), std::slice::from_ref(&ep), &[], false).unwrap();
     impostor
         .insert_json5("transport/link/tls/root_ca_certificate", &format!("{ca:?}"))
         .unwrap();

@@ -5,7 +5,7 @@ use super::{activate, names, RecordError};
 use rerun::blueprint::{Blueprint, Horizontal, Tabs, TimeSeriesView, Vertical};
 use rerun::RecordingStreamBuilder;
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 /// Rewrites a finished recording with its chunks merged (the SDK streams small chunks, one
 /// per entity per batch; merged, the file is several times smaller and faster to open).
@@ -277,4 +277,58 @@ pub fn summarize(path: &Path) -> Result<RecordingSummary, RecordError> {
     }
     s.timelines = timelines.into_iter().collect();
     Ok(s)
+}
+
+/// The marker beside a recording being written (`X.rrd.open`).
+pub(super) fn marker(rrd: &Path) -> PathBuf {
+    rrd.with_extension("rrd.open")
+}
+
+/// Checks that `dir` can be written to: a file is created, written, synced and removed.
+pub(super) fn check_writable(dir: &Path) -> Result<(), RecordError> {
+    let probe = dir.join(".airdata-write-probe");
+    let r = std::fs::File::create(&probe).and_then(|mut f| {
+        std::io::Write::write_all(&mut f, &[0u8; 4096])?;
+        f.sync_all()
+    });
+    let _ = std::fs::remove_file(&probe);
+    r.map_err(|source| RecordError::CreateDir {
+        path: dir.to_path_buf(),
+        source,
+    })
+}
+
+/// What [`recover`] did to one recording.
+#[derive(Debug)]
+pub struct Recovered {
+    /// The recording.
+    pub path: PathBuf,
+    /// What the file held before the repair, or why it could not be repaired.
+    pub result: Result<Verification, RecordError>,
+}
+
+/// Repairs the recordings of `dir` that a crash left open (their `.rrd.open` marker is
+/// there) and removes what an interrupted compaction or repair left behind.
+pub fn recover(dir: &Path) -> Result<Vec<Recovered>, RecordError> {
+    let read_err = |e: std::io::Error| RecordError::Read {
+        path: dir.to_path_buf(),
+        message: e.to_string(),
+    };
+    let mut out = Vec::new();
+    for entry in std::fs::read_dir(dir).map_err(read_err)? {
+        let p = entry.map_err(read_err)?.path();
+        let name = p.file_name().and_then(|n| n.to_str()).unwrap_or_default();
+        if name.ends_with(".rrd.compacting") || name.ends_with(".rrd.repairing") {
+            tracing::warn!(?p, "removing what an interrupted compaction or repair left");
+            let _ = std::fs::remove_file(&p);
+        } else if let Some(rrd) = name.strip_suffix(".open").filter(|n| n.ends_with(".rrd")) {
+            let rrd = dir.join(rrd);
+            if rrd.exists() {
+                let result = repair(&rrd);
+                out.push(Recovered { path: rrd, result });
+            }
+            let _ = std::fs::remove_file(&p);
+        }
+    }
+    Ok(out)
 }

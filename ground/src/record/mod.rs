@@ -46,22 +46,23 @@
 //! `wall_clock` (when the ground received it). The recording carries a blueprint (air data
 //! time series, the wind in 3-D, stall margin, sensors, alarms) so it opens on these views.
 
+mod blueprint;
 mod file;
 #[cfg(test)]
 mod tests;
 
 pub use file::{
-    compact, record_diagnosis, repair, summarize, verify, RecordingSummary, Verification,
+    compact, record_diagnosis, recover, repair, summarize, verify, RecordingSummary, Recovered,
+    Verification,
 };
+
+use blueprint::{activate, flight_blueprint};
+use file::{check_writable, marker};
 
 use crate::station::{
     differences, Observation, RecordingBoard, RecordingState, StationObserver, QUANTITIES,
 };
 use airdata::estimators::{stall_margin, Estimate, SensorFrame};
-use rerun::blueprint::{
-    Blueprint, BlueprintActivation, Horizontal, Spatial3DView, Tabs, TextLogView, TimeSeriesView,
-    Vertical,
-};
 use rerun::{RecordingStream, RecordingStreamBuilder};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -282,109 +283,6 @@ fn safe_name(vehicle: &str) -> String {
         .collect()
 }
 
-fn blueprint() -> Blueprint {
-    let ts = |name: &str, origin: &str| TimeSeriesView::new(name).with_origin(origin);
-    Blueprint::new(Horizontal::new([
-        Vertical::new([
-            ts("Angle of attack (deg)", "/airdata/alpha_deg").into(),
-            ts("Sideslip (deg)", "/airdata/beta_deg").into(),
-            ts("Airspeed (m/s)", "/airdata/airspeed_mps").into(),
-        ])
-        .into(),
-        Vertical::new([
-            Spatial3DView::new("Wind (NED, m/s)")
-                .with_origin("/world")
-                .into(),
-            ts("Stall margin (deg)", "/airdata/stall_margin_deg").into(),
-            Tabs::new([
-                ts("Steady wind (m/s)", "/wind/steady_ned_mps").into(),
-                ts("Gust (m/s)", "/wind/turbulent_ned_mps").into(),
-                ts("Cross-check onboard - ground", "/crosscheck").into(),
-            ])
-            .into(),
-        ])
-        .into(),
-        Vertical::new([
-            Tabs::new([
-                ts("Accelerometer (m/s^2)", "/sensors/accel_body_mps2").into(),
-                ts("Gyro (deg/s)", "/sensors/gyro_body_degps").into(),
-                ts("Pitot (m/s)", "/sensors/pitot_mps").into(),
-                ts("GNSS velocity (m/s)", "/sensors/gnss_vel_ned_mps").into(),
-                ts("Attitude (deg)", "/sensors/attitude_deg").into(),
-                ts("Controls", "/sensors/controls").into(),
-            ])
-            .into(),
-            TextLogView::new("Alarms and events").into(),
-        ])
-        .into(),
-    ]))
-}
-
-/// Collects what a recording stream sends (no reference back to the stream, so the stream
-/// and its threads end when it is dropped).
-#[derive(Default, Clone)]
-struct Capture(Arc<std::sync::Mutex<Vec<rerun::log::LogMsg>>>);
-
-impl rerun::sink::LogSink for Capture {
-    fn send(&self, msg: rerun::log::LogMsg) {
-        if let Ok(mut v) = self.0.lock() {
-            v.push(msg);
-        }
-    }
-
-    fn flush_blocking(&self, _timeout: Duration) -> Result<(), rerun::sink::SinkFlushError> {
-        Ok(())
-    }
-}
-
-/// The flights' blueprint as messages, with its activation command.
-type BlueprintMsgs = (
-    Vec<rerun::log::LogMsg>,
-    rerun::external::re_log_types::BlueprintActivationCommand,
-);
-
-/// The flights' blueprint, made once per process and sent to every flight's recording.
-/// (Rerun 0.36's `Blueprint::send` builds the messages in an in-memory recording stream
-/// whose sink holds the stream itself: it never ends, and each call left two threads
-/// behind, so a station leaked two threads per flight.)
-fn flight_blueprint() -> Result<&'static BlueprintMsgs, String> {
-    static MSGS: std::sync::OnceLock<BlueprintMsgs> = std::sync::OnceLock::new();
-    if let Some(m) = MSGS.get() {
-        return Ok(m);
-    }
-    let capture = Capture::default();
-    let rec = RecordingStreamBuilder::new(APPLICATION_ID)
-        .buffered()
-        .map_err(|e| e.to_string())?;
-    rec.set_sink(Box::new(capture.clone()));
-    activate(blueprint(), &rec).map_err(|e| e.to_string())?;
-    rec.flush_blocking().map_err(|e| e.to_string())?;
-    drop(rec);
-    let msgs = std::mem::take(&mut *capture.0.lock().map_err(|e| e.to_string())?);
-    let mut cmd = None;
-    let mut store = Vec::new();
-    for m in msgs {
-        match m {
-            rerun::log::LogMsg::BlueprintActivationCommand(c) => cmd = Some(c),
-            m if m.store_id().kind() == rerun::StoreKind::Blueprint => store.push(m),
-            _ => {}
-        }
-    }
-    let cmd = cmd.ok_or("the blueprint came without its activation")?;
-    Ok(MSGS.get_or_init(|| (store, cmd)))
-}
-
-/// Sends a blueprint as the recording's active and default one.
-fn activate(blueprint: Blueprint, rec: &RecordingStream) -> rerun::RecordingStreamResult<()> {
-    blueprint.send(
-        rec,
-        BlueprintActivation {
-            make_active: true,
-            make_default: true,
-        },
-    )
-}
-
 fn names(rec: &RecordingStream, path: &str, names: &[&str]) {
     let _ = rec.log_static(
         path,
@@ -408,60 +306,6 @@ fn at(rec: &RecordingStream, t_s: f64) {
 
 fn with_band(value: f64, sigma: f64) -> [f64; 3] {
     [value, value - 2.0 * sigma, value + 2.0 * sigma]
-}
-
-/// The marker beside a recording being written (`X.rrd.open`).
-fn marker(rrd: &std::path::Path) -> PathBuf {
-    rrd.with_extension("rrd.open")
-}
-
-/// Checks that `dir` can be written to: a file is created, written, synced and removed.
-fn check_writable(dir: &std::path::Path) -> Result<(), RecordError> {
-    let probe = dir.join(".airdata-write-probe");
-    let r = std::fs::File::create(&probe).and_then(|mut f| {
-        std::io::Write::write_all(&mut f, &[0u8; 4096])?;
-        f.sync_all()
-    });
-    let _ = std::fs::remove_file(&probe);
-    r.map_err(|source| RecordError::CreateDir {
-        path: dir.to_path_buf(),
-        source,
-    })
-}
-
-/// What [`recover`] did to one recording.
-#[derive(Debug)]
-pub struct Recovered {
-    /// The recording.
-    pub path: PathBuf,
-    /// What the file held before the repair, or why it could not be repaired.
-    pub result: Result<Verification, RecordError>,
-}
-
-/// Repairs the recordings of `dir` that a crash left open (their `.rrd.open` marker is
-/// there) and removes what an interrupted compaction or repair left behind.
-pub fn recover(dir: &std::path::Path) -> Result<Vec<Recovered>, RecordError> {
-    let read_err = |e: std::io::Error| RecordError::Read {
-        path: dir.to_path_buf(),
-        message: e.to_string(),
-    };
-    let mut out = Vec::new();
-    for entry in std::fs::read_dir(dir).map_err(read_err)? {
-        let p = entry.map_err(read_err)?.path();
-        let name = p.file_name().and_then(|n| n.to_str()).unwrap_or_default();
-        if name.ends_with(".rrd.compacting") || name.ends_with(".rrd.repairing") {
-            tracing::warn!(?p, "removing what an interrupted compaction or repair left");
-            let _ = std::fs::remove_file(&p);
-        } else if let Some(rrd) = name.strip_suffix(".open").filter(|n| n.ends_with(".rrd")) {
-            let rrd = dir.join(rrd);
-            if rrd.exists() {
-                let result = repair(&rrd);
-                out.push(Recovered { path: rrd, result });
-            }
-            let _ = std::fs::remove_file(&p);
-        }
-    }
-    Ok(out)
 }
 
 impl Recorder {
