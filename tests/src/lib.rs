@@ -74,6 +74,18 @@ pub mod http {
         })
     }
 
+    /// [`request`] from an async test (on the blocking pool).
+    pub async fn call(addr: SocketAddr, method: &str, path: &str, token: Option<&str>) -> Response {
+        let (m, p, t) = (
+            method.to_string(),
+            path.to_string(),
+            token.map(str::to_string),
+        );
+        tokio::task::spawn_blocking(move || request(addr, &m, &p, t.as_deref()).unwrap())
+            .await
+            .unwrap()
+    }
+
     fn dechunk(mut s: &str) -> String {
         let mut out = String::new();
         while let Some((len, rest)) = s.split_once("\r\n") {

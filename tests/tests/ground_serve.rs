@@ -4,12 +4,11 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use airdata::sim::SimOptions;
-use airdata_e2e::http::{request, Response};
+use airdata_e2e::http::call;
 use airdata_e2e::loopback::{hub, peer};
 use ground::record::{summarize, RecordOptions};
 use onboard::node::{run_node, NodeConfig, Source, SourceSpec};
 use serde_json::Value;
-use std::net::SocketAddr;
 use std::time::Duration;
 
 fn source(seed: u64, duration_s: f64) -> Source {
@@ -22,17 +21,6 @@ fn source(seed: u64, duration_s: f64) -> Source {
         },
     })
     .unwrap()
-}
-
-async fn call(addr: SocketAddr, method: &str, path: &str, token: Option<&str>) -> Response {
-    let (m, p, t) = (
-        method.to_string(),
-        path.to_string(),
-        token.map(str::to_string),
-    );
-    tokio::task::spawn_blocking(move || request(addr, &m, &p, t.as_deref()).unwrap())
-        .await
-        .unwrap()
 }
 
 fn vehicle<'a>(list: &'a Value, id: &str) -> &'a Value {

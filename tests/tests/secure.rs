@@ -8,7 +8,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use airdata::sim::SimOptions;
-use airdata_e2e::http::{request, Response};
+use airdata_e2e::http::call;
 use ground::secure::{setup, Auth, SetupArgs};
 use onboard::node::{run_node, zenoh_config, NodeConfig, Source, SourceSpec};
 use onboard::zconfig::Authentication;
@@ -16,17 +16,6 @@ use serde_json::Value;
 use std::net::SocketAddr;
 use std::path::Path;
 use std::time::Duration;
-
-async fn call(addr: SocketAddr, method: &str, path: &str, token: Option<&str>) -> Response {
-    let (m, p, t) = (
-        method.to_string(),
-        path.to_string(),
-        token.map(str::to_string),
-    );
-    tokio::task::spawn_blocking(move || request(addr, &m, &p, t.as_deref()).unwrap())
-        .await
-        .unwrap()
-}
 
 fn listed<'a>(list: &'a Value, id: &str) -> Option<&'a Value> {
     list["vehicles"].as_array()?.iter().find(|v| v["id"] == id)
@@ -213,7 +202,8 @@ async fn only_the_ground_controls_a_vehicle_and_a_vehicle_is_only_itself(auth: A
         auth,
     })
     .unwrap();
-    let mut impostor = zenoh_config(Some(&fake.ground), std::slice::from_ref(&ep), &[], false).unwrap();
+    let mut impostor =
+        zenoh_config(Some(&fake.ground), std::slice::from_ref(&ep), &[], false).unwrap();
     impostor
         .insert_json5("transport/link/tls/root_ca_certificate", &format!("{ca:?}"))
         .unwrap();

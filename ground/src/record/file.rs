@@ -71,14 +71,7 @@ impl Verification {
 
 /// Decodes a recording to its end: how many messages, whether it has its footer.
 pub fn verify(path: &Path) -> Result<Verification, RecordError> {
-    use rerun::external::re_log_encoding::DecoderApp;
-    let err = |message: String| RecordError::Read {
-        path: path.to_path_buf(),
-        message,
-    };
-    let file = std::fs::File::open(path).map_err(|e| err(e.to_string()))?;
-    let mut decoder =
-        DecoderApp::decode_eager(std::io::BufReader::new(file)).map_err(|e| err(e.to_string()))?;
+    let mut decoder = decode(path)?;
     let mut v = Verification {
         messages: 0,
         footer: false,
@@ -101,14 +94,12 @@ pub fn verify(path: &Path) -> Result<Verification, RecordError> {
 /// decodes and a footer; the original is replaced only once the copy is complete. Returns
 /// the verification of the original.
 pub fn repair(path: &Path) -> Result<Verification, RecordError> {
-    use rerun::external::re_log_encoding::{DecoderApp, Encoder, EncodingOptions};
+    use rerun::external::re_log_encoding::{Encoder, EncodingOptions};
     let err = |message: String| RecordError::Read {
         path: path.to_path_buf(),
         message,
     };
-    let file = std::fs::File::open(path).map_err(|e| err(e.to_string()))?;
-    let decoder =
-        DecoderApp::decode_eager(std::io::BufReader::new(file)).map_err(|e| err(e.to_string()))?;
+    let decoder = decode(path)?;
     let tmp = path.with_extension("rrd.repairing");
     let out = std::fs::File::create(&tmp).map_err(|e| err(e.to_string()))?;
     let mut v = Verification {
@@ -234,17 +225,30 @@ pub fn record_diagnosis(
     Ok(())
 }
 
-/// Reads a recording back (complete or cut short by a crash).
-pub fn summarize(path: &Path) -> Result<RecordingSummary, RecordError> {
+/// The messages of a recording, in order (a file cut short: up to where it stops).
+type Messages = rerun::external::re_log_encoding::DecoderIterator<
+    rerun::log::LogMsg,
+    std::io::BufReader<std::fs::File>,
+>;
+
+fn decode(path: &Path) -> Result<Messages, RecordError> {
     use rerun::external::re_log_encoding::DecoderApp;
-    use rerun::log::LogMsg;
     let err = |message: String| RecordError::Read {
         path: path.to_path_buf(),
         message,
     };
     let file = std::fs::File::open(path).map_err(|e| err(e.to_string()))?;
-    let decoder =
-        DecoderApp::decode_eager(std::io::BufReader::new(file)).map_err(|e| err(e.to_string()))?;
+    DecoderApp::decode_eager(std::io::BufReader::new(file)).map_err(|e| err(e.to_string()))
+}
+
+/// Reads a recording back (complete or cut short by a crash).
+pub fn summarize(path: &Path) -> Result<RecordingSummary, RecordError> {
+    use rerun::log::LogMsg;
+    let err = |message: String| RecordError::Read {
+        path: path.to_path_buf(),
+        message,
+    };
+    let decoder = decode(path)?;
     let mut s = RecordingSummary::default();
     let mut timelines = std::collections::BTreeSet::new();
     for msg in decoder {
