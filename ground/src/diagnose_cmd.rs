@@ -4,7 +4,7 @@
 
 use airdata::aircraft::Aircraft;
 use airdata::diagnose::{diagnose, DiagnoseOptions, Diagnosis, CHANNELS};
-use airdata::flightlog::FlightLogReader;
+use airdata::flightlog::{AnyLog, ReaderOptions};
 use anyhow::Context;
 use serde::Serialize;
 use std::fmt::Write as _;
@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 /// Arguments of `ground diagnose`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct DiagnoseArgs {
-    /// Measured flight (CSV, airdata-flightlog-csv/1).
+    /// Measured flight: CSV v1 (plain or gzip), PX4 ULog or ArduPilot DataFlash.
     #[arg(long)]
     pub log: PathBuf,
     /// Aircraft model: built-in name or file (default: the log's `aircraft` metadata).
@@ -122,7 +122,7 @@ fn accuracy(
 
 /// Runs the diagnosis and writes its outputs.
 pub fn run_diagnose(args: &DiagnoseArgs) -> anyhow::Result<Report> {
-    let mut reader = FlightLogReader::open(&args.log)?;
+    let mut reader = AnyLog::open(&args.log, ReaderOptions::default())?;
     let meta = reader.metadata().clone();
     // a file needs --aircraft: the log's metadata may name a built-in aircraft only (a
     // log must not make the tool read a file of its choosing)

@@ -4,7 +4,7 @@
 use airdata::aircraft::Aircraft;
 use airdata::estimators::{build_all, AircraftInfo, Estimate, ESTIMATOR_NAMES};
 use airdata::eval::{evaluate, EvalOptions, Evaluation};
-use airdata::flightlog::{FlightLogReader, ReaderOptions, Row};
+use airdata::flightlog::{AnyLog, ReaderOptions, Row};
 use anyhow::Context;
 use std::fmt::Write as _;
 use std::io::Write as _;
@@ -22,7 +22,8 @@ pub enum Format {
 /// Arguments of `ground eval`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct EvalArgs {
-    /// Flight log (CSV, airdata-flightlog-csv/1).
+    /// Flight log: CSV v1 (plain or gzip), PX4 ULog or ArduPilot DataFlash (told apart by
+    /// content).
     #[arg(long)]
     pub log: PathBuf,
     /// Aircraft name or file (default: the log's `aircraft` metadata, if it names a known set).
@@ -110,7 +111,7 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<Evaluation> {
     let options = ReaderOptions {
         keep: vec!["ref_wind_n_mps".into(), "ref_wind_e_mps".into()],
     };
-    let reader = FlightLogReader::open_with(&args.log, options)?;
+    let reader = AnyLog::open(&args.log, options)?;
     let reference = (reader.extra_names().len() == 2).then_some((0, 1));
     for w in reader.warnings() {
         tracing::warn!("{w}");

@@ -4,6 +4,7 @@
 //! station, recordings and the HTTP API build on it.
 
 pub mod api;
+pub mod convert;
 
 /// Zenoh configuration from a file and endpoints (the same rules as `onboard run`).
 pub use onboard::node::zenoh_config;
@@ -17,7 +18,7 @@ pub mod station;
 pub mod throttle;
 pub mod web;
 
-use airdata::flightlog::{FlightLogReader, Row};
+use airdata::flightlog::{AnyLog, ReaderOptions, Row};
 use std::fmt;
 use std::path::Path;
 
@@ -40,7 +41,11 @@ pub struct LogInfo {
     pub control_samples: u64,
     /// Rows with truth angles.
     pub truth_samples: u64,
-    /// Reader warnings (unknown columns).
+    /// Format of the file.
+    pub format: &'static str,
+    /// Where the log comes from (metadata `source`).
+    pub source: Option<String>,
+    /// Reader warnings (unknown columns; what an autopilot log did not map).
     pub warnings: Vec<String>,
 }
 
@@ -73,6 +78,7 @@ impl LogInfo {
 impl fmt::Display for LogInfo {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let name = |o: &Option<String>| o.clone().unwrap_or_else(|| "-".into());
+        writeln!(f, "format {}, source {}", self.format, name(&self.source))?;
         writeln!(
             f,
             "vehicle {}, aircraft {}",
@@ -104,11 +110,13 @@ impl fmt::Display for LogInfo {
 /// Reads a whole log (streaming) and summarises it; the first bad line is an error naming
 /// file, line and column.
 pub fn log_info(path: &Path) -> Result<LogInfo, airdata::flightlog::LogError> {
-    let mut reader = FlightLogReader::open(path)?;
+    let mut reader = AnyLog::open(path, ReaderOptions::default())?;
     let mut info = LogInfo {
         vehicle: reader.metadata().vehicle.clone(),
         aircraft: reader.metadata().aircraft.clone(),
         warnings: reader.warnings().to_vec(),
+        format: reader.format().name(),
+        source: reader.metadata().source.clone(),
         ..Default::default()
     };
     for row in reader.by_ref() {

@@ -14,9 +14,20 @@ struct Cli {
 enum Command {
     /// Check a flight log and show what it contains (channels, rates, warnings).
     LogInfo {
-        /// Flight log (CSV, airdata-flightlog-csv/1).
+        /// Flight log: CSV v1 (plain or gzip), PX4 ULog or ArduPilot DataFlash, told apart
+        /// by content.
         #[arg(long)]
         log: PathBuf,
+    },
+    /// Convert a PX4 ULog or ArduPilot DataFlash log (or a CSV) to CSV v1; prints a JSON
+    /// summary.
+    Convert {
+        /// Input log (any supported format).
+        #[arg(long)]
+        log: PathBuf,
+        /// Output CSV v1 file.
+        #[arg(long)]
+        out: PathBuf,
     },
     /// Run every applicable estimator over a flight log and report errors against truth.
     Eval(ground::eval_cmd::EvalArgs),
@@ -118,6 +129,10 @@ fn main() -> anyhow::Result<()> {
             }
         }
         Command::LogInfo { log } => print!("{}", ground::log_info(&log)?),
+        Command::Convert { log, out } => {
+            let c = ground::convert::convert(&log, &out)?;
+            println!("{}", serde_json::to_string(&c)?);
+        }
         Command::Eval(args) => {
             let e = ground::eval_cmd::run_eval(&args)?;
             match args.format {

@@ -258,3 +258,46 @@ fn a_log_naming_an_aircraft_file_is_refused_without_reading_it() {
     assert!(stderr.contains("not a built-in one"), "{stderr}");
     assert!(!stderr.contains("top secret"), "{stderr}");
 }
+
+/// A real PX4 ULog and ArduPilot DataFlash log (the reference material), converted to CSV
+/// v1: the CSV gives the same estimates as the original, and `log-info` names the format.
+#[test]
+fn autopilot_logs_convert_to_csv_that_evaluates_the_same() {
+    let logs = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data/logs");
+    let dir = tempfile::tempdir().unwrap();
+    // (the DataFlash sample is cut at 64 KB: 45 IMU messages)
+    for (name, format, min_rows) in [
+        ("px4_cubeorange_vtol_ground.ulg", "PX4 ULog", 1000),
+        ("ardupilot_plane_sample.bin", "ArduPilot DataFlash", 40),
+    ] {
+        let src = logs.join(name);
+        let src = src.to_str().unwrap();
+        let csv = dir.path().join(format!("{name}.csv"));
+        let csv = csv.to_str().unwrap();
+        let c = json_stdout(&ground(&["convert", "--log", src, "--out", csv]), "convert");
+        assert_eq!(c["format"], format);
+        assert!(c["rows"].as_u64().unwrap() >= min_rows, "{c}");
+        let info = String::from_utf8(ground(&["log-info", "--log", src]).stdout).unwrap();
+        assert!(info.contains(&format!("format {format}")), "{info}");
+        let a = json_stdout(&ground(&["eval", "--log", src, "--format", "json"]), "eval");
+        let b = json_stdout(
+            &ground(&["eval", "--log", csv, "--format", "json"]),
+            "eval csv",
+        );
+        assert!(a["estimators"].is_object(), "{a}");
+        assert_eq!(a["estimators"], b["estimators"], "{name}");
+    }
+    // the input is never overwritten
+    let src = logs.join("ardupilot_plane_sample.bin");
+    let out = Command::new(env!("CARGO_BIN_EXE_ground"))
+        .args([
+            "convert",
+            "--log",
+            src.to_str().unwrap(),
+            "--out",
+            src.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+}

@@ -128,7 +128,7 @@ pub struct RunArgs {
     /// Vehicle id (1-64 of A-Z a-z 0-9 _ -).
     #[arg(long)]
     pub vehicle: String,
-    /// sim:SCENARIO or replay:FLIGHT.csv.
+    /// sim:SCENARIO or replay:LOG (CSV v1, PX4 .ulg or ArduPilot .bin).
     #[arg(long)]
     pub source: node::SourceSpec,
     /// Play at real time (the default).

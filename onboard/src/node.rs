@@ -14,7 +14,7 @@ pub use crate::pipeline::NodeReport;
 use crate::pipeline::{self, Output, Pipeline, Request};
 pub use crate::zconfig::zenoh_config;
 use airdata::estimators::{build_all, AircraftInfo, Estimator, SensorFrame};
-use airdata::flightlog::{FlightLogReader, LogError, Metadata};
+use airdata::flightlog::{AnyLog, LogError, Metadata, ReaderOptions};
 use airdata::keys;
 use airdata::protocol::{
     self, ControlError, ControlErrorReply, FlightId, NodeDescription, ProtocolError,
@@ -67,7 +67,7 @@ pub enum SourceSpec {
 
 /// A source that is neither `sim:` nor `replay:`.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("source '{0}' must be sim:SCENARIO or replay:FLIGHT.csv")]
+#[error("source '{0}' must be sim:SCENARIO or replay:LOG")]
 pub struct BadSourceSpec(pub String);
 
 impl std::str::FromStr for SourceSpec {
@@ -135,8 +135,8 @@ impl Source {
                 })
             }
             SourceSpec::Replay(path) => {
-                let reader =
-                    FlightLogReader::open(path).map_err(|e| NodeError::Source(e.to_string()))?;
+                let reader = AnyLog::open(path, ReaderOptions::default())
+                    .map_err(|e| NodeError::Source(e.to_string()))?;
                 for w in reader.warnings() {
                     tracing::warn!("{w}");
                 }

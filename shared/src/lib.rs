@@ -4,7 +4,8 @@
 //! carries (IMU, GNSS, pitot): wind, airspeed, angle of attack and sideslip.
 //!
 //! This crate is the library behind the `onboard` and `ground` binaries:
-//! - [`flightlog`]: the flight-log CSV format (version 1), streaming reader and writer;
+//! - [`flightlog`]: the flight-log CSV format (version 1), streaming reader and writer, and
+//!   [`flightlog::AnyLog`], which reads PX4 ULog and ArduPilot DataFlash too ([`aplog`]);
 //! - [`aircraft`]: aircraft parameter sets (TOML), three of them built in;
 //! - [`frames`]: rotations and the wind triangle (NED world, FRD body);
 //! - [`estimators`]: `johansen2015`, `px4_wind`, `wenz2016` (+ lateral extension),
@@ -21,6 +22,7 @@
 //! ambiguous (`wind_ned_mps`, `r_ned_from_body`).
 
 pub mod aircraft;
+pub mod aplog;
 pub mod catalog;
 pub mod diagnose;
 pub mod estimators;

@@ -1,5 +1,6 @@
 //! Fuzz-style property tests (stable toolchain, proptest) of what reads outside input: the
-//! wire decoder, the flight-log reader and the aircraft loader. Each gets arbitrary bytes
+//! wire decoder, the flight-log reader, the PX4 ULog and ArduPilot DataFlash readers (on
+//! mutations of the real logs of the reference material) and the aircraft loader. Each gets arbitrary bytes
 //! and mutations of valid input (bit flips, cuts, inserted junk, extreme numbers) and must
 //! never panic nor hang; what it accepts must satisfy its contract (a decoded frame
 //! re-encodes to as many bytes and the same values, rows have finite required values and increasing time, an
@@ -8,6 +9,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use airdata::aircraft::Aircraft;
+use airdata::aplog::{self, ardupilot, px4};
 use airdata::estimators::SensorFrame;
 use airdata::flightlog::{ColumnSet, FlightLogReader, FlightLogWriter, ReaderOptions, Row};
 use airdata::sim::{Scenario, SimOptions, Simulation};
@@ -223,5 +225,72 @@ fn a_signalling_nan_anywhere_in_a_frame_decodes_to_what_it_says() {
         if let Ok(f) = wire::decode_frame(&b) {
             same_as_its_bytes(&f, &b).unwrap();
         }
+    }
+}
+
+/// The start of a real autopilot log (definitions and the first data), read once.
+fn real_log(name: &str, cell: &'static OnceLock<Vec<u8>>, max: usize) -> &'static [u8] {
+    cell.get_or_init(|| {
+        let p = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../shared/data/logs")
+            .join(name);
+        let mut b = std::fs::read(p).unwrap();
+        b.truncate(max);
+        b
+    })
+}
+
+fn ulog_bytes() -> &'static [u8] {
+    static CELL: OnceLock<Vec<u8>> = OnceLock::new();
+    real_log("px4_cubeorange_vtol_ground.ulg", &CELL, 160 << 10)
+}
+
+fn dataflash_bytes() -> &'static [u8] {
+    static CELL: OnceLock<Vec<u8>> = OnceLock::new();
+    real_log("ardupilot_plane_sample.bin", &CELL, 64 << 10)
+}
+
+/// What a mapping accepted: finite required values, time increasing.
+fn check_mapped(m: Result<aplog::Mapped, aplog::AplogError>) -> Result<(), TestCaseError> {
+    let Ok(m) = m else { return Ok(()) };
+    for w in m.rows.windows(2) {
+        prop_assert!(w[1].t_s > w[0].t_s, "time {} after {}", w[1].t_s, w[0].t_s);
+    }
+    for r in &m.rows {
+        let required = r
+            .acc_body_mps2
+            .iter()
+            .chain(&r.gyro_body_radps)
+            .chain(&r.euler_rad);
+        prop_assert!(required.chain([&r.alt_m]).all(|x| x.is_finite()));
+    }
+    Ok(())
+}
+
+proptest! {
+    #![proptest_config(config(256))]
+
+    #[test]
+    fn the_ulog_reader_takes_mutated_logs(e in edits()) {
+        let b = apply(ulog_bytes(), &e);
+        check_mapped(px4::read(&b, "fuzz", true))?;
+    }
+
+    #[test]
+    fn the_dataflash_reader_takes_mutated_logs(e in edits()) {
+        let b = apply(dataflash_bytes(), &e);
+        check_mapped(ardupilot::read(&b, "fuzz", true))?;
+    }
+
+    #[test]
+    fn the_autopilot_readers_take_any_bytes_after_a_magic(
+        junk in proptest::collection::vec(any::<u8>(), 0..2000),
+    ) {
+        let mut u = ulog_bytes()[..16].to_vec();
+        u.extend(&junk);
+        check_mapped(px4::read(&u, "fuzz", true))?;
+        let mut d = dataflash_bytes()[..89].to_vec();
+        d.extend(&junk);
+        check_mapped(ardupilot::read(&d, "fuzz", true))?;
     }
 }

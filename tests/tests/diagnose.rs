@@ -5,7 +5,7 @@
 //!
 //! The README's test command runs a representative part (clean flights, a hidden mass, a
 //! pitch-rate lift error in still air, the real flight, `ground diagnose` end to end); the
-//! whole set, with the slow-flight and stall cases, runs with `--features long`.
+//! whole set, with the slow-flight and stall cases, runs with `--features airdata-e2e/long`.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
@@ -210,7 +210,7 @@ fn check_where(
 #[test]
 #[cfg_attr(
     not(feature = "long"),
-    ignore = "long: cargo test --release -p airdata-e2e --features long --test diagnose"
+    ignore = "long: cargo test --release --workspace --locked --features airdata-e2e/long --test diagnose"
 )]
 fn each_hidden_sensor_effect_is_named_first_with_its_value() {
     let cases: Vec<(&str, f64, f64, u64)> = HIDDEN
@@ -226,7 +226,7 @@ fn each_hidden_sensor_effect_is_named_first_with_its_value() {
 #[test]
 #[cfg_attr(
     not(feature = "long"),
-    ignore = "long: cargo test --release -p airdata-e2e --features long --test diagnose"
+    ignore = "long: cargo test --release --workspace --locked --features airdata-e2e/long --test diagnose"
 )]
 fn aerodynamic_and_lateral_effects_are_named_first_with_their_value() {
     let failures = check(&[
@@ -245,7 +245,7 @@ fn aerodynamic_and_lateral_effects_are_named_first_with_their_value() {
 #[test]
 #[cfg_attr(
     not(feature = "long"),
-    ignore = "long: cargo test --release -p airdata-e2e --features long --test diagnose"
+    ignore = "long: cargo test --release --workspace --locked --features airdata-e2e/long --test diagnose"
 )]
 fn lift_effects_are_named_first_with_their_value() {
     let failures = check_on(
@@ -265,7 +265,7 @@ fn lift_effects_are_named_first_with_their_value() {
 #[test]
 #[cfg_attr(
     not(feature = "long"),
-    ignore = "long: cargo test --release -p airdata-e2e --features long --test diagnose"
+    ignore = "long: cargo test --release --workspace --locked --features airdata-e2e/long --test diagnose"
 )]
 fn effects_are_named_on_the_wenz2016_flight_and_a_clean_one_names_nothing() {
     let failures = check_on(
@@ -292,7 +292,7 @@ fn effects_are_named_on_the_wenz2016_flight_and_a_clean_one_names_nothing() {
 #[test]
 #[cfg_attr(
     not(feature = "long"),
-    ignore = "long: cargo test --release -p airdata-e2e --features long --test diagnose"
+    ignore = "long: cargo test --release --workspace --locked --features airdata-e2e/long --test diagnose"
 )]
 fn lift_and_mass_are_named_in_slow_flight_and_a_clean_one_names_nothing() {
     let failures = check_on(
@@ -316,7 +316,7 @@ fn lift_and_mass_are_named_in_slow_flight_and_a_clean_one_names_nothing() {
 #[test]
 #[cfg_attr(
     not(feature = "long"),
-    ignore = "long: cargo test --release -p airdata-e2e --features long --test diagnose"
+    ignore = "long: cargo test --release --workspace --locked --features airdata-e2e/long --test diagnose"
 )]
 fn drag_roll_bias_and_side_force_are_named_in_slow_flight() {
     let failures = check_on(
@@ -338,7 +338,7 @@ fn drag_roll_bias_and_side_force_are_named_in_slow_flight() {
 #[test]
 #[cfg_attr(
     not(feature = "long"),
-    ignore = "long: cargo test --release -p airdata-e2e --features long --test diagnose"
+    ignore = "long: cargo test --release --workspace --locked --features airdata-e2e/long --test diagnose"
 )]
 fn a_pitch_rate_lift_error_is_named_with_elevator_inputs() {
     let mut failures = check_where(
@@ -362,7 +362,7 @@ fn a_pitch_rate_lift_error_is_named_with_elevator_inputs() {
 #[test]
 #[cfg_attr(
     not(feature = "long"),
-    ignore = "long: cargo test --release -p airdata-e2e --features long --test diagnose"
+    ignore = "long: cargo test --release --workspace --locked --features airdata-e2e/long --test diagnose"
 )]
 fn an_earlier_stall_is_named_first_in_slow_flight() {
     for seed in [101, 102] {
@@ -437,7 +437,7 @@ fn clean_flights_name_nothing() {
 #[test]
 #[cfg_attr(
     not(feature = "long"),
-    ignore = "long: cargo test --release -p airdata-e2e --features long --test diagnose"
+    ignore = "long: cargo test --release --workspace --locked --features airdata-e2e/long --test diagnose"
 )]
 fn two_effects_at_once_are_both_named() {
     let rows = fly(

@@ -18,10 +18,12 @@
 //! (ground velocity, NED), `true_roll_rad`, `true_pitch_rad`, `true_yaw_rad` (attitude) and
 //! `true_alt_m`. They are what the truth angles are rebuilt from.
 
+mod any;
 #[cfg(test)]
 mod tests;
 mod writer;
 
+pub use any::AnyLog;
 pub use writer::{ColumnSet, FlightLogWriter};
 
 use std::fs::File;
@@ -173,6 +175,12 @@ pub enum LogErrorKind {
     /// The CSV layer failed (e.g. invalid UTF-8).
     #[error("{0}")]
     Csv(String),
+    /// A PX4 or ArduPilot log that does not decode or lacks what a row needs.
+    #[error("{0}")]
+    Autopilot(#[from] crate::aplog::AplogError),
+    /// The file is larger than a binary log is read.
+    #[error("larger than {0} bytes (binary logs are read whole)")]
+    TooLarge(u64),
 }
 
 /// Metadata from the `# key = value` lines.

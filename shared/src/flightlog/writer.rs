@@ -78,12 +78,24 @@ impl ColumnSet {
 pub struct FlightLogWriter<W: Write> {
     out: W,
     columns: Vec<usize>,
+    extra: usize,
     line: String,
 }
 
 impl<W: Write> FlightLogWriter<W> {
     /// Writes metadata and header.
-    pub fn new(mut out: W, metadata: &Metadata, columns: ColumnSet) -> io::Result<Self> {
+    pub fn new(out: W, metadata: &Metadata, columns: ColumnSet) -> io::Result<Self> {
+        Self::with_extra(out, metadata, columns, &[])
+    }
+
+    /// Writes metadata and header with extra columns after the known ones (their values are
+    /// [`Row::extra`], in this order; e.g. a reference wind).
+    pub fn with_extra(
+        mut out: W,
+        metadata: &Metadata,
+        columns: ColumnSet,
+        extra: &[String],
+    ) -> io::Result<Self> {
         for (k, v) in metadata.lines() {
             if k.contains(['\n', '=']) || v.contains('\n') {
                 return Err(io::Error::new(
@@ -94,11 +106,21 @@ impl<W: Write> FlightLogWriter<W> {
             writeln!(out, "# {k} = {v}")?;
         }
         let columns = columns.indices();
-        let header: Vec<&str> = columns.iter().map(|&k| COLUMN_NAMES[k]).collect();
+        if let Some(bad) = extra.iter().find(|n| {
+            n.is_empty() || n.contains([',', '\n', '"']) || COLUMN_NAMES.contains(&n.as_str())
+        }) {
+            return Err(io::Error::new(
+                io::ErrorKind::InvalidInput,
+                format!("extra column name '{bad}' cannot be written"),
+            ));
+        }
+        let mut header: Vec<&str> = columns.iter().map(|&k| COLUMN_NAMES[k]).collect();
+        header.extend(extra.iter().map(String::as_str));
         writeln!(out, "{}", header.join(","))?;
         Ok(Self {
             out,
             columns,
+            extra: extra.len(),
             line: String::with_capacity(512),
         })
     }
@@ -115,6 +137,12 @@ impl<W: Write> FlightLogWriter<W> {
             }
             if let Some(v) = cells[k] {
                 // Writing to a String cannot fail.
+                let _ = write!(self.line, "{v}");
+            }
+        }
+        for k in 0..self.extra {
+            self.line.push(',');
+            if let Some(v) = row.extra.get(k).copied().flatten() {
                 let _ = write!(self.line, "{v}");
             }
         }

@@ -1,0 +1,179 @@
+//! PX4 ULog topics to flight-log rows (the field mapping table is in the README).
+//!
+//! | row | topic.field (instance 0) |
+//! |---|---|
+//! | IMU | `sensor_combined.accelerometer_m_s2[0..3]`, `.gyro_rad[0..3]` (FRD) |
+//! | attitude | `vehicle_attitude.q[0..4]` (w, x, y, z; body FRD to NED) to roll, pitch, yaw |
+//! | altitude | `vehicle_air_data.baro_alt_meter` (older logs: `sensor_combined.baro_alt_meter`), minus its first value; else `-vehicle_local_position.z` |
+//! | GNSS velocity | `vehicle_gps_position` or `sensor_gps`: `vel_n/e/d_m_s` where `fix_type >= 3` and `vel_ned_valid` |
+//! | pitot | `airspeed.true_airspeed_m_s` (before the scale PX4's airspeed selector applies) |
+//! | pressure, density | `vehicle_air_data.baro_pressure_pa`, `.rho` |
+//! | temperature | `airspeed.air_temperature_celsius` + 273.15 (the probe's; the baro's is the board's) |
+//! | reference wind | `wind.windspeed_north/east` (newer) or `wind_estimate` |
+
+use super::rows::{euler_from_quaternion, samples, RowBuilder, Samples};
+use super::{ulog, AplogError, Decoded, Mapped, Want};
+
+const FORMAT: &str = "PX4 ULog";
+
+fn want() -> Want {
+    let gps = [
+        "vel_n_m_s",
+        "vel_e_m_s",
+        "vel_d_m_s",
+        "fix_type",
+        "vel_ned_valid",
+    ];
+    let wind = ["windspeed_north", "windspeed_east"];
+    Want::default()
+        .add(
+            "sensor_combined",
+            &[
+                "accelerometer_m_s2[0]",
+                "accelerometer_m_s2[1]",
+                "accelerometer_m_s2[2]",
+                "gyro_rad[0]",
+                "gyro_rad[1]",
+                "gyro_rad[2]",
+                "baro_alt_meter",
+            ],
+        )
+        .add("vehicle_attitude", &["q[0]", "q[1]", "q[2]", "q[3]"])
+        .add("vehicle_gps_position", &gps)
+        .add("sensor_gps", &gps)
+        .add(
+            "airspeed",
+            &["true_airspeed_m_s", "air_temperature_celsius"],
+        )
+        .add(
+            "vehicle_air_data",
+            &["baro_alt_meter", "baro_pressure_pa", "rho"],
+        )
+        .add("vehicle_local_position", &["z"])
+        .add("wind", &wind)
+        .add("wind_estimate", &wind)
+}
+
+/// Relative to the first sample.
+fn relative(mut s: Samples<1>) -> Samples<1> {
+    if let Some(&(_, [h0])) = s.iter().find(|x| x.1[0].is_finite()) {
+        s.iter_mut().for_each(|x| x.1[0] -= h0);
+    }
+    s
+}
+
+/// Decodes and maps a ULog; `keep_ref_wind` keeps PX4's wind estimate as extra columns.
+pub fn read(bytes: &[u8], label: &str, keep_ref_wind: bool) -> Result<Mapped, AplogError> {
+    let d = ulog::decode(bytes, &want())?;
+    let mut warnings = d.warnings.clone();
+    let b = builder(&d, &mut warnings)?;
+    let mut m = b.build(keep_ref_wind).map_err(|what| AplogError::Mapping {
+        format: FORMAT,
+        what,
+    })?;
+    warnings.append(&mut m.warnings);
+    m.warnings = warnings;
+    let info = |k: &str| d.info.get(k).cloned().unwrap_or_default();
+    m.metadata.source = Some(format!(
+        "PX4 ULog {label}: {} on {}, software {}",
+        info("sys_name"),
+        info("ver_hw"),
+        info("ver_sw")
+    ));
+    Ok(m)
+}
+
+fn builder(d: &Decoded, warnings: &mut Vec<String>) -> Result<RowBuilder, AplogError> {
+    let missing = |what: &str| AplogError::Mapping {
+        format: FORMAT,
+        what: what.to_string(),
+    };
+    let sc = d.get("sensor_combined", 0);
+    let imu = samples(
+        sc,
+        [
+            "accelerometer_m_s2[0]",
+            "accelerometer_m_s2[1]",
+            "accelerometer_m_s2[2]",
+            "gyro_rad[0]",
+            "gyro_rad[1]",
+            "gyro_rad[2]",
+        ],
+    )
+    .ok_or_else(|| missing("no sensor_combined topic with accelerometer_m_s2 and gyro_rad"))?;
+    let q = samples(
+        d.get("vehicle_attitude", 0),
+        ["q[0]", "q[1]", "q[2]", "q[3]"],
+    )
+    .ok_or_else(|| missing("no vehicle_attitude topic with q"))?;
+    let attitude = q
+        .iter()
+        .map(|&(t, q)| (t, euler_from_quaternion(q)))
+        .collect();
+    let air = d.get("vehicle_air_data", 0);
+    let alt_m = samples(air, ["baro_alt_meter"])
+        .filter(|s| !s.is_empty())
+        .or_else(|| samples(sc, ["baro_alt_meter"]))
+        .map(relative)
+        .or_else(|| {
+            samples(d.get("vehicle_local_position", 0), ["z"])
+                .map(|s| s.into_iter().map(|(t, [z])| (t, [-z])).collect())
+        })
+        .ok_or_else(|| {
+            missing("no altitude: no vehicle_air_data, sensor_combined.baro_alt_meter or vehicle_local_position")
+        })?;
+    let mut b = RowBuilder {
+        imu,
+        attitude,
+        alt_m,
+        ..RowBuilder::default()
+    };
+    b.gnss_vel_ned_mps = gnss(d, warnings);
+    let aspd = d.get("airspeed", 0);
+    b.pitot_mps = samples(aspd, ["true_airspeed_m_s"]).unwrap_or_default();
+    if b.pitot_mps.is_empty() {
+        warnings.push("PX4 ULog: no airspeed topic: no pitot column".into());
+    }
+    b.temp_k = samples(aspd, ["air_temperature_celsius"])
+        .unwrap_or_default()
+        .into_iter()
+        .map(|(t, [c])| (t, [c + 273.15]))
+        .collect();
+    b.baro_pa = samples(air, ["baro_pressure_pa"]).unwrap_or_default();
+    b.rho_kgm3 = samples(air, ["rho"]).unwrap_or_default();
+    b.rho_kgm3.retain(|x| x.1[0] > 0.0);
+    let wind = ["windspeed_north", "windspeed_east"];
+    b.ref_wind_ne_mps = samples(d.get("wind", 0), wind)
+        .or_else(|| samples(d.get("wind_estimate", 0), wind))
+        .unwrap_or_default();
+    Ok(b)
+}
+
+/// GNSS velocity of 3-D fixes with a valid NED velocity; the others are counted.
+fn gnss(d: &Decoded, warnings: &mut Vec<String>) -> Samples<3> {
+    let f = ["vel_n_m_s", "vel_e_m_s", "vel_d_m_s", "fix_type"];
+    let s = d
+        .get("vehicle_gps_position", 0)
+        .or_else(|| d.get("sensor_gps", 0));
+    let Some(all) = samples(s, f) else {
+        warnings.push(
+            "PX4 ULog: no GNSS samples (vehicle_gps_position, sensor_gps): no GNSS columns".into(),
+        );
+        return Vec::new();
+    };
+    let valid = s.and_then(|s| s.field("vel_ned_valid"));
+    let ok = |i: usize, fix: f64| fix >= 3.0 && valid.is_none_or(|v| v.get(i) == Some(&1.0));
+    let out: Samples<3> = all
+        .iter()
+        .enumerate()
+        .filter(|(i, x)| ok(*i, x.1[3]))
+        .map(|(_, &(t, v))| (t, [v[0], v[1], v[2]]))
+        .collect();
+    if out.len() < all.len() {
+        warnings.push(format!(
+            "PX4 ULog: {} GNSS samples without a 3-D fix or a valid velocity not used",
+            all.len() - out.len()
+        ));
+    }
+    out
+}

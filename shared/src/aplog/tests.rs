@@ -1,0 +1,207 @@
+//! Unit tests of the decoders on logs built here byte by byte (the real logs and the
+//! reference decoders are compared in `tests/tests/autopilot_logs.rs`).
+
+use super::rows::euler_from_quaternion;
+use super::*;
+
+/// A ULog file: header, then messages (type, payload).
+fn ulog(messages: &[(u8, Vec<u8>)]) -> Vec<u8> {
+    let mut b = ulog::MAGIC.to_vec();
+    b.push(1);
+    b.extend(0u64.to_le_bytes());
+    for (t, p) in messages {
+        b.extend((p.len() as u16).to_le_bytes());
+        b.push(*t);
+        b.extend(p);
+    }
+    b
+}
+
+fn add(multi: u8, id: u16, name: &str) -> (u8, Vec<u8>) {
+    let mut p = vec![multi];
+    p.extend(id.to_le_bytes());
+    p.extend(name.as_bytes());
+    (b'A', p)
+}
+
+fn data(id: u16, t_us: u64, rest: &[u8]) -> (u8, Vec<u8>) {
+    let mut p = id.to_le_bytes().to_vec();
+    p.extend(t_us.to_le_bytes());
+    p.extend(rest);
+    (b'D', p)
+}
+
+fn fmt(text: &str) -> (u8, Vec<u8>) {
+    (b'F', text.as_bytes().to_vec())
+}
+
+#[test]
+fn ulog_nested_arrays_and_multi_ids_decode() {
+    let mut v = Vec::new();
+    for x in [1.5f32, -2.0, 3.25] {
+        v.extend(x.to_le_bytes());
+    }
+    v.extend(7i16.to_le_bytes());
+    v.extend([0u8; 2]);
+    let file = ulog(&[
+        fmt("inner:float[3] v;int16_t k;uint8_t[2] _padding0;"),
+        fmt("outer:uint64_t timestamp;inner a;"),
+        add(0, 1, "outer"),
+        add(1, 2, "outer"),
+        data(1, 10, &v),
+        data(2, 20, &v[..14]), // trailing padding left out, as PX4's logger does
+        data(1, 30, &v[..10]), // too short: counted
+        (b'O', 50u16.to_le_bytes().to_vec()),
+        (b'Z', vec![1, 2, 3]), // unknown type: skipped
+    ]);
+    let want = Want::default().add("outer", &["a.v[1]", "a.k", "nope"]);
+    let d = ulog::decode(&file, &want).unwrap();
+    let s0 = d.get("outer", 0).unwrap();
+    assert_eq!(s0.t_us, vec![10]);
+    assert_eq!(s0.fields, vec!["a.v[1]", "a.k"]);
+    assert_eq!(s0.field("a.v[1]"), Some(&[-2.0][..]));
+    assert_eq!(s0.field("a.k"), Some(&[7.0][..]));
+    assert_eq!(d.get("outer", 1).unwrap().t_us, vec![20]);
+    let w = d.warnings.join("\n");
+    assert!(w.contains("1 data messages not the size"), "{w}");
+    assert!(w.contains("1 dropouts") && w.contains("50 ms"), "{w}");
+    assert!(w.contains("1 messages of unknown type"), "{w}");
+}
+
+#[test]
+fn ulog_hostile_formats_are_errors_not_panics() {
+    // a format that contains itself
+    let f = ulog(&[fmt("a:uint64_t timestamp;a x;"), add(0, 1, "a")]);
+    let e = ulog::decode(&f, &Want::default().add("a", &[])).unwrap_err();
+    assert!(e.to_string().contains("nests deeper"), "{e}");
+    // an array larger than a message
+    let f = ulog(&[fmt("b:uint64_t timestamp;double[10000] x;"), add(0, 1, "b")]);
+    let e = ulog::decode(&f, &Want::default().add("b", &[])).unwrap_err();
+    assert!(e.to_string().contains("too large"), "{e}");
+    // a partial last message and short messages of every kind
+    let mut f = ulog(&[
+        (b'A', vec![]),
+        (b'I', vec![200]),
+        (b'P', vec![]),
+        (b'D', vec![1]),
+    ]);
+    f.extend([10, 0, b'D', 1]);
+    let d = ulog::decode(&f, &Want::default()).unwrap();
+    let w = d.warnings.join("\n");
+    assert!(w.contains("bytes of a partial message"), "{w}");
+    assert!(w.contains("malformed subscription"), "{w}");
+    // not a ULog at all
+    assert!(ulog::decode(b"ULog", &Want::default()).is_err());
+}
+
+/// A DataFlash message: header, type, payload.
+fn df(t: u8, p: &[u8]) -> Vec<u8> {
+    let mut b = vec![0xa3, 0x95, t];
+    b.extend(p);
+    b
+}
+
+fn df_fmt(t: u8, len: u8, name: &str, format: &str, cols: &str) -> Vec<u8> {
+    let mut p = vec![t, len];
+    let pad = |s: &str, n: usize| {
+        let mut v = s.as_bytes().to_vec();
+        v.resize(n, 0);
+        v
+    };
+    p.extend(pad(name, 4));
+    p.extend(pad(format, 16));
+    p.extend(pad(cols, 64));
+    df(0x80, &p)
+}
+
+#[test]
+fn dataflash_scaled_fields_resync_and_truncation() {
+    let mut f = df_fmt(0x80, 89, "FMT", "BBnNZ", "Type,Length,Name,Format,Columns");
+    f.extend(df_fmt(
+        10,
+        3 + 8 + 2 + 4 + 1,
+        "ATT",
+        "QcLB",
+        "TimeUS,Roll,Lat,I",
+    ));
+    f.extend(df_fmt(11, 2, "BAD", "Q", "TimeUS"));
+    let att = |t: u64, roll_cd: i16, inst: u8| {
+        let mut p = t.to_le_bytes().to_vec();
+        p.extend(roll_cd.to_le_bytes());
+        p.extend(123_456_789i32.to_le_bytes());
+        p.push(inst);
+        df(10, &p)
+    };
+    f.extend(att(1000, -1234, 0));
+    f.extend([1, 2, 3]); // junk between messages
+    f.extend(att(2000, 4500, 1));
+    f.extend(df(99, &[0; 4])); // a type no FMT defined
+    let last = att(3000, 1, 0);
+    f.extend(&last[..last.len() - 2]);
+    let d = dataflash::decode(&f, &Want::default().add("ATT", &["Roll", "Lat"])).unwrap();
+    let s = d.get("ATT", 0).unwrap();
+    assert_eq!(s.t_us, vec![1000]);
+    assert!((s.field("Roll").unwrap()[0] + 12.34).abs() < 1e-12);
+    assert!((s.field("Lat").unwrap()[0] - 12.345_678_9).abs() < 1e-9);
+    assert_eq!(d.get("ATT", 1).unwrap().field("Roll"), Some(&[45.0][..]));
+    let w = d.warnings.join("\n");
+    assert!(w.contains("3 bytes between messages"), "{w}");
+    assert!(w.contains("1 malformed FMT"), "{w}");
+    assert!(w.contains("no FMT defined"), "{w}");
+    assert!(w.contains("partial last message"), "{w}");
+}
+
+#[test]
+fn formats_are_told_apart_by_content() {
+    assert_eq!(detect(&ulog(&[])), Format::ULog);
+    assert_eq!(
+        detect(&df_fmt(0x80, 89, "FMT", "BBnNZ", "a")),
+        Format::DataFlash
+    );
+    assert_eq!(detect(b"# format = airdata-flightlog-csv/1\n"), Format::Csv);
+    assert_eq!(detect(b""), Format::Csv);
+}
+
+#[test]
+fn euler_from_quaternion_matches_the_rotation_matrix() {
+    // a second implementation: the quaternion's rotation matrix against r_ned_from_body
+    for (r, p, y) in [(0.3, -0.2, 2.5), (-1.2, 0.7, -3.0), (0.0, 1.4, 0.1)] {
+        let m = crate::frames::r_ned_from_body(r, p, y);
+        let w = (1.0 + m[(0, 0)] + m[(1, 1)] + m[(2, 2)]).sqrt() / 2.0;
+        let q = [
+            w,
+            (m[(2, 1)] - m[(1, 2)]) / (4.0 * w),
+            (m[(0, 2)] - m[(2, 0)]) / (4.0 * w),
+            (m[(1, 0)] - m[(0, 1)]) / (4.0 * w),
+        ];
+        let e = euler_from_quaternion(q);
+        for (a, b) in e.iter().zip([r, p, y]) {
+            assert!((a - b).abs() < 1e-9, "{e:?} against {r} {p} {y}");
+        }
+    }
+}
+
+#[test]
+fn rows_hold_attitude_and_put_sparse_samples_once() {
+    let b = RowBuilder {
+        imu: (0..10)
+            .map(|i| (1000 + i * 10_000, [0.0, 0.0, -9.8, 0.0, 0.0, 0.0]))
+            .collect(),
+        attitude: vec![(5_000, [0.1, 0.2, 0.3]), (45_000, [0.4, 0.5, 0.6])],
+        alt_m: vec![(0, [10.0])],
+        gnss_vel_ned_mps: vec![(30_000, [1.0, 2.0, 3.0]), (30_500, [4.0, 5.0, 6.0])],
+        ..RowBuilder::default()
+    };
+    let m = b.build(false).unwrap();
+    // the first IMU sample (1000 us) is before the first attitude
+    assert_eq!(m.rows.len(), 9);
+    assert_eq!(m.t0_us, 11_000);
+    assert_eq!(m.rows[0].t_s, 0.0);
+    assert_eq!(m.rows[3].euler_rad, [0.1, 0.2, 0.3]);
+    assert_eq!(m.rows[4].euler_rad, [0.4, 0.5, 0.6]);
+    let gnss: Vec<_> = m.rows.iter().filter_map(|r| r.gnss_vel_ned_mps).collect();
+    assert_eq!(gnss, vec![[4.0, 5.0, 6.0]]);
+    let w = m.warnings.join("\n");
+    assert!(w.contains("1 IMU samples before the first attitude"), "{w}");
+    assert!(w.contains("1 GNSS or airspeed samples replaced"), "{w}");
+}
