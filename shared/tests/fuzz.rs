@@ -268,7 +268,7 @@ fn check_mapped(m: Result<aplog::Mapped, aplog::AplogError>) -> Result<(), TestC
 }
 
 proptest! {
-    #![proptest_config(config(256))]
+    #![proptest_config(config(1024))]
 
     #[test]
     fn the_ulog_reader_takes_mutated_logs(e in edits()) {

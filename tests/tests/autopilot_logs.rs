@@ -231,3 +231,16 @@ fn ardupilot_rows_follow_the_messages() {
         .iter()
         .any(|w| w.contains("no ARSP messages")));
 }
+
+#[test]
+fn onboard_replays_an_autopilot_log_frame_by_frame() {
+    let path = logs().join("px4_cubeorange_vtol_ground.ulg");
+    let spec: onboard::node::SourceSpec = format!("replay:{}", path.display()).parse().unwrap();
+    let source = onboard::node::Source::open(&spec).unwrap();
+    assert!(!source.has_controls);
+    let frames: Vec<_> = source.frames.collect::<Result<_, _>>().unwrap();
+    let (_, rows) = rows("px4_cubeorange_vtol_ground.ulg");
+    assert_eq!(frames.len(), rows.len());
+    let pitot = frames.iter().filter(|f| f.pitot_mps.is_some()).count();
+    assert_eq!(pitot, rows.iter().filter(|r| r.pitot_mps.is_some()).count());
+}
