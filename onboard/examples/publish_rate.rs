@@ -126,6 +126,7 @@ async fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
         info,
         has_controls,
         frames: Box::new(frames.into_iter().map(Ok)),
+        live: None,
     };
     let t0 = Instant::now();
     let report = run_node(&node, replay, cfg, std::future::pending()).await?;

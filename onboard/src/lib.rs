@@ -4,8 +4,10 @@
 //!   with truth columns;
 //! - `onboard run` ([`node::run_node`]): the live pipeline over Zenoh: [`pipeline`] is its
 //!   core (frames and control requests in, what to publish out, no Zenoh), [`node`] the
-//!   Zenoh link around it; [`zconfig`] its Zenoh configuration and safe defaults.
+//!   Zenoh link around it; [`zconfig`] its Zenoh configuration and safe defaults;
+//!   [`mavlink`] the live MAVLink source.
 
+pub mod mavlink;
 pub mod node;
 pub mod pipeline;
 pub mod zconfig;
@@ -128,7 +130,8 @@ pub struct RunArgs {
     /// Vehicle id (1-64 of A-Z a-z 0-9 _ -).
     #[arg(long)]
     pub vehicle: String,
-    /// sim:SCENARIO or replay:LOG (CSV v1, PX4 .ulg or ArduPilot .bin).
+    /// sim:SCENARIO, replay:LOG (CSV v1, PX4 .ulg or ArduPilot .bin), or a live autopilot:
+    /// mavlink:udpin:HOST:PORT, mavlink:tcp:HOST:PORT, mavlink:serial:DEVICE:BAUD.
     #[arg(long)]
     pub source: node::SourceSpec,
     /// Play at real time (the default).

@@ -63,11 +63,16 @@ pub enum SourceSpec {
     },
     /// A flight log replayed.
     Replay(PathBuf),
+    /// A live autopilot over MAVLink.
+    Mavlink(crate::mavlink::Link),
 }
 
-/// A source that is neither `sim:` nor `replay:`.
+/// A source that is neither `sim:`, `replay:` nor a valid `mavlink:`.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("source '{0}' must be sim:SCENARIO or replay:LOG")]
+#[error(
+    "source '{0}' must be sim:SCENARIO, replay:LOG or mavlink:udpin:HOST:PORT, \
+     mavlink:tcp:HOST:PORT, mavlink:serial:DEVICE:BAUD"
+)]
 pub struct BadSourceSpec(pub String);
 
 impl std::str::FromStr for SourceSpec {
@@ -81,6 +86,10 @@ impl std::str::FromStr for SourceSpec {
             })
         } else if let Some(p) = s.strip_prefix("replay:") {
             Ok(Self::Replay(PathBuf::from(p)))
+        } else if let Some(l) = s.strip_prefix("mavlink:") {
+            l.parse()
+                .map(Self::Mavlink)
+                .map_err(|_| BadSourceSpec(s.to_string()))
         } else {
             Err(BadSourceSpec(s.to_string()))
         }
@@ -98,6 +107,8 @@ pub struct Source {
     pub has_controls: bool,
     /// The frames; an `Err` ends the stream (a read error of a replayed log).
     pub frames: Frames,
+    /// A live source's frames instead (they come at their own pace: no timing applied).
+    pub live: Option<crate::mavlink::link::LiveFeed>,
 }
 
 impl std::fmt::Debug for Source {
@@ -132,6 +143,7 @@ impl Source {
                     info,
                     has_controls: true,
                     frames: Box::new(sim.map(|row| Ok(SensorFrame::from(&row)))),
+                    live: None,
                 })
             }
             SourceSpec::Replay(path) => {
@@ -147,6 +159,17 @@ impl Source {
                     info,
                     has_controls,
                     frames: Box::new(reader.map(|r| r.map(|row| SensorFrame::from(&row)))),
+                    live: None,
+                })
+            }
+            SourceSpec::Mavlink(link) => {
+                let feed =
+                    crate::mavlink::open(link).map_err(|e| NodeError::Source(e.to_string()))?;
+                Ok(Self {
+                    info: AircraftInfo::from_metadata(&Metadata::default()),
+                    has_controls: false,
+                    frames: Box::new(std::iter::empty()),
+                    live: Some(feed),
                 })
             }
         }
@@ -382,7 +405,7 @@ pub async fn run_node_with(
     let mut pipeline = Pipeline::new(config.clone(), flight, ests, skipped, Instant::now());
     let (result, by_shutdown) = fly(
         &mut pipeline,
-        source.frames,
+        Feed::new(source.frames, source.live),
         &publishers,
         cmd_rx,
         &config,
@@ -408,12 +431,27 @@ pub async fn run_node_with(
     result.map(|()| report)
 }
 
+/// Where `fly` takes frames from: an iterator (simulation, replay) or a live link.
+enum Feed {
+    Frames(Frames),
+    Live(crate::mavlink::link::LiveFeed),
+}
+
+impl Feed {
+    fn new(frames: Frames, live: Option<crate::mavlink::link::LiveFeed>) -> Self {
+        match live {
+            Some(l) => Feed::Live(l),
+            None => Feed::Frames(frames),
+        }
+    }
+}
+
 /// Plays the source through the pipeline at its own timing (or as fast as possible) and
 /// publishes what it gives; restarts act between frames. Returns how it ended and whether
 /// `shutdown` ended it.
 async fn fly(
     pipeline: &mut Pipeline,
-    mut frames: Frames,
+    mut feed: Feed,
     publishers: &Publishers,
     mut commands: mpsc::Receiver<Command>,
     config: &NodeConfig,
@@ -426,12 +464,23 @@ async fn fly(
         while let Ok(Command::Restart { target, reply }) = commands.try_recv() {
             let _ = reply.send(pipeline.restart(&target));
         }
-        let frame = match frames.next() {
+        let next = match &mut feed {
+            Feed::Frames(frames) => frames.next(),
+            Feed::Live(live) => tokio::select! {
+                // queued frames first: shutdown once the link has nothing more
+                biased;
+                f = live.frames.recv() => f.map(Ok),
+                _ = &mut shutdown => return (Ok(()), true),
+            },
+        };
+        let frame = match next {
             None => return (Ok(()), false),
             Some(Err(e)) => return (Err(NodeError::Source(e.to_string())), false),
             Some(Ok(f)) => f,
         };
-        if config.speed.is_finite() && frame.t_s.is_finite() {
+        // a live link's frames come at the autopilot's pace: no timing of ours
+        let live = matches!(feed, Feed::Live(_));
+        if !live && config.speed.is_finite() && frame.t_s.is_finite() {
             let t0 = *t_first.get_or_insert(frame.t_s);
             let due = start + Duration::from_secs_f64(((frame.t_s - t0) / config.speed).max(0.0));
             tokio::select! {

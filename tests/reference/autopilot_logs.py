@@ -1,9 +1,9 @@
 #!/usr/bin/env python3
 """Reference values of the PX4 logs in ../shared/data/logs, decoded by pyulog (PX4's own
-reference decoder), for tests/tests/autopilot_logs.rs.
+reference decoder), for tests/tests/autopilot_logs.rs, which runs it (JSON on stdout).
 
     python3 -m pip install pyulog==1.3.0 numpy
-    python3 tests/reference/autopilot_logs.py > tests/reference/autopilot_logs.json
+    python3 tests/reference/autopilot_logs.py
 
 Per log and topic (instance 0): the number of samples, the sum of each field over all
 samples and the first 200 samples; and for the CubeOrange log, an independent mapping

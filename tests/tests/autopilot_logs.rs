@@ -1,8 +1,10 @@
 //! PX4 ULog and ArduPilot DataFlash readers against the projects' own reference decoders,
 //! on the real logs of `../shared/data/logs`:
-//! - ULog: pyulog's decoding (`tests/reference/autopilot_logs.json`, made by
-//!   `tests/reference/autopilot_logs.py`) and a numpy mapping of the rows;
-//! - DataFlash: pymavlink's dump of the same file (in the reference material).
+//! - ULog: pyulog's decoding and a numpy mapping of the rows, run by the test
+//!   (`tests/reference/autopilot_logs.py`);
+//! - DataFlash: pymavlink's decoding, run by the test (`tests/reference/dataflash_dump.py`).
+//!
+//! `.ci/test` installs pyulog 1.3.0 and pymavlink 2.4.50 from PyPI.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
@@ -16,9 +18,26 @@ fn logs() -> PathBuf {
     airdata_e2e::reference_dir().join("data/logs")
 }
 
+/// Runs a reference script of `tests/reference/` and returns its stdout.
+fn python(script: &str, args: &[&str]) -> String {
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("reference")
+        .join(script);
+    let out = std::process::Command::new("python3")
+        .arg(p)
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{script}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap()
+}
+
 fn reference() -> Value {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("reference/autopilot_logs.json");
-    serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+    serde_json::from_str(&python("autopilot_logs.py", &[])).unwrap()
 }
 
 fn rows(name: &str) -> (AnyLog, Vec<Row>) {
@@ -120,26 +139,20 @@ fn a_log_without_gnss_or_airspeed_says_so() {
     assert!(rows.iter().all(|r| r.alt_m.is_finite()));
 }
 
-/// pymavlink's dump: per message name, the numeric fields of each message in file order.
+/// pymavlink's decoding (run now): per message name, the numeric fields of each message in
+/// file order.
 fn pymavlink_dump() -> BTreeMap<String, Vec<BTreeMap<String, f64>>> {
-    let text =
-        std::fs::read_to_string(logs().join("ardupilot_plane_sample.bin.pymavlink-dump.txt"))
-            .unwrap();
+    let bin = logs().join("ardupilot_plane_sample.bin");
+    let types = ["IMU", "IMU2", "ATT", "GPS", "BARO", "NKF2"];
+    let mut args = vec![bin.to_str().unwrap()];
+    args.extend(types);
     let mut out: BTreeMap<String, Vec<BTreeMap<String, f64>>> = BTreeMap::new();
-    for line in text.lines() {
-        let Some((_, rest)) = line.split_once(": ") else {
-            continue;
-        };
-        let Some((name, body)) = rest.split_once(" {") else {
-            continue;
-        };
-        let body = body.trim_end_matches('}');
-        let fields = body
-            .split(", ")
-            .filter_map(|kv| kv.split_once(" : "))
-            .filter_map(|(k, v)| Some((k.to_string(), v.parse::<f64>().ok()?)))
-            .collect();
-        out.entry(name.to_string()).or_default().push(fields);
+    for line in python("dataflash_dump.py", &args).lines() {
+        let v: Value = serde_json::from_str(line).unwrap();
+        let fields = serde_json::from_value(v["fields"].clone()).unwrap();
+        out.entry(v["type"].as_str().unwrap().to_string())
+            .or_default()
+            .push(fields);
     }
     out
 }

@@ -328,6 +328,7 @@ fn garbage_source() -> Source {
         info: base.info,
         has_controls: true,
         frames: Box::new(out.into_iter()),
+        live: None,
     }
 }
 

@@ -3,9 +3,10 @@
 //! Messages of `A3 95 type payload`; FMT messages (type 128) give each type its name, its
 //! length (header included), its format characters and its column names. The format
 //! characters are those of ArduPilot's `LogStructure.h` (as pymavlink reads them): integers
-//! `b B h H i I q Q M`, floats `f d g`, scaled `c C` (int16/uint16 x 0.01), `e E`
-//! (int32/uint32 x 0.01), `L` (int32 x 1e-7, latitude/longitude in degrees), strings `n N Z`
-//! and `a` (int16[32]). Times are the `TimeUS` column (or `TimeMS`), microseconds; the
+//! `b B h H i I q Q M`, floats `f d g`, scaled `c C` (int16/uint16 / 100), `e E`
+//! (int32/uint32 / 100), `L` (int32 / 1e7, latitude/longitude in degrees), strings `n N Z`
+//! and `a` (int16[32]). Scaled values are divided, as pymavlink does: `x / 100` is the nearest
+//! double to the decimal, `x * 0.01` is not always. Times are the `TimeUS` column (or `TimeMS`), microseconds; the
 //! instance of a message is its `I` column (or `C`, the EKF core), else 0.
 //!
 //! Hostile input: bytes that are not a message header are skipped up to the next header and
@@ -48,15 +49,15 @@ fn char_value(c: u8, b: &[u8]) -> Option<f64> {
         b'B' | b'M' => f64::from(*b.first()?),
         b'h' => f64::from(i16::from_le_bytes(arr(b)?)),
         b'H' => f64::from(u16::from_le_bytes(arr(b)?)),
-        b'c' => f64::from(i16::from_le_bytes(arr(b)?)) * 0.01,
-        b'C' => f64::from(u16::from_le_bytes(arr(b)?)) * 0.01,
+        b'c' => f64::from(i16::from_le_bytes(arr(b)?)) / 100.0,
+        b'C' => f64::from(u16::from_le_bytes(arr(b)?)) / 100.0,
         b'g' => half(u16::from_le_bytes(arr(b)?)),
         b'i' => f64::from(i32::from_le_bytes(arr(b)?)),
         b'I' => f64::from(u32::from_le_bytes(arr(b)?)),
         b'f' => f64::from(f32::from_le_bytes(arr(b)?)),
-        b'e' => f64::from(i32::from_le_bytes(arr(b)?)) * 0.01,
-        b'E' => f64::from(u32::from_le_bytes(arr(b)?)) * 0.01,
-        b'L' => f64::from(i32::from_le_bytes(arr(b)?)) * 1e-7,
+        b'e' => f64::from(i32::from_le_bytes(arr(b)?)) / 100.0,
+        b'E' => f64::from(u32::from_le_bytes(arr(b)?)) / 100.0,
+        b'L' => f64::from(i32::from_le_bytes(arr(b)?)) / 1e7,
         b'd' => f64::from_le_bytes(arr(b)?),
         b'q' => i64::from_le_bytes(arr(b)?) as f64,
         b'Q' => u64::from_le_bytes(arr(b)?) as f64,

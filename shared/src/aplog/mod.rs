@@ -23,7 +23,7 @@ mod tests;
 
 use std::collections::BTreeMap;
 
-pub use rows::{Mapped, RowBuilder};
+pub use rows::{euler_from_quaternion, Mapped, RowBuilder};
 
 /// The largest log file read, bytes: the whole file is held in memory while decoding.
 pub const MAX_FILE_BYTES: u64 = 2 << 30;

@@ -1,0 +1,360 @@
+//! From MAVLink telemetry, message by message, to sensor frames: the core of the live
+//! MAVLink source, without a link (unit-tested on messages built here).
+//!
+//! One frame per IMU message (`HIGHRES_IMU`, else `SCALED_IMU`), at the IMU's own time.
+//! Attitude (`ATTITUDE` or `ATTITUDE_QUATERNION`) and altitude (`GLOBAL_POSITION_INT`'s
+//! relative altitude, else the IMU's pressure altitude from its first value) are the latest
+//! received; the GNSS velocity and the pitot go on the next frame after their own message,
+//! once:
+//! - GNSS: `GPS_RAW_INT`'s ground speed and course (a 3-D fix only) for north and east, with
+//!   the vertical velocity of a `GLOBAL_POSITION_INT` at most 1 s old; with no `GPS_RAW_INT`,
+//!   `GLOBAL_POSITION_INT`'s velocity (the autopilot's fused one);
+//! - pitot: the differential pressure (`HIGHRES_IMU` when its bit says it is new, else
+//!   `SCALED_PRESSURE`) as true airspeed `sqrt(2 dp / rho)`, rho from the static pressure and
+//!   temperature; with no differential pressure ever, `VFR_HUD.airspeed` (which carries the
+//!   autopilot's own airspeed scale).
+//!
+//! Values that are not finite, IMU times that do not increase and IMU messages before the
+//! first attitude and altitude are counted in [`Counts`], not passed on.
+
+use airdata::estimators::SensorFrame;
+use nalgebra::Vector3;
+
+/// The messages the assembler uses, in SI units (the link module converts MAVLink's).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Input {
+    /// An IMU sample: time (us, the autopilot's), specific force (m/s^2) and rates (rad/s),
+    /// FRD; pressures (Pa), temperature (K) and pressure altitude (m) where the message
+    /// has them.
+    Imu {
+        time_us: u64,
+        acc_mps2: [f64; 3],
+        gyro_radps: [f64; 3],
+        abs_pressure_pa: Option<f64>,
+        diff_pressure_pa: Option<f64>,
+        temperature_k: Option<f64>,
+        pressure_alt_m: Option<f64>,
+    },
+    /// Roll, pitch, yaw, rad.
+    Attitude([f64; 3]),
+    /// A GNSS fix: 3-D or not, ground speed (m/s) and course over ground (rad), if known.
+    GpsRaw {
+        fix_3d: bool,
+        speed_mps: Option<f64>,
+        course_rad: Option<f64>,
+    },
+    /// The autopilot's position estimate: velocity NED (m/s), height above home (m).
+    GlobalPosition {
+        vel_ned_mps: [f64; 3],
+        relative_alt_m: f64,
+    },
+    /// Static and differential pressure (Pa), temperature (K).
+    Pressure {
+        abs_pa: f64,
+        diff_pa: f64,
+        temperature_k: f64,
+    },
+    /// The autopilot's airspeed (scaled by its own calibration), m/s.
+    VfrAirspeed(f64),
+}
+
+/// What did not become part of a frame, by reason.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Counts {
+    /// Frames made.
+    pub frames: u64,
+    /// IMU messages before the first attitude and altitude.
+    pub before_attitude: u64,
+    /// IMU messages whose time did not increase.
+    pub time_not_increasing: u64,
+    /// Messages with a value that is not finite.
+    pub not_finite: u64,
+    /// GNSS fixes that are not 3-D (or without speed and course).
+    pub no_fix: u64,
+}
+
+/// The assembler's state.
+#[derive(Debug, Clone, Default)]
+pub struct Assembler {
+    counts: Counts,
+    t0_us: Option<u64>,
+    last_us: Option<u64>,
+    attitude: Option<[f64; 3]>,
+    alt_m: Option<f64>,
+    pressure_alt0_m: Option<f64>,
+    /// (velocity NED, IMU time it arrived at, us)
+    global_vel: Option<([f64; 3], u64)>,
+    gps_seen: bool,
+    gnss: Option<[f64; 3]>,
+    pitot: Option<f64>,
+    diff_seen: bool,
+    static_pa: Option<f64>,
+    temperature_k: Option<f64>,
+    rho: Option<f64>,
+}
+
+const R_AIR: f64 = 287.053;
+
+impl Assembler {
+    /// What was counted so far.
+    pub fn counts(&self) -> Counts {
+        self.counts
+    }
+
+    /// Takes one message; an IMU message gives a frame (unless counted as refused).
+    pub fn push(&mut self, input: Input) -> Option<SensorFrame> {
+        if !finite(&input) {
+            self.counts.not_finite += 1;
+            return None;
+        }
+        match input {
+            Input::Imu { .. } => return self.imu(input),
+            Input::Attitude(e) => self.attitude = Some(e),
+            Input::GpsRaw {
+                fix_3d,
+                speed_mps,
+                course_rad,
+            } => {
+                self.gps_seen = true;
+                match (fix_3d, speed_mps, course_rad) {
+                    (true, Some(v), Some(c)) => {
+                        let vd = self.recent_vd();
+                        if let Some(vd) = vd {
+                            self.gnss = Some([v * c.cos(), v * c.sin(), vd]);
+                        }
+                    }
+                    _ => self.counts.no_fix += 1,
+                }
+            }
+            Input::GlobalPosition {
+                vel_ned_mps,
+                relative_alt_m,
+            } => {
+                self.alt_m = Some(relative_alt_m);
+                self.global_vel = Some((vel_ned_mps, self.last_us.unwrap_or(0)));
+                if !self.gps_seen {
+                    self.gnss = Some(vel_ned_mps);
+                }
+            }
+            Input::Pressure {
+                abs_pa,
+                diff_pa,
+                temperature_k,
+            } => {
+                self.air(abs_pa, temperature_k);
+                self.diff(diff_pa);
+            }
+            Input::VfrAirspeed(v) => {
+                if !self.diff_seen {
+                    self.pitot = Some(v);
+                }
+            }
+        }
+        None
+    }
+
+    /// The vertical velocity of a GLOBAL_POSITION_INT at most 1 s old (by the IMU's clock).
+    fn recent_vd(&self) -> Option<f64> {
+        let (v, at) = self.global_vel?;
+        let now = self.last_us.unwrap_or(at);
+        (now.saturating_sub(at) <= 1_000_000).then_some(v[2])
+    }
+
+    fn air(&mut self, abs_pa: f64, temperature_k: f64) {
+        if abs_pa > 0.0 && temperature_k > 0.0 {
+            self.static_pa = Some(abs_pa);
+            self.temperature_k = Some(temperature_k);
+            self.rho = Some(abs_pa / (R_AIR * temperature_k));
+        }
+    }
+
+    fn diff(&mut self, diff_pa: f64) {
+        self.diff_seen = true;
+        let rho = self.rho.unwrap_or(1.225);
+        self.pitot = Some((2.0 * diff_pa.max(0.0) / rho).sqrt());
+    }
+
+    fn imu(&mut self, input: Input) -> Option<SensorFrame> {
+        let Input::Imu {
+            time_us,
+            acc_mps2,
+            gyro_radps,
+            abs_pressure_pa,
+            diff_pressure_pa,
+            temperature_k,
+            pressure_alt_m,
+        } = input
+        else {
+            return None;
+        };
+        if let (Some(p), Some(t)) = (abs_pressure_pa, temperature_k) {
+            self.air(p, t);
+        }
+        if let Some(dp) = diff_pressure_pa {
+            self.diff(dp);
+        }
+        if let Some(h) = pressure_alt_m {
+            let h0 = *self.pressure_alt0_m.get_or_insert(h);
+            if self.global_vel.is_none() {
+                self.alt_m = Some(h - h0);
+            }
+        }
+        if self.last_us.is_some_and(|l| time_us <= l) {
+            self.counts.time_not_increasing += 1;
+            return None;
+        }
+        self.last_us = Some(time_us);
+        let (Some(euler), Some(alt)) = (self.attitude, self.alt_m) else {
+            self.counts.before_attitude += 1;
+            return None;
+        };
+        let t0 = *self.t0_us.get_or_insert(time_us);
+        self.counts.frames += 1;
+        Some(SensorFrame {
+            t_s: (time_us - t0) as f64 * 1e-6,
+            acc_body_mps2: Vector3::from(acc_mps2),
+            gyro_body_radps: Vector3::from(gyro_radps),
+            euler_rad: euler,
+            alt_m: alt,
+            gnss_vel_ned_mps: self.gnss.take().map(Vector3::from),
+            pitot_mps: self.pitot.take(),
+            controls: None,
+            rho_kgm3: self.rho,
+        })
+    }
+}
+
+fn finite(input: &Input) -> bool {
+    let all = |v: &[f64]| v.iter().all(|x| x.is_finite());
+    match *input {
+        Input::Imu {
+            acc_mps2,
+            gyro_radps,
+            abs_pressure_pa,
+            diff_pressure_pa,
+            temperature_k,
+            pressure_alt_m,
+            ..
+        } => {
+            let opt = [
+                abs_pressure_pa,
+                diff_pressure_pa,
+                temperature_k,
+                pressure_alt_m,
+            ];
+            all(&acc_mps2) && all(&gyro_radps) && opt.iter().flatten().all(|x| x.is_finite())
+        }
+        Input::Attitude(e) => all(&e),
+        Input::GpsRaw {
+            speed_mps,
+            course_rad,
+            ..
+        } => [speed_mps, course_rad]
+            .iter()
+            .flatten()
+            .all(|x| x.is_finite()),
+        Input::GlobalPosition {
+            vel_ned_mps,
+            relative_alt_m,
+        } => all(&vel_ned_mps) && relative_alt_m.is_finite(),
+        Input::Pressure {
+            abs_pa,
+            diff_pa,
+            temperature_k,
+        } => all(&[abs_pa, diff_pa, temperature_k]),
+        Input::VfrAirspeed(v) => v.is_finite(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn imu(t_us: u64) -> Input {
+        Input::Imu {
+            time_us: t_us,
+            acc_mps2: [0.1, 0.2, -9.8],
+            gyro_radps: [0.01, 0.02, 0.03],
+            abs_pressure_pa: Some(95_000.0),
+            diff_pressure_pa: None,
+            temperature_k: Some(290.0),
+            pressure_alt_m: Some(500.0),
+        }
+    }
+
+    #[test]
+    fn frames_hold_attitude_and_carry_sparse_samples_once() {
+        let mut a = Assembler::default();
+        assert!(a.push(imu(1_000)).is_none());
+        a.push(Input::Attitude([0.1, 0.2, 0.3]));
+        a.push(Input::GlobalPosition {
+            vel_ned_mps: [1.0, 2.0, 0.5],
+            relative_alt_m: 40.0,
+        });
+        a.push(Input::GpsRaw {
+            fix_3d: true,
+            speed_mps: Some(20.0),
+            course_rad: Some(0.5),
+        });
+        a.push(Input::Pressure {
+            abs_pa: 95_000.0,
+            diff_pa: 200.0,
+            temperature_k: 290.0,
+        });
+        let f = a.push(imu(11_000)).unwrap();
+        assert_eq!(f.t_s, 0.0);
+        assert_eq!(f.euler_rad, [0.1, 0.2, 0.3]);
+        assert_eq!(f.alt_m, 40.0);
+        let g = f.gnss_vel_ned_mps.unwrap();
+        assert!((g[0] - 20.0 * 0.5f64.cos()).abs() < 1e-12 && g[2] == 0.5);
+        // true airspeed from the differential pressure and the density
+        let rho: f64 = 95_000.0 / (287.053 * 290.0);
+        assert!((f.pitot_mps.unwrap() - (400.0 / rho).sqrt()).abs() < 1e-12);
+        assert_eq!(f.rho_kgm3, Some(rho));
+        let f2 = a.push(imu(21_000)).unwrap();
+        assert!((f2.t_s - 0.01).abs() < 1e-12);
+        assert!(f2.gnss_vel_ned_mps.is_none() && f2.pitot_mps.is_none());
+        // time not increasing, not finite, no fix: counted, not passed on
+        assert!(a.push(imu(21_000)).is_none());
+        a.push(Input::Attitude([f64::NAN, 0.0, 0.0]));
+        a.push(Input::GpsRaw {
+            fix_3d: false,
+            speed_mps: Some(1.0),
+            course_rad: Some(0.0),
+        });
+        let c = a.counts();
+        assert_eq!(
+            (
+                c.frames,
+                c.before_attitude,
+                c.time_not_increasing,
+                c.not_finite,
+                c.no_fix
+            ),
+            (2, 1, 1, 1, 1)
+        );
+    }
+
+    #[test]
+    fn without_gps_raw_the_fused_velocity_and_the_vfr_airspeed_are_used() {
+        let mut a = Assembler::default();
+        a.push(Input::Attitude([0.0; 3]));
+        a.push(imu(0));
+        a.push(Input::GlobalPosition {
+            vel_ned_mps: [3.0, 4.0, -1.0],
+            relative_alt_m: 12.0,
+        });
+        a.push(Input::VfrAirspeed(17.5));
+        let f = a.push(imu(10_000)).unwrap();
+        assert_eq!(f.gnss_vel_ned_mps.unwrap(), Vector3::new(3.0, 4.0, -1.0));
+        assert_eq!(f.pitot_mps, Some(17.5));
+        // once a differential pressure is seen, VFR_HUD's airspeed is not used
+        a.push(Input::Pressure {
+            abs_pa: 100_000.0,
+            diff_pa: 0.0,
+            temperature_k: 288.0,
+        });
+        a.push(Input::VfrAirspeed(17.5));
+        assert_eq!(a.push(imu(20_000)).unwrap().pitot_mps, Some(0.0));
+    }
+}

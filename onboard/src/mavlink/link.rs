@@ -1,0 +1,405 @@
+//! The MAVLink link: addresses, the receiving thread, message conversion and rates.
+
+use super::assemble::{Assembler, Input};
+use airdata::aplog::euler_from_quaternion;
+use airdata::estimators::SensorFrame;
+use mavlink::dialects::ardupilotmega::{self as mav, MavMessage};
+use mavlink::error::MessageReadError;
+use mavlink::{Connectable, Connection, MavConnection, MavHeader, Message, MessageData};
+use std::collections::BTreeMap;
+use std::io::ErrorKind;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use tokio::sync::mpsc;
+
+/// Frames queued between the link thread and the node (2 s at 100 Hz, then counted drops).
+pub const FRAME_QUEUE: usize = 200;
+/// No message for this long: the link is reported lost.
+pub const LINK_LOST_S: f64 = 2.0;
+const REPORT_S: f64 = 5.0;
+const REQUEST_S: f64 = 10.0;
+
+/// Where the autopilot is.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Link {
+    /// Listen for UDP datagrams on HOST:PORT (replies go to the last sender).
+    UdpIn(String),
+    /// Connect to a TCP server at HOST:PORT (e.g. SITL's 5760).
+    Tcp(String),
+    /// A serial port at a baud rate.
+    Serial {
+        /// Device path.
+        device: String,
+        /// Baud rate.
+        baud: u32,
+    },
+}
+
+/// A link address that does not parse, or a link that cannot be opened.
+#[derive(Debug, thiserror::Error)]
+pub enum LinkError {
+    /// The address is not `udpin:HOST:PORT`, `tcp:HOST:PORT` or `serial:DEVICE:BAUD`.
+    #[error("mavlink link '{0}' must be udpin:HOST:PORT, tcp:HOST:PORT or serial:DEVICE:BAUD")]
+    Address(String),
+    /// Opening failed.
+    #[error("mavlink link {0}: {1}")]
+    Open(String, std::io::Error),
+}
+
+fn host_port(s: &str) -> Option<String> {
+    let (host, port) = s.rsplit_once(':')?;
+    (!host.is_empty() && port.parse::<u16>().is_ok()).then(|| s.to_string())
+}
+
+impl std::str::FromStr for Link {
+    type Err = LinkError;
+
+    fn from_str(s: &str) -> Result<Self, LinkError> {
+        let bad = || LinkError::Address(s.to_string());
+        let (kind, rest) = s.split_once(':').ok_or_else(bad)?;
+        match kind {
+            "udpin" => host_port(rest).map(Link::UdpIn).ok_or_else(bad),
+            "tcp" => host_port(rest).map(Link::Tcp).ok_or_else(bad),
+            "serial" => {
+                let (device, baud) = rest.rsplit_once(':').ok_or_else(bad)?;
+                let baud = baud.parse().ok().filter(|b| *b > 0).ok_or_else(bad)?;
+                (!device.is_empty())
+                    .then(|| Link::Serial {
+                        device: device.to_string(),
+                        baud,
+                    })
+                    .ok_or_else(bad)
+            }
+            _ => Err(bad()),
+        }
+    }
+}
+
+impl std::fmt::Display for Link {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Link::UdpIn(a) => write!(f, "udpin:{a}"),
+            Link::Tcp(a) => write!(f, "tcp:{a}"),
+            Link::Serial { device, baud } => write!(f, "serial:{device}:{baud}"),
+        }
+    }
+}
+
+fn connect(link: &Link) -> std::io::Result<Connection<MavMessage>> {
+    let mut c = match link {
+        Link::UdpIn(a) => mavlink::UdpConfig::new(a.clone(), mavlink::UdpMode::Udpin)
+            .read_timeout(Duration::from_millis(200))
+            .connect::<MavMessage>()?,
+        Link::Tcp(a) => mavlink::TcpConfig::new(a.clone(), mavlink::TcpMode::TcpOut).connect()?,
+        Link::Serial { device, baud } => {
+            mavlink::SerialConfig::new(device.clone(), *baud).connect()?
+        }
+    };
+    c.set_allow_recv_any_version(true);
+    Ok(c)
+}
+
+/// The frames of a live link, and a flag that stops its thread when dropped.
+#[derive(Debug)]
+pub struct LiveFeed {
+    /// Frames in arrival order.
+    pub frames: mpsc::Receiver<SensorFrame>,
+    stop: Arc<AtomicBool>,
+}
+
+impl Drop for LiveFeed {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+    }
+}
+
+/// Opens the link and starts its thread.
+pub fn open(link: &Link) -> Result<LiveFeed, LinkError> {
+    let conn = connect(link).map_err(|e| LinkError::Open(link.to_string(), e))?;
+    let (tx, rx) = mpsc::channel(FRAME_QUEUE);
+    let stop = Arc::new(AtomicBool::new(false));
+    let (l, s) = (link.clone(), stop.clone());
+    std::thread::Builder::new()
+        .name("mavlink".into())
+        .spawn(move || Receiver::new(l, tx, s).run(conn))
+        .map_err(|e| LinkError::Open(link.to_string(), e))?;
+    Ok(LiveFeed { frames: rx, stop })
+}
+
+/// The messages asked for and their rates, Hz.
+const WANTED: [(u32, &str, f64); 6] = [
+    (mav::HIGHRES_IMU_DATA::ID, "HIGHRES_IMU", 100.0),
+    (mav::ATTITUDE_DATA::ID, "ATTITUDE", 50.0),
+    (mav::GPS_RAW_INT_DATA::ID, "GPS_RAW_INT", 5.0),
+    (
+        mav::GLOBAL_POSITION_INT_DATA::ID,
+        "GLOBAL_POSITION_INT",
+        10.0,
+    ),
+    (mav::SCALED_PRESSURE_DATA::ID, "SCALED_PRESSURE", 20.0),
+    (mav::VFR_HUD_DATA::ID, "VFR_HUD", 10.0),
+];
+
+/// The receiving thread's state.
+struct Receiver {
+    link: Link,
+    tx: mpsc::Sender<SensorFrame>,
+    stop: Arc<AtomicBool>,
+    asm: Assembler,
+    /// Messages received by name since the last report, and in all.
+    window: BTreeMap<String, u64>,
+    total: BTreeMap<String, u64>,
+    parse_errors: u64,
+    dropped_frames: u64,
+    imu_kind: Option<&'static str>,
+    other_imu: u64,
+    target: Option<(u8, u8)>,
+    last_request: Option<Instant>,
+    last_report: Instant,
+    last_rx: Instant,
+    lost: bool,
+}
+
+impl Receiver {
+    fn new(link: Link, tx: mpsc::Sender<SensorFrame>, stop: Arc<AtomicBool>) -> Self {
+        let now = Instant::now();
+        Self {
+            link,
+            tx,
+            stop,
+            asm: Assembler::default(),
+            window: BTreeMap::new(),
+            total: BTreeMap::new(),
+            parse_errors: 0,
+            dropped_frames: 0,
+            imu_kind: None,
+            other_imu: 0,
+            target: None,
+            last_request: None,
+            last_report: now,
+            last_rx: now,
+            lost: false,
+        }
+    }
+
+    fn run(mut self, mut conn: Connection<MavMessage>) {
+        tracing::info!("mavlink: listening on {}", self.link);
+        while !self.stop.load(Ordering::Relaxed) && !self.tx.is_closed() {
+            match conn.recv() {
+                Ok((h, msg)) => self.message(&conn, h, msg),
+                Err(MessageReadError::Io(e))
+                    if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {}
+                Err(MessageReadError::Io(e)) => {
+                    tracing::warn!("mavlink {}: {e}", self.link);
+                    match self.reopen() {
+                        Some(c) => conn = c,
+                        None => return,
+                    }
+                }
+                Err(MessageReadError::Parse(e)) => {
+                    self.parse_errors += 1;
+                    tracing::debug!("mavlink: message not parsed: {e}");
+                }
+            }
+            self.tick();
+        }
+    }
+
+    /// After a read error: a TCP link is reopened every second until it is back (or the
+    /// node stops); the others go on.
+    fn reopen(&mut self) -> Option<Connection<MavMessage>> {
+        loop {
+            std::thread::sleep(Duration::from_secs(1));
+            if self.stop.load(Ordering::Relaxed) || self.tx.is_closed() {
+                return None;
+            }
+            match connect(&self.link) {
+                Ok(c) => return Some(c),
+                Err(e) => tracing::warn!("mavlink {}: not reopened: {e}", self.link),
+            }
+            self.tick();
+        }
+    }
+
+    fn message(&mut self, conn: &Connection<MavMessage>, h: MavHeader, msg: MavMessage) {
+        self.last_rx = Instant::now();
+        if self.lost {
+            self.lost = false;
+            tracing::info!("mavlink {}: link back", self.link);
+        }
+        let name = msg.message_name().to_string();
+        *self.window.entry(name.clone()).or_default() += 1;
+        if self.total.len() < 1024 || self.total.contains_key(&name) {
+            *self.total.entry(name).or_default() += 1;
+        }
+        if let MavMessage::HEARTBEAT(hb) = &msg {
+            if self.target.is_none() && hb.autopilot != mav::MavAutopilot::MAV_AUTOPILOT_INVALID {
+                self.target = Some((h.system_id.min(255) as u8, h.component_id));
+                self.request_rates(conn, true);
+            }
+        }
+        for input in self.inputs(&msg) {
+            let Some(frame) = self.asm.push(input) else {
+                continue;
+            };
+            if let Err(mpsc::error::TrySendError::Full(_)) = self.tx.try_send(frame) {
+                self.dropped_frames += 1;
+            }
+        }
+        if self
+            .last_request
+            .is_some_and(|t| t.elapsed().as_secs_f64() > REQUEST_S)
+        {
+            self.request_rates(conn, false);
+        }
+    }
+
+    /// Asks for every wanted message (all of them, or those below half their rate).
+    fn request_rates(&mut self, conn: &Connection<MavMessage>, all: bool) {
+        let Some((system, component)) = self.target else {
+            return;
+        };
+        let window_s = self.last_report.elapsed().as_secs_f64().max(1e-3);
+        let me = MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: 0,
+        };
+        for (id, name, hz) in WANTED {
+            let rate = *self.window.get(name).unwrap_or(&0) as f64 / window_s;
+            if !all && rate >= 0.5 * hz {
+                continue;
+            }
+            let cmd = MavMessage::COMMAND_LONG(mav::COMMAND_LONG_DATA {
+                target_system: system,
+                target_component: component,
+                command: mav::MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+                param1: id as f32,
+                param2: (1e6 / hz) as f32,
+                ..Default::default()
+            });
+            if let Err(e) = conn.send(&me, &cmd) {
+                tracing::warn!("mavlink: rate request for {name} not sent: {e}");
+            }
+        }
+        self.last_request = Some(Instant::now());
+    }
+
+    /// Every 5 s: what arrives at what rate; a quiet link is reported lost.
+    fn tick(&mut self) {
+        let quiet = self.last_rx.elapsed().as_secs_f64();
+        if quiet > LINK_LOST_S && !self.lost {
+            self.lost = true;
+            tracing::warn!(
+                "mavlink {}: link lost ({quiet:.1} s without a message)",
+                self.link
+            );
+        }
+        let dt = self.last_report.elapsed().as_secs_f64();
+        if dt < REPORT_S {
+            return;
+        }
+        let rates: Vec<String> = self
+            .window
+            .iter()
+            .map(|(n, c)| format!("{n} {:.1} Hz", *c as f64 / dt))
+            .collect();
+        let c = self.asm.counts();
+        tracing::info!(
+            "mavlink {}: {}; frames {} (not made: {} before attitude, {} time not increasing, \
+             {} not finite; {} GNSS without 3-D fix; {} other IMU), {} not parsed, {} dropped (node behind)",
+            self.link,
+            if rates.is_empty() { "nothing received".to_string() } else { rates.join(", ") },
+            c.frames,
+            c.before_attitude,
+            c.time_not_increasing,
+            c.not_finite,
+            c.no_fix,
+            self.other_imu,
+            self.parse_errors,
+            self.dropped_frames,
+        );
+        self.window.clear();
+        self.last_report = Instant::now();
+    }
+
+    /// The assembler's inputs of one message (one IMU kind only: the first that came).
+    fn inputs(&mut self, msg: &MavMessage) -> Vec<Input> {
+        let imu_kind = match msg {
+            MavMessage::HIGHRES_IMU(_) => Some("HIGHRES_IMU"),
+            MavMessage::SCALED_IMU(_) => Some("SCALED_IMU"),
+            _ => None,
+        };
+        if let Some(k) = imu_kind {
+            if *self.imu_kind.get_or_insert(k) != k {
+                self.other_imu += 1;
+                return Vec::new();
+            }
+        }
+        convert(msg)
+    }
+}
+
+const G0: f64 = 9.806_65;
+
+/// A MAVLink message in SI units (MAVLink's hPa, cm/s, cdeg, mG, mrad/s, mm converted).
+pub fn convert(msg: &MavMessage) -> Vec<Input> {
+    let f = f64::from;
+    match msg {
+        MavMessage::HIGHRES_IMU(d) => {
+            let bits = d.fields_updated.bits();
+            // a sender that sets no bit at all: every field is taken as new
+            let has = |b: u16| bits == 0 || bits & (1 << b) != 0;
+            vec![Input::Imu {
+                time_us: d.time_usec,
+                acc_mps2: [f(d.xacc), f(d.yacc), f(d.zacc)],
+                gyro_radps: [f(d.xgyro), f(d.ygyro), f(d.zgyro)],
+                abs_pressure_pa: (has(9) && d.abs_pressure > 0.0)
+                    .then(|| f(d.abs_pressure) * 100.0),
+                diff_pressure_pa: (bits & (1 << 10) != 0).then(|| f(d.diff_pressure) * 100.0),
+                temperature_k: has(12).then(|| f(d.temperature) + 273.15),
+                pressure_alt_m: has(11).then(|| f(d.pressure_alt)),
+            }]
+        }
+        MavMessage::SCALED_IMU(d) => vec![Input::Imu {
+            time_us: u64::from(d.time_boot_ms) * 1000,
+            acc_mps2: [d.xacc, d.yacc, d.zacc].map(|a| f64::from(a) * 1e-3 * G0),
+            gyro_radps: [d.xgyro, d.ygyro, d.zgyro].map(|g| f64::from(g) * 1e-3),
+            abs_pressure_pa: None,
+            diff_pressure_pa: None,
+            temperature_k: None,
+            pressure_alt_m: None,
+        }],
+        MavMessage::ATTITUDE(d) => vec![Input::Attitude([f(d.roll), f(d.pitch), f(d.yaw)])],
+        MavMessage::ATTITUDE_QUATERNION(d) => {
+            vec![Input::Attitude(euler_from_quaternion(
+                [d.q1, d.q2, d.q3, d.q4].map(f64::from),
+            ))]
+        }
+        MavMessage::GPS_RAW_INT(d) => {
+            let fix_3d = !matches!(
+                d.fix_type,
+                mav::GpsFixType::GPS_FIX_TYPE_NO_GPS
+                    | mav::GpsFixType::GPS_FIX_TYPE_NO_FIX
+                    | mav::GpsFixType::GPS_FIX_TYPE_2D_FIX
+            );
+            vec![Input::GpsRaw {
+                fix_3d,
+                speed_mps: (d.vel != u16::MAX).then(|| f64::from(d.vel) * 0.01),
+                course_rad: (d.cog != u16::MAX).then(|| (f64::from(d.cog) * 0.01).to_radians()),
+            }]
+        }
+        MavMessage::GLOBAL_POSITION_INT(d) => vec![Input::GlobalPosition {
+            vel_ned_mps: [d.vx, d.vy, d.vz].map(|v| f64::from(v) * 0.01),
+            relative_alt_m: f64::from(d.relative_alt) * 1e-3,
+        }],
+        MavMessage::SCALED_PRESSURE(d) => vec![Input::Pressure {
+            abs_pa: f(d.press_abs) * 100.0,
+            diff_pa: f(d.press_diff) * 100.0,
+            temperature_k: f64::from(d.temperature) * 0.01 + 273.15,
+        }],
+        MavMessage::VFR_HUD(d) => vec![Input::VfrAirspeed(f(d.airspeed))],
+        _ => Vec::new(),
+    }
+}

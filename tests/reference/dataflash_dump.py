@@ -1,0 +1,27 @@
+#!/usr/bin/env python3
+"""pymavlink's decoding of a DataFlash log, for tests/tests/autopilot_logs.rs: one JSON
+object per message of the types given (all fields, pymavlink's scaling applied).
+
+    python3 -m pip install pymavlink==2.4.50
+    python3 tests/reference/dataflash_dump.py LOG.bin IMU ATT GPS ...
+"""
+import json
+import sys
+
+from pymavlink import DFReader
+
+
+def main(path, types):
+    r = DFReader.DFReader_binary(path, zero_time_base=False)
+    while True:
+        m = r.recv_msg()
+        if m is None:
+            break
+        t = m.get_type()
+        if t in types:
+            d = {k: v for k, v in m.to_dict().items() if isinstance(v, (int, float))}
+            print(json.dumps({"type": t, "fields": d}))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1], set(sys.argv[2:]))
