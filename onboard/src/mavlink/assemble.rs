@@ -71,6 +71,8 @@ pub struct Counts {
     pub not_finite: u64,
     /// GNSS fixes that are not 3-D (or without speed and course).
     pub no_fix: u64,
+    /// 3-D fixes without a vertical velocity (no GLOBAL_POSITION_INT within 1 s).
+    pub no_vertical: u64,
 }
 
 /// The assembler's state.
@@ -119,8 +121,9 @@ impl Assembler {
                 match (fix_3d, speed_mps, course_rad) {
                     (true, Some(v), Some(c)) => {
                         let vd = self.recent_vd();
-                        if let Some(vd) = vd {
-                            self.gnss = Some([v * c.cos(), v * c.sin(), vd]);
+                        match vd {
+                            Some(vd) => self.gnss = Some([v * c.cos(), v * c.sin(), vd]),
+                            None => self.counts.no_vertical += 1,
                         }
                     }
                     _ => self.counts.no_fix += 1,
@@ -169,6 +172,11 @@ impl Assembler {
     }
 
     fn diff(&mut self, diff_pa: f64) {
+        // autopilots send exactly 0 when they have no airspeed sensor: not a pitot until a
+        // reading that is not 0 came
+        if diff_pa == 0.0 && !self.diff_seen {
+            return;
+        }
         self.diff_seen = true;
         let rho = self.rho.unwrap_or(1.225);
         self.pitot = Some((2.0 * diff_pa.max(0.0) / rho).sqrt());
@@ -348,13 +356,23 @@ mod tests {
         let f = a.push(imu(10_000)).unwrap();
         assert_eq!(f.gnss_vel_ned_mps.unwrap(), Vector3::new(3.0, 4.0, -1.0));
         assert_eq!(f.pitot_mps, Some(17.5));
-        // once a differential pressure is seen, VFR_HUD's airspeed is not used
+        // an exact 0 (no airspeed sensor) is not a pitot reading: VFR_HUD's airspeed stays
         a.push(Input::Pressure {
             abs_pa: 100_000.0,
             diff_pa: 0.0,
             temperature_k: 288.0,
         });
+        a.push(Input::VfrAirspeed(17.0));
+        assert_eq!(a.push(imu(20_000)).unwrap().pitot_mps, Some(17.0));
+        // once a differential pressure is seen, VFR_HUD's airspeed is not used
+        a.push(Input::Pressure {
+            abs_pa: 100_000.0,
+            diff_pa: 50.0,
+            temperature_k: 288.0,
+        });
         a.push(Input::VfrAirspeed(17.5));
-        assert_eq!(a.push(imu(20_000)).unwrap().pitot_mps, Some(0.0));
+        let rho = 100_000.0 / (287.053 * 288.0);
+        let v = a.push(imu(30_000)).unwrap().pitot_mps.unwrap();
+        assert!((v - (100.0f64 / rho).sqrt()).abs() < 1e-12);
     }
 }

@@ -151,6 +151,7 @@ struct Receiver {
     window: BTreeMap<String, u64>,
     total: BTreeMap<String, u64>,
     parse_errors: u64,
+    io_errors: u64,
     dropped_frames: u64,
     imu_kind: Option<&'static str>,
     other_imu: u64,
@@ -172,6 +173,7 @@ impl Receiver {
             window: BTreeMap::new(),
             total: BTreeMap::new(),
             parse_errors: 0,
+            io_errors: 0,
             dropped_frames: 0,
             imu_kind: None,
             other_imu: 0,
@@ -190,6 +192,13 @@ impl Receiver {
                 Ok((h, msg)) => self.message(&conn, h, msg),
                 Err(MessageReadError::Io(e))
                     if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {}
+                // on UDP a read error is one datagram's (an empty one reads as the end of
+                // the stream): counted, the socket stays
+                Err(MessageReadError::Io(e)) if !matches!(self.link, Link::Tcp(_)) => {
+                    self.io_errors += 1;
+                    tracing::debug!("mavlink {}: {e}", self.link);
+                    std::thread::sleep(Duration::from_millis(10));
+                }
                 Err(MessageReadError::Io(e)) => {
                     tracing::warn!("mavlink {}: {e}", self.link);
                     match self.reopen() {
@@ -206,8 +215,8 @@ impl Receiver {
         }
     }
 
-    /// After a read error: a TCP link is reopened every second until it is back (or the
-    /// node stops); the others go on.
+    /// After a TCP read error: the link is reopened every second until it is back (or the
+    /// node stops).
     fn reopen(&mut self) -> Option<Connection<MavMessage>> {
         loop {
             std::thread::sleep(Duration::from_secs(1));
@@ -308,7 +317,8 @@ impl Receiver {
         let c = self.asm.counts();
         tracing::info!(
             "mavlink {}: {}; frames {} (not made: {} before attitude, {} time not increasing, \
-             {} not finite; {} GNSS without 3-D fix; {} other IMU), {} not parsed, {} dropped (node behind)",
+             {} not finite; {} GNSS without 3-D fix, {} without vertical velocity; {} other IMU), {} not parsed, {} read errors, \
+             {} dropped (node behind)",
             self.link,
             if rates.is_empty() { "nothing received".to_string() } else { rates.join(", ") },
             c.frames,
@@ -316,8 +326,10 @@ impl Receiver {
             c.time_not_increasing,
             c.not_finite,
             c.no_fix,
+            c.no_vertical,
             self.other_imu,
             self.parse_errors,
+            self.io_errors,
             self.dropped_frames,
         );
         self.window.clear();

@@ -46,10 +46,12 @@ pub fn read(bytes: &[u8], label: &str, keep_ref_wind: bool) -> Result<Mapped, Ap
     warnings.append(&mut m.warnings);
     m.warnings = warnings;
     let firmware = d.info.values().find(|m| m.starts_with("Ardu")).cloned();
-    m.metadata.source = Some(format!(
+    let source = format!(
         "ArduPilot DataFlash {label}: {}",
         firmware.unwrap_or_else(|| "firmware not named".into())
-    ));
+    );
+    // (text from the file: no control characters on a metadata line)
+    m.metadata.source = Some(source.chars().filter(|c| !c.is_control()).collect());
     Ok(m)
 }
 

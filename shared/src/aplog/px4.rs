@@ -74,12 +74,14 @@ pub fn read(bytes: &[u8], label: &str, keep_ref_wind: bool) -> Result<Mapped, Ap
     warnings.append(&mut m.warnings);
     m.warnings = warnings;
     let info = |k: &str| d.info.get(k).cloned().unwrap_or_default();
-    m.metadata.source = Some(format!(
+    let source = format!(
         "PX4 ULog {label}: {} on {}, software {}",
         info("sys_name"),
         info("ver_hw"),
         info("ver_sw")
-    ));
+    );
+    // (text from the file: no control characters on a metadata line)
+    m.metadata.source = Some(source.chars().filter(|c| !c.is_control()).collect());
     Ok(m)
 }
 
@@ -152,8 +154,10 @@ fn builder(d: &Decoded, warnings: &mut Vec<String>) -> Result<RowBuilder, AplogE
 /// GNSS velocity of 3-D fixes with a valid NED velocity; the others are counted.
 fn gnss(d: &Decoded, warnings: &mut Vec<String>) -> Samples<3> {
     let f = ["vel_n_m_s", "vel_e_m_s", "vel_d_m_s", "fix_type"];
+    // (a topic subscribed to but never published is as good as absent)
     let s = d
         .get("vehicle_gps_position", 0)
+        .filter(|s| !s.is_empty())
         .or_else(|| d.get("sensor_gps", 0));
     let Some(all) = samples(s, f) else {
         warnings.push(

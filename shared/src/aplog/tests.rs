@@ -205,3 +205,30 @@ fn rows_hold_attitude_and_put_sparse_samples_once() {
     assert!(w.contains("1 IMU samples before the first attitude"), "{w}");
     assert!(w.contains("1 GNSS or airspeed samples replaced"), "{w}");
 }
+
+#[test]
+fn ulog_formats_that_would_expand_without_end_are_refused_quickly() {
+    let start = std::time::Instant::now();
+    // empty formats nested in arrays: no size, refused (they would cost 50^6 expansions)
+    let mut msgs = vec![fmt("l6:")];
+    for d in (0..6).rev() {
+        let fields: String = (0..50).map(|i| format!("l{}[1000] f{i};", d + 1)).collect();
+        msgs.push(fmt(&format!("l{d}:{fields}")));
+    }
+    msgs.push(fmt("top:uint64_t timestamp;l0 a;"));
+    msgs.push(add(0, 1, "top"));
+    let e = ulog::decode(&ulog(&msgs), &Want::default().add("top", &[])).unwrap_err();
+    assert!(e.to_string().contains("has no size"), "{e}");
+    // a wide format subscribed 2000 times: flattened once, each subscription keeps only
+    // its timestamp and wanted fields
+    let wide: String = (0..4000).map(|i| format!("float v{i};")).collect();
+    let mut msgs = vec![fmt(&format!("w:uint64_t timestamp;{wide}"))];
+    msgs.extend((0..2000).map(|id| add((id % 200) as u8, id, "w")));
+    let d = ulog::decode(&ulog(&msgs), &Want::default().add("w", &["v7"])).unwrap();
+    assert_eq!(d.get("w", 3).unwrap().fields, vec!["v7"]);
+    assert!(
+        start.elapsed() < std::time::Duration::from_secs(2),
+        "{:?}",
+        start.elapsed()
+    );
+}

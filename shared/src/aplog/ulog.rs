@@ -15,6 +15,7 @@
 
 use super::{AplogError, Decoded, Skipped, Want};
 use std::collections::BTreeMap;
+use std::rc::Rc;
 
 /// The first seven bytes of every ULog file.
 pub const MAGIC: [u8; 7] = [0x55, 0x4c, 0x6f, 0x67, 0x01, 0x12, 0x35];
@@ -149,13 +150,22 @@ fn clip(s: &str) -> String {
     s.chars().take(60).collect()
 }
 
+/// Flattened formats by name: each is flattened once (a format used by many fields or
+/// subscriptions is not expanded again each time).
+type Memo = BTreeMap<String, Rc<Flat>>;
+
 /// Flattens `name` (depth counts the nesting). Sizes are bounded by what one message can
-/// carry, so the flat field list is too.
+/// carry and a nested format must have a size, so the flat field list (and the work) is
+/// bounded by 65 535 fields per format.
 fn flatten(
     name: &str,
     formats: &BTreeMap<String, RawFormat>,
     depth: usize,
-) -> Result<Flat, String> {
+    memo: &mut Memo,
+) -> Result<Rc<Flat>, String> {
+    if let Some(f) = memo.get(name) {
+        return Ok(f.clone());
+    }
     if depth > MAX_DEPTH {
         return Err(format!(
             "format '{}' nests deeper than {MAX_DEPTH}",
@@ -194,7 +204,10 @@ fn flatten(
                 flat.size += bytes;
             }
             None => {
-                let inner = flatten(ty, formats, depth + 1)?;
+                let inner = flatten(ty, formats, depth + 1, memo)?;
+                if inner.size == 0 {
+                    return Err(format!("nested format '{}' has no size", clip(ty)));
+                }
                 count
                     .checked_mul(inner.size)
                     .filter(|&b| b <= MAX_PAYLOAD)
@@ -224,23 +237,26 @@ fn flatten(
             inner_tail
         };
     }
+    let flat = Rc::new(flat);
+    memo.insert(name.to_string(), flat.clone());
     Ok(flat)
 }
 
-/// A subscription being decoded: its format, and its series if asked for.
+/// A subscription being decoded: its size, and its timestamp and wanted fields only.
 #[derive(Debug)]
 struct Sub {
     key: (String, u8),
-    flat: Flat,
-    /// Index of the timestamp field and of each wanted field present, in the flat list.
-    timestamp: usize,
-    wanted: Vec<usize>,
+    size: usize,
+    tail_padding: usize,
+    timestamp: FlatField,
+    wanted: Vec<FlatField>,
 }
 
 /// The decoder's state over one file.
 #[derive(Debug, Default)]
 struct State {
     formats: BTreeMap<String, RawFormat>,
+    memo: Memo,
     subs: BTreeMap<u16, Option<Sub>>,
     out: Decoded,
     skipped: Skipped,
@@ -368,6 +384,7 @@ impl State {
             b'F' => {
                 let (name, f) = parse_format(&text(b))?;
                 self.formats.insert(name, f);
+                self.memo.clear();
             }
             b'I' => match key_value(b) {
                 Some((ty, name, v)) => {
@@ -378,7 +395,8 @@ impl State {
             },
             b'M' => self.multi_info(b),
             b'P' => self.param(b),
-            b'Q' => self.param(b.get(1..).unwrap_or_default()),
+            // parameter defaults (of the airframe, of the system): not the values in use
+            b'Q' => {}
             b'A' => self.subscribe(b, want)?,
             b'R' => match b.get(..2) {
                 Some(id) => {
@@ -438,39 +456,36 @@ impl State {
             self.subs.insert(id, None);
             return Ok(());
         };
-        let flat = flatten(&name, &self.formats, 0)?;
-        let find = |n: &str| flat.fields.iter().position(|f| f.name == n);
+        let flat = flatten(&name, &self.formats, 0, &mut self.memo)?;
+        let find = |n: &str| flat.fields.iter().find(|f| f.name == n).cloned();
         let Some(timestamp) = find("timestamp") else {
             self.skipped
                 .add("subscriptions without a timestamp field", 1);
             self.subs.insert(id, None);
             return Ok(());
         };
-        let wanted: Vec<usize> = fields.iter().filter_map(|f| find(f)).collect();
+        let wanted: Vec<FlatField> = fields.iter().filter_map(|f| find(f)).collect();
+        let names: Vec<String> = wanted.iter().map(|f| f.name.clone()).collect();
         let key = (name, multi);
         let series = self.out.series.entry(key.clone()).or_default();
-        if series.fields.is_empty() {
-            series.fields = wanted
-                .iter()
-                .map(|&i| flat.fields[i].name.clone())
-                .collect();
+        if series.fields.is_empty() && series.t_us.is_empty() {
+            series.fields = names.clone();
             series.values = vec![Vec::new(); wanted.len()];
         }
-        if series.fields.len() != wanted.len() {
+        if series.fields != names {
             return Err(format!(
                 "topic '{}' subscribed twice with other fields",
                 key.0
             ));
         }
-        self.subs.insert(
-            id,
-            Some(Sub {
-                key,
-                flat,
-                timestamp,
-                wanted,
-            }),
-        );
+        let sub = Sub {
+            key,
+            size: flat.size,
+            tail_padding: flat.tail_padding,
+            timestamp,
+            wanted,
+        };
+        self.subs.insert(id, Some(sub));
         Ok(())
     }
 
@@ -487,22 +502,16 @@ impl State {
             return;
         };
         let Some(sub) = sub else { return };
-        let need = sub.flat.size - sub.flat.tail_padding;
-        if payload.len() < need || payload.len() > sub.flat.size {
+        let need = sub.size - sub.tail_padding;
+        if payload.len() < need || payload.len() > sub.size {
             self.skipped
                 .add("data messages not the size of their format", 1);
             return;
         }
-        let read = |i: usize| {
-            let f = &sub.flat.fields[i];
-            payload.get(f.offset..).and_then(|b| f.prim.read(b))
-        };
+        let read = |f: &FlatField| payload.get(f.offset..).and_then(|b| f.prim.read(b));
         let (Some(t), Some(values)) = (
-            read(sub.timestamp),
-            sub.wanted
-                .iter()
-                .map(|&i| read(i))
-                .collect::<Option<Vec<f64>>>(),
+            read(&sub.timestamp),
+            sub.wanted.iter().map(read).collect::<Option<Vec<f64>>>(),
         ) else {
             self.skipped
                 .add("data messages not the size of their format", 1);
