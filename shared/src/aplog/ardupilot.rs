@@ -11,7 +11,7 @@
 //! | pressure, density | `BARO.Press`; rho from it and `ARSP.Temp`, else the ISA temperature |
 //! | reference wind | `XKF2.VWN/VWE` (EKF3, core 0) or `NKF2.VWN/VWE` (EKF2) |
 
-use super::rows::{density, isa_temperature, samples, RowBuilder, Samples};
+use super::rows::{density, finish, isa_temperature, samples, RowBuilder, Samples};
 use super::{dataflash, AplogError, Decoded, Mapped, Want};
 
 const FORMAT: &str = "ArduPilot DataFlash";
@@ -39,20 +39,12 @@ pub fn read(bytes: &[u8], label: &str, keep_ref_wind: bool) -> Result<Mapped, Ap
     let d = dataflash::decode(bytes, &want())?;
     let mut warnings = d.warnings.clone();
     let b = builder(&d, &mut warnings)?;
-    let mut m = b.build(keep_ref_wind).map_err(|what| AplogError::Mapping {
-        format: FORMAT,
-        what,
-    })?;
-    warnings.append(&mut m.warnings);
-    m.warnings = warnings;
     let firmware = d.info.values().find(|m| m.starts_with("Ardu")).cloned();
     let source = format!(
         "ArduPilot DataFlash {label}: {}",
         firmware.unwrap_or_else(|| "firmware not named".into())
     );
-    // (text from the file: no control characters on a metadata line)
-    m.metadata.source = Some(source.chars().filter(|c| !c.is_control()).collect());
-    Ok(m)
+    finish(FORMAT, b, warnings, keep_ref_wind, &source)
 }
 
 fn builder(d: &Decoded, warnings: &mut Vec<String>) -> Result<RowBuilder, AplogError> {

@@ -11,10 +11,20 @@
 //! | temperature | `airspeed.air_temperature_celsius` + 273.15 (the probe's; the baro's is the board's) |
 //! | reference wind | `wind.windspeed_north/east` (newer) or `wind_estimate` |
 
-use super::rows::{euler_from_quaternion, samples, RowBuilder, Samples};
+use super::rows::{euler_from_quaternion, finish, samples, RowBuilder, Samples};
 use super::{ulog, AplogError, Decoded, Mapped, Want};
 
 const FORMAT: &str = "PX4 ULog";
+
+/// The IMU fields of `sensor_combined`, in a row's order (specific force, then rates).
+const IMU: [&str; 6] = [
+    "accelerometer_m_s2[0]",
+    "accelerometer_m_s2[1]",
+    "accelerometer_m_s2[2]",
+    "gyro_rad[0]",
+    "gyro_rad[1]",
+    "gyro_rad[2]",
+];
 
 fn want() -> Want {
     let gps = [
@@ -25,19 +35,10 @@ fn want() -> Want {
         "vel_ned_valid",
     ];
     let wind = ["windspeed_north", "windspeed_east"];
+    let mut sensors = IMU.to_vec();
+    sensors.push("baro_alt_meter");
     Want::default()
-        .add(
-            "sensor_combined",
-            &[
-                "accelerometer_m_s2[0]",
-                "accelerometer_m_s2[1]",
-                "accelerometer_m_s2[2]",
-                "gyro_rad[0]",
-                "gyro_rad[1]",
-                "gyro_rad[2]",
-                "baro_alt_meter",
-            ],
-        )
+        .add("sensor_combined", &sensors)
         .add("vehicle_attitude", &["q[0]", "q[1]", "q[2]", "q[3]"])
         .add("vehicle_gps_position", &gps)
         .add("sensor_gps", &gps)
@@ -67,12 +68,6 @@ pub fn read(bytes: &[u8], label: &str, keep_ref_wind: bool) -> Result<Mapped, Ap
     let d = ulog::decode(bytes, &want())?;
     let mut warnings = d.warnings.clone();
     let b = builder(&d, &mut warnings)?;
-    let mut m = b.build(keep_ref_wind).map_err(|what| AplogError::Mapping {
-        format: FORMAT,
-        what,
-    })?;
-    warnings.append(&mut m.warnings);
-    m.warnings = warnings;
     let info = |k: &str| d.info.get(k).cloned().unwrap_or_default();
     let source = format!(
         "PX4 ULog {label}: {} on {}, software {}",
@@ -80,9 +75,7 @@ pub fn read(bytes: &[u8], label: &str, keep_ref_wind: bool) -> Result<Mapped, Ap
         info("ver_hw"),
         info("ver_sw")
     );
-    // (text from the file: no control characters on a metadata line)
-    m.metadata.source = Some(source.chars().filter(|c| !c.is_control()).collect());
-    Ok(m)
+    finish(FORMAT, b, warnings, keep_ref_wind, &source)
 }
 
 fn builder(d: &Decoded, warnings: &mut Vec<String>) -> Result<RowBuilder, AplogError> {
@@ -91,18 +84,8 @@ fn builder(d: &Decoded, warnings: &mut Vec<String>) -> Result<RowBuilder, AplogE
         what: what.to_string(),
     };
     let sc = d.get("sensor_combined", 0);
-    let imu = samples(
-        sc,
-        [
-            "accelerometer_m_s2[0]",
-            "accelerometer_m_s2[1]",
-            "accelerometer_m_s2[2]",
-            "gyro_rad[0]",
-            "gyro_rad[1]",
-            "gyro_rad[2]",
-        ],
-    )
-    .ok_or_else(|| missing("no sensor_combined topic with accelerometer_m_s2 and gyro_rad"))?;
+    let imu = samples(sc, IMU)
+        .ok_or_else(|| missing("no sensor_combined topic with accelerometer_m_s2 and gyro_rad"))?;
     let q = samples(
         d.get("vehicle_attitude", 0),
         ["q[0]", "q[1]", "q[2]", "q[3]"],

@@ -287,3 +287,22 @@ pub fn samples<const N: usize>(s: Option<&Series>, fields: [&str; N]) -> Option<
             .collect(),
     )
 }
+
+/// The rows of a decoded log: the decoder's and the mapping's `warnings` first, then the
+/// row builder's; `source` names the log (text from the file: no control characters on a
+/// metadata line).
+pub fn finish(
+    format: &'static str,
+    b: RowBuilder,
+    mut warnings: Vec<String>,
+    keep_ref_wind: bool,
+    source: &str,
+) -> Result<Mapped, super::AplogError> {
+    let mut m = b
+        .build(keep_ref_wind)
+        .map_err(|what| super::AplogError::Mapping { format, what })?;
+    warnings.append(&mut m.warnings);
+    m.warnings = warnings;
+    m.metadata.source = Some(source.chars().filter(|c| !c.is_control()).collect());
+    Ok(m)
+}
