@@ -10,7 +10,7 @@ use airdata::estimators::SensorFrame;
 use airdata::sim::SimOptions;
 use mavlink::dialects::ardupilotmega::{self as mav, MavMessage};
 use mavlink::{Connectable, MavConnection, MavHeader, MessageData};
-use onboard::node::{run_node, zenoh_config, NodeConfig, Source, SourceSpec};
+use onboard::node::{run_node, NodeConfig, Source, SourceSpec};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
@@ -219,9 +219,7 @@ async fn the_node_flies_on_a_mavlink_link_and_stops_on_shutdown() {
     let port = free_udp_port();
     let spec: SourceSpec = format!("mavlink:udpin:127.0.0.1:{port}").parse().unwrap();
     let source = Source::open(&spec).unwrap();
-    let session = zenoh::open(zenoh_config(None, &[], &["tcp/127.0.0.1:0".into()], false).unwrap())
-        .await
-        .unwrap();
+    let (session, _) = airdata_e2e::loopback::hub().await;
     let fake = fake_autopilot(port, flown.clone());
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let shutdown = async move {

@@ -7,7 +7,7 @@
 use airdata::estimators::{build_all, Estimate, SensorFrame, Uncertain};
 use airdata::sim::SimOptions;
 use airdata::wire;
-use onboard::node::{run_node, zenoh_config, NodeConfig, Source, SourceSpec};
+use onboard::node::{run_node, NodeConfig, Source, SourceSpec};
 use serde_json::{json, Value};
 use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader};
@@ -203,17 +203,7 @@ fn spawn_subscriber(
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_python_subscriber_follows_a_live_vehicle() {
-    let node = zenoh::open(zenoh_config(None, &[], &["tcp/127.0.0.1:0".into()], false).unwrap())
-        .await
-        .unwrap();
-    let ep = node
-        .info()
-        .locators()
-        .await
-        .iter()
-        .find(|l| l.protocol().as_str() == "tcp")
-        .unwrap()
-        .to_string();
+    let (node, ep) = airdata_e2e::loopback::hub().await;
     let v = "py-1";
     let (mut child, rx) = spawn_subscriber(&ep, v, 300);
     let ready = rx
