@@ -140,6 +140,77 @@ fn wenz2016_scenario_reproduces_and_beats_the_papers_table_over_20_seeds() {
     assert!(mean(&l.beta) < 0.5 * mean(&w.beta));
 }
 
+/// The part of the AoA error no estimator can see on a flight at nearly constant airspeed:
+/// the mean vertical wind after the convergence time over the mean airspeed, deg.
+fn vertical_wind_floor_deg(rows: &[Row], from_s: f64) -> f64 {
+    let (mut wd, mut va, mut n) = (0.0, 0.0, 0.0);
+    for r in rows.iter().filter(|r| r.t_s >= from_s) {
+        if let (Some(w), Some(v)) = (r.truth.wind_ned_mps, r.truth.airspeed_mps) {
+            (wd, va, n) = (wd + w[2], va + v, n + 1.0);
+        }
+    }
+    (wd / n).abs().atan2(va / n).to_degrees()
+}
+
+/// Issue 13's target on our own airframe: the recommended AoA within 0.1 deg of the
+/// vertical-wind floor on 20 seeds that no choice was tuned on (101-120; the README's
+/// tables use 1-20).
+#[test]
+fn recommended_on_wenz2016_seeds_never_tuned_on() {
+    let seeds: Vec<u64> = (101..=120).collect();
+    let results: Vec<(u64, f64, f64, f64)> = std::thread::scope(|s| {
+        let handles: Vec<_> = seeds
+            .chunks(10)
+            .map(|chunk| {
+                s.spawn(move || {
+                    chunk
+                        .iter()
+                        .map(|&seed| {
+                            let (rows, ac) = fly("wenz2016", seed, &[]);
+                            let e = eval_rows(&rows, &ac);
+                            let aoa = |n: &str| e.estimators[n].alpha_rmse_deg.unwrap();
+                            let floor = vertical_wind_floor_deg(&rows, 60.0);
+                            (seed, floor, aoa("recommended"), aoa("wenz2016"))
+                        })
+                        .collect::<Vec<_>>()
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .flat_map(|h| h.join().unwrap())
+            .collect()
+    });
+    println!("seed  floor deg  recommended AoA deg  wenz2016 AoA deg");
+    let mut within = 0;
+    for &(seed, floor, rec, wenz) in &results {
+        println!("{seed:>4}  {floor:>9.3}  {rec:>19.3}  {wenz:>16.3}");
+        within += usize::from(rec <= floor + 0.1);
+    }
+    let excess: Vec<f64> = results.iter().map(|r| r.2 - r.1).collect();
+    let rec: Vec<f64> = results.iter().map(|r| r.2).collect();
+    let wenz: Vec<f64> = results.iter().map(|r| r.3).collect();
+    println!(
+        "recommended - floor: mean {:.3}, worst {:.3} deg; within floor + 0.1 on {within} of 20; \
+         recommended mean {:.3} worst {:.3}, wenz2016 mean {:.3} worst {:.3}",
+        mean(&excess),
+        worst(&excess),
+        mean(&rec),
+        worst(&rec),
+        mean(&wenz),
+        worst(&wenz)
+    );
+    // the issue's target (floor + 0.1 on each) is not met (README): the floor is the
+    // whole flight's mean vertical wind, while a causal estimate of C_L0 carries the running
+    // mean of the gusts since take-off. What is achieved, with a margin:
+    assert!(mean(&excess) <= 0.25, "mean excess {}", mean(&excess));
+    assert!(worst(&excess) <= 0.6, "worst excess {}", worst(&excess));
+    assert!(
+        worst(&rec) < worst(&wenz),
+        "worst seed no better than wenz2016's"
+    );
+}
+
 fn series(rows: &[Row], est: &mut dyn Estimator) -> Vec<Estimate> {
     rows.iter()
         .map(|r| est.step(&SensorFrame::from(r)))

@@ -14,6 +14,8 @@
 
 use airdata::eval::{EstimatorResult, Evaluation};
 use airdata::flightlog::FlightLogReader;
+use airdata::frames::{air_data, r_ned_from_body, v_rel_body};
+use nalgebra::{Matrix3, Vector3};
 use std::path::PathBuf;
 
 fn flights() -> Vec<PathBuf> {
@@ -49,6 +51,77 @@ fn true_gamma(p: &std::path::Path) -> f64 {
         .map(|(_, v)| v.parse().unwrap())
         .unwrap();
     1.0 / scale
+}
+
+/// What no estimator can see on a flight, computed from JSBSim's truth.
+#[derive(Debug, Clone, Copy)]
+struct Floors {
+    /// RMS after 60 s of the running mean (from 10 s on) of the gust-induced AoA (true AoA
+    /// minus the wind triangle's with the true attitude, velocity and steady wind), deg: the
+    /// error a causal estimate of the lift model's offset keeps from a perfect wind triangle.
+    aoa_causal_deg: f64,
+    /// The mean vertical wind after 60 s over the mean airspeed, deg (the floor).
+    aoa_vertical_wind_deg: f64,
+    /// Error of the pitot scale fitted, with a constant wind, to the whole flight's GNSS
+    /// velocity and pitot (least squares, non-causal): the gusts' share of gamma's error.
+    gamma_batch: f64,
+}
+
+fn floors(p: &std::path::Path, gamma_true: f64) -> Floors {
+    let rows: Vec<_> = FlightLogReader::open(p)
+        .unwrap()
+        .map(|r| r.unwrap())
+        .collect();
+    let (mut sum, mut n, mut sq, mut m) = (0.0, 0.0, 0.0, 0.0);
+    let (mut wd, mut va) = (0.0, 0.0);
+    for r in rows.iter().filter(|r| r.t_s >= 10.0) {
+        let t = &r.truth;
+        let e = t.euler_rad.unwrap();
+        let rot = r_ned_from_body(e[0], e[1], e[2]);
+        let v = Vector3::from(t.vel_ned_mps.unwrap());
+        let w = Vector3::from(t.wind_steady_ned_mps.unwrap());
+        let kin = air_data(&v_rel_body(&rot, &v, &w)).alpha_rad;
+        sum += t.alpha_rad.unwrap() - kin;
+        n += 1.0;
+        if r.t_s >= 60.0 {
+            sq += (sum / n).powi(2);
+            m += 1.0;
+            wd += t.wind_ned_mps.unwrap()[2];
+            va += t.airspeed_mps.unwrap();
+        }
+    }
+    Floors {
+        aoa_causal_deg: (sq / m).sqrt().to_degrees(),
+        aoa_vertical_wind_deg: (wd / m).abs().atan2(va / m).to_degrees(),
+        gamma_batch: batch_gamma(&rows) / gamma_true - 1.0,
+    }
+}
+
+/// Least-squares (Gauss-Newton) fit of a constant horizontal wind and the pitot scale to
+/// `|v_gnss - w| = gamma * pitot` over every pitot sample after 20 s.
+fn batch_gamma(rows: &[airdata::flightlog::Row]) -> f64 {
+    let mut v = None;
+    let mut samples = Vec::new();
+    for r in rows {
+        v = r.gnss_vel_ned_mps.or(v);
+        if let (Some(p), Some(v), true) = (r.pitot_mps, v, r.t_s >= 20.0) {
+            samples.push((Vector3::from(v), p));
+        }
+    }
+    let mut x = Vector3::new(0.0, 0.0, 1.0);
+    for _ in 0..20 {
+        let (mut jtj, mut jtr) = (Matrix3::zeros(), Vector3::zeros());
+        for (v, p) in &samples {
+            let rel = Vector3::new(v.x - x.x, v.y - x.y, v.z);
+            let norm = rel.norm().max(1e-6);
+            let res = norm - x.z * p;
+            let j = Vector3::new(-rel.x / norm, -rel.y / norm, -p);
+            jtj += j * j.transpose();
+            jtr += j * res;
+        }
+        x -= jtj.try_inverse().unwrap() * jtr;
+    }
+    x.z
 }
 
 fn row(flight: &str, est: &str, r: &EstimatorResult) -> String {
@@ -102,26 +175,49 @@ fn recommended_estimate_on_airframes_we_never_tuned_on() {
             }
         }
     }
+    println!("| flight | recommended AoA deg | causal floor | vertical-wind floor | model-free AoA | gamma error % (in use) | batch-fit gamma error % |");
+    println!("|---|---|---|---|---|---|---|");
     let mut failures = Vec::new();
+    let mut under_half_deg = 0;
     for (flight, gamma_true, e) in &all {
+        let fl = floors(
+            &flights().into_iter().find(|p| name(p) == *flight).unwrap(),
+            *gamma_true,
+        );
         let rec = &e.estimators["recommended"];
         let alpha = rmse(e, "recommended", |r| r.alpha_rmse_deg);
         let free = rmse(e, "johansen2015", |r| r.alpha_rmse_deg);
+        // the gamma in use (none: the pitot as measured, gamma 1)
+        let g = rec.final_values.gamma.unwrap_or(1.0);
+        println!(
+            "| {flight} | {alpha:.2} | {:.2} | {:.2} | {free:.2} | {:+.1} | {:+.1} |",
+            fl.aoa_causal_deg,
+            fl.aoa_vertical_wind_deg,
+            100.0 * (g / gamma_true - 1.0),
+            100.0 * fl.gamma_batch
+        );
         let sources = &rec.sources["alpha"];
         let share: f64 = sources.values().sum();
-        println!(
-            "{flight}: recommended AoA {alpha:.2} deg (model-free {free:.2}), sources {sources:?}"
-        );
         if (share - 1.0).abs() > 1e-6 {
             failures.push(format!("{flight}: AoA source shares sum to {share}"));
         }
-        let turbulent = flight.contains("loiter") || flight.contains("low8");
-        let bound = if turbulent { 0.5 * free } else { 1.3 * free };
-        if alpha > bound {
-            failures.push(format!("{flight}: AoA {alpha:.2} > {bound:.2}"));
+        under_half_deg += usize::from(alpha <= 0.5);
+        // at most half the model-free AoA error on every flight, calm ones included, and
+        // within 0.6 deg of what a perfect wind triangle would leave
+        if alpha > 0.5 * free {
+            failures.push(format!(
+                "{flight}: AoA {alpha:.2} > half the model-free {free:.2}"
+            ));
         }
-        if alpha > 1.8 {
-            failures.push(format!("{flight}: AoA {alpha:.2} > 1.8 deg"));
+        if alpha > fl.aoa_causal_deg + 0.6 {
+            failures.push(format!(
+                "{flight}: AoA {alpha:.2} > causal floor {:.2} + 0.6",
+                fl.aoa_causal_deg
+            ));
+        }
+        let within = rec.within_2sigma["alpha"];
+        if !(0.75..=1.0).contains(&within) {
+            failures.push(format!("{flight}: AoA within 2 sigma {within:.2}"));
         }
         for (q, v, max) in [
             ("airspeed", rec.airspeed_rmse_mps.unwrap(), 0.6),
@@ -133,8 +229,6 @@ fn recommended_estimate_on_airframes_we_never_tuned_on() {
                 failures.push(format!("{flight}: {q} RMSE {v:.2} > {max}"));
             }
         }
-        // the gamma in use (none: the pitot as measured, gamma 1)
-        let g = rec.final_values.gamma.unwrap_or(1.0);
         let tol = if flight.contains("straight") {
             // no heading change: the scale is not observable and must not drift
             0.01
@@ -144,6 +238,13 @@ fn recommended_estimate_on_airframes_we_never_tuned_on() {
         if (g / gamma_true - 1.0).abs() > tol {
             failures.push(format!("{flight}: gamma {g:.4} for {gamma_true:.4}"));
         }
+    }
+    println!(
+        "recommended AoA <= 0.5 deg on {under_half_deg} of {}",
+        all.len()
+    );
+    if under_half_deg < 9 {
+        failures.push(format!("AoA <= 0.5 deg on only {under_half_deg} flights"));
     }
     assert!(failures.is_empty(), "{failures:#?}");
 }

@@ -20,6 +20,7 @@
 
 pub mod borup2016;
 pub mod johansen2015;
+pub mod lift_inversion;
 pub mod px4_wind;
 pub mod recommended;
 pub mod wenz2016;

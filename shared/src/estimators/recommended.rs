@@ -10,6 +10,10 @@
 //!   gamma (its own gamma stays at 1) and gives the model-based AoA and sideslip, which follow
 //!   gusts, and the total wind (steady + turbulence).
 //!
+//! Where mass and wing area are known, the AoA comes from the lift model inverted
+//! ([`LiftInversion`]: the lifting-line slope and an offset that is the flight's mean of
+//! model - kinematic). Otherwise (K unknown, the slope learnt in the filter):
+//!
 //! On an airframe that is not ours the lift model's structure and learnt coefficients are
 //! biased (measured on the JSBSim test bed: -1.3 deg on a turbulent loiter, 6 deg in calm
 //! S-turns), while the kinematic AoA is unbiased on average but carries the vertical gusts.
@@ -25,6 +29,7 @@
 //! [`RecommendedConfig::max_bias_sigma_rad`]; otherwise the kinematic angle is, with a
 //! sigma that includes the measured gust scatter.
 
+use super::lift_inversion::{LiftInversion, LiftInversionConfig};
 use super::px4_wind::{Px4Wind, Px4WindConfig};
 use super::wenz2016::{self, Wenz2016, Wenz2016Config};
 use super::{AircraftInfo, Estimate, Estimator, Health, SensorFrame, Uncertain};
@@ -119,6 +124,12 @@ pub struct RecommendedConfig {
     pub wind: Px4WindConfig,
     /// The turbulence EKF (lateral variant).
     pub lift: Wenz2016Config,
+    /// The lift inversion learns from the kinematic AoA from this long after the wind
+    /// filter started, s.
+    pub learn_after_s: f64,
+    /// The lift model inverted for AoA, where mass and wing area are known: the AoA then
+    /// comes from it rather than from the turbulence EKF's bias-corrected angle.
+    pub inversion: Option<LiftInversionConfig>,
 }
 
 impl RecommendedConfig {
@@ -143,6 +154,8 @@ impl RecommendedConfig {
             attitude_error_tau_s: 60.0,
             wind: Px4WindConfig::default(),
             lift: Self::lift_config(info),
+            learn_after_s: 10.0,
+            inversion: LiftInversionConfig::for_aircraft(info),
         }
     }
 }
@@ -286,6 +299,7 @@ pub struct Recommended {
     lift: Wenz2016,
     alpha_bias: BiasFilter,
     beta_bias: BiasFilter,
+    inversion: Option<LiftInversion>,
     sources: Sources,
     last_t_s: Option<f64>,
     last: Option<Estimate>,
@@ -302,6 +316,7 @@ impl Recommended {
             lift: Wenz2016::new(cfg.lift.clone()),
             alpha_bias,
             beta_bias,
+            inversion: cfg.inversion.clone().map(LiftInversion::new),
             sources: Sources::default(),
             last_t_s: None,
             last: None,
@@ -316,57 +331,138 @@ impl Recommended {
         (f(cfg.alpha_ref_rad), f(0.0))
     }
 
-    /// Gust correlation time at the frame's altitude and airspeed, s, for both angles.
+    /// Gust correlation times at the frame's altitude and airspeed, s.
     ///
     /// The horizontal scale: in a banked turn the body z axis leans into the horizontal, so
     /// the kinematic AoA carries the horizontal gusts (and the wind filter's lag behind them)
     /// as well as the vertical ones.
-    fn correlation_s(frame: &SensorFrame, airspeed_mps: f64) -> f64 {
+    ///
+    /// The lift inversion (`vertical`) learns from the flight's whole history, whose error
+    /// is dominated by the vertical gusts: what their mean averages is their integral time
+    /// scale, which for the Dryden vertical spectrum is `L_w / (2 V)` (its spectrum at zero
+    /// frequency is half a first-order process's of the same `L`).
+    /// Returns the noise of the bias filters and that of the lift inversion.
+    fn block_noises(&self, frame: &SensorFrame, airspeed_mps: f64) -> [BlockNoise; 2] {
         let p = mil_f_8785c_params(frame.alt_m.max(0.0), 1.0);
-        let l = p.length_m[0].max(p.length_m[2]);
-        l / airspeed_mps.max(5.0)
+        let v = airspeed_mps.max(5.0);
+        let noise = |corr_s| BlockNoise {
+            block_s: self.cfg.block_s,
+            gust_corr_s: corr_s,
+            attitude_var: self.cfg.attitude_error_rad.powi(2),
+            attitude_corr_s: self.cfg.attitude_error_tau_s,
+            scatter_tau_s: self.cfg.scatter_tau_s,
+        };
+        [
+            noise(p.length_m[0].max(p.length_m[2]) / v),
+            noise(0.5 * p.length_m[2] / v),
+        ]
+    }
+
+    /// The AoA from the lift inversion (where K is known) or from the turbulence EKF's
+    /// angle with its learnt bias, and its source.
+    fn alpha(
+        &mut self,
+        frame: &SensorFrame,
+        w: &Estimate,
+        l: &Estimate,
+        dt: f64,
+        ok: [bool; 2],
+        noises: &[BlockNoise; 2],
+    ) -> (Uncertain, Source) {
+        let [lift_ok, wind_ok] = ok;
+        let noise = &noises[usize::from(self.inversion.is_some())];
+        let kinematic = Uncertain {
+            value: w.alpha_kinematic_rad,
+            sigma: w.alpha_rad.sigma,
+        };
+        let prev = self.sources.alpha;
+        let Some(inv) = self.inversion.as_mut() else {
+            if lift_ok && wind_ok && dt > 0.0 {
+                let (am, ak) = (l.alpha_rad.value, w.alpha_kinematic_rad);
+                self.alpha_bias.add(dt, am, ak - am, noise);
+            }
+            let c = Correction::of_bias(&self.alpha_bias, l.alpha_rad.value);
+            return pick(
+                prev,
+                lift_ok,
+                c,
+                l.alpha_rad,
+                kinematic,
+                &self.cfg,
+                Source::LiftModel,
+            );
+        };
+        let gamma = self.held_gamma.map_or(1.0, |g| g.value);
+        let Some(cl) = inv.cl_raw(frame) else {
+            let c = Correction::of_inversion(inv, gamma, noise);
+            return pick(
+                prev,
+                false,
+                c,
+                l.alpha_rad,
+                kinematic,
+                &self.cfg,
+                Source::LiftModel,
+            );
+        };
+        // the wind triangle's AoA is usable once the wind filter has a wind, before it
+        // calls itself converged (its settling time, 60 s, is for the pitot scale; the AoA
+        // barely depends on the horizontal wind in level flight)
+        let settled = frame.t_s - w.epoch_start_t_s >= self.cfg.learn_after_s;
+        let kinematic_ok = wind_ok || w.health == Health::Initializing;
+        if settled && kinematic_ok {
+            inv.learn(dt, cl, gamma, w.alpha_kinematic_rad, noise);
+        }
+        let model = Uncertain {
+            value: inv.raw_alpha(cl, gamma),
+            sigma: 0.0,
+        };
+        let c = Correction::of_inversion(inv, gamma, noise);
+        pick(
+            prev,
+            true,
+            c,
+            model,
+            kinematic,
+            &self.cfg,
+            Source::LiftModel,
+        )
     }
 
     fn combine(&mut self, frame: &SensorFrame, w: &Estimate, l: &Estimate, dt: f64) -> Estimate {
-        let cfg = &self.cfg;
         let lift_ok = matches!(l.health, Health::Converged | Health::LowExcitation);
         let wind_ok = matches!(w.health, Health::Converged | Health::LowExcitation);
+        let noises = self.block_noises(frame, l.airspeed_mps.value);
         if lift_ok && wind_ok && dt > 0.0 {
-            let noise = BlockNoise {
-                block_s: cfg.block_s,
-                gust_corr_s: Self::correlation_s(frame, l.airspeed_mps.value),
-                attitude_var: cfg.attitude_error_rad.powi(2),
-                attitude_corr_s: cfg.attitude_error_tau_s,
-                scatter_tau_s: cfg.scatter_tau_s,
-            };
-            let (am, ak) = (l.alpha_rad.value, w.alpha_kinematic_rad);
-            self.alpha_bias.add(dt, am, ak - am, &noise);
             let (bm, bk) = (l.beta_rad.value, w.beta_rad.value);
-            self.beta_bias.add(dt, bm, bk - bm, &noise);
+            self.beta_bias.add(dt, bm, bk - bm, &noises[0]);
         }
         let mut e = *l;
-        let (alpha, alpha_src) = pick(
-            self.sources.alpha,
-            lift_ok,
-            &self.alpha_bias,
-            l.alpha_rad,
-            Uncertain {
-                value: w.alpha_kinematic_rad,
-                sigma: w.alpha_rad.sigma,
-            },
-            cfg,
-            Source::LiftModel,
-        );
+        let (alpha, alpha_src) = self.alpha(frame, w, l, dt, [lift_ok, wind_ok], &noises);
+        let cfg = &self.cfg;
         let (beta, beta_src) = pick(
             self.sources.beta,
             lift_ok,
-            &self.beta_bias,
+            Correction::of_bias(&self.beta_bias, l.beta_rad.value),
             l.beta_rad,
             w.beta_rad,
             cfg,
             Source::SideForceModel,
         );
         e.alpha_rad = alpha;
+        if let (Some(inv), Some(ic)) = (&self.inversion, &cfg.inversion) {
+            // the lift model the AoA comes from: C_L0 = b C_La at the gamma in use
+            let gamma = self.held_gamma.map_or(1.0, |g| g.value);
+            let b = inv.offset(gamma, &noises[1]);
+            e.coefficients.c_l0 = Some(Uncertain {
+                value: b.value * ic.cla_per_rad,
+                sigma: b.sigma * ic.cla_per_rad,
+            });
+            e.coefficients.c_lalpha = Some(Uncertain {
+                value: ic.cla_per_rad,
+                sigma: 0.0,
+            });
+        }
         e.alpha_kinematic_rad = w.alpha_kinematic_rad;
         e.beta_rad = beta;
         // the gamma in use: none (the pitot as measured) until the scale was observable
@@ -403,47 +499,76 @@ impl Recommended {
 /// How much better the other source's sigma must be before the recommended angle switches.
 pub const SWITCH_RATIO: f64 = 0.8;
 
-/// Of the bias-corrected model angle and the kinematic angle, the one with the smaller
+/// What a model angle needs added, and how well that is known.
+#[derive(Debug, Clone, Copy)]
+struct Correction {
+    /// Added to the model angle, rad, with its sigma.
+    add: Uncertain,
+    /// Whether anything was learnt yet.
+    learnt: bool,
+    /// Per-frame RMS of kinematic - corrected model, rad.
+    scatter: f64,
+}
+
+impl Correction {
+    fn of_bias(bias: &BiasFilter, model: f64) -> Self {
+        Self {
+            add: bias.correction(model),
+            learnt: bias.blocks > 0,
+            scatter: bias.frame_scatter(),
+        }
+    }
+
+    fn of_inversion(inv: &LiftInversion, gamma: f64, noise: &BlockNoise) -> Self {
+        let b = inv.offset(gamma, noise);
+        Self {
+            add: Uncertain {
+                value: -b.value,
+                sigma: b.sigma,
+            },
+            learnt: inv.learnt(),
+            scatter: inv.frame_scatter(),
+        }
+    }
+}
+
+/// Of the corrected model angle and the kinematic angle, the one with the smaller
 /// sigma: the model's is its correction's sigma with its own short-term sigma (at least
 /// `floor`), the kinematic one's includes the measured scatter of kinematic - model (the
-/// gusts the wind triangle does not see). The model is used only once its bias filter has
-/// learnt from at least one block and its correction is below `max_bias_sigma` or better
+/// gusts the wind triangle does not see). The model is used only once its correction has
+/// learnt from at least one block and is known to better than `max_bias_sigma` or better
 /// than the kinematic angle. Hysteresis: a source in use is kept until the other's sigma is
 /// better by [`SWITCH_RATIO`], so that near the boundary the recommended angle does not jump
 /// between the two (their difference is the model's remaining bias) from frame to frame.
 fn pick(
     prev: Source,
     model_ok: bool,
-    bias: &BiasFilter,
+    c: Correction,
     model: Uncertain,
     kinematic: Uncertain,
     cfg: &RecommendedConfig,
     model_source: Source,
 ) -> (Uncertain, Source) {
     let (floor, max_bias_sigma) = (cfg.model_sigma_floor_rad, cfg.max_bias_sigma_rad);
-    let c = bias.correction(model.value);
-    let model_sigma = (c.sigma.powi(2) + model.sigma.powi(2).max(floor * floor)).sqrt();
-    let kin_sigma = (kinematic.sigma.powi(2) + bias.frame_scatter().powi(2)).sqrt();
-    let learnt = bias.blocks > 0;
+    let model_sigma = (c.add.sigma.powi(2) + model.sigma.powi(2).max(floor * floor)).sqrt();
+    let kin_sigma = (kinematic.sigma.powi(2) + c.scatter.powi(2)).sqrt();
     let ratio = match prev {
         p if p == model_source => 1.0 / SWITCH_RATIO,
         Source::Kinematic => SWITCH_RATIO,
         _ => 1.0,
     };
-    if model_ok && learnt && (c.sigma < max_bias_sigma || model_sigma < ratio * kin_sigma) {
-        let value = model.value + c.value;
+    if model_ok && c.learnt && (c.add.sigma < max_bias_sigma || model_sigma < ratio * kin_sigma) {
         return (
             Uncertain {
-                value,
+                value: model.value + c.add.value,
                 sigma: model_sigma,
             },
             model_source,
         );
     }
-    let value = kinematic.value;
     (
         Uncertain {
-            value,
+            value: kinematic.value,
             sigma: kin_sigma,
         },
         Source::Kinematic,
@@ -488,6 +613,7 @@ impl Estimator for Recommended {
         self.wind.reset();
         self.lift.reset();
         (self.alpha_bias, self.beta_bias) = Self::bias_filters(&self.cfg);
+        self.inversion = self.cfg.inversion.clone().map(LiftInversion::new);
         self.sources = Sources::default();
         self.last_t_s = None;
         self.last = None;
