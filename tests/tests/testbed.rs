@@ -178,7 +178,7 @@ fn recommended_estimate_on_airframes_we_never_tuned_on() {
     println!("| flight | recommended AoA deg | causal floor | vertical-wind floor | model-free AoA | gamma error % (in use) | batch-fit gamma error % |");
     println!("|---|---|---|---|---|---|---|");
     let mut failures = Vec::new();
-    let mut under_half_deg = 0;
+    let (mut under_half_deg, mut sideslip_under_2_deg) = (0, 0);
     for (flight, gamma_true, e) in &all {
         let fl = floors(
             &flights().into_iter().find(|p| name(p) == *flight).unwrap(),
@@ -202,6 +202,7 @@ fn recommended_estimate_on_airframes_we_never_tuned_on() {
             failures.push(format!("{flight}: AoA source shares sum to {share}"));
         }
         under_half_deg += usize::from(alpha <= 0.5);
+        sideslip_under_2_deg += usize::from(rec.beta_rmse_deg.unwrap() <= 2.0);
         // at most half the model-free AoA error on every flight, calm ones included, and
         // within 0.6 deg of what a perfect wind triangle would leave
         if alpha > 0.5 * free {
@@ -245,6 +246,13 @@ fn recommended_estimate_on_airframes_we_never_tuned_on() {
     );
     if under_half_deg < 9 {
         failures.push(format!("AoA <= 0.5 deg on only {under_half_deg} flights"));
+    }
+    // calm flights included: the side-force model is used only where the gusts (measured
+    // by the lift model) make the wind triangle's sideslip worse than the model's
+    if sideslip_under_2_deg < 15 {
+        failures.push(format!(
+            "sideslip <= 2 deg on only {sideslip_under_2_deg} flights"
+        ));
     }
     assert!(failures.is_empty(), "{failures:#?}");
 }

@@ -358,6 +358,19 @@ impl Recommended {
         ]
     }
 
+    /// The lateral gusts' variance in sideslip, rad^2, where the lift inversion measures the
+    /// vertical ones: its per-frame scatter against the kinematic AoA, scaled by
+    /// MIL-F-8785C's ratio of the lateral to the vertical intensity. (The lift model is the
+    /// validated one: a lift curve explains the test bed's true AoA to 0.03-0.10 deg, so the
+    /// AoA scatter is the gusts'; the side-force model has no such validation, and the
+    /// scatter of the two sideslips alone does not tell which of them is wrong.)
+    fn lateral_gust_var(&self, frame: &SensorFrame) -> Option<f64> {
+        let inv = self.inversion.as_ref().filter(|i| i.learnt())?;
+        let p = mil_f_8785c_params(frame.alt_m.max(0.0), 1.0);
+        let ratio = p.sigma_mps[1] / p.sigma_mps[2];
+        Some((inv.frame_scatter() * ratio).powi(2))
+    }
+
     /// The AoA from the lift inversion (where K is known) or from the turbulence EKF's
     /// angle with its learnt bias, and its source.
     fn alpha(
@@ -388,6 +401,7 @@ impl Recommended {
                 c,
                 l.alpha_rad,
                 kinematic,
+                None,
                 &self.cfg,
                 Source::LiftModel,
             );
@@ -401,6 +415,7 @@ impl Recommended {
                 c,
                 l.alpha_rad,
                 kinematic,
+                None,
                 &self.cfg,
                 Source::LiftModel,
             );
@@ -424,6 +439,7 @@ impl Recommended {
             c,
             model,
             kinematic,
+            None,
             &self.cfg,
             Source::LiftModel,
         )
@@ -446,6 +462,7 @@ impl Recommended {
             Correction::of_bias(&self.beta_bias, l.beta_rad.value),
             l.beta_rad,
             w.beta_rad,
+            self.lateral_gust_var(frame),
             cfg,
             Source::SideForceModel,
         );
@@ -546,18 +563,32 @@ fn pick(
     c: Correction,
     model: Uncertain,
     kinematic: Uncertain,
+    gust_var: Option<f64>,
     cfg: &RecommendedConfig,
     model_source: Source,
 ) -> (Uncertain, Source) {
     let (floor, max_bias_sigma) = (cfg.model_sigma_floor_rad, cfg.max_bias_sigma_rad);
-    let model_sigma = (c.add.sigma.powi(2) + model.sigma.powi(2).max(floor * floor)).sqrt();
-    let kin_sigma = (kinematic.sigma.powi(2) + c.scatter.powi(2)).sqrt();
+    let own_var = model.sigma.powi(2).max(floor * floor);
+    let (model_sigma, kin_sigma, by_bias) = match gust_var {
+        // the gusts the kinematic angle misses are known: what the scatter has beyond them
+        // is the model's own error
+        Some(g) => {
+            let kin_var = kinematic.sigma.powi(2) + g;
+            let own = (c.scatter.powi(2) - kin_var).max(own_var);
+            ((c.add.sigma.powi(2) + own).sqrt(), kin_var.sqrt(), false)
+        }
+        None => (
+            (c.add.sigma.powi(2) + own_var).sqrt(),
+            (kinematic.sigma.powi(2) + c.scatter.powi(2)).sqrt(),
+            c.add.sigma < max_bias_sigma,
+        ),
+    };
     let ratio = match prev {
         p if p == model_source => 1.0 / SWITCH_RATIO,
         Source::Kinematic => SWITCH_RATIO,
         _ => 1.0,
     };
-    if model_ok && c.learnt && (c.add.sigma < max_bias_sigma || model_sigma < ratio * kin_sigma) {
+    if model_ok && c.learnt && (by_bias || model_sigma < ratio * kin_sigma) {
         return (
             Uncertain {
                 value: model.value + c.add.value,
