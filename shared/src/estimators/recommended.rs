@@ -400,8 +400,7 @@ impl Recommended {
                 lift_ok,
                 c,
                 l.alpha_rad,
-                kinematic,
-                None,
+                Kinematic::new(kinematic),
                 &self.cfg,
                 Source::LiftModel,
             );
@@ -414,8 +413,7 @@ impl Recommended {
                 false,
                 c,
                 l.alpha_rad,
-                kinematic,
-                None,
+                Kinematic::new(kinematic),
                 &self.cfg,
                 Source::LiftModel,
             );
@@ -438,8 +436,7 @@ impl Recommended {
             true,
             c,
             model,
-            kinematic,
-            None,
+            Kinematic::new(kinematic),
             &self.cfg,
             Source::LiftModel,
         )
@@ -461,8 +458,10 @@ impl Recommended {
             lift_ok,
             Correction::of_bias(&self.beta_bias, l.beta_rad.value),
             l.beta_rad,
-            w.beta_rad,
-            self.lateral_gust_var(frame),
+            Kinematic {
+                angle: w.beta_rad,
+                gust_var: self.lateral_gust_var(frame),
+            },
             cfg,
             Source::SideForceModel,
         );
@@ -516,6 +515,23 @@ impl Recommended {
 /// How much better the other source's sigma must be before the recommended angle switches.
 pub const SWITCH_RATIO: f64 = 0.8;
 
+/// The kinematic (wind-triangle) angle, and the variance of the gusts it misses where that
+/// is known (rad^2).
+#[derive(Debug, Clone, Copy)]
+struct Kinematic {
+    angle: Uncertain,
+    gust_var: Option<f64>,
+}
+
+impl Kinematic {
+    fn new(angle: Uncertain) -> Self {
+        Self {
+            angle,
+            gust_var: None,
+        }
+    }
+}
+
 /// What a model angle needs added, and how well that is known.
 #[derive(Debug, Clone, Copy)]
 struct Correction {
@@ -562,11 +578,11 @@ fn pick(
     model_ok: bool,
     c: Correction,
     model: Uncertain,
-    kinematic: Uncertain,
-    gust_var: Option<f64>,
+    kin: Kinematic,
     cfg: &RecommendedConfig,
     model_source: Source,
 ) -> (Uncertain, Source) {
+    let (kinematic, gust_var) = (kin.angle, kin.gust_var);
     let (floor, max_bias_sigma) = (cfg.model_sigma_floor_rad, cfg.max_bias_sigma_rad);
     let own_var = model.sigma.powi(2).max(floor * floor);
     let (model_sigma, kin_sigma, by_bias) = match gust_var {
