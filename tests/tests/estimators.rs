@@ -45,6 +45,21 @@ fn eval_rows(rows: &[Row], ac: &Aircraft) -> Evaluation {
     )
 }
 
+/// `f` on every seed, on two threads (the machine's two cores), in seed order.
+fn over_seeds<T: Send>(seeds: &[u64], f: impl Fn(u64) -> T + Sync) -> Vec<T> {
+    let f = &f;
+    std::thread::scope(|s| {
+        let handles: Vec<_> = seeds
+            .chunks(seeds.len().div_ceil(2).max(1))
+            .map(|chunk| s.spawn(move || chunk.iter().map(|&seed| f(seed)).collect::<Vec<_>>()))
+            .collect();
+        handles
+            .into_iter()
+            .flat_map(|h| h.join().unwrap())
+            .collect()
+    })
+}
+
 #[derive(Debug, Default)]
 struct Stats {
     alpha: Vec<f64>,
@@ -63,25 +78,9 @@ fn worst(v: &[f64]) -> f64 {
 #[test]
 fn wenz2016_scenario_reproduces_and_beats_the_papers_table_over_20_seeds() {
     let seeds: Vec<u64> = (1..=20).collect();
-    let results: Vec<Evaluation> = std::thread::scope(|s| {
-        let handles: Vec<_> = seeds
-            .chunks(10)
-            .map(|chunk| {
-                s.spawn(move || {
-                    chunk
-                        .iter()
-                        .map(|&seed| {
-                            let (rows, ac) = fly("wenz2016", seed, &[]);
-                            eval_rows(&rows, &ac)
-                        })
-                        .collect::<Vec<_>>()
-                })
-            })
-            .collect();
-        handles
-            .into_iter()
-            .flat_map(|h| h.join().unwrap())
-            .collect()
+    let results: Vec<Evaluation> = over_seeds(&seeds, |seed| {
+        let (rows, ac) = fly("wenz2016", seed, &[]);
+        eval_rows(&rows, &ac)
     });
     let mut stats: BTreeMap<String, Stats> = BTreeMap::new();
     for e in &results {
@@ -158,28 +157,12 @@ fn vertical_wind_floor_deg(rows: &[Row], from_s: f64) -> f64 {
 #[test]
 fn recommended_on_wenz2016_seeds_never_tuned_on() {
     let seeds: Vec<u64> = (101..=120).collect();
-    let results: Vec<(u64, f64, f64, f64)> = std::thread::scope(|s| {
-        let handles: Vec<_> = seeds
-            .chunks(10)
-            .map(|chunk| {
-                s.spawn(move || {
-                    chunk
-                        .iter()
-                        .map(|&seed| {
-                            let (rows, ac) = fly("wenz2016", seed, &[]);
-                            let e = eval_rows(&rows, &ac);
-                            let aoa = |n: &str| e.estimators[n].alpha_rmse_deg.unwrap();
-                            let floor = vertical_wind_floor_deg(&rows, 60.0);
-                            (seed, floor, aoa("recommended"), aoa("wenz2016"))
-                        })
-                        .collect::<Vec<_>>()
-                })
-            })
-            .collect();
-        handles
-            .into_iter()
-            .flat_map(|h| h.join().unwrap())
-            .collect()
+    let results: Vec<(u64, f64, f64, f64)> = over_seeds(&seeds, |seed| {
+        let (rows, ac) = fly("wenz2016", seed, &[]);
+        let e = eval_rows(&rows, &ac);
+        let aoa = |n: &str| e.estimators[n].alpha_rmse_deg.unwrap();
+        let floor = vertical_wind_floor_deg(&rows, 60.0);
+        (seed, floor, aoa("recommended"), aoa("wenz2016"))
     });
     println!("seed  floor deg  recommended AoA deg  wenz2016 AoA deg");
     let mut within = 0;
