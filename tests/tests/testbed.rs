@@ -230,6 +230,19 @@ fn recommended_estimate_on_airframes_we_never_tuned_on() {
                 failures.push(format!("{flight}: {q} RMSE {v:.2} > {max}"));
             }
         }
+        // the PX4 port on the same flight: the recommended horizontal wind and airspeed at
+        // least as good (0.02 for rounding and the frames where the sources switch)
+        let px4 = &e.estimators["px4_wind"];
+        for (q, ours, theirs) in [
+            ("airspeed", rec.airspeed_rmse_mps, px4.airspeed_rmse_mps),
+            ("wind N", rec.wind_n_rmse_mps, px4.wind_n_rmse_mps),
+            ("wind E", rec.wind_e_rmse_mps, px4.wind_e_rmse_mps),
+        ] {
+            let (ours, theirs) = (ours.unwrap(), theirs.unwrap());
+            if ours > theirs + 0.02 {
+                failures.push(format!("{flight}: {q} {ours:.2} > px4_wind's {theirs:.2}"));
+            }
+        }
         let tol = if flight.contains("straight") {
             // no heading change: the scale is not observable and must not drift
             0.01

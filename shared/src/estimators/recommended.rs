@@ -29,7 +29,7 @@
 //! [`RecommendedConfig::max_bias_sigma_rad`]; otherwise the kinematic angle is, with a
 //! sigma that includes the measured gust scatter.
 
-use super::lift_inversion::{LiftInversion, LiftInversionConfig};
+use super::lift_inversion::{mean_variance_factor, LiftInversion, LiftInversionConfig};
 use super::px4_wind::{Px4Wind, Px4WindConfig};
 use super::wenz2016::{self, Wenz2016, Wenz2016Config};
 use super::{AircraftInfo, Estimate, Estimator, Health, SensorFrame, Uncertain};
@@ -124,6 +124,14 @@ pub struct RecommendedConfig {
     pub wind: Px4WindConfig,
     /// The turbulence EKF (lateral variant).
     pub lift: Wenz2016Config,
+    /// In turbulence the airspeed is the calibrated pitot itself only while the pitot's
+    /// measured noise is below this, m/s (a noisier pitot is better filtered).
+    pub max_pitot_noise_mps: f64,
+    /// A pitot reading older than this is not the airspeed, s.
+    pub max_pitot_age_s: f64,
+    /// Below this horizontal gust intensity (m/s) the wind is the pitot + GNSS filter's
+    /// steady wind rather than the turbulence filter's.
+    pub calm_gust_mps: f64,
     /// The lift inversion learns from the kinematic AoA from this long after the wind
     /// filter started, s.
     pub learn_after_s: f64,
@@ -155,6 +163,13 @@ impl RecommendedConfig {
             wind: Px4WindConfig::default(),
             lift: Self::lift_config(info),
             learn_after_s: 10.0,
+            // measured on the test bed: in calm S-turns (gusts about 0.1 m/s by this
+            // measure) the turbulence filter's wind is 0.3-0.5 m/s off, the steady wind
+            // 0.1-0.25; with any turbulence (0.45 m/s and more) the turbulence filter's is
+            // the better one
+            calm_gust_mps: 0.25,
+            max_pitot_noise_mps: 0.2,
+            max_pitot_age_s: 0.5,
             inversion: LiftInversionConfig::for_aircraft(info),
         }
     }
@@ -291,6 +306,13 @@ impl BiasFilter {
     }
 }
 
+/// MIL-F-8785C's ratio of the lateral (and longitudinal) to the vertical gust intensity at
+/// the frame's altitude.
+fn lateral_to_vertical(frame: &SensorFrame) -> f64 {
+    let p = mil_f_8785c_params(frame.alt_m.max(0.0), 1.0);
+    p.sigma_mps[1] / p.sigma_mps[2]
+}
+
 /// The recommended estimate.
 #[derive(Debug, Clone)]
 pub struct Recommended {
@@ -304,6 +326,8 @@ pub struct Recommended {
     last_t_s: Option<f64>,
     last: Option<Estimate>,
     held_gamma: Option<Uncertain>,
+    last_pitot: Option<(f64, f64)>,
+    pitot_noise_var: Option<f64>,
     epoch: u32,
 }
 
@@ -321,6 +345,8 @@ impl Recommended {
             last_t_s: None,
             last: None,
             held_gamma: None,
+            last_pitot: None,
+            pitot_noise_var: None,
             epoch: 0,
             cfg,
         }
@@ -358,6 +384,51 @@ impl Recommended {
         ]
     }
 
+    /// The pitot reading of the last `max_pitot_age_s` scaled by the gamma in use (1 when
+    /// none), with its sigma (the pitot's measured noise and gamma's), while that noise is
+    /// below `max_pitot_noise_mps`.
+    ///
+    /// Gamma's sigma from the pitot + GNSS filter does not know the gusts: a constant-wind
+    /// fit of the scale carries the mean of the longitudinal gusts over the time it learnt
+    /// (`learnt_s`), `sigma_u / V` times the square root of a Gauss-Markov mean's variance
+    /// factor (test bed: a whole-flight fit is 1.1-1.8 % off on the pitot-scale flights).
+    fn pitot_airspeed(&self, frame: &SensorFrame, learnt_s: f64) -> Option<Uncertain> {
+        let (t, um) = self.last_pitot?;
+        let noise = self.pitot_noise_var?.sqrt();
+        if frame.t_s - t > self.cfg.max_pitot_age_s || noise >= self.cfg.max_pitot_noise_mps {
+            return None;
+        }
+        let g = self.held_gamma.unwrap_or(Uncertain {
+            value: 1.0,
+            sigma: 0.0,
+        });
+        let va = g.value * um;
+        let gust = self.horizontal_gust_sigma_mps(frame, va).unwrap_or(0.0);
+        let p = mil_f_8785c_params(frame.alt_m.max(0.0), 1.0);
+        let t_u = p.length_m[0] / va.max(5.0);
+        let gust_scale = gust / va.max(5.0) * mean_variance_factor(t_u, 1.0, learnt_s).sqrt();
+        Some(Uncertain {
+            value: va,
+            sigma: (g.value * noise).hypot(um * g.sigma.hypot(g.value * gust_scale)),
+        })
+    }
+
+    /// The pitot's noise from successive readings (`(u_k - u_k-1)^2 / 2`: the airspeed
+    /// itself barely changes in the 10-40 ms between them), averaged over `scatter_tau_s`.
+    fn track_pitot_noise(&mut self, t_s: f64, um: f64) {
+        let Some((t0, u0)) = self.last_pitot else {
+            return;
+        };
+        let dt = t_s - t0;
+        if !(dt > 0.0 && dt <= 0.1) {
+            return;
+        }
+        let d2 = 0.5 * (um - u0).powi(2);
+        let a = (dt / self.cfg.scatter_tau_s).clamp(0.0, 1.0);
+        let v = self.pitot_noise_var.get_or_insert(d2);
+        *v += a * (d2 - *v);
+    }
+
     /// The lateral gusts' variance in sideslip, rad^2, where the lift inversion measures the
     /// vertical ones: its per-frame scatter against the kinematic AoA, scaled by
     /// MIL-F-8785C's ratio of the lateral to the vertical intensity. (The lift model is the
@@ -366,9 +437,44 @@ impl Recommended {
     /// scatter of the two sideslips alone does not tell which of them is wrong.)
     fn lateral_gust_var(&self, frame: &SensorFrame) -> Option<f64> {
         let inv = self.inversion.as_ref().filter(|i| i.learnt())?;
-        let p = mil_f_8785c_params(frame.alt_m.max(0.0), 1.0);
-        let ratio = p.sigma_mps[1] / p.sigma_mps[2];
-        Some((inv.frame_scatter() * ratio).powi(2))
+        Some((inv.frame_scatter() * lateral_to_vertical(frame)).powi(2))
+    }
+
+    /// The horizontal gusts' intensity, m/s, from the lift model's AoA scatter against the
+    /// kinematic AoA (the inversion's, or the bias-corrected filter angle's where K is
+    /// unknown) at airspeed `va`; `None` until one has learnt.
+    fn horizontal_gust_sigma_mps(&self, frame: &SensorFrame, va: f64) -> Option<f64> {
+        let scatter = match &self.inversion {
+            Some(inv) => inv.learnt().then(|| inv.frame_scatter()),
+            None => (self.alpha_bias.blocks > 0).then(|| self.alpha_bias.frame_scatter()),
+        }?;
+        Some(scatter * va * lateral_to_vertical(frame))
+    }
+
+    /// The steady wind of the pitot + GNSS filter in calm air (horizontal gusts below
+    /// [`RecommendedConfig::calm_gust_mps`], with hysteresis), where the turbulence
+    /// filter's turbulence states wander with nothing to follow: true when it took it.
+    fn steady_wind_if_calm(
+        &self,
+        prev: Source,
+        frame: &SensorFrame,
+        w: &Estimate,
+        e: &mut Estimate,
+    ) -> bool {
+        let Some(gust) = self.horizontal_gust_sigma_mps(frame, e.airspeed_mps.value) else {
+            return false;
+        };
+        let limit = if prev == Source::PitotGnssFilter {
+            self.cfg.calm_gust_mps / SWITCH_RATIO
+        } else {
+            self.cfg.calm_gust_mps
+        };
+        if gust >= limit {
+            return false;
+        }
+        e.wind_steady_ned_mps = w.wind_steady_ned_mps;
+        e.wind_turb_ned_mps = [0.0, 0.0, 0.0].map(|value| Uncertain { value, sigma: gust });
+        true
     }
 
     /// The AoA from the lift inversion (where K is known) or from the turbulence EKF's
@@ -489,6 +595,7 @@ impl Recommended {
             let va = e.airspeed_mps.value;
             e.airspeed_mps.sigma = e.airspeed_mps.sigma.hypot(va * g.sigma / g.value.max(0.1));
         }
+        let prev_wind = self.sources.wind;
         self.sources = Sources {
             alpha: alpha_src,
             beta: beta_src,
@@ -499,6 +606,14 @@ impl Recommended {
             },
             wind: Source::TurbulenceFilter,
         };
+        if lift_ok && self.steady_wind_if_calm(prev_wind, frame, w, &mut e) {
+            self.sources.wind = Source::PitotGnssFilter;
+        } else if let Some(va) = self.pitot_airspeed(frame, frame.t_s - w.epoch_start_t_s) {
+            // in turbulence the calibrated pitot itself: the turbulence filter's airspeed
+            // lags the gusts (test bed, turbulent loiters: 0.23-0.30 m/s against the pitot's
+            // 0.16-0.25)
+            e.airspeed_mps = va;
+        }
         if !lift_ok {
             // the turbulence filter is not usable: the pitot + GNSS filter's wind and airspeed
             e.wind_steady_ned_mps = w.wind_steady_ned_mps;
@@ -638,6 +753,10 @@ impl Estimator for Recommended {
                 .gamma
                 .filter(|g| g.sigma < self.cfg.max_gamma_sigma);
         }
+        if let Some(p) = frame.pitot_mps {
+            self.track_pitot_noise(frame.t_s, p);
+            self.last_pitot = Some((frame.t_s, p));
+        }
         let mut corrected = *frame;
         if let (Some(g), Some(p)) = (self.held_gamma, frame.pitot_mps) {
             corrected.pitot_mps = Some(g.value * p);
@@ -665,6 +784,8 @@ impl Estimator for Recommended {
         self.last_t_s = None;
         self.last = None;
         self.held_gamma = None;
+        self.last_pitot = None;
+        self.pitot_noise_var = None;
         self.epoch += 1;
     }
 
