@@ -90,6 +90,7 @@ fn floors(p: &std::path::Path, gamma_true: f64) -> Floors {
             va += t.airspeed_mps.unwrap();
         }
     }
+    assert!(m > 0.0, "{}: no truth after 60 s", p.display());
     Floors {
         aoa_causal_deg: (sq / m).sqrt().to_degrees(),
         aoa_vertical_wind_deg: (wd / m).abs().atan2(va / m).to_degrees(),
@@ -98,7 +99,8 @@ fn floors(p: &std::path::Path, gamma_true: f64) -> Floors {
 }
 
 /// Least-squares (Gauss-Newton) fit of a constant horizontal wind and the pitot scale to
-/// `|v_gnss - w| = gamma * pitot` over every pitot sample after 20 s.
+/// `|v_gnss - w| = gamma * pitot` over every pitot sample after 20 s; NaN where the flight
+/// does not determine it (singular normal equations).
 fn batch_gamma(rows: &[airdata::flightlog::Row]) -> f64 {
     let mut v = None;
     let mut samples = Vec::new();
@@ -119,7 +121,10 @@ fn batch_gamma(rows: &[airdata::flightlog::Row]) -> f64 {
             jtj += j * j.transpose();
             jtr += j * res;
         }
-        x -= jtj.try_inverse().unwrap() * jtr;
+        let Some(inv) = jtj.try_inverse() else {
+            return f64::NAN;
+        };
+        x -= inv * jtr;
     }
     x.z
 }

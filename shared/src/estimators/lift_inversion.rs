@@ -18,7 +18,7 @@
 //! the kinematic AoA, so that a pitot scale gamma learnt later applies to the whole history
 //! (`C_L = C_L,pitot / gamma^2`): on a pitot 8 % low gamma changes C_L by 18 %, 0.8 deg.
 
-use super::recommended::BlockNoise;
+use super::bias_filter::BlockNoise;
 use super::{AircraftInfo, SensorFrame, Uncertain};
 
 /// Tuning of the lift inversion.
@@ -46,8 +46,12 @@ pub struct LiftInversionConfig {
 impl LiftInversionConfig {
     /// For an aircraft whose mass and wing area are known; `None` otherwise (no K).
     pub fn for_aircraft(info: &AircraftInfo) -> Option<Self> {
-        let k = info.lift_k_per_m()?;
-        let ar = info.aspect_ratio().unwrap_or(6.0);
+        // a degenerate mass, wing area or density would give an infinite or negative K
+        let k = info.lift_k_per_m().filter(|k| k.is_finite() && *k > 0.0)?;
+        let ar = info
+            .aspect_ratio()
+            .filter(|a| a.is_finite() && *a > 0.5)
+            .unwrap_or(6.0);
         Some(Self {
             lift_k_per_m: k,
             rho_kgm3: info.rho_kgm3,
@@ -60,6 +64,18 @@ impl LiftInversionConfig {
             offset_sigma0_rad: 5f64.to_radians(),
         })
     }
+}
+
+/// Most a frame counts for in the offset's mean, s (a frame after a gap is one frame).
+const MAX_FRAME_WEIGHT_S: f64 = 0.1;
+
+/// Floor of the scatter variances, rad^2 (noise-free or replayed data would give 0).
+const MIN_VAR: f64 = 1e-10;
+
+/// A pitot reading that estimators may use: finite and within 0-150 m/s, as
+/// [`InputGuard`](super::InputGuard) checks it.
+pub fn valid_pitot(p: Option<f64>) -> Option<f64> {
+    p.filter(|p| p.is_finite() && (0.0..=150.0).contains(p))
 }
 
 /// Lifting-line lift slope of a wing of aspect ratio `ar` (Helmbold), 1/rad.
@@ -90,6 +106,7 @@ pub struct LiftInversion {
     sum_alpha: f64,
     // current block of residuals C_L / C_La - alpha_kinematic
     block_sum: f64,
+    block_sum_sq: f64,
     block_n: u32,
     block_t_s: f64,
     var_block: f64,
@@ -108,6 +125,7 @@ impl LiftInversion {
             sum_cl: 0.0,
             sum_alpha: 0.0,
             block_sum: 0.0,
+            block_sum_sq: 0.0,
             block_n: 0,
             block_t_s: 0.0,
             var_block: v0,
@@ -119,14 +137,18 @@ impl LiftInversion {
     /// The lift coefficient of this frame with the raw (unscaled) pitot, if a recent pitot
     /// reading above the minimum airspeed exists. Call once per frame.
     pub fn cl_raw(&mut self, frame: &SensorFrame) -> Option<f64> {
-        if let Some(p) = frame.pitot_mps {
+        if let Some(p) = valid_pitot(frame.pitot_mps) {
             self.last_pitot = Some((frame.t_s, p));
         }
         let (t, v) = self.last_pitot?;
         if frame.t_s - t > self.cfg.max_pitot_age_s || v < self.cfg.min_airspeed_mps {
             return None;
         }
-        let rho_ratio = frame.rho_kgm3.map_or(1.0, |r| r / self.cfg.rho_kgm3);
+        // a measured density outside what any small UAV flies in is not used
+        let rho_ratio = frame
+            .rho_kgm3
+            .filter(|r| (0.3..=1.6).contains(r))
+            .map_or(1.0, |r| r / self.cfg.rho_kgm3);
         let k = self.cfg.lift_k_per_m * rho_ratio;
         Some(-frame.acc_body_mps2[2] / (k * v * v))
     }
@@ -143,33 +165,48 @@ impl LiftInversion {
         if !cl_ok || !alpha_kin.is_finite() || dt_s <= 0.0 {
             return;
         }
+        // one frame's weight: after a gap, not the whole gap's
+        let dt_s = dt_s.min(MAX_FRAME_WEIGHT_S);
         let r = self.raw_alpha(cl_raw, gamma) - alpha_kin;
         let pred = self.offset_value(gamma);
         let a = (dt_s / n.scatter_tau_s).clamp(0.0, 1.0);
         if self.blocks > 0 {
-            self.var_frame += a * ((r - pred).powi(2).min(25.0 * self.var_frame) - self.var_frame);
+            let d2 = (r - pred).powi(2).min(25.0 * self.var_frame);
+            self.var_frame = (self.var_frame + a * (d2 - self.var_frame)).max(MIN_VAR);
         }
         let lambda = (-dt_s / self.cfg.memory_s).exp();
         self.sum_w_s = lambda * self.sum_w_s + dt_s;
         self.sum_cl = lambda * self.sum_cl + dt_s * cl_raw;
         self.sum_alpha = lambda * self.sum_alpha + dt_s * alpha_kin;
         self.block_sum += r;
+        self.block_sum_sq += r * r;
         self.block_n += 1;
         self.block_t_s += dt_s;
         if self.block_t_s < n.block_s {
             return;
         }
-        let y = self.block_sum / f64::from(self.block_n) - pred;
+        let count = f64::from(self.block_n);
+        let mean = self.block_sum / count;
+        let y = mean - pred;
         let t = self.block_t_s;
-        (self.block_sum, self.block_n, self.block_t_s) = (0.0, 0, 0.0);
         if self.blocks == 0 {
-            // the first block sets the scatter's scale; the prior's would be far too wide
-            self.var_block = y * y;
-            self.var_frame = self.var_block;
+            // the first block sets the scatter's scale from its own spread (the prior's would
+            // be far too wide; its mean's distance from the offset, which it made, is ~0):
+            // conservative, a frame's variance is at least a block mean's
+            let within = (self.block_sum_sq / count - mean * mean).max(MIN_VAR);
+            self.var_block = within;
+            self.var_frame = within;
         } else {
             let ab = (t / n.scatter_tau_s).clamp(0.0, 1.0);
-            self.var_block += ab * (y.powi(2).min(25.0 * self.var_block) - self.var_block);
+            let y2 = y.powi(2).min(25.0 * self.var_block);
+            self.var_block = (self.var_block + ab * (y2 - self.var_block)).max(MIN_VAR);
         }
+        (
+            self.block_sum,
+            self.block_sum_sq,
+            self.block_n,
+            self.block_t_s,
+        ) = (0.0, 0.0, 0, 0.0);
         self.blocks += 1;
     }
 
@@ -329,6 +366,59 @@ mod tests {
         );
         // long means: 2 T / W
         assert!((mean_variance_factor(10.0, 1.0, 1e5) - 2e-4).abs() < 1e-6);
+    }
+
+    #[test]
+    fn hostile_input_is_not_learnt() {
+        let mut inv = LiftInversion::new(cfg());
+        let n = noise(8.0);
+        for (i, p) in [f64::NAN, f64::INFINITY, -3.0, 400.0]
+            .into_iter()
+            .enumerate()
+        {
+            let f = frame(f64::from(i as u32), -9.8, p);
+            assert_eq!(inv.cl_raw(&f), None, "pitot {p}");
+        }
+        // a good reading, then a nonsense density: K is not rescaled by it
+        let mut f = frame(10.0, -9.8, 16.0);
+        let cl = inv.cl_raw(&f).unwrap();
+        f.rho_kgm3 = Some(0.0);
+        assert_eq!(inv.cl_raw(&f), Some(cl));
+        for bad in [f64::NAN, f64::INFINITY, 2.0] {
+            inv.learn(0.02, bad, 1.0, 0.05, &n);
+        }
+        inv.learn(0.02, cl, 1.0, f64::NAN, &n);
+        inv.learn(0.0, cl, 1.0, 0.05, &n);
+        assert!(!inv.learnt());
+        assert_eq!(inv.offset(1.0, &n).value, 0.0);
+        // a degenerate aircraft gets no inversion (infinite K) or the default aspect ratio
+        let mut info = AircraftInfo {
+            mass_kg: Some(0.0),
+            wing_area_m2: Some(0.8),
+            wing_span_m: Some(0.0),
+            rho_kgm3: 1.2,
+            model: None,
+        };
+        assert!(LiftInversionConfig::for_aircraft(&info).is_none());
+        info.mass_kg = Some(3.0);
+        let c = LiftInversionConfig::for_aircraft(&info).unwrap();
+        assert!((c.cla_per_rad - helmbold_cla(6.0)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_frame_after_a_gap_counts_as_one_frame() {
+        let c = cfg();
+        let n = noise(8.0);
+        let mut inv = LiftInversion::new(c.clone());
+        let cl = 0.3 + c.cla_per_rad * 0.05;
+        // 100 s of frames whose residual says offset b1, then one after a 1-hour gap with b2
+        for _ in 0..5000 {
+            inv.learn(0.02, cl, 1.0, 0.05 - 0.01, &n);
+        }
+        inv.learn(3600.0, cl, 1.0, 0.05 - 0.2, &n);
+        let b = inv.offset(1.0, &n).value;
+        let b1 = cl / c.cla_per_rad - 0.04;
+        assert!((b - b1).abs() < 0.001, "offset {b} against {b1}");
     }
 
     #[test]

@@ -18,6 +18,7 @@
 //! NaN. GNSS gaps are bridged by an IMU velocity propagator ([`GroundVelocity`]) for a
 //! limited time, then the estimators predict only.
 
+pub mod bias_filter;
 pub mod borup2016;
 pub mod johansen2015;
 pub mod lift_inversion;

@@ -18,7 +18,7 @@
 //! biased (measured on the JSBSim test bed: -1.3 deg on a turbulent loiter, 6 deg in calm
 //! S-turns), while the kinematic AoA is unbiased on average but carries the vertical gusts.
 //! So the model-based angle is corrected by an offset learnt by a small Kalman filter from
-//! 1-s means of the difference kinematic - model ([`BiasFilter`]; it has a slope term
+//! 1-s means of the difference kinematic - model ([`BiasFilter`](super::bias_filter::BiasFilter); it has a slope term
 //! `b1 (alpha_model - alpha_ref)` too, off by default: learnt, it absorbed the gusts, which
 //! correlate with the model angle). Its measurement noise is the
 //! difference's own measured variance, inflated by the number of 1-s means within one
@@ -29,12 +29,14 @@
 //! [`RecommendedConfig::max_bias_sigma_rad`]; otherwise the kinematic angle is, with a
 //! sigma that includes the measured gust scatter.
 
-use super::lift_inversion::{mean_variance_factor, LiftInversion, LiftInversionConfig};
+use super::bias_filter::{BiasFilter, BlockNoise};
+use super::lift_inversion::{
+    mean_variance_factor, valid_pitot, LiftInversion, LiftInversionConfig,
+};
 use super::px4_wind::{Px4Wind, Px4WindConfig};
 use super::wenz2016::{self, Wenz2016, Wenz2016Config};
 use super::{AircraftInfo, Estimate, Estimator, Health, SensorFrame, Uncertain};
 use crate::sim::wind::mil_f_8785c_params;
-use nalgebra::{Matrix2, Vector2};
 use serde::Serialize;
 
 /// Where a recommended quantity comes from.
@@ -195,117 +197,6 @@ impl RecommendedConfig {
     }
 }
 
-/// How the differences kinematic - model are correlated.
-#[derive(Debug, Clone, Copy)]
-pub struct BlockNoise {
-    /// Length of a block, s.
-    pub block_s: f64,
-    /// Correlation time of the gusts, s.
-    pub gust_corr_s: f64,
-    /// Variance of the kinematic angle's attitude error, rad^2.
-    pub attitude_var: f64,
-    /// Its correlation time, s.
-    pub attitude_corr_s: f64,
-    /// Memory of the scatter estimates, s.
-    pub scatter_tau_s: f64,
-}
-
-/// Learns `kinematic - model = b0 + b1 (model - ref)` from block means (a 2-state Kalman
-/// filter with a measured, correlation-inflated measurement variance).
-#[derive(Debug, Clone)]
-pub struct BiasFilter {
-    b: Vector2<f64>,
-    p: Matrix2<f64>,
-    q: [f64; 2],
-    x_ref: f64,
-    // current block
-    sum_d: f64,
-    sum_x: f64,
-    n: u32,
-    block_t_s: f64,
-    // scatter of block-mean residuals and of per-frame differences
-    var_block: f64,
-    var_frame: f64,
-    blocks: u32,
-}
-
-impl BiasFilter {
-    /// A filter with initial sigmas, process noise and reference.
-    pub fn new(sigma0: f64, sigma1: f64, q: [f64; 2], x_ref: f64) -> Self {
-        Self {
-            b: Vector2::zeros(),
-            p: Matrix2::new(sigma0 * sigma0, 0.0, 0.0, sigma1 * sigma1),
-            q,
-            x_ref,
-            sum_d: 0.0,
-            sum_x: 0.0,
-            n: 0,
-            block_t_s: 0.0,
-            var_block: sigma0 * sigma0,
-            var_frame: sigma0 * sigma0,
-            blocks: 0,
-        }
-    }
-
-    /// Adds one frame's model value `x` and difference `d = kinematic - model`; every
-    /// `block_s` the block mean updates the filter. `corr_s` is the correlation time of the
-    /// difference (the gusts'), `tau_s` the memory of the scatter estimates.
-    pub fn add(&mut self, dt_s: f64, x: f64, d: f64, block: &BlockNoise) {
-        let (block_s, corr_s, tau_s) = (block.block_s, block.gust_corr_s, block.scatter_tau_s);
-        let a = (dt_s / tau_s).clamp(0.0, 1.0);
-        let pred = self.b[0] + self.b[1] * (x - self.x_ref);
-        self.var_frame += a * ((d - pred).powi(2) - self.var_frame);
-        self.sum_d += d;
-        self.sum_x += x;
-        self.n += 1;
-        self.block_t_s += dt_s;
-        if self.block_t_s < block_s {
-            return;
-        }
-        let n = f64::from(self.n);
-        let (z, xm) = (self.sum_d / n, self.sum_x / n);
-        let t = self.block_t_s;
-        (self.sum_d, self.sum_x, self.n, self.block_t_s) = (0.0, 0.0, 0, 0.0);
-        self.p[(0, 0)] += self.q[0] * t;
-        self.p[(1, 1)] += self.q[1] * t;
-        let h = Vector2::new(1.0, xm - self.x_ref);
-        let y = z - h.dot(&self.b);
-        // measured scatter of block means (robust start: the prior's), inflated by the
-        // number of blocks within one correlation time
-        let ab = (t / tau_s).clamp(0.0, 1.0);
-        self.var_block += ab * (y.powi(2).min(25.0 * self.var_block) - self.var_block);
-        self.blocks += 1;
-        // the attitude error is part of the measured scatter but correlated for longer
-        let var_att = block.attitude_var.min(self.var_block);
-        let var_gust = (self.var_block - var_att).max(1e-10);
-        let r =
-            var_gust * (1.0 + 2.0 * corr_s / t) + var_att * (1.0 + 2.0 * block.attitude_corr_s / t);
-        let ph = self.p * h;
-        let s = h.dot(&ph) + r;
-        if y * y > 25.0 * s {
-            return;
-        }
-        let k = ph / s;
-        self.b += k * y;
-        self.p -= k * ph.transpose();
-        self.p = (self.p + self.p.transpose()) * 0.5;
-    }
-
-    /// The correction at model value `x` and its sigma.
-    pub fn correction(&self, x: f64) -> Uncertain {
-        let h = Vector2::new(1.0, x - self.x_ref);
-        Uncertain {
-            value: h.dot(&self.b),
-            sigma: h.dot(&(self.p * h)).max(0.0).sqrt(),
-        }
-    }
-
-    /// Per-frame RMS of kinematic - corrected model: the kinematic angle's scatter.
-    pub fn frame_scatter(&self) -> f64 {
-        self.var_frame.max(0.0).sqrt()
-    }
-}
-
 /// MIL-F-8785C's ratio of the lateral (and longitudinal) to the vertical gust intensity at
 /// the frame's altitude.
 fn lateral_to_vertical(frame: &SensorFrame) -> f64 {
@@ -328,6 +219,8 @@ pub struct Recommended {
     held_gamma: Option<Uncertain>,
     last_pitot: Option<(f64, f64)>,
     pitot_noise_var: Option<f64>,
+    last_gnss_t_s: Option<f64>,
+    gamma_since_t_s: Option<f64>,
     epoch: u32,
 }
 
@@ -347,6 +240,8 @@ impl Recommended {
             held_gamma: None,
             last_pitot: None,
             pitot_noise_var: None,
+            last_gnss_t_s: None,
+            gamma_since_t_s: None,
             epoch: 0,
             cfg,
         }
@@ -395,7 +290,8 @@ impl Recommended {
     fn pitot_airspeed(&self, frame: &SensorFrame, learnt_s: f64) -> Option<Uncertain> {
         let (t, um) = self.last_pitot?;
         let noise = self.pitot_noise_var?.sqrt();
-        if frame.t_s - t > self.cfg.max_pitot_age_s || noise >= self.cfg.max_pitot_noise_mps {
+        let quiet = noise < self.cfg.max_pitot_noise_mps;
+        if frame.t_s - t > self.cfg.max_pitot_age_s || !quiet {
             return None;
         }
         let g = self.held_gamma.unwrap_or(Uncertain {
@@ -406,11 +302,32 @@ impl Recommended {
         let gust = self.horizontal_gust_sigma_mps(frame, va).unwrap_or(0.0);
         let p = mil_f_8785c_params(frame.alt_m.max(0.0), 1.0);
         let t_u = p.length_m[0] / va.max(5.0);
-        let gust_scale = gust / va.max(5.0) * mean_variance_factor(t_u, 1.0, learnt_s).sqrt();
+        let gust_scale =
+            gust / va.max(5.0) * mean_variance_factor(t_u, self.cfg.block_s, learnt_s).sqrt();
         Some(Uncertain {
             value: va,
             sigma: (g.value * noise).hypot(um * g.sigma.hypot(g.value * gust_scale)),
         })
+    }
+
+    /// How long the gamma in use has been learnt: since it was first taken, or since the
+    /// wind filter started while none is.
+    fn gamma_learnt_s(&self, frame: &SensorFrame, w: &Estimate) -> f64 {
+        frame.t_s - self.gamma_since_t_s.unwrap_or(w.epoch_start_t_s)
+    }
+
+    /// Notes the valid pitot (and its noise) and GNSS readings of an accepted frame.
+    fn track_sensors(&mut self, frame: &SensorFrame) {
+        if let Some(p) = valid_pitot(frame.pitot_mps) {
+            self.track_pitot_noise(frame.t_s, p);
+            self.last_pitot = Some((frame.t_s, p));
+        }
+        let gnss_ok = frame
+            .gnss_vel_ned_mps
+            .is_some_and(|v| v.iter().all(|x| x.is_finite()) && v.norm() <= 150.0);
+        if gnss_ok {
+            self.last_gnss_t_s = Some(frame.t_s);
+        }
     }
 
     /// The pitot's noise from successive readings (`(u_k - u_k-1)^2 / 2`: the airspeed
@@ -446,7 +363,7 @@ impl Recommended {
     fn horizontal_gust_sigma_mps(&self, frame: &SensorFrame, va: f64) -> Option<f64> {
         let scatter = match &self.inversion {
             Some(inv) => inv.learnt().then(|| inv.frame_scatter()),
-            None => (self.alpha_bias.blocks > 0).then(|| self.alpha_bias.frame_scatter()),
+            None => (self.alpha_bias.learnt()).then(|| self.alpha_bias.frame_scatter()),
         }?;
         Some(scatter * va * lateral_to_vertical(frame))
     }
@@ -489,46 +406,42 @@ impl Recommended {
         noises: &[BlockNoise; 2],
     ) -> (Uncertain, Source) {
         let [lift_ok, wind_ok] = ok;
-        let noise = &noises[usize::from(self.inversion.is_some())];
-        let kinematic = Uncertain {
-            value: w.alpha_kinematic_rad,
-            sigma: w.alpha_rad.sigma,
-        };
-        let prev = self.sources.alpha;
-        let Some(inv) = self.inversion.as_mut() else {
+        let Some(mut inv) = self.inversion.take() else {
             if lift_ok && wind_ok && dt > 0.0 {
                 let (am, ak) = (l.alpha_rad.value, w.alpha_kinematic_rad);
-                self.alpha_bias.add(dt, am, ak - am, noise);
+                self.alpha_bias.add(dt, am, ak - am, &noises[0]);
             }
             let c = Correction::of_bias(&self.alpha_bias, l.alpha_rad.value);
-            return pick(
-                prev,
-                lift_ok,
-                c,
-                l.alpha_rad,
-                Kinematic::new(kinematic),
-                &self.cfg,
-                Source::LiftModel,
-            );
+            return self.pick_alpha(lift_ok, c, l.alpha_rad, w);
         };
+        let picked = self.alpha_from_inversion(&mut inv, frame, w, dt, wind_ok, &noises[1]);
+        self.inversion = Some(inv);
+        picked
+    }
+
+    fn alpha_from_inversion(
+        &self,
+        inv: &mut LiftInversion,
+        frame: &SensorFrame,
+        w: &Estimate,
+        dt: f64,
+        wind_ok: bool,
+        noise: &BlockNoise,
+    ) -> (Uncertain, Source) {
         let gamma = self.held_gamma.map_or(1.0, |g| g.value);
         let Some(cl) = inv.cl_raw(frame) else {
+            // no recent pitot: the kinematic angle (the model's value is not used)
             let c = Correction::of_inversion(inv, gamma, noise);
-            return pick(
-                prev,
-                false,
-                c,
-                l.alpha_rad,
-                Kinematic::new(kinematic),
-                &self.cfg,
-                Source::LiftModel,
-            );
+            return self.pick_alpha(false, c, Uncertain::default(), w);
         };
         // the wind triangle's AoA is usable once the wind filter has a wind, before it
         // calls itself converged (its settling time, 60 s, is for the pitot scale; the AoA
         // barely depends on the horizontal wind in level flight)
         let settled = frame.t_s - w.epoch_start_t_s >= self.cfg.learn_after_s;
-        let kinematic_ok = wind_ok || w.health == Health::Initializing;
+        // ... and has a ground velocity (GNSS within the last second: the wind filter
+        // reports `initializing` before it has any, and its AoA is then a placeholder)
+        let gnss_fresh = self.last_gnss_t_s.is_some_and(|t| frame.t_s - t <= 1.0);
+        let kinematic_ok = gnss_fresh && (wind_ok || w.health == Health::Initializing);
         if settled && kinematic_ok {
             inv.learn(dt, cl, gamma, w.alpha_kinematic_rad, noise);
         }
@@ -537,15 +450,71 @@ impl Recommended {
             sigma: 0.0,
         };
         let c = Correction::of_inversion(inv, gamma, noise);
-        pick(
-            prev,
-            true,
-            c,
-            model,
-            Kinematic::new(kinematic),
-            &self.cfg,
-            Source::LiftModel,
-        )
+        self.pick_alpha(true, c, model, w)
+    }
+
+    fn pick_alpha(
+        &self,
+        model_ok: bool,
+        c: Correction,
+        model: Uncertain,
+        w: &Estimate,
+    ) -> (Uncertain, Source) {
+        let kinematic = Uncertain {
+            value: w.alpha_kinematic_rad,
+            sigma: w.alpha_rad.sigma,
+        };
+        let prev = self.sources.alpha;
+        let kin = Kinematic::new(kinematic);
+        pick(prev, model_ok, c, model, kin, &self.cfg, Source::LiftModel)
+    }
+
+    /// The lift model the AoA comes from, where it is the inversion: `C_L0 = b C_La` at
+    /// the gamma in use, and the slope.
+    fn lift_coefficients(&self, e: &mut Estimate, noise: &BlockNoise) {
+        let (Some(inv), Some(ic)) = (&self.inversion, &self.cfg.inversion) else {
+            return;
+        };
+        let gamma = self.held_gamma.map_or(1.0, |g| g.value);
+        let b = inv.offset(gamma, noise);
+        e.coefficients.c_l0 = Some(Uncertain {
+            value: b.value * ic.cla_per_rad,
+            sigma: b.sigma * ic.cla_per_rad,
+        });
+        e.coefficients.c_lalpha = Some(Uncertain {
+            value: ic.cla_per_rad,
+            sigma: 0.0,
+        });
+    }
+
+    /// Wind and airspeed: the turbulence filter's, the steady wind in calm air, the
+    /// calibrated pitot in turbulence, the pitot + GNSS filter's while the turbulence
+    /// filter is not usable. Returns the wind's source.
+    fn wind_and_airspeed(
+        &self,
+        prev: Source,
+        lift_ok: bool,
+        frame: &SensorFrame,
+        w: &Estimate,
+        e: &mut Estimate,
+    ) -> Source {
+        if !lift_ok {
+            e.wind_steady_ned_mps = w.wind_steady_ned_mps;
+            e.wind_turb_ned_mps = w.wind_turb_ned_mps;
+            e.airspeed_mps = w.airspeed_mps;
+            e.health = w.health;
+            return Source::PitotGnssFilter;
+        }
+        if self.steady_wind_if_calm(prev, frame, w, e) {
+            return Source::PitotGnssFilter;
+        }
+        if let Some(va) = self.pitot_airspeed(frame, self.gamma_learnt_s(frame, w)) {
+            // in turbulence the calibrated pitot itself: the turbulence filter's airspeed
+            // lags the gusts (test bed, turbulent loiters: 0.23-0.30 m/s against the pitot's
+            // 0.16-0.25)
+            e.airspeed_mps = va;
+        }
+        Source::TurbulenceFilter
     }
 
     fn combine(&mut self, frame: &SensorFrame, w: &Estimate, l: &Estimate, dt: f64) -> Estimate {
@@ -558,70 +527,42 @@ impl Recommended {
         }
         let mut e = *l;
         let (alpha, alpha_src) = self.alpha(frame, w, l, dt, [lift_ok, wind_ok], &noises);
-        let cfg = &self.cfg;
+        let kin_beta = Kinematic {
+            angle: w.beta_rad,
+            gust_var: self.lateral_gust_var(frame),
+        };
+        let beta_c = Correction::of_bias(&self.beta_bias, l.beta_rad.value);
         let (beta, beta_src) = pick(
             self.sources.beta,
             lift_ok,
-            Correction::of_bias(&self.beta_bias, l.beta_rad.value),
+            beta_c,
             l.beta_rad,
-            Kinematic {
-                angle: w.beta_rad,
-                gust_var: self.lateral_gust_var(frame),
-            },
-            cfg,
+            kin_beta,
+            &self.cfg,
             Source::SideForceModel,
         );
         e.alpha_rad = alpha;
-        if let (Some(inv), Some(ic)) = (&self.inversion, &cfg.inversion) {
-            // the lift model the AoA comes from: C_L0 = b C_La at the gamma in use
-            let gamma = self.held_gamma.map_or(1.0, |g| g.value);
-            let b = inv.offset(gamma, &noises[1]);
-            e.coefficients.c_l0 = Some(Uncertain {
-                value: b.value * ic.cla_per_rad,
-                sigma: b.sigma * ic.cla_per_rad,
-            });
-            e.coefficients.c_lalpha = Some(Uncertain {
-                value: ic.cla_per_rad,
-                sigma: 0.0,
-            });
-        }
+        self.lift_coefficients(&mut e, &noises[1]);
         e.alpha_kinematic_rad = w.alpha_kinematic_rad;
         e.beta_rad = beta;
         // the gamma in use: none (the pitot as measured) until the scale was observable
         e.coefficients.gamma = self.held_gamma;
-        let calibrated = self.held_gamma.is_some();
         if let Some(g) = self.held_gamma {
             // the inner filter's pitot is scaled by gamma: its uncertainty scales the airspeed
             let va = e.airspeed_mps.value;
             e.airspeed_mps.sigma = e.airspeed_mps.sigma.hypot(va * g.sigma / g.value.max(0.1));
         }
-        let prev_wind = self.sources.wind;
+        let wind = self.wind_and_airspeed(self.sources.wind, lift_ok, frame, w, &mut e);
         self.sources = Sources {
             alpha: alpha_src,
             beta: beta_src,
-            airspeed: if calibrated {
+            airspeed: if self.held_gamma.is_some() {
                 Source::PitotCalibrated
             } else {
                 Source::Pitot
             },
-            wind: Source::TurbulenceFilter,
+            wind,
         };
-        if lift_ok && self.steady_wind_if_calm(prev_wind, frame, w, &mut e) {
-            self.sources.wind = Source::PitotGnssFilter;
-        } else if let Some(va) = self.pitot_airspeed(frame, frame.t_s - w.epoch_start_t_s) {
-            // in turbulence the calibrated pitot itself: the turbulence filter's airspeed
-            // lags the gusts (test bed, turbulent loiters: 0.23-0.30 m/s against the pitot's
-            // 0.16-0.25)
-            e.airspeed_mps = va;
-        }
-        if !lift_ok {
-            // the turbulence filter is not usable: the pitot + GNSS filter's wind and airspeed
-            e.wind_steady_ned_mps = w.wind_steady_ned_mps;
-            e.wind_turb_ned_mps = w.wind_turb_ned_mps;
-            e.airspeed_mps = w.airspeed_mps;
-            e.health = w.health;
-            self.sources.wind = Source::PitotGnssFilter;
-        }
         e.innovations = w.innovations;
         e
     }
@@ -662,7 +603,7 @@ impl Correction {
     fn of_bias(bias: &BiasFilter, model: f64) -> Self {
         Self {
             add: bias.correction(model),
-            learnt: bias.blocks > 0,
+            learnt: bias.learnt(),
             scatter: bias.frame_scatter(),
         }
     }
@@ -680,12 +621,14 @@ impl Correction {
     }
 }
 
-/// Of the corrected model angle and the kinematic angle, the one with the smaller
-/// sigma: the model's is its correction's sigma with its own short-term sigma (at least
-/// `floor`), the kinematic one's includes the measured scatter of kinematic - model (the
-/// gusts the wind triangle does not see). The model is used only once its correction has
-/// learnt from at least one block and is known to better than `max_bias_sigma` or better
-/// than the kinematic angle. Hysteresis: a source in use is kept until the other's sigma is
+/// Of the corrected model angle and the kinematic angle, the one with the smaller sigma.
+/// Where the gusts the wind triangle misses are measured (`kin.gust_var`), the kinematic
+/// sigma includes them and the model's is its correction's with its own error: the
+/// measured scatter of kinematic - model beyond the kinematic variance (at least `floor`).
+/// Otherwise the kinematic sigma includes the whole measured scatter, the model's is its
+/// correction's with `floor`, and the model is also taken while its correction is known to
+/// better than `max_bias_sigma`. The model is used only once its correction has learnt
+/// from at least one block. Hysteresis: a source in use is kept until the other's sigma is
 /// better by [`SWITCH_RATIO`], so that near the boundary the recommended angle does not jump
 /// between the two (their difference is the model's remaining bias) from frame to frame.
 fn pick(
@@ -752,10 +695,11 @@ impl Estimator for Recommended {
                 .coefficients
                 .gamma
                 .filter(|g| g.sigma < self.cfg.max_gamma_sigma);
-        }
-        if let Some(p) = frame.pitot_mps {
-            self.track_pitot_noise(frame.t_s, p);
-            self.last_pitot = Some((frame.t_s, p));
+            if self.held_gamma.is_none() {
+                self.gamma_since_t_s = None;
+            } else if self.gamma_since_t_s.is_none() {
+                self.gamma_since_t_s = Some(frame.t_s);
+            }
         }
         let mut corrected = *frame;
         if let (Some(g), Some(p)) = (self.held_gamma, frame.pitot_mps) {
@@ -770,6 +714,7 @@ impl Estimator for Recommended {
         // time of accepted frames only, as the inner filters count it
         let dt = self.last_t_s.map_or(0.0, |t| (frame.t_s - t).max(0.0));
         self.last_t_s = Some(frame.t_s);
+        self.track_sensors(frame);
         let mut e = self.combine(frame, &w, &l, dt);
         e.epoch = self.epoch;
         super::publish(&mut self.last, e, frame, self.epoch, l.rejected)
@@ -786,6 +731,8 @@ impl Estimator for Recommended {
         self.held_gamma = None;
         self.last_pitot = None;
         self.pitot_noise_var = None;
+        self.last_gnss_t_s = None;
+        self.gamma_since_t_s = None;
         self.epoch += 1;
     }
 
@@ -805,64 +752,6 @@ impl Estimator for Recommended {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rand::SeedableRng;
-    use rand_distr::{Distribution, Normal};
-
-    /// Differences kinematic - model = a constant offset plus gust-like noise correlated over
-    /// `corr_s` (first-order Gauss-Markov), at 50 Hz.
-    fn run(offset: f64, sigma: f64, corr_s: f64, seed: u64, seconds: f64) -> BiasFilter {
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-        let n01 = Normal::new(0.0, 1.0).unwrap();
-        let dt = 0.02;
-        let phi = (-dt / corr_s).exp();
-        let mut g = 0.0;
-        let mut f = BiasFilter::new(2f64.to_radians(), 0.0, [0.0, 0.0], 0.05);
-        let noise = BlockNoise {
-            block_s: 1.0,
-            gust_corr_s: corr_s,
-            attitude_var: 0.0,
-            attitude_corr_s: 60.0,
-            scatter_tau_s: 60.0,
-        };
-        for _ in 0..(seconds / dt) as usize {
-            g = phi * g + (1.0 - phi * phi).sqrt() * sigma * n01.sample(&mut rng);
-            f.add(dt, 0.05, offset + g, &noise);
-        }
-        f
-    }
-
-    #[test]
-    fn bias_filter_learns_an_offset_and_its_sigma_is_honest_in_correlated_noise() {
-        let (offset, sigma, corr) = (1f64.to_radians(), 3f64.to_radians(), 8.0);
-        let mut inside = 0;
-        for seed in 0..20 {
-            let f = run(offset, sigma, corr, seed, 600.0);
-            let c = f.correction(0.05);
-            // 600 s of noise correlated over 8 s: about 37 independent samples of 3 deg
-            assert!(
-                c.sigma < 0.8f64.to_radians(),
-                "sigma {}",
-                c.sigma.to_degrees()
-            );
-            assert!(
-                c.sigma > 0.2f64.to_radians(),
-                "sigma {}",
-                c.sigma.to_degrees()
-            );
-            inside += usize::from((c.value - offset).abs() <= 2.0 * c.sigma);
-        }
-        // the sigma must account for the correlation: counted as independent, the 600 1-s
-        // means would claim about a quarter of it
-        assert!(inside >= 16, "{inside} of 20 within 2 sigma");
-    }
-
-    #[test]
-    fn bias_filter_without_data_keeps_its_prior() {
-        let f = BiasFilter::new(2f64.to_radians(), 0.0, [0.0, 0.0], 0.05);
-        let c = f.correction(0.1);
-        assert_eq!(c.value, 0.0);
-        assert!((c.sigma - 2f64.to_radians()).abs() < 1e-12);
-    }
 
     #[test]
     fn source_names_are_distinct() {
