@@ -7,7 +7,10 @@
 //!
 //! - [`johansen2015`]: model-free pitot + GNSS Kalman filter (wind NED + pitot scale).
 //! - [`recommended`]: per quantity the estimate the flight's evidence validates, with its
-//!   source (bias-corrected lift model or kinematic AoA, calibrated pitot, turbulence EKF wind).
+//!   source (the lift model inverted, [`lift_inversion`], or the kinematic AoA; side-force
+//!   model or kinematic sideslip; calibrated pitot; turbulence EKF or steady wind), chosen
+//!   by the gusts the lift model measures; [`bias_filter`] learns a model angle's bias where
+//!   the lift model cannot be inverted.
 //! - [`px4_wind`]: PX4's airspeed-selector wind estimator (wind NE + airspeed scale EKF,
 //!   airspeed and zero-sideslip fusion).
 //! - [`wenz2016`]: the 9-state EKF of seed 000, and its lateral extension.
