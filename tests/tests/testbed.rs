@@ -154,12 +154,13 @@ fn row(flight: &str, est: &str, r: &EstimatorResult) -> String {
     )
 }
 
-fn evaluate_all() -> Vec<(String, f64, Evaluation)> {
+fn evaluate_all() -> Vec<(PathBuf, String, f64, Evaluation)> {
     flights()
-        .iter()
+        .into_iter()
         .map(|p| {
-            let e = ground::eval_cmd::eval_file(p, None).unwrap();
-            (name(p), true_gamma(p), e)
+            let e = ground::eval_cmd::eval_file(&p, None).unwrap();
+            let (n, g) = (name(&p), true_gamma(&p));
+            (p, n, g, e)
         })
         .collect()
 }
@@ -174,7 +175,7 @@ fn recommended_estimate_on_airframes_we_never_tuned_on() {
     println!("| flight | estimator | AoA deg | sideslip deg | airspeed m/s | wind N / E m/s | gamma (end) | within 2 sigma % AoA / beta / V / wind N |");
     println!("|---|---|---|---|---|---|---|---|");
     for held_out in [false, true] {
-        for (flight, _, e) in all.iter().filter(|a| a.0.contains("heldout") == held_out) {
+        for (_, flight, _, e) in all.iter().filter(|a| a.1.contains("heldout") == held_out) {
             for (est, r) in &e.estimators {
                 println!("{}", row(flight, est, r));
             }
@@ -184,11 +185,8 @@ fn recommended_estimate_on_airframes_we_never_tuned_on() {
     println!("|---|---|---|---|---|---|---|");
     let mut failures = Vec::new();
     let (mut under_half_deg, mut sideslip_under_2_deg) = (0, 0);
-    for (flight, gamma_true, e) in &all {
-        let fl = floors(
-            &flights().into_iter().find(|p| name(p) == *flight).unwrap(),
-            *gamma_true,
-        );
+    for (path, flight, gamma_true, e) in &all {
+        let fl = floors(path, *gamma_true);
         let rec = &e.estimators["recommended"];
         let alpha = rmse(e, "recommended", |r| r.alpha_rmse_deg);
         let free = rmse(e, "johansen2015", |r| r.alpha_rmse_deg);

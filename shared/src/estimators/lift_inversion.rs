@@ -19,7 +19,7 @@
 //! (`C_L = C_L,pitot / gamma^2`): on a pitot 8 % low gamma changes C_L by 18 %, 0.8 deg.
 
 use super::bias_filter::BlockNoise;
-use super::{AircraftInfo, SensorFrame, Uncertain};
+use super::{check_pitot, AircraftInfo, SensorFrame, Uncertain};
 
 /// Tuning of the lift inversion.
 #[derive(Debug, Clone, PartialEq)]
@@ -72,13 +72,8 @@ const MAX_FRAME_WEIGHT_S: f64 = 0.1;
 /// Floor of the scatter variances, rad^2 (noise-free or replayed data would give 0).
 const MIN_VAR: f64 = 1e-10;
 
-/// A pitot reading that estimators may use: finite and within 0-150 m/s, as
-/// [`InputGuard`](super::InputGuard) checks it.
-pub fn valid_pitot(p: Option<f64>) -> Option<f64> {
-    p.filter(|p| p.is_finite() && (0.0..=150.0).contains(p))
-}
-
-/// Lifting-line lift slope of a wing of aspect ratio `ar` (Helmbold), 1/rad.
+/// Lifting-line lift slope of a wing of aspect ratio `ar` (Helmbold, low aspect ratio:
+/// `C_La = 2 pi AR / (2 + sqrt(AR^2 + 4))`), 1/rad.
 pub fn helmbold_cla(ar: f64) -> f64 {
     2.0 * std::f64::consts::PI * ar / (2.0 + (ar * ar + 4.0).sqrt())
 }
@@ -137,7 +132,7 @@ impl LiftInversion {
     /// The lift coefficient of this frame with the raw (unscaled) pitot, if a recent pitot
     /// reading above the minimum airspeed exists. Call once per frame.
     pub fn cl_raw(&mut self, frame: &SensorFrame) -> Option<f64> {
-        if let Some(p) = valid_pitot(frame.pitot_mps) {
+        if let Some(p) = frame.pitot_mps.and_then(|p| check_pitot(p).ok()) {
             self.last_pitot = Some((frame.t_s, p));
         }
         let (t, v) = self.last_pitot?;

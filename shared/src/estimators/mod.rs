@@ -333,7 +333,8 @@ pub trait Estimator: Send + Sync + std::fmt::Debug {
     }
 }
 
-/// Why a whole frame was rejected.
+/// Why a frame (or, for [`check_pitot`] and [`check_gnss`], one optional part of it) was
+/// rejected.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum Rejection {
     /// NaN or infinity in IMU, attitude, altitude or time.
@@ -345,6 +346,31 @@ pub enum Rejection {
     /// Time not after the previous frame's.
     #[error("time not increasing")]
     TimeBackwards,
+}
+
+/// Largest pitot reading and GNSS ground speed the estimators take, m/s.
+pub const MAX_SPEED_MPS: f64 = 150.0;
+
+/// A pitot reading the estimators may use: finite, within 0 to [`MAX_SPEED_MPS`].
+pub fn check_pitot(p: f64) -> Result<f64, Rejection> {
+    if !p.is_finite() {
+        Err(Rejection::NonFinite)
+    } else if !(0.0..=MAX_SPEED_MPS).contains(&p) {
+        Err(Rejection::OutOfRange)
+    } else {
+        Ok(p)
+    }
+}
+
+/// A GNSS velocity the estimators may use: finite, at most [`MAX_SPEED_MPS`].
+pub fn check_gnss(v: Vector3<f64>) -> Result<Vector3<f64>, Rejection> {
+    if !v.iter().all(|x| x.is_finite()) {
+        Err(Rejection::NonFinite)
+    } else if v.norm() > MAX_SPEED_MPS {
+        Err(Rejection::OutOfRange)
+    } else {
+        Ok(v)
+    }
 }
 
 /// Input checking shared by the estimators.
@@ -404,28 +430,8 @@ impl InputGuard {
             None => 0.0,
         };
         self.last_t_s = Some(f.t_s);
-        let gnss = f.gnss_vel_ned_mps.and_then(|v| {
-            if !v.iter().all(|x| x.is_finite()) {
-                self.counts.non_finite += 1;
-                None
-            } else if v.norm() > 150.0 {
-                self.counts.out_of_range += 1;
-                None
-            } else {
-                Some(v)
-            }
-        });
-        let pitot = f.pitot_mps.and_then(|p| {
-            if !p.is_finite() {
-                self.counts.non_finite += 1;
-                None
-            } else if !(0.0..=150.0).contains(&p) {
-                self.counts.out_of_range += 1;
-                None
-            } else {
-                Some(p)
-            }
-        });
+        let gnss = f.gnss_vel_ned_mps.and_then(|v| self.counted(check_gnss(v)));
+        let pitot = f.pitot_mps.and_then(|p| self.counted(check_pitot(p)));
         let controls = f.controls.and_then(|c| {
             let vals = [c.aileron_rad, c.elevator_rad, c.rudder_rad, c.throttle];
             if !vals.iter().all(|v| v.is_finite()) {
@@ -446,6 +452,21 @@ impl InputGuard {
             pitot_mps: pitot,
             controls,
         })
+    }
+
+    /// The value, or `None` with the rejection counted.
+    fn counted<T>(&mut self, checked: Result<T, Rejection>) -> Option<T> {
+        match checked {
+            Ok(v) => Some(v),
+            Err(Rejection::NonFinite) => {
+                self.counts.non_finite += 1;
+                None
+            }
+            Err(_) => {
+                self.counts.out_of_range += 1;
+                None
+            }
+        }
     }
 
     /// Forgets the time of the last frame (after a reset).

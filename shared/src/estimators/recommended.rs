@@ -30,12 +30,12 @@
 //! sigma that includes the measured gust scatter.
 
 use super::bias_filter::{BiasFilter, BlockNoise};
-use super::lift_inversion::{
-    mean_variance_factor, valid_pitot, LiftInversion, LiftInversionConfig,
-};
+use super::lift_inversion::{mean_variance_factor, LiftInversion, LiftInversionConfig};
 use super::px4_wind::{Px4Wind, Px4WindConfig};
 use super::wenz2016::{self, Wenz2016, Wenz2016Config};
-use super::{AircraftInfo, Estimate, Estimator, Health, SensorFrame, Uncertain};
+use super::{
+    check_gnss, check_pitot, AircraftInfo, Estimate, Estimator, Health, SensorFrame, Uncertain,
+};
 use crate::sim::wind::mil_f_8785c_params;
 use serde::Serialize;
 
@@ -197,11 +197,15 @@ impl RecommendedConfig {
     }
 }
 
-/// MIL-F-8785C's ratio of the lateral (and longitudinal) to the vertical gust intensity at
-/// the frame's altitude.
-fn lateral_to_vertical(frame: &SensorFrame) -> f64 {
-    let p = mil_f_8785c_params(frame.alt_m.max(0.0), 1.0);
-    p.sigma_mps[1] / p.sigma_mps[2]
+/// The gust scales of one frame (MIL-F-8785C at its altitude), computed once per frame.
+#[derive(Debug, Clone, Copy)]
+struct Gusts {
+    /// The noise of the bias filters, and that of the lift inversion.
+    blocks: [BlockNoise; 2],
+    /// Ratio of the lateral (and longitudinal) to the vertical gust intensity.
+    lateral_to_vertical: f64,
+    /// Longitudinal scale length L_u, m.
+    length_u_m: f64,
 }
 
 /// The recommended estimate.
@@ -252,18 +256,14 @@ impl Recommended {
         (f(cfg.alpha_ref_rad), f(0.0))
     }
 
-    /// Gust correlation times at the frame's altitude and airspeed, s.
-    ///
-    /// The horizontal scale: in a banked turn the body z axis leans into the horizontal, so
-    /// the kinematic AoA carries the horizontal gusts (and the wind filter's lag behind them)
-    /// as well as the vertical ones.
-    ///
-    /// The lift inversion (`vertical`) learns from the flight's whole history, whose error
+    /// The frame's gust scales. The bias filters' correlation time is the horizontal scale:
+    /// in a banked turn the body z axis leans into the horizontal, so the kinematic AoA
+    /// carries the horizontal gusts (and the wind filter's lag behind them) as well as the
+    /// vertical ones. The lift inversion learns from the flight's whole history, whose error
     /// is dominated by the vertical gusts: what their mean averages is their integral time
     /// scale, which for the Dryden vertical spectrum is `L_w / (2 V)` (its spectrum at zero
     /// frequency is half a first-order process's of the same `L`).
-    /// Returns the noise of the bias filters and that of the lift inversion.
-    fn block_noises(&self, frame: &SensorFrame, airspeed_mps: f64) -> [BlockNoise; 2] {
+    fn gusts(&self, frame: &SensorFrame, airspeed_mps: f64) -> Gusts {
         let p = mil_f_8785c_params(frame.alt_m.max(0.0), 1.0);
         let v = airspeed_mps.max(5.0);
         let noise = |corr_s| BlockNoise {
@@ -273,10 +273,22 @@ impl Recommended {
             attitude_corr_s: self.cfg.attitude_error_tau_s,
             scatter_tau_s: self.cfg.scatter_tau_s,
         };
-        [
-            noise(p.length_m[0].max(p.length_m[2]) / v),
-            noise(0.5 * p.length_m[2] / v),
-        ]
+        Gusts {
+            blocks: [
+                noise(p.length_m[0].max(p.length_m[2]) / v),
+                noise(0.5 * p.length_m[2] / v),
+            ],
+            lateral_to_vertical: p.sigma_mps[1] / p.sigma_mps[2],
+            length_u_m: p.length_m[0],
+        }
+    }
+
+    /// The gamma in use, and 1 (exact) while none is.
+    fn gamma_in_use(&self) -> Uncertain {
+        self.held_gamma.unwrap_or(Uncertain {
+            value: 1.0,
+            sigma: 0.0,
+        })
     }
 
     /// The pitot reading of the last `max_pitot_age_s` scaled by the gamma in use (1 when
@@ -287,21 +299,17 @@ impl Recommended {
     /// fit of the scale carries the mean of the longitudinal gusts over the time it learnt
     /// (`learnt_s`), `sigma_u / V` times the square root of a Gauss-Markov mean's variance
     /// factor (test bed: a whole-flight fit is 1.1-1.8 % off on the pitot-scale flights).
-    fn pitot_airspeed(&self, frame: &SensorFrame, learnt_s: f64) -> Option<Uncertain> {
+    fn pitot_airspeed(&self, t_s: f64, gusts: &Gusts, learnt_s: f64) -> Option<Uncertain> {
         let (t, um) = self.last_pitot?;
         let noise = self.pitot_noise_var?.sqrt();
         let quiet = noise < self.cfg.max_pitot_noise_mps;
-        if frame.t_s - t > self.cfg.max_pitot_age_s || !quiet {
+        if t_s - t > self.cfg.max_pitot_age_s || !quiet {
             return None;
         }
-        let g = self.held_gamma.unwrap_or(Uncertain {
-            value: 1.0,
-            sigma: 0.0,
-        });
+        let g = self.gamma_in_use();
         let va = g.value * um;
-        let gust = self.horizontal_gust_sigma_mps(frame, va).unwrap_or(0.0);
-        let p = mil_f_8785c_params(frame.alt_m.max(0.0), 1.0);
-        let t_u = p.length_m[0] / va.max(5.0);
+        let gust = self.horizontal_gust_sigma_mps(gusts, va).unwrap_or(0.0);
+        let t_u = gusts.length_u_m / va.max(5.0);
         let gust_scale =
             gust / va.max(5.0) * mean_variance_factor(t_u, self.cfg.block_s, learnt_s).sqrt();
         Some(Uncertain {
@@ -318,14 +326,14 @@ impl Recommended {
 
     /// Notes the valid pitot (and its noise) and GNSS readings of an accepted frame.
     fn track_sensors(&mut self, frame: &SensorFrame) {
-        if let Some(p) = valid_pitot(frame.pitot_mps) {
+        if let Some(p) = frame.pitot_mps.and_then(|p| check_pitot(p).ok()) {
             self.track_pitot_noise(frame.t_s, p);
             self.last_pitot = Some((frame.t_s, p));
         }
-        let gnss_ok = frame
+        if frame
             .gnss_vel_ned_mps
-            .is_some_and(|v| v.iter().all(|x| x.is_finite()) && v.norm() <= 150.0);
-        if gnss_ok {
+            .is_some_and(|v| check_gnss(v).is_ok())
+        {
             self.last_gnss_t_s = Some(frame.t_s);
         }
     }
@@ -352,20 +360,20 @@ impl Recommended {
     /// validated one: a lift curve explains the test bed's true AoA to 0.03-0.10 deg, so the
     /// AoA scatter is the gusts'; the side-force model has no such validation, and the
     /// scatter of the two sideslips alone does not tell which of them is wrong.)
-    fn lateral_gust_var(&self, frame: &SensorFrame) -> Option<f64> {
+    fn lateral_gust_var(&self, gusts: &Gusts) -> Option<f64> {
         let inv = self.inversion.as_ref().filter(|i| i.learnt())?;
-        Some((inv.frame_scatter() * lateral_to_vertical(frame)).powi(2))
+        Some((inv.frame_scatter() * gusts.lateral_to_vertical).powi(2))
     }
 
     /// The horizontal gusts' intensity, m/s, from the lift model's AoA scatter against the
     /// kinematic AoA (the inversion's, or the bias-corrected filter angle's where K is
     /// unknown) at airspeed `va`; `None` until one has learnt.
-    fn horizontal_gust_sigma_mps(&self, frame: &SensorFrame, va: f64) -> Option<f64> {
+    fn horizontal_gust_sigma_mps(&self, gusts: &Gusts, va: f64) -> Option<f64> {
         let scatter = match &self.inversion {
             Some(inv) => inv.learnt().then(|| inv.frame_scatter()),
             None => (self.alpha_bias.learnt()).then(|| self.alpha_bias.frame_scatter()),
         }?;
-        Some(scatter * va * lateral_to_vertical(frame))
+        Some(scatter * va * gusts.lateral_to_vertical)
     }
 
     /// The steady wind of the pitot + GNSS filter in calm air (horizontal gusts below
@@ -374,11 +382,11 @@ impl Recommended {
     fn steady_wind_if_calm(
         &self,
         prev: Source,
-        frame: &SensorFrame,
+        gusts: &Gusts,
         w: &Estimate,
         e: &mut Estimate,
     ) -> bool {
-        let Some(gust) = self.horizontal_gust_sigma_mps(frame, e.airspeed_mps.value) else {
+        let Some(gust) = self.horizontal_gust_sigma_mps(gusts, e.airspeed_mps.value) else {
             return false;
         };
         let limit = if prev == Source::PitotGnssFilter {
@@ -428,7 +436,7 @@ impl Recommended {
         wind_ok: bool,
         noise: &BlockNoise,
     ) -> (Uncertain, Source) {
-        let gamma = self.held_gamma.map_or(1.0, |g| g.value);
+        let gamma = self.gamma_in_use().value;
         let Some(cl) = inv.cl_raw(frame) else {
             // no recent pitot: the kinematic angle (the model's value is not used)
             let c = Correction::of_inversion(inv, gamma, noise);
@@ -475,7 +483,7 @@ impl Recommended {
         let (Some(inv), Some(ic)) = (&self.inversion, &self.cfg.inversion) else {
             return;
         };
-        let gamma = self.held_gamma.map_or(1.0, |g| g.value);
+        let gamma = self.gamma_in_use().value;
         let b = inv.offset(gamma, noise);
         e.coefficients.c_l0 = Some(Uncertain {
             value: b.value * ic.cla_per_rad,
@@ -495,6 +503,7 @@ impl Recommended {
         prev: Source,
         lift_ok: bool,
         frame: &SensorFrame,
+        gusts: &Gusts,
         w: &Estimate,
         e: &mut Estimate,
     ) -> Source {
@@ -505,10 +514,11 @@ impl Recommended {
             e.health = w.health;
             return Source::PitotGnssFilter;
         }
-        if self.steady_wind_if_calm(prev, frame, w, e) {
+        if self.steady_wind_if_calm(prev, gusts, w, e) {
             return Source::PitotGnssFilter;
         }
-        if let Some(va) = self.pitot_airspeed(frame, self.gamma_learnt_s(frame, w)) {
+        let learnt_s = self.gamma_learnt_s(frame, w);
+        if let Some(va) = self.pitot_airspeed(frame.t_s, gusts, learnt_s) {
             // in turbulence the calibrated pitot itself: the turbulence filter's airspeed
             // lags the gusts (test bed, turbulent loiters: 0.23-0.30 m/s against the pitot's
             // 0.16-0.25)
@@ -520,16 +530,17 @@ impl Recommended {
     fn combine(&mut self, frame: &SensorFrame, w: &Estimate, l: &Estimate, dt: f64) -> Estimate {
         let lift_ok = matches!(l.health, Health::Converged | Health::LowExcitation);
         let wind_ok = matches!(w.health, Health::Converged | Health::LowExcitation);
-        let noises = self.block_noises(frame, l.airspeed_mps.value);
+        let gusts = self.gusts(frame, l.airspeed_mps.value);
+        let noises = &gusts.blocks;
         if lift_ok && wind_ok && dt > 0.0 {
             let (bm, bk) = (l.beta_rad.value, w.beta_rad.value);
             self.beta_bias.add(dt, bm, bk - bm, &noises[0]);
         }
         let mut e = *l;
-        let (alpha, alpha_src) = self.alpha(frame, w, l, dt, [lift_ok, wind_ok], &noises);
+        let (alpha, alpha_src) = self.alpha(frame, w, l, dt, [lift_ok, wind_ok], noises);
         let kin_beta = Kinematic {
             angle: w.beta_rad,
-            gust_var: self.lateral_gust_var(frame),
+            gust_var: self.lateral_gust_var(&gusts),
         };
         let beta_c = Correction::of_bias(&self.beta_bias, l.beta_rad.value);
         let (beta, beta_src) = pick(
@@ -552,7 +563,7 @@ impl Recommended {
             let va = e.airspeed_mps.value;
             e.airspeed_mps.sigma = e.airspeed_mps.sigma.hypot(va * g.sigma / g.value.max(0.1));
         }
-        let wind = self.wind_and_airspeed(self.sources.wind, lift_ok, frame, w, &mut e);
+        let wind = self.wind_and_airspeed(self.sources.wind, lift_ok, frame, &gusts, w, &mut e);
         self.sources = Sources {
             alpha: alpha_src,
             beta: beta_src,

@@ -151,8 +151,7 @@ impl Wenz2016Config {
         if let Some(k) = info.lift_k_per_m() {
             c.lift_k_per_m = Some(k);
             let ar = info.aspect_ratio().unwrap_or(6.0);
-            // Helmbold: C_La = 2 pi AR / (2 + sqrt(AR^2 + 4)) (low-aspect-ratio lifting line)
-            let cla = 2.0 * std::f64::consts::PI * ar / (2.0 + (ar * ar + 4.0).sqrt());
+            let cla = super::lift_inversion::helmbold_cla(ar);
             c.x0[CL0] = 0.1;
             c.x0[CLA] = cla;
             c.p0[CL0] = 0.1f64.powi(2);
