@@ -374,6 +374,55 @@ fn garbage_input_is_rejected_counted_and_never_propagated() {
     }
 }
 
+/// The recommended estimate reads the raw frame's pitot for its own noise and airspeed
+/// tracking: NaN, infinite and out-of-range readings must neither freeze it nor move it. On
+/// a test-bed flight (a quiet pitot, so that its airspeed is the calibrated pitot itself).
+#[test]
+fn recommended_is_not_moved_by_bad_pitot_readings() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("testbed/flights/talon_loiter_turb.csv.gz");
+    let reader = airdata::flightlog::FlightLogReader::open(&path).unwrap();
+    let info = AircraftInfo::from_metadata(reader.metadata());
+    let clean: Vec<SensorFrame> = reader.map(|r| SensorFrame::from(&r.unwrap())).collect();
+    let mut frames = clean.clone();
+    let bad = [f64::NAN, f64::INFINITY, -5.0, 400.0];
+    let mut injected = 0;
+    for f in frames.iter_mut().skip(1000).step_by(500) {
+        if f.pitot_mps.is_some() {
+            f.pitot_mps = Some(bad[injected % bad.len()]);
+            injected += 1;
+        }
+    }
+    let new = || {
+        airdata::estimators::recommended::Recommended::new(
+            airdata::estimators::recommended::RecommendedConfig::for_aircraft(&info),
+        )
+    };
+    let (mut est, mut reference) = (new(), new());
+    let (mut diverged, mut worst_mps) = (0, 0.0f64);
+    let mut last = None;
+    for (f, c) in frames.iter().zip(&clean) {
+        let e = est.step(f);
+        let r = reference.step(c);
+        assert!(e.is_finite(), "non-finite estimate at {}", f.t_s);
+        diverged += usize::from(e.health == Health::Diverged);
+        if f.t_s > 60.0 {
+            worst_mps = worst_mps.max((e.airspeed_mps.value - r.airspeed_mps.value).abs());
+        }
+        last = Some(e);
+    }
+    assert!(injected > 10);
+    assert_eq!(diverged, 0, "frames marked diverged");
+    // a dropped reading is the previous one held for 40 ms more
+    assert!(worst_mps < 0.5, "airspeed moved by {worst_mps} m/s");
+    let e = last.unwrap();
+    assert_eq!(
+        e.rejected.non_finite + e.rejected.out_of_range,
+        injected as u64,
+        "bad readings counted"
+    );
+}
+
 #[test]
 fn bad_sparse_values_are_dropped_and_counted() {
     let (rows, ac) = fly("wenz2016", 3, &[]);
