@@ -143,12 +143,24 @@ function update(v) {
   const speed = Math.hypot(w[0], w[1]);
   const from = (Math.atan2(-w[1], -w[0]) * 180 / Math.PI + 360) % 360;
   $(".wind", el).textContent = `${fmt(speed)} m/s from ${fmt(from, 0)}°, down ${fmt(w[2])}`;
+  showSources(el, e.sources);
   $(".gust", el).textContent = fmt(Math.hypot(g[0], g[1], g[2]), 2);
   $(".time", el).textContent = fmt(e.t_s, 1);
   drawCompass($(".compass", el), w, g);
   drawMargin(el, v, e);
   pushSample(card, e);
   card.plot.setData(card.data);
+}
+
+// The recommended estimate's source per quantity, next to each readout (empty for the
+// other estimators, which have one source each).
+function showSources(el, sources) {
+  for (const q of ["airspeed", "alpha", "beta", "wind"]) {
+    const s = sources ? sources[q] : null;
+    const span = $(`.src-${q}`, el);
+    span.textContent = s ? `from ${s.replaceAll("_", " ")}` : "";
+    span.dataset.source = s || "";
+  }
 }
 
 async function restart(id, target, el) {

@@ -1,11 +1,11 @@
-"""Decoder of airdata's wire encoding, version 1 (the Rust side: shared/src/wire.rs).
+"""Decoder of airdata's wire encoding, versions 1 and 2 (the Rust side: shared/src/wire.rs).
 
 Standard library only. Every message starts with `version u8, kind u8`; all numbers are
 little-endian; sensor values are float32, estimates float64. A message of another version
 or kind, a short message or trailing bytes raise WireError.
 
 Raw sensor frame (kind 1), key `airdata/<vehicle>/sensors`, encoding
-`application/x-airdata-frame;v=1`:
+`application/x-airdata-frame;v=2` (the same layout in versions 1 and 2):
 
     version u8, kind u8, flags u8 (1 GNSS, 2 pitot, 4 controls), t_s f64,
     acc_body_mps2 f32 x3 (FRD), gyro_body_radps f32 x3, euler_rad f32 x3 (roll, pitch, yaw),
@@ -13,14 +13,16 @@ Raw sensor frame (kind 1), key `airdata/<vehicle>/sensors`, encoding
     [aileron_rad, elevator_rad, rudder_rad, throttle f32 x4]
 
 Estimate (kind 2), key `airdata/<vehicle>/estimate/<estimator>`, encoding
-`application/x-airdata-estimate;v=1`:
+`application/x-airdata-estimate;v=2`:
 
     version u8, kind u8, estimator id u8, health u8, flags u8 (1 c_l0, 2 c_lalpha, 4 gamma,
-    8 c_ybeta), epoch u32, epoch_start_t_s f64, t_s f64,
+    8 c_ybeta, 16 sources: version 2 only), epoch u32, epoch_start_t_s f64, t_s f64,
     wind_steady_ned_mps (value, sigma) f64 x3, wind_turb_ned_mps (value, sigma) f64 x3,
     airspeed_mps (value, sigma), alpha_rad (value, sigma), alpha_kinematic_rad f64,
     beta_rad (value, sigma), [each coefficient flagged: (value, sigma)],
-    rejected counts u32 x4 (non_finite, out_of_range, time_backwards, gated)
+    rejected counts u32 x4 (non_finite, out_of_range, time_backwards, gated),
+    [sources u8 x4 (alpha, beta, airspeed, wind), codes in SOURCES: the recommended
+    estimate's source per quantity]
 
 Run as a script on a file of messages, each prefixed by its length (u32 little-endian), it
 prints one JSON object per message (this is how the tests compare it with the Rust decoder).
@@ -29,7 +31,8 @@ import json
 import struct
 import sys
 
-WIRE_VERSION = 1
+WIRE_VERSION = 2
+OLDEST_WIRE_VERSION = 1
 KIND_FRAME = 1
 KIND_ESTIMATE = 2
 # position = wire id (shared/src/estimators/mod.rs, ESTIMATOR_NAMES)
@@ -38,10 +41,14 @@ ESTIMATOR_NAMES = ["johansen2015", "wenz2016", "wenz2016_lateral", "borup2016",
 HEALTH = ["initializing", "converged", "low_excitation", "coasting", "diverged",
           "input_rejected", "stability_unproven"]
 COEFFICIENTS = ["c_l0", "c_lalpha", "gamma", "c_ybeta"]
+# position = wire code (shared/src/estimators/recommended.rs, Source::ALL)
+SOURCES = ["none", "kinematic", "lift_model", "side_force_model", "pitot_calibrated",
+           "pitot", "turbulence_filter", "pitot_gnss_filter"]
+F_SOURCES = 16
 
 
 class WireError(ValueError):
-    """A message that is not a valid version-1 airdata message."""
+    """A message that is not a valid airdata message of a version this decoder reads."""
 
 
 class _Reader:
@@ -66,10 +73,11 @@ class _Reader:
 
     def header(self, kind):
         version, found = self.take("BB")
-        if version != WIRE_VERSION:
+        if not OLDEST_WIRE_VERSION <= version <= WIRE_VERSION:
             raise WireError(f"unknown wire version {version}")
         if found != kind:
             raise WireError(f"message kind {found}, expected {kind}")
+        return version
 
     def finish(self):
         if self.pos != len(self.buf):
@@ -99,13 +107,13 @@ def decode_frame(buf):
 def decode_estimate(buf):
     """An estimate as a dict, with the estimator's name."""
     r = _Reader(buf)
-    r.header(KIND_ESTIMATE)
+    version = r.header(KIND_ESTIMATE)
     ident, health, flags = r.take("BBB")
     if ident >= len(ESTIMATOR_NAMES):
         raise WireError(f"unknown estimator id {ident}")
     if health >= len(HEALTH):
         raise WireError(f"invalid health {health}")
-    if flags & ~0x0F:
+    if flags & ~(0x1F if version >= 2 else 0x0F):
         raise WireError(f"invalid flags {flags}")
     e = {"estimator": ESTIMATOR_NAMES[ident], "health": HEALTH[health]}
     e["epoch"] = r.one("I")
@@ -120,6 +128,13 @@ def decode_estimate(buf):
                          for i, n in enumerate(COEFFICIENTS)}
     e["rejected"] = dict(zip(["non_finite", "out_of_range", "time_backwards", "gated"],
                              r.take("IIII")))
+    e["sources"] = None
+    if flags & F_SOURCES:
+        codes = r.take("BBBB")
+        if any(c >= len(SOURCES) for c in codes):
+            raise WireError(f"invalid source codes {codes}")
+        e["sources"] = dict(zip(["alpha", "beta", "airspeed", "wind"],
+                                (SOURCES[c] for c in codes)))
     r.finish()
     return e
 

@@ -268,7 +268,7 @@ pub fn evaluate<'a>(
                     acc.ref_wind[1].add(we[1] - re);
                 }
             }
-            if let Some(src) = est.sources() {
+            if let Some(src) = e.sources {
                 acc.source_frames += 1;
                 for (q, s) in [
                     ("alpha", src.alpha),

@@ -13,12 +13,19 @@
 //! ([`quantize_frame`]), so a ground station that decodes the frame and re-runs the
 //! estimators computes bit-identical estimates.
 //!
-//! **Estimate** (kind 2), 193 to 257 bytes, all values f64 (so that a cross-check compares
-//! exact numbers): `version, kind, estimator id u8, health u8, flags u8, epoch u32, epoch_start_t_s, t_s,
+//! **Estimate** (kind 2), 193 to 261 bytes, all values f64 (so that a cross-check compares
+//! exact numbers): `version, kind, estimator id u8, health u8, flags u8 (1 c_l0, 2 c_lalpha,
+//! 4 gamma, 8 c_ybeta, 16 sources), epoch u32, epoch_start_t_s, t_s,
 //! wind_steady (value, sigma) x3, wind_turb (value, sigma) x3, airspeed (v, s), alpha (v, s),
 //! alpha_kinematic, beta (v, s), [c_l0 (v, s)], [c_lalpha], [gamma], [c_ybeta],
-//! rejected counts u32 x4`. Innovations and observer conditions are not carried.
+//! rejected counts u32 x4, [sources u8 x4: alpha, beta, airspeed, wind]`. A source's code is
+//! its position in [`Source::ALL`]. Innovations and observer conditions are not carried.
+//!
+//! **Versions.** 2 added the sources of the recommended estimate (flag 16). The decoder
+//! reads versions 1 and 2: a version-1 estimate is a version-2 one without sources, and
+//! frames are the same in both.
 
+use crate::estimators::recommended::{Source, Sources};
 use crate::estimators::{
     Coefficients, Estimate, Health, RejectCounts, SensorFrame, Uncertain, ESTIMATOR_NAMES,
 };
@@ -26,12 +33,15 @@ use crate::sim::aero::Controls;
 use nalgebra::Vector3;
 
 /// Schema version of every message.
-pub const WIRE_VERSION: u8 = 1;
+pub const WIRE_VERSION: u8 = 2;
+
+/// The oldest schema version the decoders still read.
+pub const OLDEST_WIRE_VERSION: u8 = 1;
 
 /// The Zenoh encoding (MIME type) of raw frames.
-pub const ENCODING_FRAME: &str = "application/x-airdata-frame;v=1";
+pub const ENCODING_FRAME: &str = "application/x-airdata-frame;v=2";
 /// The Zenoh encoding of estimates.
-pub const ENCODING_ESTIMATE: &str = "application/x-airdata-estimate;v=1";
+pub const ENCODING_ESTIMATE: &str = "application/x-airdata-estimate;v=2";
 
 /// Kinds of messages.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -55,7 +65,7 @@ pub enum WireError {
         got: usize,
     },
     /// A schema version this decoder does not know.
-    #[error("unknown schema version {0} (this decoder reads version {WIRE_VERSION})")]
+    #[error("unknown schema version {0} (this decoder reads versions {OLDEST_WIRE_VERSION} to {WIRE_VERSION})")]
     UnknownVersion(u8),
     /// Another kind of message than expected.
     #[error("message kind {found} where kind {expected} was expected")]
@@ -134,9 +144,10 @@ impl<'a> Reader<'a> {
             sigma: self.f64()?,
         })
     }
-    fn header(&mut self, kind: MessageKind) -> Result<(), WireError> {
+    /// Reads the version and kind; returns the version.
+    fn header(&mut self, kind: MessageKind) -> Result<u8, WireError> {
         let v = self.u8()?;
-        if v != WIRE_VERSION {
+        if !(OLDEST_WIRE_VERSION..=WIRE_VERSION).contains(&v) {
             return Err(WireError::UnknownVersion(v));
         }
         let k = self.u8()?;
@@ -146,7 +157,7 @@ impl<'a> Reader<'a> {
                 found: k,
             });
         }
-        Ok(())
+        Ok(v)
     }
     fn finish(&self) -> Result<(), WireError> {
         match self.buf.len() - self.pos {
@@ -155,6 +166,9 @@ impl<'a> Reader<'a> {
         }
     }
 }
+
+/// Estimate flag: the sources follow the rejected counts.
+const F_SOURCES: u8 = 16;
 
 const F_GNSS: u8 = 1;
 const F_PITOT: u8 = 2;
@@ -308,7 +322,7 @@ pub fn estimator_id(name: &str) -> Option<u8> {
 /// Encodes an estimate of the named estimator (`None` for an unknown name).
 pub fn encode_estimate(estimator: &str, e: &Estimate) -> Option<Vec<u8>> {
     let id = estimator_id(estimator)?;
-    let mut w = Writer(Vec::with_capacity(257));
+    let mut w = Writer(Vec::with_capacity(261));
     w.u8(WIRE_VERSION);
     w.u8(MessageKind::Estimate as u8);
     w.u8(id);
@@ -319,7 +333,7 @@ pub fn encode_estimate(estimator: &str, e: &Estimate) -> Option<Vec<u8>> {
         .iter()
         .enumerate()
         .fold(0u8, |f, (i, p)| f | ((p.is_some() as u8) << i));
-    w.u8(flags);
+    w.u8(flags | if e.sources.is_some() { F_SOURCES } else { 0 });
     w.u32(e.epoch);
     w.f64(e.epoch_start_t_s);
     w.f64(e.t_s);
@@ -341,13 +355,18 @@ pub fn encode_estimate(estimator: &str, e: &Estimate) -> Option<Vec<u8>> {
     for n in [r.non_finite, r.out_of_range, r.time_backwards, r.gated] {
         w.u32(n.min(u32::MAX as u64) as u32);
     }
+    if let Some(s) = e.sources {
+        for q in [s.alpha, s.beta, s.airspeed, s.wind] {
+            w.u8(q.code());
+        }
+    }
     Some(w.0)
 }
 
 /// Decodes an estimate; returns the estimator's name and the estimate.
 pub fn decode_estimate(buf: &[u8]) -> Result<(&'static str, Estimate), WireError> {
     let mut r = Reader { buf, pos: 0 };
-    r.header(MessageKind::Estimate)?;
+    let version = r.header(MessageKind::Estimate)?;
     let id = r.u8()?;
     let name = *ESTIMATOR_NAMES
         .get(id as usize)
@@ -357,7 +376,8 @@ pub fn decode_estimate(buf: &[u8]) -> Result<(&'static str, Estimate), WireError
         })?;
     let health = health_from(r.u8()?)?;
     let flags = r.u8()?;
-    if flags & !0x0f != 0 {
+    let known = if version >= 2 { 0x1f } else { 0x0f };
+    if flags & !known != 0 {
         return Err(WireError::InvalidField {
             field: "flags",
             value: flags as u64,
@@ -397,6 +417,23 @@ pub fn decode_estimate(buf: &[u8]) -> Result<(&'static str, Estimate), WireError
         time_backwards: r.u32()? as u64,
         gated: r.u32()? as u64,
     };
+    if flags & F_SOURCES != 0 {
+        let mut q = [Source::None; 4];
+        for s in q.iter_mut() {
+            let code = r.u8()?;
+            *s = Source::from_code(code).ok_or(WireError::InvalidField {
+                field: "source",
+                value: code as u64,
+            })?;
+        }
+        let [alpha, beta, airspeed, wind] = q;
+        e.sources = Some(Sources {
+            alpha,
+            beta,
+            airspeed,
+            wind,
+        });
+    }
     r.finish()?;
     Ok((name, e))
 }
@@ -494,12 +531,73 @@ mod tests {
         assert!(encode_estimate("nope", &e).is_none());
     }
 
+    fn with_sources() -> Estimate {
+        let mut e = Estimate::empty(12.0, 1);
+        e.sources = Some(Sources {
+            alpha: Source::LiftModel,
+            beta: Source::Kinematic,
+            airspeed: Source::PitotCalibrated,
+            wind: Source::PitotGnssFilter,
+        });
+        e
+    }
+
+    #[test]
+    fn sources_round_trip_and_every_code_is_its_source() {
+        for s in Source::ALL {
+            assert_eq!(Source::from_code(s.code()), Some(s), "{s:?}");
+        }
+        assert_eq!(Source::from_code(Source::ALL.len() as u8), None);
+        let e = with_sources();
+        let bytes = encode_estimate("recommended", &e).unwrap();
+        assert_eq!(bytes.len(), 193 + 4);
+        assert_eq!(bytes[4], F_SOURCES);
+        let (_, back) = decode_estimate(&bytes).unwrap();
+        assert_eq!(back.sources, e.sources);
+        assert_eq!(back, wire_view(&e));
+    }
+
+    #[test]
+    fn version_1_estimates_are_read_without_sources_and_cannot_carry_them() {
+        let mut v1 = encode_estimate("wenz2016", &Estimate::empty(3.0, 0)).unwrap();
+        v1[0] = 1;
+        let (_, back) = decode_estimate(&v1).unwrap();
+        assert_eq!(back, Estimate::empty(3.0, 0));
+        let mut v1_sources = encode_estimate("recommended", &with_sources()).unwrap();
+        v1_sources[0] = 1;
+        assert_eq!(
+            decode_estimate(&v1_sources),
+            Err(WireError::InvalidField {
+                field: "flags",
+                value: F_SOURCES as u64
+            })
+        );
+        let mut bad_source = encode_estimate("recommended", &with_sources()).unwrap();
+        let last = bad_source.len() - 1;
+        bad_source[last] = 99;
+        assert_eq!(
+            decode_estimate(&bad_source),
+            Err(WireError::InvalidField {
+                field: "source",
+                value: 99
+            })
+        );
+        let short = encode_estimate("recommended", &with_sources()).unwrap();
+        assert!(matches!(
+            decode_estimate(&short[..short.len() - 2]),
+            Err(WireError::Truncated { .. })
+        ));
+    }
+
     #[test]
     fn decoder_rejects_bad_messages_with_clear_errors() {
         let good = encode_frame(&frame(true));
-        let mut v2 = good.clone();
-        v2[0] = 2;
-        assert_eq!(decode_frame(&v2), Err(WireError::UnknownVersion(2)));
+        let mut v3 = good.clone();
+        v3[0] = WIRE_VERSION + 1;
+        assert_eq!(decode_frame(&v3), Err(WireError::UnknownVersion(3)));
+        let mut v0 = good.clone();
+        v0[0] = 0;
+        assert_eq!(decode_frame(&v0), Err(WireError::UnknownVersion(0)));
         let mut trailing = good.clone();
         trailing.push(0);
         assert_eq!(decode_frame(&trailing), Err(WireError::TrailingBytes(1)));

@@ -155,6 +155,17 @@ async fn dashboard_shows_both_vehicles_live_and_restarts_an_estimator() {
             .await
             .unwrap();
         assert!(alpha.contains('±'), "{v}: {alpha}");
+        // the recommended estimate names its source next to each readout
+        let src = wait_for("the airspeed's source", Duration::from_secs(10), || async {
+            text(format!("article[data-id='{v}'] .src-airspeed"))
+                .await
+                .filter(|t| !t.is_empty())
+        })
+        .await;
+        assert!(
+            src == "from pitot" || src == "from pitot calibrated",
+            "{v}: {src}"
+        );
         let margin = text(format!("article[data-id='{v}'] .margin-text"))
             .await
             .unwrap();

@@ -72,6 +72,7 @@ fn estimate_json(name: &str, e: &Estimate) -> Value {
             "gamma": c.gamma.as_ref().map(unc), "c_ybeta": c.c_ybeta.as_ref().map(unc)},
         "rejected": {"non_finite": r.non_finite, "out_of_range": r.out_of_range,
             "time_backwards": r.time_backwards, "gated": r.gated},
+        "sources": e.sources.map(|s| serde_json::to_value(s).unwrap()),
     })
 }
 
@@ -114,15 +115,32 @@ fn messages(duration_s: f64) -> Vec<Vec<u8>> {
 #[test]
 fn the_python_decoder_reads_every_message_as_the_rust_one_does() {
     let mut msgs = messages(30.0);
-    // and the errors: a short frame, another version, trailing bytes
+    // version-1 messages are still read (a version-1 estimate has no sources)
+    let old: Vec<Vec<u8>> = msgs[..40].to_vec();
+    for mut m in old {
+        m[0] = 1;
+        if wire::decode_frame(&m).is_ok() || wire::decode_estimate(&m).is_ok() {
+            msgs.push(m);
+        }
+    }
+    // and the errors: a short frame, an unknown version, trailing bytes, a bad source code
     let good = msgs[1].clone();
     msgs.push(good[..good.len() - 1].to_vec());
-    let mut v2 = good.clone();
-    v2[0] = 2;
-    msgs.push(v2);
+    let mut v3 = good.clone();
+    v3[0] = wire::WIRE_VERSION + 1;
+    msgs.push(v3);
     let mut long = good;
     long.push(0);
     msgs.push(long);
+    let recommended = msgs
+        .iter()
+        .find(|m| matches!(wire::decode_estimate(m), Ok((_, e)) if e.sources.is_some()))
+        .cloned()
+        .expect("a recommended estimate with its sources");
+    let mut bad_source = recommended;
+    let last = bad_source.len() - 1;
+    bad_source[last] = 200;
+    msgs.push(bad_source);
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("messages.bin");
     let mut bytes = Vec::new();
@@ -147,7 +165,7 @@ fn the_python_decoder_reads_every_message_as_the_rust_one_does() {
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
     assert_eq!(lines.len(), msgs.len());
-    let (mut frames, mut estimates, mut errors) = (0, 0, 0);
+    let (mut frames, mut estimates, mut errors, mut with_sources) = (0, 0, 0, 0);
     for (m, line) in msgs.iter().zip(&lines) {
         let expected = match (wire::decode_frame(m), wire::decode_estimate(m)) {
             (Ok(f), _) => {
@@ -156,6 +174,7 @@ fn the_python_decoder_reads_every_message_as_the_rust_one_does() {
             }
             (_, Ok((name, e))) => {
                 estimates += 1;
+                with_sources += e.sources.is_some() as usize;
                 json!({"kind": "estimate", "value": estimate_json(name, &e)})
             }
             _ => {
@@ -166,10 +185,10 @@ fn the_python_decoder_reads_every_message_as_the_rust_one_does() {
         };
         assert_eq!(line, &expected);
     }
-    assert_eq!(errors, 3);
+    assert_eq!(errors, 4);
     assert!(
-        frames > 2000 && estimates > 500,
-        "{frames} frames, {estimates} estimates"
+        frames > 2000 && estimates > 500 && with_sources > 50,
+        "{frames} frames, {estimates} estimates, {with_sources} with sources"
     );
 }
 

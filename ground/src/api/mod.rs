@@ -279,7 +279,7 @@ async fn vehicle(
 #[utoipa::path(get, path = "/api/vehicles/{id}/estimates", tag = "estimates",
     params(("id" = String, Path, description = "Vehicle id")),
     responses(
-        (status = 200, description = "`{vehicle, onboard: {estimator: Estimate}, ground: {estimator: Estimate}}`: the latest estimate of every estimator as computed onboard and by the ground copy (Estimate: t_s, epoch, epoch_start_t_s, wind_steady_ned_mps and wind_turb_ned_mps [{value, sigma}; 3], airspeed_mps, alpha_rad, beta_rad {value, sigma}, alpha_kinematic_rad, coefficients, innovations, health, rejected, conditions)", body = Object),
+        (status = 200, description = "`{vehicle, onboard: {estimator: Estimate}, ground: {estimator: Estimate}}`: the latest estimate of every estimator as computed onboard and by the ground copy (Estimate: t_s, epoch, epoch_start_t_s, wind_steady_ned_mps and wind_turb_ned_mps [{value, sigma}; 3], airspeed_mps, alpha_rad, beta_rad {value, sigma}, alpha_kinematic_rad, coefficients, innovations, health, rejected, conditions, sources: {alpha, beta, airspeed, wind} for `recommended`, else null)", body = Object),
         (status = 404, description = "Unknown vehicle", body = ErrorBody)))]
 async fn estimates(
     State(s): State<AppState>,
@@ -391,6 +391,11 @@ pub struct HistorySample {
     pub wind_steady_ned_mps: [f64; 3],
     /// Turbulent wind, NED, m/s.
     pub wind_turb_ned_mps: [f64; 3],
+    /// Where each quantity came from (`recommended` only): `{alpha, beta, airspeed, wind}`,
+    /// each one of `none`, `kinematic`, `lift_model`, `side_force_model`,
+    /// `pitot_calibrated`, `pitot`, `turbulence_filter`, `pitot_gnss_filter`.
+    #[schema(value_type = Option<Object>)]
+    pub sources: Option<airdata::estimators::recommended::Sources>,
     /// The ground copy's estimate of the same frame: alpha, beta (deg), airspeed (m/s),
     /// when it was compared.
     pub ground: Option<GroundSample>,
@@ -424,6 +429,7 @@ impl From<&crate::station::HistoryPoint> for HistorySample {
             airspeed_sigma_mps: e.airspeed_mps.sigma,
             wind_steady_ned_mps: e.wind_steady_ned_mps.map(|u| u.value),
             wind_turb_ned_mps: e.wind_turb_ned_mps.map(|u| u.value),
+            sources: e.sources,
             ground: p.ground.map(|g| GroundSample {
                 alpha_deg: d(g.alpha_rad.value),
                 beta_deg: d(g.beta_rad.value),
@@ -694,6 +700,7 @@ fn snapshot(station: &Station) -> Result<Value, ApiError> {
                             "wind_turb_ned_mps": e.wind_turb_ned_mps.map(|u| u.value),
                             "health": e.health,
                             "epoch": e.epoch,
+                            "sources": e.sources,
                         }),
                     )
                 })
@@ -708,7 +715,7 @@ fn snapshot(station: &Station) -> Result<Value, ApiError> {
 #[utoipa::path(get, path = "/api/stream", tag = "vehicles",
     params(StreamQuery),
     responses(
-        (status = 200, description = "Server-sent events: a `vehicles` event every interval_ms whose data is `{vehicles: [VehicleSummary fields + latest: {estimator: {t_s, airspeed_mps, airspeed_sigma_mps, alpha_deg, alpha_sigma_deg, stall_margin_deg, beta_deg, beta_sigma_deg, wind_steady_ned_mps, wind_turb_ned_mps, health, epoch}}]}`", content_type = "text/event-stream", body = String),
+        (status = 200, description = "Server-sent events: a `vehicles` event every interval_ms whose data is `{vehicles: [VehicleSummary fields + latest: {estimator: {t_s, airspeed_mps, airspeed_sigma_mps, alpha_deg, alpha_sigma_deg, stall_margin_deg, beta_deg, beta_sigma_deg, wind_steady_ned_mps, wind_turb_ned_mps, health, epoch, sources}}]}` (sources: `recommended` only, see HistorySample)", content_type = "text/event-stream", body = String),
         (status = 400, description = "interval_ms out of range", body = ErrorBody)))]
 async fn stream(
     State(s): State<AppState>,

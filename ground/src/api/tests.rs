@@ -309,3 +309,62 @@ async fn wrong_tokens_are_throttled_per_address_with_a_json_429() {
     assert_eq!(status, StatusCode::OK);
     assert_eq!(v["throttled_token_checks"], 1, "{v}");
 }
+
+#[tokio::test]
+async fn the_recommended_sources_are_in_every_view_of_an_estimate() {
+    use airdata::estimators::recommended::{Source, Sources};
+    let st = state();
+    let mut e = airdata::estimators::Estimate::empty(4.0, 0);
+    e.sources = Some(Sources {
+        alpha: Source::LiftModel,
+        beta: Source::Kinematic,
+        airspeed: Source::PitotCalibrated,
+        wind: Source::TurbulenceFilter,
+    });
+    {
+        let mut g = st.station.state.lock().unwrap();
+        let vs = g.vehicles.get_mut("uav-1").unwrap();
+        vs.latest_onboard.insert("recommended".into(), e);
+        vs.latest_onboard.insert(
+            "wenz2016".into(),
+            airdata::estimators::Estimate::empty(4.0, 0),
+        );
+        let h = vs.history.entry("recommended".into()).or_default();
+        h.push_back(crate::station::HistoryPoint {
+            onboard: e,
+            ground: None,
+        });
+    }
+    let want = json!({"alpha": "lift_model", "beta": "kinematic",
+        "airspeed": "pitot_calibrated", "wind": "turbulence_filter"});
+    let snap = snapshot(&st.station).unwrap();
+    assert_eq!(
+        snap["vehicles"][0]["latest"]["recommended"]["sources"],
+        want
+    );
+    assert_eq!(
+        snap["vehicles"][0]["latest"]["wenz2016"]["sources"],
+        Value::Null
+    );
+    let app = app(st);
+    let body = |resp: axum::response::Response| async move {
+        let b = axum::body::to_bytes(resp.into_body(), 1 << 20)
+            .await
+            .unwrap();
+        serde_json::from_slice::<Value>(&b).unwrap()
+    };
+    let resp = app
+        .clone()
+        .oneshot(get("/api/vehicles/uav-1/estimates"))
+        .await
+        .unwrap();
+    assert_eq!(body(resp).await["onboard"]["recommended"]["sources"], want);
+    let resp = app
+        .oneshot(get("/api/vehicles/uav-1/history?estimator=recommended"))
+        .await
+        .unwrap();
+    assert_eq!(
+        body(resp).await["estimators"]["recommended"][0]["sources"],
+        want
+    );
+}

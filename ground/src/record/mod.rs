@@ -37,6 +37,7 @@
 //! | `/world/wind/<estimator>/steady` | Arrows3D | steady wind from the origin, m/s |
 //! | `/world/wind/<estimator>/turbulent` | Arrows3D | gust, from the tip of the steady arrow |
 //! | `/crosscheck/<estimator>` | Scalars | onboard - ground: alpha, beta (deg), airspeed, wind N/E/D (m/s) |
+//! | `/airdata/sources/<estimator>` | TextLog | the recommended estimate's source per quantity, when it changes |
 //! | `/alarms` | TextLog | cross-check alarms (WARN) |
 //! | `/events` | TextLog | flight start, vehicle lost, unrecovered gaps (INFO/WARN) |
 //!
@@ -62,6 +63,7 @@ use file::{check_writable, marker};
 use crate::station::{
     differences, Observation, RecordingBoard, RecordingState, StationObserver, QUANTITIES,
 };
+use airdata::estimators::recommended::Sources;
 use airdata::estimators::{stall_margin, Estimate, SensorFrame};
 use rerun::{RecordingStream, RecordingStreamBuilder};
 use std::collections::BTreeMap;
@@ -154,6 +156,8 @@ struct Flight {
     before_config_over: u64,
     /// Estimators whose series have been named.
     named: std::collections::BTreeSet<String>,
+    /// The last recorded sources per estimator (only the estimator names of the wire: bounded).
+    sources: BTreeMap<String, Sources>,
     /// When the vehicle was lost (the file closes [`LOST_GRACE`] later).
     lost_at: Option<std::time::Instant>,
 }
@@ -192,6 +196,22 @@ impl Flight {
             );
         }
     }
+}
+
+/// A change of the sources of an estimate (`recommended`).
+fn log_sources(rec: &RecordingStream, name: &str, t_s: f64, s: Sources) {
+    at(rec, t_s);
+    let text = format!(
+        "alpha: {}, beta: {}, airspeed: {}, wind: {}",
+        s.alpha.name(),
+        s.beta.name(),
+        s.airspeed.name(),
+        s.wind.name()
+    );
+    let _ = rec.log(
+        format!("/airdata/sources/{name}"),
+        &rerun::TextLog::new(text).with_level(rerun::TextLogLevel::INFO),
+    );
 }
 
 /// One line of the flight's `/events` log.
@@ -450,6 +470,7 @@ impl Recorder {
                 before_config: Vec::new(),
                 before_config_over: 0,
                 named: Default::default(),
+                sources: Default::default(),
                 lost_at: None,
             },
         );
@@ -732,6 +753,11 @@ impl StationObserver for Recorder {
             } => {
                 let first = flight.named.insert(name.to_string());
                 flight.hold_until_aircraft(name, onboard);
+                if let Some(s) = onboard.sources {
+                    if flight.sources.insert(name.to_string(), s) != Some(s) {
+                        log_sources(&flight.rec, name, onboard.t_s, s);
+                    }
+                }
                 if let Some(f) = self.flights.get(vehicle) {
                     self.estimate(f, name, onboard, ground.as_ref(), first);
                 }

@@ -47,6 +47,23 @@ fn a_flight_is_one_file_with_every_sample_and_a_blueprint() {
         });
         if k % 5 == 0 {
             e.t_s = t;
+            let mut rec = e;
+            let src = |alpha| airdata::estimators::recommended::Sources {
+                alpha,
+                ..Default::default()
+            };
+            use airdata::estimators::recommended::Source;
+            rec.sources = Some(match k {
+                0..=30 => src(Source::None),
+                31..=70 => src(Source::Kinematic),
+                _ => src(Source::LiftModel),
+            });
+            r.observe(&Observation::Estimate {
+                vehicle: v.into(),
+                name: "recommended".into(),
+                onboard: rec,
+                ground: None,
+            });
             r.observe(&Observation::Estimate {
                 vehicle: v.into(),
                 name: "wenz2016".into(),
@@ -94,6 +111,8 @@ fn a_flight_is_one_file_with_every_sample_and_a_blueprint() {
     assert_eq!(s.rows["/crosscheck/wenz2016"], 19);
     assert_eq!(s.rows["/alarms"], 1);
     assert_eq!(s.rows["/events"], 3); // start, lost, end
+                                      // the sources of the recommended estimate: once per change
+    assert_eq!(s.rows["/airdata/sources/recommended"], 3);
     assert!(s.static_entities.contains("/airdata/alpha_deg/wenz2016"));
     assert_eq!(
         s.timelines,

@@ -189,6 +189,9 @@ pub struct Estimate {
     pub rejected: RejectCounts,
     /// Stability conditions of a nonlinear observer (`borup2016`), where it has them.
     pub conditions: Option<borup2016::ObserverConditions>,
+    /// Where each quantity came from, for estimators that choose between sources
+    /// (`recommended`).
+    pub sources: Option<recommended::Sources>,
 }
 
 impl Estimate {
@@ -209,6 +212,7 @@ impl Estimate {
             health: Health::Initializing,
             rejected: RejectCounts::default(),
             conditions: None,
+            sources: None,
         }
     }
 
@@ -326,11 +330,6 @@ pub trait Estimator: Send + Sync + std::fmt::Debug {
     fn epoch(&self) -> u32;
     /// The configuration as JSON-compatible text (for status reports).
     fn config_summary(&self) -> String;
-    /// Where each quantity of the last estimate came from, for estimators that choose
-    /// between sources (`recommended`).
-    fn sources(&self) -> Option<recommended::Sources> {
-        None
-    }
 }
 
 /// Why a frame (or, for [`check_pitot`] and [`check_gnss`], one optional part of it) was

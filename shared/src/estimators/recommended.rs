@@ -64,6 +64,28 @@ pub enum Source {
 }
 
 impl Source {
+    /// Every source; a source's position is its wire code ([`crate::wire`]): append only.
+    pub const ALL: [Source; 8] = [
+        Source::None,
+        Source::Kinematic,
+        Source::LiftModel,
+        Source::SideForceModel,
+        Source::PitotCalibrated,
+        Source::Pitot,
+        Source::TurbulenceFilter,
+        Source::PitotGnssFilter,
+    ];
+
+    /// The wire code.
+    pub fn code(self) -> u8 {
+        Self::ALL.iter().position(|s| *s == self).unwrap_or(0) as u8
+    }
+
+    /// The source of a wire code (`None` for an unknown code).
+    pub fn from_code(code: u8) -> Option<Self> {
+        Self::ALL.get(code as usize).copied()
+    }
+
     /// Stable name (JSON, tables).
     pub fn name(self) -> &'static str {
         match self {
@@ -574,6 +596,7 @@ impl Recommended {
             },
             wind,
         };
+        e.sources = Some(self.sources);
         e.innovations = w.innovations;
         e
     }
@@ -753,10 +776,6 @@ impl Estimator for Recommended {
 
     fn config_summary(&self) -> String {
         format!("{:?}", self.cfg)
-    }
-
-    fn sources(&self) -> Option<Sources> {
-        Some(self.sources)
     }
 }
 
