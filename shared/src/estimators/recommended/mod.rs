@@ -37,6 +37,10 @@ use super::{
     check_gnss, check_pitot, AircraftInfo, Estimate, Estimator, Health, SensorFrame, Uncertain,
 };
 use crate::sim::wind::mil_f_8785c_params;
+use choice::{pick, widen_wind_to_air_data, Correction, Kinematic, HEADING_RATE_TAU_S};
+pub use choice::{wind_axes_factor, SWITCH_RATIO};
+
+mod choice;
 use serde::Serialize;
 
 /// Where a recommended quantity comes from.
@@ -247,6 +251,8 @@ pub struct Recommended {
     pitot_noise_var: Option<f64>,
     last_gnss_t_s: Option<f64>,
     gamma_since_t_s: Option<f64>,
+    /// Mean absolute heading rate, rad/s (memory [`HEADING_RATE_TAU_S`]).
+    heading_rate_radps: Option<f64>,
     epoch: u32,
 }
 
@@ -268,6 +274,7 @@ impl Recommended {
             pitot_noise_var: None,
             last_gnss_t_s: None,
             gamma_since_t_s: None,
+            heading_rate_radps: None,
             epoch: 0,
             cfg,
         }
@@ -318,9 +325,10 @@ impl Recommended {
     /// below `max_pitot_noise_mps`.
     ///
     /// Gamma's sigma from the pitot + GNSS filter does not know the gusts: a constant-wind
-    /// fit of the scale carries the mean of the longitudinal gusts over the time it learnt
+    /// fit of the scale carries the longitudinal gusts over the time it learnt
     /// (`learnt_s`), `sigma_u / V` times the square root of a Gauss-Markov mean's variance
-    /// factor (test bed: a whole-flight fit is 1.1-1.8 % off on the pitot-scale flights).
+    /// factor and of [`wind_axes_factor`] (test bed: a whole-flight fit is 1.1-1.8 % off on
+    /// the pitot-scale flights).
     fn pitot_airspeed(&self, t_s: f64, gusts: &Gusts, learnt_s: f64) -> Option<Uncertain> {
         let (t, um) = self.last_pitot?;
         let noise = self.pitot_noise_var?.sqrt();
@@ -332,8 +340,9 @@ impl Recommended {
         let va = g.value * um;
         let gust = self.horizontal_gust_sigma_mps(gusts, va).unwrap_or(0.0);
         let t_u = gusts.length_u_m / va.max(5.0);
-        let gust_scale =
-            gust / va.max(5.0) * mean_variance_factor(t_u, self.cfg.block_s, learnt_s).sqrt();
+        let axes = wind_axes_factor(self.heading_rate_radps.unwrap_or(0.0), t_u);
+        let mean_var = mean_variance_factor(t_u, self.cfg.block_s, learnt_s);
+        let gust_scale = gust / va.max(5.0) * (mean_var * axes).sqrt();
         Some(Uncertain {
             value: va,
             sigma: (g.value * noise).hypot(um * g.sigma.hypot(g.value * gust_scale)),
@@ -358,6 +367,16 @@ impl Recommended {
         {
             self.last_gnss_t_s = Some(frame.t_s);
         }
+    }
+
+    /// The mean absolute heading rate, `(q sin(roll) + r cos(roll)) / cos(pitch)`.
+    fn track_heading_rate(&mut self, frame: &SensorFrame, dt: f64) {
+        let [roll, pitch, _] = frame.euler_rad;
+        let g = frame.gyro_body_radps;
+        let rate = ((g.y * roll.sin() + g.z * roll.cos()) / pitch.cos().max(0.1)).abs();
+        let a = (dt / HEADING_RATE_TAU_S).clamp(0.0, 1.0);
+        let m = self.heading_rate_radps.get_or_insert(rate);
+        *m += a * (rate - *m);
     }
 
     /// The pitot's noise from successive readings (`(u_k - u_k-1)^2 / 2`: the airspeed
@@ -586,6 +605,9 @@ impl Recommended {
             e.airspeed_mps.sigma = e.airspeed_mps.sigma.hypot(va * g.sigma / g.value.max(0.1));
         }
         let wind = self.wind_and_airspeed(self.sources.wind, lift_ok, frame, &gusts, w, &mut e);
+        if wind == Source::TurbulenceFilter {
+            widen_wind_to_air_data(&mut e, frame.euler_rad[2]);
+        }
         self.sources = Sources {
             alpha: alpha_src,
             beta: beta_src,
@@ -600,118 +622,6 @@ impl Recommended {
         e.innovations = w.innovations;
         e
     }
-}
-
-/// How much better the other source's sigma must be before the recommended angle switches.
-pub const SWITCH_RATIO: f64 = 0.8;
-
-/// The kinematic (wind-triangle) angle, and the variance of the gusts it misses where that
-/// is known (rad^2).
-#[derive(Debug, Clone, Copy)]
-struct Kinematic {
-    angle: Uncertain,
-    gust_var: Option<f64>,
-}
-
-impl Kinematic {
-    fn new(angle: Uncertain) -> Self {
-        Self {
-            angle,
-            gust_var: None,
-        }
-    }
-}
-
-/// What a model angle needs added, and how well that is known.
-#[derive(Debug, Clone, Copy)]
-struct Correction {
-    /// Added to the model angle, rad, with its sigma.
-    add: Uncertain,
-    /// Whether anything was learnt yet.
-    learnt: bool,
-    /// Per-frame RMS of kinematic - corrected model, rad.
-    scatter: f64,
-}
-
-impl Correction {
-    fn of_bias(bias: &BiasFilter, model: f64) -> Self {
-        Self {
-            add: bias.correction(model),
-            learnt: bias.learnt(),
-            scatter: bias.frame_scatter(),
-        }
-    }
-
-    fn of_inversion(inv: &LiftInversion, gamma: f64, noise: &BlockNoise) -> Self {
-        let b = inv.offset(gamma, noise);
-        Self {
-            add: Uncertain {
-                value: -b.value,
-                sigma: b.sigma,
-            },
-            learnt: inv.learnt(),
-            scatter: inv.frame_scatter(),
-        }
-    }
-}
-
-/// Of the corrected model angle and the kinematic angle, the one with the smaller sigma.
-/// Where the gusts the wind triangle misses are measured (`kin.gust_var`), the kinematic
-/// sigma includes them and the model's is its correction's with its own error: the
-/// measured scatter of kinematic - model beyond the kinematic variance (at least `floor`).
-/// Otherwise the kinematic sigma includes the whole measured scatter, the model's is its
-/// correction's with `floor`, and the model is also taken while its correction is known to
-/// better than `max_bias_sigma`. The model is used only once its correction has learnt
-/// from at least one block. Hysteresis: a source in use is kept until the other's sigma is
-/// better by [`SWITCH_RATIO`], so that near the boundary the recommended angle does not jump
-/// between the two (their difference is the model's remaining bias) from frame to frame.
-fn pick(
-    prev: Source,
-    model_ok: bool,
-    c: Correction,
-    model: Uncertain,
-    kin: Kinematic,
-    cfg: &RecommendedConfig,
-    model_source: Source,
-) -> (Uncertain, Source) {
-    let (kinematic, gust_var) = (kin.angle, kin.gust_var);
-    let (floor, max_bias_sigma) = (cfg.model_sigma_floor_rad, cfg.max_bias_sigma_rad);
-    let own_var = model.sigma.powi(2).max(floor * floor);
-    let (model_sigma, kin_sigma, by_bias) = match gust_var {
-        // the gusts the kinematic angle misses are known: what the scatter has beyond them
-        // is the model's own error
-        Some(g) => {
-            let kin_var = kinematic.sigma.powi(2) + g;
-            let own = (c.scatter.powi(2) - kin_var).max(own_var);
-            ((c.add.sigma.powi(2) + own).sqrt(), kin_var.sqrt(), false)
-        }
-        None => (
-            (c.add.sigma.powi(2) + own_var).sqrt(),
-            (kinematic.sigma.powi(2) + c.scatter.powi(2)).sqrt(),
-            c.add.sigma < max_bias_sigma,
-        ),
-    };
-    let ratio = match prev {
-        p if p == model_source => 1.0 / SWITCH_RATIO,
-        Source::Kinematic => SWITCH_RATIO,
-        _ => 1.0,
-    };
-    if model_ok && c.learnt && (by_bias || model_sigma < ratio * kin_sigma) {
-        return (
-            Uncertain {
-                value: model.value + c.add.value,
-                sigma: model_sigma,
-            },
-            model_source,
-        );
-    }
-    (
-        Uncertain {
-            value: kinematic.value,
-            sigma: kin_sigma,
-        },
-        Source::Kinematic,
-    )
 }
 
 impl Estimator for Recommended {
@@ -749,6 +659,7 @@ impl Estimator for Recommended {
         let dt = self.last_t_s.map_or(0.0, |t| (frame.t_s - t).max(0.0));
         self.last_t_s = Some(frame.t_s);
         self.track_sensors(frame);
+        self.track_heading_rate(frame, dt);
         let mut e = self.combine(frame, &w, &l, dt);
         e.epoch = self.epoch;
         super::publish(&mut self.last, e, frame, self.epoch, l.rejected)
@@ -767,6 +678,7 @@ impl Estimator for Recommended {
         self.pitot_noise_var = None;
         self.last_gnss_t_s = None;
         self.gamma_since_t_s = None;
+        self.heading_rate_radps = None;
         self.epoch += 1;
     }
 
