@@ -175,10 +175,23 @@ fn rmse(e: &Evaluation, est: &str, q: fn(&EstimatorResult) -> Option<f64>) -> f6
 /// flight's samples or on few of them, so the pooled figure is the calibration measure;
 /// the wind's (a fast error) is also checked per flight. Returns the failures.
 fn coverage_table(all: &[(PathBuf, String, f64, Evaluation)]) -> Vec<String> {
+    const QUANTITIES: [&str; 5] = ["alpha", "beta", "airspeed", "wind_n", "wind_e"];
+    println!(
+        "| flight | recommended within 2 sigma: AoA / sideslip / airspeed / wind N / wind E (%) |"
+    );
+    println!("|---|---|");
+    for (_, flight, _, e) in all {
+        let w = &e.estimators["recommended"].within_2sigma;
+        let cells: Vec<String> = QUANTITIES
+            .iter()
+            .map(|q| format!("{:.0}", 100.0 * w[*q]))
+            .collect();
+        println!("| {flight} | {} |", cells.join(" / "));
+    }
     println!("| recommended within 2 sigma % | tuning flights: pooled (min-max) | held-out flights: pooled (min-max) |");
     println!("|---|---|---|");
     let mut failures = Vec::new();
-    for q in ["alpha", "beta", "airspeed", "wind_n", "wind_e"] {
+    for q in QUANTITIES {
         let mut cells = Vec::new();
         for held_out in [false, true] {
             let v: Vec<f64> = all
