@@ -153,12 +153,17 @@ function update(v) {
 }
 
 // The recommended estimate's source per quantity, next to each readout (empty for the
-// other estimators, which have one source each).
+// other estimators, which have one source each); the API's names in data-source.
+const SOURCE_LABELS = {
+  none: "initialising", kinematic: "wind triangle", lift_model: "lift model",
+  side_force_model: "side-force model", pitot_calibrated: "calibrated pitot", pitot: "pitot",
+  turbulence_filter: "turbulence EKF", pitot_gnss_filter: "pitot+GNSS EKF",
+};
 function showSources(el, sources) {
   for (const q of ["airspeed", "alpha", "beta", "wind"]) {
     const s = sources ? sources[q] : null;
     const span = $(`.src-${q}`, el);
-    span.textContent = s ? `from ${s.replaceAll("_", " ")}` : "";
+    span.textContent = s ? `from ${SOURCE_LABELS[s] || s}` : "";
     span.dataset.source = s || "";
   }
 }

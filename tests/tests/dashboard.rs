@@ -163,7 +163,7 @@ async fn dashboard_shows_both_vehicles_live_and_restarts_an_estimator() {
         })
         .await;
         assert!(
-            src == "from pitot" || src == "from pitot calibrated",
+            src == "from pitot" || src == "from calibrated pitot",
             "{v}: {src}"
         );
         let margin = text(format!("article[data-id='{v}'] .margin-text"))
