@@ -41,7 +41,7 @@ ESTIMATOR_NAMES = ["johansen2015", "wenz2016", "wenz2016_lateral", "borup2016",
 HEALTH = ["initializing", "converged", "low_excitation", "coasting", "diverged",
           "input_rejected", "stability_unproven"]
 COEFFICIENTS = ["c_l0", "c_lalpha", "gamma", "c_ybeta"]
-# position = wire code (shared/src/estimators/recommended.rs, Source::ALL)
+# position = wire code (shared/src/estimators/recommended/mod.rs, Source::ALL)
 SOURCES = ["none", "kinematic", "lift_model", "side_force_model", "pitot_calibrated",
            "pitot", "turbulence_filter", "pitot_gnss_filter"]
 F_SOURCES = 16

@@ -4,7 +4,7 @@
     python3 tests/testbed/validate.py tests/testbed/flights
 
 Round trip (format line, no `aircraft` key, every header name known to
-shared/src/flightlog.rs COLUMN_NAMES, t strictly increasing, required and truth cells filled
+shared/src/flightlog/mod.rs COLUMN_NAMES, t strictly increasing, required and truth cells filled
 and finite on every row, GNSS at 5 Hz and pitot at its rate with empty cells in between,
 groups filled all or none), wind-triangle consistency of the truth columns, specific force
 against finite differences of the true ground velocity, and a flight summary.
@@ -25,7 +25,7 @@ DEG = math.pi / 180
 
 
 def known_columns():
-    src = open(os.path.join(HERE, "..", "..", "shared", "src", "flightlog.rs")).read()
+    src = open(os.path.join(HERE, "..", "..", "shared", "src", "flightlog", "mod.rs")).read()
     block = src[src.index("pub const COLUMN_NAMES"):]
     block = block[:block.index("];")]
     return set(re.findall(r'"([a-z0-9_]+)"', block))

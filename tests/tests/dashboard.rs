@@ -162,10 +162,14 @@ async fn dashboard_shows_both_vehicles_live_and_restarts_an_estimator() {
                 .filter(|t| !t.is_empty())
         })
         .await;
-        assert!(
-            src == "from pitot" || src == "from calibrated pitot",
-            "{v}: {src}"
-        );
+        // (the pitot+GNSS filter's until the turbulence filter converged)
+        let airspeed_sources = [
+            "from pitot",
+            "from calibrated pitot",
+            "from turbulence EKF",
+            "from pitot+GNSS EKF",
+        ];
+        assert!(airspeed_sources.contains(&src.as_str()), "{v}: {src}");
         let margin = text(format!("article[data-id='{v}'] .margin-text"))
             .await
             .unwrap();

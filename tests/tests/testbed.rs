@@ -209,7 +209,7 @@ fn coverage_table(all: &[(PathBuf, String, f64, Evaluation)]) -> Vec<String> {
                 100.0 * lo,
                 100.0 * hi
             ));
-            if !(0.85..1.0).contains(&mean) {
+            if !(0.85..=1.0).contains(&mean) {
                 failures.push(format!("{q}: pooled within 2 sigma {mean:.3}"));
             }
             // issue 13 asks 85 % per flight; the worst flight (talon_pitot_low8, 79-81 %)

@@ -61,9 +61,9 @@ pub enum Source {
     PitotCalibrated,
     /// The pitot as measured (gamma not learnt yet).
     Pitot,
-    /// The turbulence EKF: steady plus turbulent wind.
+    /// The turbulence EKF: steady plus turbulent wind, or its airspeed.
     TurbulenceFilter,
-    /// The pitot + GNSS filter: steady horizontal wind only.
+    /// The pitot + GNSS filter: steady horizontal wind only, or its airspeed.
     PitotGnssFilter,
 }
 
@@ -80,9 +80,19 @@ impl Source {
         Source::PitotGnssFilter,
     ];
 
-    /// The wire code.
+    /// The wire code (its position in [`Source::ALL`]; the match makes a new variant a
+    /// compile error until it has one).
     pub fn code(self) -> u8 {
-        Self::ALL.iter().position(|s| *s == self).unwrap_or(0) as u8
+        match self {
+            Source::None => 0,
+            Source::Kinematic => 1,
+            Source::LiftModel => 2,
+            Source::SideForceModel => 3,
+            Source::PitotCalibrated => 4,
+            Source::Pitot => 5,
+            Source::TurbulenceFilter => 6,
+            Source::PitotGnssFilter => 7,
+        }
     }
 
     /// The source of a wire code (`None` for an unknown code).
@@ -547,25 +557,31 @@ impl Recommended {
         gusts: &Gusts,
         w: &Estimate,
         e: &mut Estimate,
-    ) -> Source {
+    ) -> (Source, Source) {
         if !lift_ok {
             e.wind_steady_ned_mps = w.wind_steady_ned_mps;
             e.wind_turb_ned_mps = w.wind_turb_ned_mps;
             e.airspeed_mps = w.airspeed_mps;
             e.health = w.health;
-            return Source::PitotGnssFilter;
+            return (Source::PitotGnssFilter, Source::PitotGnssFilter);
         }
         if self.steady_wind_if_calm(prev, gusts, w, e) {
-            return Source::PitotGnssFilter;
+            return (Source::PitotGnssFilter, Source::TurbulenceFilter);
         }
         let learnt_s = self.gamma_learnt_s(frame, w);
-        if let Some(va) = self.pitot_airspeed(frame.t_s, gusts, learnt_s) {
-            // in turbulence the calibrated pitot itself: the turbulence filter's airspeed
-            // lags the gusts (test bed, turbulent loiters: 0.23-0.30 m/s against the pitot's
-            // 0.16-0.25)
-            e.airspeed_mps = va;
-        }
-        Source::TurbulenceFilter
+        let Some(va) = self.pitot_airspeed(frame.t_s, gusts, learnt_s) else {
+            return (Source::TurbulenceFilter, Source::TurbulenceFilter);
+        };
+        // in turbulence the calibrated pitot itself: the turbulence filter's airspeed lags
+        // the gusts (test bed, turbulent loiters: 0.23-0.30 m/s against the pitot's
+        // 0.16-0.25)
+        e.airspeed_mps = va;
+        let pitot = if self.held_gamma.is_some() {
+            Source::PitotCalibrated
+        } else {
+            Source::Pitot
+        };
+        (Source::TurbulenceFilter, pitot)
     }
 
     fn combine(&mut self, frame: &SensorFrame, w: &Estimate, l: &Estimate, dt: f64) -> Estimate {
@@ -604,18 +620,15 @@ impl Recommended {
             let va = e.airspeed_mps.value;
             e.airspeed_mps.sigma = e.airspeed_mps.sigma.hypot(va * g.sigma / g.value.max(0.1));
         }
-        let wind = self.wind_and_airspeed(self.sources.wind, lift_ok, frame, &gusts, w, &mut e);
+        let prev_wind = self.sources.wind;
+        let (wind, airspeed) = self.wind_and_airspeed(prev_wind, lift_ok, frame, &gusts, w, &mut e);
         if wind == Source::TurbulenceFilter {
             widen_wind_to_air_data(&mut e, frame.euler_rad[2]);
         }
         self.sources = Sources {
             alpha: alpha_src,
             beta: beta_src,
-            airspeed: if self.held_gamma.is_some() {
-                Source::PitotCalibrated
-            } else {
-                Source::Pitot
-            },
+            airspeed,
             wind,
         };
         e.sources = Some(self.sources);
