@@ -38,7 +38,8 @@ pub struct SimArgs {
     /// Aircraft name or file replacing the scenario's.
     #[arg(long)]
     pub aircraft: Option<String>,
-    /// Effect from the catalog, ID=VALUE, from t = 0 (repeatable), e.g. pitot_scale=0.9.
+    /// Effect from the catalog, ID=VALUE from t = 0 or ID=VALUE@T_S from T_S s on
+    /// (repeatable), e.g. pitot_scale=0.9, pitot_stuck=1@120.
     #[arg(long = "effect", value_parser = parse_effect)]
     pub effects: Vec<EffectSetting>,
     /// Hide the progress bar.

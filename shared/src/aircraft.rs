@@ -341,6 +341,16 @@ impl Aircraft {
     }
 
     fn validate(&self) -> Result<(), String> {
+        use crate::sim::effects::{channel_of, EffectChannel};
+        if let Some(id) = self
+            .corrections
+            .keys()
+            .find(|id| channel_of(id) == Some(EffectChannel::PitotFailure))
+        {
+            return Err(format!(
+                "corrections: '{id}' is a sensor failure, not a correction of the model"
+            ));
+        }
         self.correction_effects()
             .map_err(|e| format!("corrections: {e}"))?;
         let m = &self.mass;
@@ -460,6 +470,17 @@ mod tests {
             .replace("c_l_q =", "c_lq =");
         let err = Aircraft::from_toml(&text, "t").unwrap_err();
         assert!(err.to_string().contains("c_lq"), "{err}");
+    }
+
+    #[test]
+    fn a_sensor_failure_is_no_model_correction() {
+        let mut ac = Aircraft::load("x8").unwrap_or_else(|e| panic!("{e}"));
+        ac.corrections.insert("pitot_disconnect".into(), 1.0);
+        let err = Aircraft::from_toml(&ac.to_toml(), "t").unwrap_err();
+        assert!(err.to_string().contains("pitot_disconnect"), "{err}");
+        ac.corrections.clear();
+        ac.corrections.insert("drag_scale".into(), 1.2);
+        assert!(Aircraft::from_toml(&ac.to_toml(), "t").is_ok());
     }
 
     #[test]

@@ -102,6 +102,8 @@ pub enum EffectChannel {
     Thrust,
     /// The mass in the equations of motion.
     Mass,
+    /// The pitot's health: a failure from its onset on (spec section "Sensor failures").
+    PitotFailure,
 }
 
 /// How a new value of an effect composes with one already applied.
@@ -135,6 +137,8 @@ pub enum Accepts {
     Positive,
     /// Within `[lo, hi]`.
     Within(f64, f64),
+    /// 0 (off) or 1 (on).
+    Switch,
 }
 
 impl Accepts {
@@ -148,6 +152,9 @@ impl Accepts {
             Accepts::Positive => (value <= 0.0).then(|| "a scale factor must be > 0".into()),
             Accepts::Within(lo, hi) => (!(lo..=hi).contains(&value))
                 .then(|| format!("must be between {lo} and {hi} {unit}")),
+            Accepts::Switch => {
+                (value != 0.0 && value != 1.0).then(|| "must be 0 (off) or 1 (on)".into())
+            }
         }
     }
 }
@@ -251,9 +258,37 @@ const fn coefficient(
     }
 }
 
+/// A pitot failure: a state from an onset on, detected by the airspeed health monitor, not
+/// named by the diagnosis (it shows in no residual channel of a constant-effect fit).
+const fn failure(id: &'static str, unit: &'static str, accepts: Accepts) -> EffectSpec {
+    EffectSpec {
+        accepts,
+        compose: Compose::Replace,
+        ..offset(
+            id,
+            unit,
+            EffectChannel::PitotFailure,
+            &[],
+            0.0,
+            1e-4,
+            (0.0, 0.0),
+        )
+    }
+}
+
+/// The pitot failures in the spec's order: a failure's position (1-based) is its code in
+/// the truth column `true_pitot_state` (0: healthy).
+pub const PITOT_FAILURE_IDS: [&str; 5] = [
+    "pitot_stuck",
+    "pitot_blockage",
+    "pitot_icing_per_min",
+    "pitot_water",
+    "pitot_disconnect",
+];
+
 /// The catalog: the spec's effects (roll before pitch, the order the diagnosis has always
-/// tried them in), then the project's additions.
-pub const CATALOG: [EffectSpec; 17] = [
+/// tried them in), then the project's additions, then the spec's pitot failures.
+pub const CATALOG: [EffectSpec; 22] = [
     // a factor on a sensor, not on the model
     EffectSpec {
         aerodynamic: false,
@@ -399,6 +434,11 @@ pub const CATALOG: [EffectSpec; 17] = [
         1e-4,
         (-0.1, 0.1),
     ),
+    failure("pitot_stuck", "1 = on", Accepts::Switch),
+    failure("pitot_blockage", "1 = on", Accepts::Switch),
+    failure("pitot_icing_per_min", "1/min", Accepts::Within(0.0, 10.0)),
+    failure("pitot_water", "1/s", Accepts::Within(0.0, 20.0)),
+    failure("pitot_disconnect", "1 = on", Accepts::Switch),
 ];
 
 /// Every effect ID, in catalog order.
@@ -440,7 +480,16 @@ mod tests {
                 );
             }
         }
-        assert_eq!(EFFECT_IDS.len(), 17);
+        assert_eq!(EFFECT_IDS.len(), 22);
+        for id in PITOT_FAILURE_IDS {
+            let e = effect(id).unwrap();
+            assert_eq!(e.changes, EffectChannel::PitotFailure, "{id}");
+            assert!(e.shows_in.is_empty(), "{id} is not diagnosed");
+        }
+        assert_eq!(
+            effect("pitot_stuck").unwrap().accepts.refuse(0.5, ""),
+            Some("must be 0 (off) or 1 (on)".into())
+        );
         assert_eq!(
             effect("pitot_scale").map(|e| e.compose),
             Some(Compose::Multiply)

@@ -59,6 +59,18 @@ fn sensor_value(id: &str) -> Option<(&'static str, Vec<&'static str>)> {
         "pitch_bias_rad" => ("pitch_bias_rad=0.02", vec!["pitch_rad"]),
         "roll_bias_rad" => ("roll_bias_rad=0.02", vec!["roll_rad"]),
         "gyro_bias_z" => ("gyro_bias_z=0.01", vec!["gyro_z_radps"]),
+        // failures from an onset: the reading and the pitot's true state
+        "pitot_stuck" => ("pitot_stuck=1@10", vec!["pitot_mps", "true_pitot_state"]),
+        "pitot_blockage" => ("pitot_blockage=1@10", vec!["pitot_mps", "true_pitot_state"]),
+        "pitot_icing_per_min" => (
+            "pitot_icing_per_min=0.5@10",
+            vec!["pitot_mps", "true_pitot_state"],
+        ),
+        "pitot_water" => ("pitot_water=2@10", vec!["pitot_mps", "true_pitot_state"]),
+        "pitot_disconnect" => (
+            "pitot_disconnect=1@10",
+            vec!["pitot_mps", "true_pitot_state"],
+        ),
         _ => return None,
     })
 }
@@ -76,7 +88,39 @@ fn sensor_effects_change_only_their_columns() {
         assert_eq!(diff, expected, "{setting}");
         tested += 1;
     }
-    assert_eq!(tested, 9);
+    assert_eq!(tested, 14);
+}
+
+#[test]
+fn a_pitot_failure_starts_at_its_onset_with_its_true_state() {
+    use airdata::sim::pitot_failure::PitotState;
+    let nominal = fly(&[]);
+    let stuck = fly(&["pitot_stuck=1@10"]);
+    let before = |r: &Row| r.t_s < 10.0 - 1e-9;
+    for (a, b) in nominal.iter().zip(&stuck) {
+        let want = if before(a) {
+            0
+        } else {
+            PitotState::Stuck.code()
+        };
+        assert_eq!(b.truth.pitot_state, Some(want), "t = {}", a.t_s);
+        assert_eq!(a.truth.pitot_state, Some(0));
+        if before(a) {
+            assert_eq!(a.pitot_mps, b.pitot_mps);
+        }
+    }
+    let held: Vec<f64> = stuck
+        .iter()
+        .filter(|r| !before(r))
+        .filter_map(|r| r.pitot_mps)
+        .collect();
+    assert!(held.len() > 400 && held.iter().all(|p| *p == held[0]));
+    let last_before = stuck
+        .iter()
+        .rev()
+        .filter(|r| before(r))
+        .find_map(|r| r.pitot_mps);
+    assert_eq!(Some(held[0]), last_before);
 }
 
 fn forces_at(ac: &Aircraft, eff: &Effects, alpha: f64, beta: f64) -> AeroOutput {

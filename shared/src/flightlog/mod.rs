@@ -16,7 +16,10 @@
 //! Besides the columns of the spec this project writes a *truth extension* in simulated
 //! logs, used only by tests and evaluation: `true_vn_mps`, `true_ve_mps`, `true_vd_mps`
 //! (ground velocity, NED), `true_roll_rad`, `true_pitch_rad`, `true_yaw_rad` (attitude) and
-//! `true_alt_m`. They are what the truth angles are rebuilt from.
+//! `true_alt_m`. They are what the truth angles are rebuilt from. `true_rpm` is the
+//! propeller's speed, `true_pitot_state` the pitot's health (0 healthy, else the failure's
+//! position in the spec's table of sensor failures, 1-based:
+//! [`crate::sim::pitot_failure::PitotState`]).
 
 mod any;
 #[cfg(test)]
@@ -34,7 +37,7 @@ use std::path::Path;
 pub const FORMAT_ID: &str = "airdata-flightlog-csv/1";
 
 /// Number of columns the reader knows.
-pub const N_COLUMNS: usize = 40;
+pub const N_COLUMNS: usize = 41;
 
 /// Every known column, in the order the writer emits them.
 pub const COLUMN_NAMES: [&str; N_COLUMNS] = [
@@ -83,6 +86,7 @@ pub const COLUMN_NAMES: [&str; N_COLUMNS] = [
     "true_yaw_rad",
     "true_alt_m",
     "true_rpm",
+    "true_pitot_state",
 ];
 
 const N_REQUIRED: usize = 11;
@@ -91,6 +95,7 @@ const PITOT: usize = 14;
 const BARO: usize = 15;
 const TRUTH: usize = 23;
 const TRUTH_EXT: usize = 32;
+const PITOT_STATE: usize = 40;
 /// Column groups that are filled all together or not at all, in the header and in a row.
 const GROUPS: [(usize, usize); 5] = [(GNSS, 3), (26, 3), (29, 3), (32, 3), (35, 3)];
 
@@ -178,6 +183,9 @@ pub enum LogErrorKind {
     /// A PX4 or ArduPilot log that does not decode or lacks what a row needs.
     #[error("{0}")]
     Autopilot(#[from] crate::aplog::AplogError),
+    /// A `true_pitot_state` that is no state's code.
+    #[error("{0} is not a pitot state (an integer 0-5)")]
+    BadPitotState(f64),
     /// The file is larger than a binary log is read.
     #[error("larger than {0} bytes (binary logs are read whole)")]
     TooLarge(u64),
@@ -280,6 +288,8 @@ pub struct Truth {
     pub alt_m: Option<f64>,
     /// Extension: propeller speed, rev/min.
     pub rpm: Option<f64>,
+    /// Extension: the pitot's state code (0 healthy, else the failure's, 1-5).
+    pub pitot_state: Option<u8>,
 }
 
 /// One sample: required IMU/attitude/altitude values and whatever else is on the row.
@@ -357,6 +367,7 @@ impl Row {
                 euler_rad: tri(c, 35),
                 alt_m: c[38],
                 rpm: c[39],
+                pitot_state: c[PITOT_STATE].map(|v| v as u8),
             },
             extra,
         }
@@ -399,6 +410,7 @@ impl Row {
         put3(&mut c, 35, t.euler_rad);
         c[38] = t.alt_m;
         c[39] = t.rpm;
+        c[PITOT_STATE] = t.pitot_state.map(f64::from);
         c
     }
 }
@@ -677,6 +689,11 @@ impl<R: Read> FlightLogReader<R> {
                 .map_err(|_| err(Some(k), LogErrorKind::NonNumeric(text.to_string())))?;
             if k < N_REQUIRED && !v.is_finite() {
                 return Err(err(Some(k), LogErrorKind::NonFinite(v)));
+            }
+            let last_code = (crate::sim::pitot_failure::PitotState::ALL.len() - 1) as f64;
+            let state_ok = |v: f64| v.fract() == 0.0 && (0.0..=last_code).contains(&v);
+            if k == PITOT_STATE && !state_ok(v) {
+                return Err(err(Some(k), LogErrorKind::BadPitotState(v)));
             }
             cells[k] = Some(v);
         }

@@ -291,3 +291,22 @@ fn write_read_round_trip_is_exact() {
     let back: Vec<Row> = r.collect::<Result<_, _>>().unwrap();
     assert_eq!(back, rows);
 }
+
+#[test]
+fn the_pitot_state_is_read_and_a_code_that_is_no_state_is_named() {
+    let text = |cell: &str| {
+        format!("# format = {FORMAT_ID}\n{HEADER},true_pitot_state\n{GOOD},0\n{GOOD2},{cell}\n")
+    };
+    let rows = read_all(&text("4")).unwrap();
+    assert_eq!(rows[0].truth.pitot_state, Some(0));
+    assert_eq!(rows[1].truth.pitot_state, Some(4));
+    assert_eq!(read_all(&text("")).unwrap()[1].truth.pitot_state, None);
+    for bad in ["6", "2.5", "-1", "NaN", "inf"] {
+        let e = expect_err(&text(bad));
+        assert!(
+            matches!(e.kind, LogErrorKind::BadPitotState(_)),
+            "{bad}: {e}"
+        );
+        assert_eq!(e.column.as_deref(), Some("true_pitot_state"));
+    }
+}

@@ -8,7 +8,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::catalog::effect;
-pub use crate::catalog::{EffectChannel, EFFECT_IDS};
+pub use crate::catalog::{EffectChannel, EFFECT_IDS, PITOT_FAILURE_IDS};
 
 /// What an effect ID changes.
 pub fn channel_of(id: &str) -> Option<EffectChannel> {
@@ -22,7 +22,7 @@ pub enum EffectError {
     #[error("unknown effect '{0}'; known: {list}", list = EFFECT_IDS.join(", "))]
     Unknown(String),
     /// Not `ID=VALUE`.
-    #[error("effect '{0}' must be written ID=VALUE, e.g. pitot_scale=0.9")]
+    #[error("effect '{0}' must be written ID=VALUE or ID=VALUE@T_S, e.g. pitot_scale=0.9")]
     Syntax(String),
     /// The value does not parse or is out of the effect's physical range.
     #[error("effect '{id}': {message}")]
@@ -55,6 +55,8 @@ pub struct Effects {
     pub thrust_scale: f64,
     pub mass_scale: f64,
     pub cy_beta: f64,
+    /// The pitot failures' values, in [`PITOT_FAILURE_IDS`] order (0: off).
+    pub pitot_failures: [f64; 5],
 }
 
 impl Default for Effects {
@@ -75,6 +77,7 @@ impl Default for Effects {
             thrust_scale: 1.0,
             mass_scale: 1.0,
             cy_beta: 0.0,
+            pitot_failures: [0.0; 5],
         }
     }
 }
@@ -125,7 +128,10 @@ impl Effects {
             "thrust_scale" => &mut self.thrust_scale,
             "mass_scale" => &mut self.mass_scale,
             "cy_beta" => &mut self.cy_beta,
-            _ => return None,
+            _ => {
+                let k = PITOT_FAILURE_IDS.iter().position(|f| *f == id)?;
+                &mut self.pitot_failures[k]
+            }
         })
     }
 }
@@ -156,7 +162,8 @@ pub struct EffectSetting {
 }
 
 impl EffectSetting {
-    /// Parses `ID=VALUE` (the command-line form), effective from t = 0.
+    /// Parses `ID=VALUE` (the command-line form), effective from t = 0, or `ID=VALUE@T_S`,
+    /// effective from t = T_S.
     pub fn parse(text: &str) -> Result<Self, EffectError> {
         let (id, value) = text
             .split_once('=')
@@ -165,6 +172,10 @@ impl EffectSetting {
         if channel_of(id).is_none() {
             return Err(EffectError::Unknown(id.to_string()));
         }
+        let (value, from_t_s) = match value.split_once('@') {
+            None => (value, 0.0),
+            Some((v, t)) => (v, parse_onset(id, t)?),
+        };
         let value: f64 = value.trim().parse().map_err(|_| EffectError::BadValue {
             id: id.to_string(),
             message: format!("'{}' is not a number", value.trim()),
@@ -173,8 +184,19 @@ impl EffectSetting {
         Ok(Self {
             id: id.to_string(),
             value,
-            from_t_s: 0.0,
+            from_t_s,
         })
+    }
+}
+
+/// The onset of `ID=VALUE@T_S`: a finite time >= 0, s.
+fn parse_onset(id: &str, text: &str) -> Result<f64, EffectError> {
+    match text.trim().parse::<f64>() {
+        Ok(t) if t.is_finite() && t >= 0.0 => Ok(t),
+        _ => Err(EffectError::BadValue {
+            id: id.to_string(),
+            message: format!("onset '@{}' must be a time >= 0 s", text.trim()),
+        }),
     }
 }
 
@@ -200,10 +222,13 @@ impl EffectSchedule {
         Ok(Self { settings })
     }
 
-    /// Replaces every setting of `setting.id` by this one (a command-line override).
-    pub fn override_with(&mut self, setting: EffectSetting) {
-        self.settings.retain(|s| s.id != setting.id);
-        self.settings.push(setting);
+    /// Replaces the settings of every ID in `overrides` by the overrides (the command
+    /// line's, all of them kept: `pitot_water=2@100` then `pitot_water=0@160` is a failure
+    /// that ends). Settings of the same time apply in the given order.
+    pub fn override_with(&mut self, overrides: &[EffectSetting]) {
+        self.settings
+            .retain(|s| overrides.iter().all(|o| o.id != s.id));
+        self.settings.extend(overrides.iter().cloned());
         self.settings
             .sort_by(|a, b| a.from_t_s.total_cmp(&b.from_t_s));
     }
@@ -232,7 +257,11 @@ mod tests {
     fn every_id_has_a_channel_and_a_setter() {
         for id in EFFECT_IDS {
             assert!(channel_of(id).is_some(), "{id}");
-            let v = if id == "stall_alpha0_rad" { 0.3 } else { 1.1 };
+            let v = match id {
+                "stall_alpha0_rad" => 0.3,
+                _ if PITOT_FAILURE_IDS.contains(&id) => 1.0,
+                _ => 1.1,
+            };
             let mut e = Effects::default();
             e.set(id, v).unwrap();
             assert_ne!(e, Effects::default(), "{id} changed nothing");
@@ -259,6 +288,26 @@ mod tests {
             EffectSetting::parse("mass_scale=abc"),
             Err(EffectError::BadValue { .. })
         ));
+        // with an onset
+        let s = EffectSetting::parse("pitot_stuck=1@120.5").unwrap();
+        assert_eq!(
+            (s.id.as_str(), s.value, s.from_t_s),
+            ("pitot_stuck", 1.0, 120.5)
+        );
+        for bad in [
+            "pitot_stuck=1@-3",
+            "pitot_stuck=1@soon",
+            "pitot_stuck=1@inf",
+        ] {
+            assert!(
+                matches!(EffectSetting::parse(bad), Err(EffectError::BadValue { .. })),
+                "{bad}"
+            );
+        }
+        assert!(matches!(
+            EffectSetting::parse("pitot_stuck=0.5@10"),
+            Err(EffectError::BadValue { .. })
+        ));
     }
 
     #[test]
@@ -280,8 +329,16 @@ mod tests {
         assert_eq!(sched.at(100.0).pitot_scale, 0.9);
         assert_eq!(sched.at(0.0).drag_scale, 1.2);
         let mut o = sched.clone();
-        o.override_with(EffectSetting::parse("pitot_scale=1.05").unwrap());
+        o.override_with(&[EffectSetting::parse("pitot_scale=1.05").unwrap()]);
         assert_eq!(o.at(0.0).pitot_scale, 1.05);
         assert_eq!(o.at(200.0).pitot_scale, 1.05);
+        // several overrides of one ID are all kept: a failure that starts and ends
+        let on_off =
+            ["pitot_water=2@100", "pitot_water=0@160"].map(|s| EffectSetting::parse(s).unwrap());
+        o.override_with(&on_off);
+        assert_eq!(o.at(99.0).pitot_failures[3], 0.0);
+        assert_eq!(o.at(120.0).pitot_failures[3], 2.0);
+        assert_eq!(o.at(170.0).pitot_failures[3], 0.0);
+        assert_eq!(o.at(170.0).pitot_scale, 1.05);
     }
 }

@@ -4,6 +4,7 @@ pub mod aero;
 pub mod autopilot;
 pub mod dynamics;
 pub mod effects;
+pub mod pitot_failure;
 pub mod runner;
 pub mod scenario;
 pub mod sensors;

@@ -14,8 +14,9 @@ use crate::sim::aero::{forces_moments, AeroOutput, Controls};
 use crate::sim::autopilot::{Autopilot, Commands, FlightState};
 use crate::sim::dynamics::{rk4_step, trim_level, BodyParams, RigidState, TrimError};
 use crate::sim::effects::{EffectError, EffectSchedule, EffectSetting, Effects};
+use crate::sim::pitot_failure::{PitotFailures, PitotSample, PitotState};
 use crate::sim::scenario::{CommandStep, Scenario};
-use crate::sim::sensors::{noise, pitot_reading, stream_rng, Stream};
+use crate::sim::sensors::{noise, stream_rng, Stream};
 use crate::sim::wind::Gusts;
 use nalgebra::{UnitQuaternion, Vector3};
 use rand_chacha::ChaCha8Rng;
@@ -171,6 +172,7 @@ pub struct Simulation {
     wind_steady_ned: Vector3<f64>,
     gust_ned: Vector3<f64>,
     rngs: Rngs,
+    pitot_failures: PitotFailures,
     vel_history: VecDeque<(f64, Vector3<f64>)>,
     history_keep_s: f64,
     last_truth: Option<TruthSample>,
@@ -206,9 +208,7 @@ impl Simulation {
             .map_err(|m| SimError::Scenario(scenario.name.clone(), m))?;
         let aircraft = Aircraft::load(&scenario.aircraft)?;
         let mut schedule = EffectSchedule::new(scenario.effects.clone())?;
-        for e in &options.effects {
-            schedule.override_with(e.clone());
-        }
+        schedule.override_with(&options.effects);
         let seed = options.seed.unwrap_or(scenario.seed);
         let init = &scenario.initial;
         let trim = trim_level(&aircraft, init.airspeed_mps)?;
@@ -271,6 +271,7 @@ impl Simulation {
             wind_steady_ned,
             gust_ned: Vector3::zeros(),
             rngs,
+            pitot_failures: PitotFailures::new(stream_rng(seed, Stream::PitotFailure)),
             vel_history: VecDeque::new(),
             history_keep_s: 0.0,
             last_truth: None,
@@ -460,8 +461,8 @@ impl Simulation {
         let alt_true = self.state.altitude_m();
         let alt = alt_true + noise(&mut rngs.alt, cfg.alt_sigma_m);
         let g = self.aircraft.environment.gravity_mps2;
-        let baro = cfg.ground_pressure_pa - self.rho * g * alt_true
-            + noise(&mut rngs.baro, cfg.baro_sigma_pa);
+        let static_pa = cfg.ground_pressure_pa - self.rho * g * alt_true;
+        let baro = static_pa + noise(&mut rngs.baro, cfg.baro_sigma_pa);
         let v_gnss = if eff.gnss_latency_s > 0.0 {
             self.delayed_velocity(t - eff.gnss_latency_s)
         } else {
@@ -472,16 +473,21 @@ impl Simulation {
         let gnss = fires(self.k, cfg.imu_rate_hz, cfg.gnss_rate_hz).then(|| {
             [0, 1, 2].map(|i| v_gnss[i] + noise(&mut rngs.gnss, cfg.gnss_vel_sigma_mps[i]))
         });
+        let failures = &mut self.pitot_failures;
         let pitot = fires(self.k, cfg.imu_rate_hz, cfg.pitot_rate_hz).then(|| {
-            let dp_noise = noise(&mut rngs.pitot, cfg.diff_pressure_sigma_pa);
-            let extra = noise(&mut rngs.pitot, cfg.pitot_sigma_mps);
-            pitot_reading(
-                v_rel.x,
-                self.rho,
-                eff.pitot_scale,
-                eff.pitot_bias_pa,
-                dp_noise,
-            ) + extra
+            let dp_noise_pa = noise(&mut rngs.pitot, cfg.diff_pressure_sigma_pa);
+            let extra_mps = noise(&mut rngs.pitot, cfg.pitot_sigma_mps);
+            let sample = PitotSample {
+                t_s: t,
+                u_r_mps: v_rel.x,
+                rho_kgm3: self.rho,
+                static_pa,
+                scale: eff.pitot_scale,
+                bias_pa: eff.pitot_bias_pa,
+                dp_noise_pa,
+                extra_mps,
+            };
+            failures.reading(&eff, &sample)
         });
         let rpm = aero
             .prop_speed_radps
@@ -512,6 +518,7 @@ impl Simulation {
                 euler_rad: Some(euler_true),
                 alt_m: Some(alt_true),
                 rpm,
+                pitot_state: Some(PitotState::of(&eff).code()),
             },
             extra: Vec::new(),
         };

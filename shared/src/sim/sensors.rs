@@ -114,6 +114,8 @@ pub enum Stream {
     Baro,
     Altitude,
     Turbulence,
+    /// The pitot failures' random events (water spikes).
+    PitotFailure,
 }
 
 /// An independent generator for one stream of one flight.
