@@ -710,19 +710,7 @@ mod tests {
 
     #[test]
     fn source_names_are_distinct() {
-        let mut names: Vec<&str> = [
-            Source::None,
-            Source::Kinematic,
-            Source::LiftModel,
-            Source::SideForceModel,
-            Source::PitotCalibrated,
-            Source::Pitot,
-            Source::TurbulenceFilter,
-            Source::PitotGnssFilter,
-        ]
-        .iter()
-        .map(|s| s.name())
-        .collect();
+        let mut names: Vec<&str> = Source::ALL.iter().map(|s| s.name()).collect();
         names.sort_unstable();
         names.dedup();
         assert_eq!(names.len(), 8);
