@@ -10,6 +10,7 @@
 //! - [`frames`]: rotations and the wind triangle (NED world, FRD body);
 //! - [`estimators`]: `johansen2015`, `px4_wind`, `wenz2016` (+ lateral extension),
 //!   `borup2016`;
+//! - [`health`]: airspeed health; so far PX4's airspeed checks as the baseline;
 //! - [`keys`]: the Zenoh key space; [`wire`]: the versioned binary encoding of raw frames
 //!   and estimates; [`protocol`]: every other message of the two ends (status, node
 //!   description, control replies and errors, end of flight), typed and versioned;
@@ -29,6 +30,7 @@ pub mod estimators;
 pub mod eval;
 pub mod flightlog;
 pub mod frames;
+pub mod health;
 pub mod keys;
 pub mod protocol;
 pub mod sim;
