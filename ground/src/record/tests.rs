@@ -110,8 +110,9 @@ fn a_flight_is_one_file_with_every_sample_and_a_blueprint() {
     assert_eq!(s.rows["/world/wind/wenz2016/turbulent"], 20);
     assert_eq!(s.rows["/crosscheck/wenz2016"], 19);
     assert_eq!(s.rows["/alarms"], 1);
-    assert_eq!(s.rows["/events"], 3); // start, lost, end
-                                      // the sources of the recommended estimate: once per change
+    // start, lost, end
+    assert_eq!(s.rows["/events"], 3);
+    // the sources of the recommended estimate: once per change
     assert_eq!(s.rows["/airdata/sources/recommended"], 3);
     assert!(s.static_entities.contains("/airdata/alpha_deg/wenz2016"));
     assert_eq!(

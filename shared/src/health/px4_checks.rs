@@ -267,11 +267,7 @@ impl Px4Checks {
     }
 
     fn check_load_factor(&mut self, cas: f64, acc_z: f64) -> bool {
-        if !self.enabled(3) {
-            self.load_ratio = 0.5;
-            return false;
-        }
-        if !self.in_flight {
+        if !(self.enabled(3) && self.in_flight) {
             self.load_ratio = 0.5;
             return false;
         }

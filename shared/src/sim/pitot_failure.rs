@@ -22,20 +22,21 @@ use rand_chacha::ChaCha8Rng;
 /// The pitot's true state: healthy, or the failure in force (the first of the table's
 /// order when several are).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[repr(u8)]
 pub enum PitotState {
     /// No failure.
     #[default]
-    Healthy,
+    Healthy = 0,
     /// `pitot_stuck`.
-    Stuck,
+    Stuck = 1,
     /// `pitot_blockage`.
-    Blockage,
+    Blockage = 2,
     /// `pitot_icing_per_min`.
-    Icing,
+    Icing = 3,
     /// `pitot_water`.
-    Water,
+    Water = 4,
     /// `pitot_disconnect`.
-    Disconnect,
+    Disconnect = 5,
 }
 
 impl PitotState {
@@ -50,9 +51,10 @@ impl PitotState {
         PitotState::Disconnect,
     ];
 
-    /// The code of the truth column.
+    /// The code of the truth column (its discriminant, equal to its position in
+    /// [`PitotState::ALL`]).
     pub fn code(self) -> u8 {
-        Self::ALL.iter().position(|s| *s == self).unwrap_or(0) as u8
+        self as u8
     }
 
     /// The state of a code (`None` for an unknown code).
@@ -300,6 +302,9 @@ mod tests {
         let mean = quiet.iter().sum::<f64>() / quiet.len() as f64;
         assert!((mean - low).abs() < 0.05, "{mean} for {low}");
         assert_eq!(PitotState::from_code(4), Some(PitotState::Water));
-        assert_eq!(PitotState::Water.code(), 4);
+        for s in PitotState::ALL {
+            assert_eq!(PitotState::from_code(s.code()), Some(s));
+        }
+        assert_eq!(PitotState::from_code(6), None);
     }
 }

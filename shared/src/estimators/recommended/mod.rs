@@ -38,33 +38,34 @@ use super::{
 };
 use crate::sim::wind::mil_f_8785c_params;
 use choice::{pick, widen_wind_to_air_data, Correction, Kinematic, HEADING_RATE_TAU_S};
-pub use choice::{wind_axes_factor, SWITCH_RATIO};
+use serde::Serialize;
 
 mod choice;
-use serde::Serialize;
+pub use choice::{wind_axes_factor, SWITCH_RATIO};
 
 /// Where a recommended quantity comes from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
 #[serde(rename_all = "snake_case")]
+#[repr(u8)]
 pub enum Source {
     /// Nothing yet (filters initialising).
     #[default]
-    None,
+    None = 0,
     /// The wind triangle (GNSS velocity, attitude, pitot-GNSS wind): no aerodynamic model.
-    Kinematic,
+    Kinematic = 1,
     /// The lift model (accelerometer z, airspeed), bias-corrected against the kinematic AoA.
-    LiftModel,
+    LiftModel = 2,
     /// The side-force model (accelerometer y, airspeed), bias-corrected against the
     /// kinematic sideslip.
-    SideForceModel,
+    SideForceModel = 3,
     /// The pitot with the learnt scale gamma.
-    PitotCalibrated,
+    PitotCalibrated = 4,
     /// The pitot as measured (gamma not learnt yet).
-    Pitot,
+    Pitot = 5,
     /// The turbulence EKF: steady plus turbulent wind, or its airspeed.
-    TurbulenceFilter,
+    TurbulenceFilter = 6,
     /// The pitot + GNSS filter: steady horizontal wind only, or its airspeed.
-    PitotGnssFilter,
+    PitotGnssFilter = 7,
 }
 
 impl Source {
@@ -80,19 +81,9 @@ impl Source {
         Source::PitotGnssFilter,
     ];
 
-    /// The wire code (its position in [`Source::ALL`]; the match makes a new variant a
-    /// compile error until it has one).
+    /// The wire code: its discriminant, equal to its position in [`Source::ALL`] (tested).
     pub fn code(self) -> u8 {
-        match self {
-            Source::None => 0,
-            Source::Kinematic => 1,
-            Source::LiftModel => 2,
-            Source::SideForceModel => 3,
-            Source::PitotCalibrated => 4,
-            Source::Pitot => 5,
-            Source::TurbulenceFilter => 6,
-            Source::PitotGnssFilter => 7,
-        }
+        self as u8
     }
 
     /// The source of a wire code (`None` for an unknown code).
