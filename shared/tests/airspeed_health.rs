@@ -1,20 +1,61 @@
-//! PX4's default airspeed checks (`health::px4_checks`) on simulated pitot failures: when
-//! each failure is caught, against the truth's onset, on two airframes in turbulence; and
-//! no false alarm before the onset.
+//! Our airspeed monitor (`health::monitor`) against PX4's default checks
+//! (`health::px4_checks`) on the five simulated pitot failures: when each is caught after
+//! the truth's onset, on two airframes from calm air to moderate turbulence; no alarm on the
+//! clean flights; and the synthetic airspeed's error 1, 3 and 10 minutes after the onset.
 //!
-//! `cargo test --release -p airdata --test airspeed_health -- --nocapture` prints the table.
+//! The flights are split: the monitor's thresholds were tuned on the first set only; the
+//! held-out set (other seeds) is reported and asserted separately.
+//!
+//! `cargo test --release -p airdata --test airspeed_health -- --nocapture` prints the tables.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use airdata::estimators::SensorFrame;
+use airdata::health::monitor::{AirspeedMonitor, FailReason, MonitorConfig};
 use airdata::health::px4_checks::{Px4Check, Px4Checks, Px4ChecksConfig};
 use airdata::sim::effects::{EffectSetting, PITOT_FAILURE_IDS};
+use airdata::sim::wind::Turbulence;
 use airdata::sim::{Scenario, SimOptions, Simulation};
 
 const ONSET_S: f64 = 120.0;
+/// Onset plus ten minutes and a little.
+const DURATION_S: f64 = 750.0;
+/// The synthetic airspeed's windows: the minute ending 1, 3 and 10 minutes after the onset.
+const WINDOWS_MIN: [f64; 3] = [1.0, 3.0, 10.0];
 
-/// The failure's value in the test flights: icing loses half the dynamic pressure a
-/// minute, water spikes once a second, the switches are on.
+/// A test flight: scenario, seed, whether its turbulence is removed, held out of tuning.
+#[derive(Debug, Clone, Copy)]
+struct Flight {
+    scenario: &'static str,
+    seed: u64,
+    calm: bool,
+    held_out: bool,
+}
+
+const fn flight(scenario: &'static str, seed: u64, calm: bool, held_out: bool) -> Flight {
+    Flight {
+        scenario,
+        seed,
+        calm,
+        held_out,
+    }
+}
+
+/// X8 (wenz2016: MIL-F-8785C from 6 m/s at 6 m; excitation, slow_flight: light) and
+/// Aerosonde (borup2016: Dryden moderate), one of them in calm air.
+const FLIGHTS: [Flight; 8] = [
+    flight("wenz2016", 1, false, false),
+    flight("borup2016", 1, false, false),
+    flight("excitation", 3, false, false),
+    flight("wenz2016", 4, true, false),
+    flight("wenz2016", 11, false, true),
+    flight("borup2016", 12, false, true),
+    flight("slow_flight", 13, false, true),
+    flight("borup2016", 14, true, true),
+];
+
+/// The failure's value: icing loses half the dynamic pressure a minute, water spikes once a
+/// second, the switches are on.
 fn value(id: &str) -> &'static str {
     if id == "pitot_icing_per_min" {
         "0.5"
@@ -23,71 +64,223 @@ fn value(id: &str) -> &'static str {
     }
 }
 
-/// When PX4's checks declared the airspeed invalid, and by which check, on a flight of
-/// `scenario` with `failure` from [`ONSET_S`]; and the truth's onset.
-fn run(scenario: &str, seed: u64, failure: Option<&str>) -> (Option<(f64, Px4Check)>, f64) {
-    let scenario = Scenario::load(scenario).unwrap();
+/// What one flight gave.
+#[derive(Debug, Default)]
+struct Outcome {
+    onset_s: Option<f64>,
+    ours: Option<(f64, FailReason)>,
+    px4: Option<(f64, Px4Check)>,
+    /// Per window: sum of squared errors, samples, samples within 2 sigma.
+    synthetic: [(f64, u64, u64); 3],
+    /// Per window: sum of squared errors of `|v - w_steady|` with the true steady wind (the
+    /// floor of any frozen-wind airspeed: the gusts).
+    floor: [f64; 3],
+}
+
+fn run(f: Flight, failure: Option<&str>) -> Outcome {
+    let mut scenario = Scenario::load(f.scenario).unwrap();
+    if f.calm {
+        scenario.wind.turbulence = Turbulence::None;
+    }
     let effects = failure
         .map(|id| EffectSetting::parse(&format!("{id}={}@{ONSET_S}", value(id))).unwrap())
         .into_iter()
         .collect();
     let options = SimOptions {
-        duration_s: Some(240.0),
-        seed: Some(seed),
+        duration_s: Some(if failure.is_some() { DURATION_S } else { 600.0 }),
+        seed: Some(f.seed),
         effects,
         ..Default::default()
     };
-    let mut checks = Px4Checks::new(Px4ChecksConfig::default());
-    let mut onset = f64::NAN;
+    let mut px4 = Px4Checks::new(Px4ChecksConfig::default());
+    let mut ours = AirspeedMonitor::new(MonitorConfig::default());
+    let mut out = Outcome::default();
     for row in Simulation::new(&scenario, &options).unwrap() {
-        if onset.is_nan() && row.truth.pitot_state.is_some_and(|s| s != 0) {
-            onset = row.t_s;
+        if out.onset_s.is_none() && row.truth.pitot_state.is_some_and(|s| s != 0) {
+            out.onset_s = Some(row.t_s);
         }
-        checks.step(&SensorFrame::from(&row));
+        let frame = SensorFrame::from(&row);
+        px4.step(&frame);
+        let h = ours.step(&frame);
+        let (Some(s), Some(v), Some(t0)) = (
+            h.synthetic_airspeed_mps,
+            row.truth.airspeed_mps,
+            out.onset_s,
+        ) else {
+            continue;
+        };
+        let minutes = (row.t_s - t0) / 60.0;
+        let floor = gust_floor(&row.truth).unwrap_or(f64::NAN);
+        for (k, end) in WINDOWS_MIN.iter().enumerate() {
+            if (end - 1.0..*end).contains(&minutes) {
+                let e = s.value - v;
+                let w = &mut out.synthetic[k];
+                *w = (
+                    w.0 + e * e,
+                    w.1 + 1,
+                    w.2 + u64::from(e.abs() <= 2.0 * s.sigma),
+                );
+                out.floor[k] += floor * floor;
+            }
+        }
     }
-    (checks.status().invalid, onset)
+    let h = ours.health();
+    out.ours = h.failed_at_s.zip(h.reason);
+    out.px4 = px4.status().invalid;
+    out
+}
+
+/// The error of `|v - w_steady|` from the truth's velocity and steady wind (horizontal).
+fn gust_floor(t: &airdata::flightlog::Truth) -> Option<f64> {
+    let (v, w, va) = (t.vel_ned_mps?, t.wind_steady_ned_mps?, t.airspeed_mps?);
+    Some((v[0] - w[0]).hypot(v[1] - w[1]).hypot(v[2]) - va)
+}
+
+fn delay(alarm: Option<f64>, onset: Option<f64>) -> Option<f64> {
+    Some(alarm? - onset?)
+}
+
+fn cell(d: Option<f64>, why: &str) -> String {
+    d.map_or("not detected".into(), |d| format!("{d:.1} s ({why})"))
+}
+
+/// Median and worst of delays (`None`: never detected, worse than any time).
+fn median_worst(mut d: Vec<Option<f64>>) -> (Option<f64>, Option<f64>) {
+    d.sort_by(|a, b| match (a, b) {
+        (Some(x), Some(y)) => x.total_cmp(y),
+        (Some(_), None) => std::cmp::Ordering::Less,
+        (None, Some(_)) => std::cmp::Ordering::Greater,
+        (None, None) => std::cmp::Ordering::Equal,
+    });
+    (d[(d.len() - 1) / 2], d.last().copied().flatten())
+}
+
+fn fmt(d: Option<f64>) -> String {
+    d.map_or("never".into(), |d| format!("{d:.1} s"))
+}
+
+/// Detection per failure on one set of flights; returns the problems found.
+fn detection_table(flights: &[Flight], label: &str) -> Vec<String> {
+    let mut problems = Vec::new();
+    println!("\n{label}: detection after the onset\n");
+    println!("| failure | flight | ours (reason) | PX4 checks (check) |");
+    println!("|---|---|---|---|");
+    let mut summary = Vec::new();
+    for id in PITOT_FAILURE_IDS {
+        let (mut ours, mut px4) = (Vec::new(), Vec::new());
+        for f in flights {
+            let o = run(*f, Some(id));
+            let d_ours = delay(o.ours.map(|a| a.0), o.onset_s);
+            let d_px4 = delay(o.px4.map(|a| a.0), o.onset_s);
+            let calm = if f.calm { " calm" } else { "" };
+            println!(
+                "| {id} | {} seed {}{calm} | {} | {} |",
+                f.scenario,
+                f.seed,
+                cell(d_ours, o.ours.map_or("", |a| a.1.name())),
+                cell(
+                    d_px4,
+                    &o.px4.map_or(String::new(), |a| format!("{:?}", a.1))
+                ),
+            );
+            if d_ours.is_some_and(|d| d < 0.0) {
+                problems.push(format!("{label} {id} {f:?}: our alarm before the onset"));
+            }
+            ours.push(d_ours);
+            px4.push(d_px4);
+        }
+        let (om, ow) = median_worst(ours);
+        let (pm, pw) = median_worst(px4);
+        summary.push(format!(
+            "| {id} | {} | {} | {} | {} |",
+            fmt(om),
+            fmt(ow),
+            fmt(pm),
+            fmt(pw)
+        ));
+        let beaten = match (om, pm) {
+            (Some(o), Some(p)) => o < p,
+            (Some(_), None) => true,
+            (None, _) => false,
+        };
+        if !beaten {
+            problems.push(format!(
+                "{label} {id}: median {om:?} not below PX4's {pm:?}"
+            ));
+        }
+    }
+    println!("\n| failure | ours median | ours worst | PX4 median | PX4 worst |");
+    println!("|---|---|---|---|---|");
+    for s in summary {
+        println!("{s}");
+    }
+    problems
 }
 
 #[test]
-fn px4_default_checks_on_simulated_pitot_failures() {
-    let flights = [
-        ("wenz2016", 1),
-        ("wenz2016", 2),
-        ("borup2016", 1),
-        ("excitation", 3),
-    ];
-    let mut failures = Vec::new();
-    println!("| failure | flight | PX4 checks: detected after onset (check) |");
+fn our_monitor_catches_each_failure_sooner_than_px4s_checks() {
+    let (tuning, held_out): (Vec<Flight>, Vec<Flight>) = FLIGHTS.iter().partition(|f| !f.held_out);
+    let mut problems = detection_table(&tuning, "tuning flights");
+    problems.extend(detection_table(&held_out, "held-out flights"));
+    assert!(problems.is_empty(), "{problems:#?}");
+}
+
+#[test]
+fn no_alarm_on_clean_flights() {
+    let mut problems = Vec::new();
+    println!("\n| clean flight | ours | PX4 checks |");
     println!("|---|---|---|");
-    for (scenario, seed) in flights {
-        let (clean, _) = run(scenario, seed, None);
-        println!("| none | {scenario} seed {seed} | {clean:?} |");
-        if let Some(alarm) = clean {
-            failures.push(format!("{scenario}/{seed}: false alarm {alarm:?}"));
+    for f in FLIGHTS {
+        let o = run(f, None);
+        println!("| {f:?} | {:?} | {:?} |", o.ours, o.px4);
+        if o.ours.is_some() {
+            problems.push(format!("{f:?}: false alarm {:?}", o.ours));
         }
-        for id in PITOT_FAILURE_IDS {
-            let (invalid, onset) = run(scenario, seed, Some(id));
-            assert!((onset - ONSET_S).abs() < 0.011, "{id}: truth onset {onset}");
-            let cell = match invalid {
-                Some((t, c)) => format!("{:.1} s ({c:?})", t - onset),
-                None => "not detected".into(),
-            };
-            println!("| {id} | {scenario} seed {seed} | {cell} |");
-            let delay = invalid.map(|(t, _)| t - onset);
-            if delay.is_some_and(|d| d < 0.0) {
-                failures.push(format!("{id} {scenario}/{seed}: alarm before the onset"));
+    }
+    assert!(problems.is_empty(), "{problems:#?}");
+}
+
+#[test]
+fn the_synthetic_airspeed_after_a_failure() {
+    println!(
+        "\n| failure | flight | RMSE 0-1 min | 2-3 min | 9-10 min | within 2 sigma (all) | \
+         gust floor 2-3 min |"
+    );
+    println!("|---|---|---|---|---|---|---|");
+    let mut problems = Vec::new();
+    for f in FLIGHTS {
+        for id in ["pitot_stuck", "pitot_icing_per_min"] {
+            let o = run(f, Some(id));
+            let rmse = o
+                .synthetic
+                .map(|(s, n, _)| (n > 0).then(|| (s / n as f64).sqrt()));
+            let (inside, n) = o
+                .synthetic
+                .iter()
+                .fold((0, 0), |(i, m), w| (i + w.2, m + w.1));
+            let cells = rmse.map(|r| r.map_or("-".into(), |r| format!("{r:.2} m/s")));
+            let floor = (o.floor[1] / o.synthetic[1].1.max(1) as f64).sqrt();
+            println!(
+                "| {id} | {} seed {}{} | {} | {} | {} | {:.0} % | {floor:.2} m/s |",
+                f.scenario,
+                f.seed,
+                if f.calm { " calm" } else { "" },
+                cells[0],
+                cells[1],
+                cells[2],
+                100.0 * inside as f64 / n.max(1) as f64
+            );
+            // the issue's target, 1 m/s, where the gusts allow it (MIL-F-8785C moderate and
+            // lighter); in borup2016's Dryden moderate (sigma_u 2.1 m/s, a straight flight:
+            // the scale is unobservable) a regression guard above the floor
+            let bound = if floor < 0.7 { 1.0 } else { floor + 2.0 };
+            if rmse[1].is_none_or(|r| r > bound) {
+                problems.push(format!("{id} {f:?}: RMSE at 3 min {:?} > {bound}", rmse[1]));
             }
-            // what PX4's checks must catch by construction: a frozen reading (2 s stuck
-            // timeout) and a disconnected tube (the innovation check)
-            let bound = match id {
-                "pitot_stuck" => 3.5,
-                "pitot_disconnect" => 6.0,
-                _ => f64::INFINITY,
-            };
-            if !delay.is_some_and(|d| d <= bound) && bound.is_finite() {
-                failures.push(format!("{id} {scenario}/{seed}: {delay:?} > {bound} s"));
+            if (inside as f64) < 0.85 * n as f64 {
+                problems.push(format!("{id} {f:?}: {inside} of {n} within 2 sigma"));
             }
         }
     }
-    assert!(failures.is_empty(), "{failures:#?}");
+    assert!(problems.is_empty(), "{problems:#?}");
 }

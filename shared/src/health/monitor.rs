@@ -1,0 +1,720 @@
+//! Our airspeed monitor (issue 17): PX4's checks made adaptive, plus the wind triangle
+//! against a wind frozen before the trouble began; a synthetic airspeed once the pitot is
+//! declared failed.
+//!
+//! | check | fails when | PX4's version |
+//! |---|---|---|
+//! | missing | no sample for 10 of the learnt intervals between samples (0.2-1 s) | 1 s |
+//! | stuck | a run of identical readings 3 times the longest seen while healthy (at least 0.3 s; 2 s until learnt) | 2 s |
+//! | spikes | 3 jumps between successive readings within 10 s, each above 12 times the learnt mean jump and 10 % of the reading | none |
+//! | gross | the reading more than 35 % off the wind triangle for 0.3 s | innovation above 5 m/s, 10 m integrated, 2 s |
+//! | drift | the wind triangle's innovation (low-passed) 6 sigma and 1 m/s from its learnt mean, and grown by 0.5 m/s since it became suspect (3 sigma); a step that stays put for 60 s is taken as a new calibration | as gross |
+//!
+//! The innovation is `gamma p - |v_gnss - w|`, at each GNSS fix with the latest pitot
+//! reading, where `w` and `gamma` are a *reference*: the mean wind and scale of our port of
+//! PX4's wind estimator ([`Px4Wind`], run inside the monitor) over a minute ending
+//! `reference_lag_s` earlier (its wind turns with the heading by a metre per second on a
+//! circle; the mean does not). The reference stops moving when the innovation becomes
+//! suspect, so a slowly failing pitot cannot drag the wind it is judged against (a filter's
+//! own innovation would follow it: the wind absorbs a pitot error along the track in about
+//! ten seconds).
+//!
+//! States: `learning` (no reference yet, or too little healthy flight to have learnt the
+//! thresholds: only the missing, stuck-by-PX4 and spike checks), `healthy`, `suspect` (the
+//! innovation beyond 3 sigma: the reference is held), `failed` (with its reason and time;
+//! latched for the flight, except a missing-data failure, which ends when samples return).
+//!
+//! When failed, the synthetic airspeed is `|v_gnss - w_ref|` (horizontal wind, no vertical)
+//! with sigma from the innovation's learnt scatter (the gusts and the reference's error,
+//! measured while healthy), the reference's sigma and an assumed drift of the wind.
+
+use crate::estimators::px4_wind::{Px4Wind, Px4WindConfig};
+use crate::estimators::{check_gnss, check_pitot, Estimate, Estimator, Health, SensorFrame};
+use crate::estimators::{Uncertain, MAX_SPEED_MPS};
+use nalgebra::Vector3;
+use serde::Serialize;
+use std::collections::VecDeque;
+
+/// Thresholds (defaults in [`MonitorConfig::default`]; the table in the module docs).
+#[derive(Debug, Clone, PartialEq)]
+pub struct MonitorConfig {
+    /// In flight once the reading exceeds this, m/s (PX4's FW_AIRSPD_STALL).
+    pub stall_speed_mps: f64,
+    /// Healthy flight with a reference before the learnt thresholds apply, s.
+    pub learn_s: f64,
+    /// Stuck timeout until learnt, s.
+    pub stuck_default_s: f64,
+    /// Shortest learnt stuck timeout, s.
+    pub stuck_min_s: f64,
+    /// Stuck timeout as a multiple of the longest healthy run of identical readings.
+    pub stuck_run_factor: f64,
+    /// Missing timeout in learnt sample intervals.
+    pub missing_intervals: f64,
+    /// Bounds of the missing timeout, s.
+    pub missing_bounds_s: (f64, f64),
+    /// A jump is a spike above this multiple of the learnt mean jump.
+    pub spike_jump_factor: f64,
+    /// ... and above this fraction of the reading.
+    pub spike_min_frac: f64,
+    /// Spikes within `spike_window_s` that fail the pitot.
+    pub spike_count: usize,
+    /// Window of the spike count, s.
+    pub spike_window_s: f64,
+    /// Time constant of the innovation's low-pass, s.
+    pub innov_tau_s: f64,
+    /// Memory of the innovation's learnt mean and scatter, s.
+    pub stats_tau_s: f64,
+    /// Age of the reference wind and scale, s.
+    pub reference_lag_s: f64,
+    /// The reference is the mean of the snapshots over this long before `reference_lag_s`,
+    /// s (a circle: a wind estimate that turns with the heading averages out).
+    pub reference_mean_s: f64,
+    /// Period of the reference snapshots, s.
+    pub snapshot_period_s: f64,
+    /// A drift fails the pitot only after growing this much since the suspicion settled,
+    /// m/s.
+    pub drift_growth_mps: f64,
+    /// A suspicion that neither grows nor clears is accepted as a new calibration after
+    /// this long, s.
+    pub accept_s: f64,
+    /// Floor of the innovation's learnt sigma, m/s (no pitot and wind estimate agree better).
+    pub min_innov_sigma_mps: f64,
+    /// Suspect beyond this many sigmas; healthy again below `clear_z` for `clear_s`.
+    pub suspect_z: f64,
+    /// See `suspect_z`.
+    pub clear_z: f64,
+    /// See `suspect_z`, s.
+    pub clear_s: f64,
+    /// Drift failure beyond this many sigmas ...
+    pub fail_z: f64,
+    /// ... and this far from the mean, m/s.
+    pub fail_floor_mps: f64,
+    /// Gross failure beyond this fraction of the wind triangle's airspeed ...
+    pub gross_frac: f64,
+    /// ... held this long, s.
+    pub gross_hold_s: f64,
+    /// Assumed drift of the wind after the freeze, for the synthetic airspeed's sigma,
+    /// m/s per minute.
+    pub wind_drift_mps_per_min: f64,
+    /// The wind estimator inside.
+    pub wind: Px4WindConfig,
+}
+
+impl Default for MonitorConfig {
+    fn default() -> Self {
+        Self {
+            stall_speed_mps: 7.0,
+            learn_s: 30.0,
+            stuck_default_s: 2.0,
+            stuck_min_s: 0.3,
+            stuck_run_factor: 3.0,
+            missing_intervals: 10.0,
+            missing_bounds_s: (0.2, 1.0),
+            spike_jump_factor: 12.0,
+            spike_min_frac: 0.1,
+            spike_count: 3,
+            spike_window_s: 10.0,
+            innov_tau_s: 2.0,
+            stats_tau_s: 120.0,
+            reference_lag_s: 20.0,
+            reference_mean_s: 60.0,
+            snapshot_period_s: 2.0,
+            min_innov_sigma_mps: 0.2,
+            drift_growth_mps: 0.5,
+            accept_s: 60.0,
+            suspect_z: 3.0,
+            clear_z: 2.0,
+            clear_s: 10.0,
+            fail_z: 6.0,
+            fail_floor_mps: 1.0,
+            gross_frac: 0.35,
+            gross_hold_s: 0.3,
+            wind_drift_mps_per_min: 0.2,
+            wind: Px4WindConfig::default(),
+        }
+    }
+}
+
+/// The monitor's verdict on the pitot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[serde(rename_all = "snake_case")]
+#[repr(u8)]
+pub enum HealthState {
+    /// Not enough healthy flight yet for the learnt checks.
+    #[default]
+    Learning = 0,
+    /// Every check passes.
+    Healthy = 1,
+    /// The innovation is unusual: the reference is held.
+    Suspect = 2,
+    /// Declared failed.
+    Failed = 3,
+}
+
+impl HealthState {
+    /// Every state; a state's position is its code.
+    pub const ALL: [HealthState; 4] = [
+        HealthState::Learning,
+        HealthState::Healthy,
+        HealthState::Suspect,
+        HealthState::Failed,
+    ];
+
+    /// Stable name (JSON, tables).
+    pub fn name(self) -> &'static str {
+        match self {
+            HealthState::Learning => "learning",
+            HealthState::Healthy => "healthy",
+            HealthState::Suspect => "suspect",
+            HealthState::Failed => "failed",
+        }
+    }
+}
+
+/// Why the pitot is suspect or failed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+#[repr(u8)]
+pub enum FailReason {
+    /// No samples.
+    Missing = 1,
+    /// The same reading for too long (a frozen sensor or its driver).
+    Stuck = 2,
+    /// Jumps no airframe makes (water in the line, a loose tube).
+    Spikes = 3,
+    /// The reading collapsed below flying speed while the wind triangle says flying (a
+    /// disconnected or fully blocked tube).
+    Collapsed = 4,
+    /// The reading far from the wind triangle.
+    Gross = 5,
+    /// The reading drifting away from the wind triangle (icing, a partial blockage).
+    Drift = 6,
+}
+
+impl FailReason {
+    /// Every reason; code = position + 1.
+    pub const ALL: [FailReason; 6] = [
+        FailReason::Missing,
+        FailReason::Stuck,
+        FailReason::Spikes,
+        FailReason::Collapsed,
+        FailReason::Gross,
+        FailReason::Drift,
+    ];
+
+    /// Stable name (JSON, tables).
+    pub fn name(self) -> &'static str {
+        match self {
+            FailReason::Missing => "missing",
+            FailReason::Stuck => "stuck",
+            FailReason::Spikes => "spikes",
+            FailReason::Collapsed => "collapsed",
+            FailReason::Gross => "gross",
+            FailReason::Drift => "drift",
+        }
+    }
+}
+
+/// The monitor's output after a frame.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct AirspeedHealth {
+    /// State.
+    pub state: HealthState,
+    /// The failed check, or the suspecting one.
+    pub reason: Option<FailReason>,
+    /// When first declared failed, s.
+    pub failed_at_s: Option<f64>,
+    /// Low-passed innovation minus its learnt mean, m/s.
+    pub innovation_mps: Option<f64>,
+    /// The same in learnt sigmas.
+    pub innovation_z: Option<f64>,
+    /// The synthetic airspeed, when failed.
+    pub synthetic_airspeed_mps: Option<Uncertain>,
+    /// The reference wind (north, east), m/s: frozen when suspect or failed.
+    pub reference_wind_ne_mps: Option<[f64; 2]>,
+    /// Steady disagreements accepted as a change of the pitot's calibration.
+    pub accepted_changes: u32,
+}
+
+/// A reference wind and scale.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Snapshot {
+    t_s: f64,
+    wind_ne_mps: [f64; 2],
+    wind_var: f64,
+    gamma: f64,
+}
+
+/// An exponentially weighted mean and variance with memory `tau_s`.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct Ewma {
+    mean: f64,
+    var: f64,
+    weight_s: f64,
+}
+
+impl Ewma {
+    /// Adds `x` over `dt`; its deviation is clipped to `clip` (winsorised: a step or an
+    /// outlier moves the statistics by a bounded amount).
+    fn add(&mut self, x: f64, dt: f64, tau_s: f64, clip: f64) {
+        if self.weight_s == 0.0 {
+            self.mean = x;
+        }
+        self.weight_s += dt;
+        let a = (dt / self.weight_s.min(tau_s)).min(1.0);
+        let d = (x - self.mean).clamp(-clip, clip);
+        self.mean += a * d;
+        self.var = (1.0 - a) * (self.var + a * d * d);
+    }
+
+    fn sigma(&self) -> f64 {
+        self.var.sqrt()
+    }
+}
+
+/// The monitor.
+#[derive(Debug, Clone)]
+pub struct AirspeedMonitor {
+    cfg: MonitorConfig,
+    wind: Px4Wind,
+    state: HealthState,
+    reason: Option<FailReason>,
+    failed_at_s: Option<f64>,
+    in_flight: bool,
+    /// Time of the last valid pitot sample and its reading.
+    last_pitot: Option<(f64, f64)>,
+    mean_interval_s: Option<f64>,
+    run_start_s: Option<f64>,
+    longest_run_s: f64,
+    mean_jump_mps: Option<f64>,
+    spikes: VecDeque<f64>,
+    snapshots: VecDeque<Snapshot>,
+    reference: Option<Snapshot>,
+    v_ned_mps: Option<(f64, Vector3<f64>)>,
+    innov_lp: Option<(f64, f64)>,
+    stats_lp: Ewma,
+    stats_raw: Ewma,
+    healthy_s: f64,
+    gross_since_s: Option<f64>,
+    calm_since_s: Option<f64>,
+    /// When the suspicion began, and the deviation once it settled.
+    suspect_since: Option<(f64, Option<f64>)>,
+    relearn_until_s: Option<f64>,
+    accepted: u32,
+    last: AirspeedHealth,
+}
+
+impl AirspeedMonitor {
+    /// A monitor before any data.
+    pub fn new(cfg: MonitorConfig) -> Self {
+        Self {
+            wind: Px4Wind::new(cfg.wind.clone()),
+            cfg,
+            state: HealthState::Learning,
+            reason: None,
+            failed_at_s: None,
+            in_flight: false,
+            last_pitot: None,
+            mean_interval_s: None,
+            run_start_s: None,
+            longest_run_s: 0.0,
+            mean_jump_mps: None,
+            spikes: VecDeque::new(),
+            snapshots: VecDeque::new(),
+            reference: None,
+            v_ned_mps: None,
+            innov_lp: None,
+            stats_lp: Ewma::default(),
+            stats_raw: Ewma::default(),
+            healthy_s: 0.0,
+            gross_since_s: None,
+            calm_since_s: None,
+            suspect_since: None,
+            relearn_until_s: None,
+            accepted: 0,
+            last: AirspeedHealth::default(),
+        }
+    }
+
+    /// Back to the state before any data.
+    pub fn reset(&mut self) {
+        *self = Self::new(self.cfg.clone());
+    }
+
+    /// Whether the pitot is declared failed now (its readings are not to be used).
+    pub fn failed(&self) -> bool {
+        self.state == HealthState::Failed
+    }
+
+    /// The verdict after the last frame.
+    pub fn health(&self) -> AirspeedHealth {
+        self.last
+    }
+
+    /// Processes one frame.
+    pub fn step(&mut self, frame: &SensorFrame) -> AirspeedHealth {
+        let t = frame.t_s;
+        let mut wind_frame = *frame;
+        if self.failed() {
+            wind_frame.pitot_mps = None;
+        }
+        let w = self.wind.step(&wind_frame);
+        self.snapshot(t, &w);
+        if let Some(p) = frame.pitot_mps.and_then(|p| check_pitot(p).ok()) {
+            self.on_pitot(t, p);
+        }
+        if let Some(v) = frame.gnss_vel_ned_mps.and_then(|v| check_gnss(v).ok()) {
+            self.v_ned_mps = Some((t, v));
+            self.on_gnss(t, v);
+        }
+        self.check_missing(t);
+        self.last = self.verdict(t);
+        self.last
+    }
+
+    fn verdict(&self, t: f64) -> AirspeedHealth {
+        let z = self.innovation_z();
+        let synthetic = if self.failed() {
+            self.synthetic(t)
+        } else {
+            None
+        };
+        AirspeedHealth {
+            state: self.state,
+            reason: self.reason,
+            failed_at_s: self.failed_at_s,
+            innovation_mps: z.map(|(d, _)| d),
+            innovation_z: z.map(|(_, z)| z),
+            synthetic_airspeed_mps: synthetic,
+            reference_wind_ne_mps: self.reference.map(|r| r.wind_ne_mps),
+            accepted_changes: self.accepted,
+        }
+    }
+
+    fn fail(&mut self, t: f64, reason: FailReason) {
+        if self.state == HealthState::Failed && self.reason != Some(FailReason::Missing) {
+            return;
+        }
+        self.state = HealthState::Failed;
+        self.reason = Some(reason);
+        self.failed_at_s.get_or_insert(t);
+    }
+
+    /// Snapshots of the wind while the pitot is trusted; the reference is the newest one at
+    /// least `reference_lag_s` old.
+    fn snapshot(&mut self, t: f64, w: &Estimate) {
+        if !matches!(self.state, HealthState::Learning | HealthState::Healthy) {
+            return;
+        }
+        let wind_ok = matches!(w.health, Health::Converged | Health::LowExcitation);
+        let due = self
+            .snapshots
+            .back()
+            .is_none_or(|s| t - s.t_s >= self.cfg.snapshot_period_s);
+        if wind_ok && due {
+            let [n, e, _] = w.wind_steady_ned_mps;
+            self.snapshots.push_back(Snapshot {
+                t_s: t,
+                wind_ne_mps: [n.value, e.value],
+                wind_var: 0.5 * (n.sigma.powi(2) + e.sigma.powi(2)),
+                gamma: w.coefficients.gamma.map_or(1.0, |g| g.value),
+            });
+        }
+        let oldest = self.cfg.reference_lag_s + self.cfg.reference_mean_s;
+        while self.snapshots.front().is_some_and(|s| t - s.t_s > oldest) {
+            self.snapshots.pop_front();
+        }
+        self.reference = Self::mean(
+            self.snapshots
+                .iter()
+                .filter(|s| t - s.t_s >= self.cfg.reference_lag_s),
+        );
+    }
+
+    /// The mean of snapshots (time: the newest).
+    fn mean<'a>(snapshots: impl Iterator<Item = &'a Snapshot>) -> Option<Snapshot> {
+        let mut n = 0.0;
+        let mut m = Snapshot {
+            t_s: f64::NEG_INFINITY,
+            wind_ne_mps: [0.0; 2],
+            wind_var: 0.0,
+            gamma: 0.0,
+        };
+        for s in snapshots {
+            n += 1.0;
+            m.t_s = m.t_s.max(s.t_s);
+            m.wind_ne_mps[0] += s.wind_ne_mps[0];
+            m.wind_ne_mps[1] += s.wind_ne_mps[1];
+            m.wind_var += s.wind_var;
+            m.gamma += s.gamma;
+        }
+        (n > 0.0).then(|| Snapshot {
+            t_s: m.t_s,
+            wind_ne_mps: m.wind_ne_mps.map(|w| w / n),
+            wind_var: m.wind_var / n,
+            gamma: m.gamma / n,
+        })
+    }
+
+    fn on_pitot(&mut self, t: f64, p: f64) {
+        self.in_flight |= p > self.cfg.stall_speed_mps;
+        if let Some((t0, p0)) = self.last_pitot {
+            let dt = t - t0;
+            if dt > 0.0 {
+                let m = self.mean_interval_s.get_or_insert(dt);
+                *m += 0.01 * (dt.min(10.0 * *m) - *m);
+            }
+            self.check_stuck(t, p, p0);
+            self.check_spike(t, p, p0);
+        }
+        if self.failed() && self.reason == Some(FailReason::Missing) {
+            // samples again: suspect until the innovation has been calm for `clear_s`
+            self.state = HealthState::Suspect;
+            self.calm_since_s = None;
+        }
+        self.last_pitot = Some((t, p));
+    }
+
+    fn check_missing(&mut self, t: f64) {
+        let (Some((t0, _)), Some(m)) = (self.last_pitot, self.mean_interval_s) else {
+            return;
+        };
+        let (lo, hi) = self.cfg.missing_bounds_s;
+        if self.in_flight && t - t0 > (self.cfg.missing_intervals * m).clamp(lo, hi) {
+            self.fail(t, FailReason::Missing);
+        }
+    }
+
+    fn learnt(&self) -> bool {
+        self.healthy_s >= self.cfg.learn_s
+    }
+
+    fn check_stuck(&mut self, t: f64, p: f64, p0: f64) {
+        if (p - p0).abs() > f64::from(f32::EPSILON) * p.abs().max(1.0) {
+            if let Some(t_run) = self.run_start_s.take() {
+                if self.in_flight && self.state != HealthState::Failed {
+                    self.longest_run_s = self.longest_run_s.max(t - t_run);
+                }
+            }
+            return;
+        }
+        let t_run = *self
+            .run_start_s
+            .get_or_insert(self.last_pitot.map_or(t, |l| l.0));
+        let timeout = if self.learnt() {
+            (self.cfg.stuck_run_factor * self.longest_run_s).max(self.cfg.stuck_min_s)
+        } else {
+            self.cfg.stuck_default_s
+        };
+        if self.in_flight && t - t_run > timeout {
+            let reason = if p < self.cfg.stall_speed_mps {
+                FailReason::Collapsed
+            } else {
+                FailReason::Stuck
+            };
+            self.fail(t, reason);
+        }
+    }
+
+    fn check_spike(&mut self, t: f64, p: f64, p0: f64) {
+        let jump = (p - p0).abs();
+        let Some(mean) = self.mean_jump_mps else {
+            self.mean_jump_mps = Some(jump);
+            return;
+        };
+        let threshold = (self.cfg.spike_jump_factor * mean)
+            .max(self.cfg.spike_min_frac * p0)
+            .max(0.5);
+        if jump <= threshold {
+            if self.state != HealthState::Failed {
+                self.mean_jump_mps = Some(mean + 0.002 * (jump - mean));
+            }
+            return;
+        }
+        if !self.in_flight {
+            return;
+        }
+        self.spikes.push_back(t);
+        while self.spikes.len() > self.cfg.spike_count {
+            self.spikes.pop_front();
+        }
+        let window = self.spikes.front().map_or(f64::INFINITY, |t0| t - t0);
+        if self.spikes.len() >= self.cfg.spike_count && window <= self.cfg.spike_window_s {
+            self.fail(t, FailReason::Spikes);
+        }
+    }
+
+    fn innovation_z(&self) -> Option<(f64, f64)> {
+        let (_, lp) = self.innov_lp?;
+        if self.stats_lp.weight_s < self.cfg.learn_s {
+            return None;
+        }
+        let d = lp - self.stats_lp.mean;
+        Some((
+            d,
+            d / self.stats_lp.sigma().max(self.cfg.min_innov_sigma_mps),
+        ))
+    }
+
+    /// The innovation at a GNSS fix with the latest reading.
+    fn on_gnss(&mut self, t: f64, v: Vector3<f64>) {
+        let (Some(r), Some((tp, p))) = (self.reference, self.last_pitot) else {
+            return;
+        };
+        if !self.in_flight || t - tp > 0.5 || self.failed() {
+            return;
+        }
+        let expected = (v - Vector3::new(r.wind_ne_mps[0], r.wind_ne_mps[1], 0.0)).norm();
+        let e = r.gamma * p - expected;
+        let (t0, lp0) = self.innov_lp.unwrap_or((t, e));
+        let dt = (t - t0).clamp(0.0, 1.0);
+        let a = (dt / self.cfg.innov_tau_s).min(1.0);
+        let lp = lp0 + a * (e - lp0);
+        self.innov_lp = Some((t, lp));
+        self.check_gross(t, e, expected, r.gamma * p);
+        self.judge(t, dt, e, lp);
+    }
+
+    fn check_gross(&mut self, t: f64, e: f64, expected: f64, airspeed: f64) {
+        if e.abs() <= self.cfg.gross_frac * expected.max(self.cfg.stall_speed_mps) {
+            self.gross_since_s = None;
+            return;
+        }
+        let since = *self.gross_since_s.get_or_insert(t);
+        if t - since >= self.cfg.gross_hold_s {
+            let collapsed = airspeed < self.cfg.stall_speed_mps;
+            let reason = if collapsed {
+                FailReason::Collapsed
+            } else {
+                FailReason::Gross
+            };
+            self.fail(t, reason);
+        }
+    }
+
+    /// Learning, healthy and suspect from the innovation's low-pass `lp`; the drift failure.
+    fn judge(&mut self, t: f64, dt: f64, e: f64, lp: f64) {
+        if self.failed() {
+            return;
+        }
+        let z = self.innovation_z();
+        let calm = z.is_none_or(|(_, z)| z.abs() < self.cfg.suspect_z);
+        let relearning = self.relearn_until_s.is_some_and(|t1| t < t1);
+        if matches!(self.state, HealthState::Learning | HealthState::Healthy) && calm && !relearning
+        {
+            self.learn(dt, e, lp);
+        }
+        let Some((d, z)) = z.filter(|_| !relearning) else {
+            return;
+        };
+        if z.abs() > self.cfg.suspect_z {
+            self.suspect(t, d, z, e);
+            return;
+        }
+        if z.abs() >= self.cfg.clear_z {
+            self.calm_since_s = None;
+        }
+        let since = *self.calm_since_s.get_or_insert(t);
+        let cleared = self.state != HealthState::Suspect || t - since >= self.cfg.clear_s;
+        if cleared && self.learnt() {
+            self.state = HealthState::Healthy;
+            self.reason = None;
+            self.suspect_since = None;
+        }
+    }
+
+    fn learn(&mut self, dt: f64, e: f64, lp: f64) {
+        let (tau, floor) = (self.cfg.stats_tau_s, self.cfg.min_innov_sigma_mps);
+        let clip = |s: &Ewma| 3.0 * s.sigma().max(floor);
+        let (c_lp, c_raw) = (clip(&self.stats_lp), clip(&self.stats_raw));
+        self.stats_lp.add(lp, dt, tau, c_lp);
+        self.stats_raw.add(e, dt, tau, c_raw);
+        self.healthy_s += dt;
+    }
+
+    /// The innovation beyond `suspect_z`: the reference is held. Failed if the deviation
+    /// beyond `fail_z` grew since the suspicion settled (a step that stays put is a change
+    /// of calibration, accepted after `accept_s`: the reference moves again).
+    fn suspect(&mut self, t: f64, d: f64, z: f64, e: f64) {
+        if self.state != HealthState::Suspect {
+            self.state = HealthState::Suspect;
+            self.suspect_since = Some((t, None));
+        }
+        self.reason = Some(FailReason::Drift);
+        self.calm_since_s = None;
+        let Some((t0, base)) = self.suspect_since else {
+            return;
+        };
+        if t - t0 < 3.0 * self.cfg.innov_tau_s {
+            return;
+        }
+        let base = match base {
+            Some(b) => b,
+            None => {
+                self.suspect_since = Some((t0, Some(d.abs())));
+                d.abs()
+            }
+        };
+        let grew = d.abs() - base > self.cfg.drift_growth_mps;
+        if grew && z.abs() > self.cfg.fail_z && d.abs() > self.cfg.fail_floor_mps {
+            let reason = self.name_disagreement(t, e);
+            self.fail(t, reason);
+        } else if t - t0 > self.cfg.accept_s {
+            self.accept(t);
+        }
+    }
+
+    /// Takes a steady disagreement as a new calibration: learning again until the
+    /// reference has caught up.
+    fn accept(&mut self, t: f64) {
+        self.state = HealthState::Learning;
+        self.reason = None;
+        self.suspect_since = None;
+        self.accepted += 1;
+        self.relearn_until_s = Some(t + self.cfg.reference_lag_s + self.cfg.reference_mean_s);
+    }
+
+    /// The most specific name of a disagreement with the wind triangle (innovation `e`):
+    /// a collapsed reading, a recent spike, a gross error, else a drift.
+    fn name_disagreement(&self, t: f64, e: f64) -> FailReason {
+        let (Some(r), Some((_, p))) = (self.reference, self.last_pitot) else {
+            return FailReason::Drift;
+        };
+        let spiked = self
+            .spikes
+            .back()
+            .is_some_and(|t0| t - t0 <= self.cfg.spike_window_s);
+        let expected = r.gamma * p - e;
+        if r.gamma * p < self.cfg.stall_speed_mps {
+            FailReason::Collapsed
+        } else if spiked {
+            FailReason::Spikes
+        } else if e.abs() > self.cfg.gross_frac * expected.max(self.cfg.stall_speed_mps) {
+            FailReason::Gross
+        } else {
+            FailReason::Drift
+        }
+    }
+
+    /// `|v - w_ref|` with its sigma, from the latest GNSS velocity.
+    fn synthetic(&self, t: f64) -> Option<Uncertain> {
+        let r = self.reference?;
+        let (_, v) = self.v_ned_mps?;
+        let air = v - Vector3::new(r.wind_ne_mps[0], r.wind_ne_mps[1], 0.0);
+        let drift = self.cfg.wind_drift_mps_per_min * (t - r.t_s).max(0.0) / 60.0;
+        let scatter = if self.stats_raw.weight_s > 0.0 {
+            self.stats_raw.var + self.stats_raw.mean.powi(2)
+        } else {
+            1.0
+        };
+        let sigma = (scatter + r.wind_var + drift * drift).sqrt();
+        Some(Uncertain {
+            value: air.norm().min(MAX_SPEED_MPS),
+            sigma,
+        })
+    }
+}
+
+#[cfg(test)]
+#[path = "monitor_tests.rs"]
+mod tests;

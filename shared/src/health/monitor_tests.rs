@@ -1,0 +1,146 @@
+//! The monitor on hand-made flights: a circle at 20 m/s in a 5 m/s wind, noisy pitot.
+
+use super::*;
+
+const V_MPS: f64 = 20.0;
+const WIND_NE: [f64; 2] = [3.0, 4.0];
+
+/// A circle a minute at [`V_MPS`] in [`WIND_NE`], 100 Hz IMU, 5 Hz GNSS, 50 Hz pitot reading
+/// `pitot(t, true_airspeed, k)` (`None`: no sample). Returns the verdicts.
+fn fly(duration_s: f64, pitot: impl Fn(f64, f64, usize) -> Option<f64>) -> Vec<AirspeedHealth> {
+    let mut m = AirspeedMonitor::new(MonitorConfig::default());
+    let omega = std::f64::consts::TAU / 60.0;
+    (0..(duration_s * 100.0) as usize)
+        .map(|k| {
+            let t = k as f64 * 0.01;
+            let psi = omega * t;
+            let v = Vector3::new(
+                V_MPS * psi.cos() + WIND_NE[0],
+                V_MPS * psi.sin() + WIND_NE[1],
+                0.0,
+            );
+            let noise = 0.15 * ((k as f64 * 1.7).sin() + (k as f64 * 0.37).cos());
+            let frame = SensorFrame {
+                t_s: t,
+                acc_body_mps2: Vector3::new(0.0, V_MPS * omega, -9.81),
+                gyro_body_radps: Vector3::new(0.0, 0.0, omega),
+                euler_rad: [
+                    (V_MPS * omega / 9.81).atan(),
+                    0.0,
+                    crate::frames::wrap_pi(psi),
+                ],
+                alt_m: 100.0,
+                gnss_vel_ned_mps: (k % 20 == 0).then_some(v),
+                pitot_mps: if k % 2 == 0 {
+                    pitot(t, V_MPS + noise, k)
+                } else {
+                    None
+                },
+                controls: None,
+                rho_kgm3: None,
+            };
+            m.step(&frame)
+        })
+        .collect()
+}
+
+/// When first failed, and why.
+fn failed_at(run: &[AirspeedHealth]) -> Option<(f64, FailReason)> {
+    let first = run.iter().find(|h| h.state == HealthState::Failed)?;
+    Some((first.failed_at_s?, first.reason?))
+}
+
+fn state_at(run: &[AirspeedHealth], t_s: f64) -> HealthState {
+    run[(t_s * 100.0) as usize].state
+}
+
+const ONSET_S: f64 = 200.0;
+
+#[test]
+fn a_healthy_pitot_is_learnt_and_never_failed() {
+    let run = fly(600.0, |_, v, _| Some(v));
+    assert_eq!(failed_at(&run), None);
+    assert_eq!(state_at(&run, 10.0), HealthState::Learning);
+    assert_eq!(state_at(&run, 150.0), HealthState::Healthy);
+    let healthy = run
+        .iter()
+        .filter(|h| h.state == HealthState::Healthy)
+        .count();
+    assert!(healthy as f64 > 0.7 * run.len() as f64, "{healthy}");
+}
+
+#[test]
+fn a_stuck_reading_fails_within_half_a_second() {
+    let run = fly(300.0, |t, v, _| Some(if t < ONSET_S { v } else { 19.9 }));
+    let (t, reason) = failed_at(&run).unwrap();
+    assert_eq!(reason, FailReason::Stuck);
+    assert!((ONSET_S..ONSET_S + 0.5).contains(&t), "{t}");
+}
+
+#[test]
+fn a_disconnected_tube_collapses_at_once() {
+    let run = fly(300.0, |t, v, k| {
+        Some(if t < ONSET_S {
+            v
+        } else {
+            0.5 * (k as f64).sin().abs()
+        })
+    });
+    let (t, reason) = failed_at(&run).unwrap();
+    assert_eq!(reason, FailReason::Collapsed);
+    assert!((ONSET_S..ONSET_S + 0.6).contains(&t), "{t}");
+}
+
+#[test]
+fn water_spikes_fail_the_pitot() {
+    // +-40 % for 0.4 s every 1.5 s
+    let run = fly(300.0, |t, v, _| {
+        let spike = t >= ONSET_S && (t - ONSET_S) % 1.5 < 0.4;
+        Some(if spike { v * 1.4 } else { v })
+    });
+    let (t, reason) = failed_at(&run).unwrap();
+    assert_eq!(reason, FailReason::Spikes);
+    assert!((ONSET_S..ONSET_S + 4.0).contains(&t), "{t}");
+}
+
+#[test]
+fn a_slow_scale_loss_is_a_drift_and_the_synthetic_airspeed_follows_the_truth() {
+    // icing-like: the reading loses 0.5 % a second
+    let run = fly(400.0, |t, v, _| {
+        Some(v * (1.0 - 0.005 * (t - ONSET_S).max(0.0)).max(0.0))
+    });
+    let (t, reason) = failed_at(&run).unwrap();
+    assert_eq!(reason, FailReason::Drift);
+    assert!((ONSET_S..ONSET_S + 30.0).contains(&t), "{t}");
+    // at the onset the reading is within one sigma of the truth: no suspicion before
+    assert_ne!(state_at(&run, ONSET_S - 1.0), HealthState::Failed);
+    let late = &run[(390.0 * 100.0) as usize];
+    let s = late.synthetic_airspeed_mps.unwrap();
+    assert!((s.value - V_MPS).abs() < 0.5, "{s:?}");
+    assert!(s.sigma > 0.05 && s.sigma < 1.0, "{s:?}");
+}
+
+#[test]
+fn missing_data_fails_and_recovers_when_samples_return() {
+    let run = fly(400.0, |t, v, _| {
+        (!(ONSET_S..ONSET_S + 5.0).contains(&t)).then_some(v)
+    });
+    let (t, reason) = failed_at(&run).unwrap();
+    assert_eq!(reason, FailReason::Missing);
+    assert!((ONSET_S + 0.15..ONSET_S + 0.3).contains(&t), "{t}");
+    assert_eq!(state_at(&run, ONSET_S + 3.0), HealthState::Failed);
+    assert!(run[(ONSET_S as usize + 3) * 100]
+        .synthetic_airspeed_mps
+        .is_some());
+    assert_eq!(state_at(&run, 390.0), HealthState::Healthy);
+}
+
+#[test]
+fn the_codes_are_positions() {
+    for (i, s) in HealthState::ALL.iter().enumerate() {
+        assert_eq!(*s as usize, i);
+    }
+    for (i, r) in FailReason::ALL.iter().enumerate() {
+        assert_eq!(*r as usize, i + 1);
+    }
+}
