@@ -132,6 +132,7 @@ function update(v) {
     rec.className = "badge rec " + (r.state === "failed" ? "alarm" : r.error ? "warn" : "ok");
     rec.title = [r.path, r.error].filter(Boolean).join(": ");
   }
+  showPitot($(".pitot", el), v.pitot);
   $(".counters", el).textContent = `${v.frames} frames, ${v.missed} missed, ${v.onboard_estimates} onboard estimates, ${v.not_comparable} not comparable`;
   $(".est-name", el).textContent = estimator();
   const e = v.latest[estimator()];
@@ -158,7 +159,21 @@ const SOURCE_LABELS = {
   none: "initialising", kinematic: "wind triangle", lift_model: "lift model",
   side_force_model: "side-force model", pitot_calibrated: "calibrated pitot", pitot: "pitot",
   turbulence_filter: "turbulence EKF", pitot_gnss_filter: "pitot+GNSS EKF",
+  frozen_wind: "frozen wind (pitot failed)",
 };
+
+// The pitot's health by the onboard airspeed monitor (the recommended estimate's), at a
+// glance: green healthy, yellow learning or suspect, red failed with the check and time.
+const PITOT_CLASS = { healthy: "ok", learning: "warn", suspect: "warn", failed: "alarm" };
+function showPitot(badge, p) {
+  badge.hidden = !p;
+  if (!p) return;
+  const why = p.reason ? ` (${p.reason})` : "";
+  const at = p.state === "failed" && p.failed_at_s !== null ? ` at ${fmt(p.failed_at_s, 1)} s` : "";
+  badge.textContent = `pitot ${p.state}${why}${at}`;
+  badge.className = `badge pitot ${PITOT_CLASS[p.state] || "warn"}`;
+  badge.dataset.state = p.state;
+}
 function showSources(el, sources) {
   for (const q of ["airspeed", "alpha", "beta", "wind"]) {
     const s = sources ? sources[q] : null;
@@ -191,7 +206,8 @@ async function refreshAlarms() {
     const tbody = $("#alarms tbody");
     tbody.replaceChildren(...alarms.map((a) => {
       const tr = document.createElement("tr");
-      for (const c of [a.vehicle, a.estimator, a.quantity, fmt(a.since_t_s), fmt(a.max_difference, 3), a.threshold, a.active ? "active" : "cleared"]) {
+      const what = a.kind === "pitot" ? `pitot failed: ${a.reason}` : fmt(a.max_difference, 3);
+      for (const c of [a.vehicle, a.kind, a.estimator, a.quantity, fmt(a.since_t_s), what, a.threshold ?? "", a.active ? "active" : "cleared"]) {
         const td = document.createElement("td"); td.textContent = c; tr.appendChild(td);
       }
       return tr;

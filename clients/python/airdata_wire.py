@@ -1,11 +1,11 @@
-"""Decoder of airdata's wire encoding, versions 1 and 2 (the Rust side: shared/src/wire.rs).
+"""Decoder of airdata's wire encoding, versions 1 to 3 (the Rust side: shared/src/wire.rs).
 
 Standard library only. Every message starts with `version u8, kind u8`; all numbers are
 little-endian; sensor values are float32, estimates float64. A message of another version
 or kind, a short message or trailing bytes raise WireError.
 
 Raw sensor frame (kind 1), key `airdata/<vehicle>/sensors`, encoding
-`application/x-airdata-frame;v=2` (the same layout in versions 1 and 2):
+`application/x-airdata-frame;v=3` (the same layout in versions 1 to 3):
 
     version u8, kind u8, flags u8 (1 GNSS, 2 pitot, 4 controls), t_s f64,
     acc_body_mps2 f32 x3 (FRD), gyro_body_radps f32 x3, euler_rad f32 x3 (roll, pitch, yaw),
@@ -13,16 +13,18 @@ Raw sensor frame (kind 1), key `airdata/<vehicle>/sensors`, encoding
     [aileron_rad, elevator_rad, rudder_rad, throttle f32 x4]
 
 Estimate (kind 2), key `airdata/<vehicle>/estimate/<estimator>`, encoding
-`application/x-airdata-estimate;v=2`:
+`application/x-airdata-estimate;v=3`:
 
     version u8, kind u8, estimator id u8, health u8, flags u8 (1 c_l0, 2 c_lalpha, 4 gamma,
-    8 c_ybeta, 16 sources: version 2 only), epoch u32, epoch_start_t_s f64, t_s f64,
+    8 c_ybeta, 16 sources: version 2 on, 32 pitot health: version 3), epoch u32, epoch_start_t_s f64, t_s f64,
     wind_steady_ned_mps (value, sigma) f64 x3, wind_turb_ned_mps (value, sigma) f64 x3,
     airspeed_mps (value, sigma), alpha_rad (value, sigma), alpha_kinematic_rad f64,
     beta_rad (value, sigma), [each coefficient flagged: (value, sigma)],
     rejected counts u32 x4 (non_finite, out_of_range, time_backwards, gated),
     [sources u8 x4 (alpha, beta, airspeed, wind), codes in SOURCES: the recommended
-    estimate's source per quantity]
+    estimate's source per quantity],
+    [pitot health: state u8 (code in PITOT_STATES), reason u8 (0 none, else code - 1 in
+    PITOT_REASONS), failed_at_s f64 (NaN: never failed)]
 
 Run as a script on a file of messages, each prefixed by its length (u32 little-endian), it
 prints one JSON object per message (this is how the tests compare it with the Rust decoder).
@@ -31,7 +33,7 @@ import json
 import struct
 import sys
 
-WIRE_VERSION = 2
+WIRE_VERSION = 3
 OLDEST_WIRE_VERSION = 1
 KIND_FRAME = 1
 KIND_ESTIMATE = 2
@@ -43,8 +45,13 @@ HEALTH = ["initializing", "converged", "low_excitation", "coasting", "diverged",
 COEFFICIENTS = ["c_l0", "c_lalpha", "gamma", "c_ybeta"]
 # position = wire code (shared/src/estimators/recommended/mod.rs, Source::ALL)
 SOURCES = ["none", "kinematic", "lift_model", "side_force_model", "pitot_calibrated",
-           "pitot", "turbulence_filter", "pitot_gnss_filter"]
+           "pitot", "turbulence_filter", "pitot_gnss_filter", "frozen_wind"]
 F_SOURCES = 16
+# shared/src/health/monitor.rs, HealthState::ALL and FailReason::ALL
+PITOT_STATES = ["learning", "healthy", "suspect", "failed"]
+PITOT_REASONS = ["missing", "stuck", "spikes", "collapsed", "gross", "drift"]
+F_PITOT_HEALTH = 32
+KNOWN_FLAGS = {1: 0x0F, 2: 0x1F, 3: 0x3F}
 
 
 class WireError(ValueError):
@@ -113,7 +120,7 @@ def decode_estimate(buf):
         raise WireError(f"unknown estimator id {ident}")
     if health >= len(HEALTH):
         raise WireError(f"invalid health {health}")
-    if flags & ~(0x1F if version >= 2 else 0x0F):
+    if flags & ~KNOWN_FLAGS[version]:
         raise WireError(f"invalid flags {flags}")
     e = {"estimator": ESTIMATOR_NAMES[ident], "health": HEALTH[health]}
     e["epoch"] = r.one("I")
@@ -135,8 +142,24 @@ def decode_estimate(buf):
             raise WireError(f"invalid source codes {codes}")
         e["sources"] = dict(zip(["alpha", "beta", "airspeed", "wind"],
                                 (SOURCES[c] for c in codes)))
+    e["pitot"] = _pitot(r) if flags & F_PITOT_HEALTH else None
     r.finish()
     return e
+
+
+def _pitot(r):
+    state, reason = r.take("BB")
+    if state >= len(PITOT_STATES):
+        raise WireError(f"invalid pitot state {state}")
+    if reason > len(PITOT_REASONS):
+        raise WireError(f"invalid pitot reason {reason}")
+    (t,) = r.take("d")
+    if t != t:
+        t = None
+    elif t in (float("inf"), float("-inf")):
+        raise WireError(f"invalid pitot failed_at_s {t}")
+    return {"state": PITOT_STATES[state],
+            "reason": PITOT_REASONS[reason - 1] if reason else None, "failed_at_s": t}
 
 
 def decode(buf):

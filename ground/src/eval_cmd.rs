@@ -325,7 +325,34 @@ pub fn format_table(e: &Evaluation) -> String {
     for n in &e.notes {
         let _ = writeln!(s, "note: {n}");
     }
+    let _ = writeln!(s, "{}", airspeed_health_line(&e.airspeed_health));
     s
+}
+
+/// The pitot's health in one line: our monitor, the truth, PX4's checks.
+fn airspeed_health_line(h: &airdata::eval::AirspeedHealthReport) -> String {
+    let ours = match (h.failed_at_s, &h.reason) {
+        (Some(t), Some(r)) => format!("failed at {t:.1} s ({r})"),
+        _ => "never failed".to_string(),
+    };
+    let truth = match (&h.truth_state, h.truth_onset_s, h.detection_delay_s) {
+        (Some(s), Some(t0), Some(d)) => {
+            format!("; truth: {s} from {t0:.1} s, caught after {d:.1} s")
+        }
+        (Some(s), Some(t0), None) => format!("; truth: {s} from {t0:.1} s, not caught"),
+        _ if h.false_alarm == Some(false) => "; truth: healthy".to_string(),
+        _ => String::new(),
+    };
+    let px4 = match (h.px4_failed_at_s, &h.px4_check) {
+        (Some(t), Some(c)) => format!("invalid at {t:.1} s ({c})"),
+        _ => "valid".to_string(),
+    };
+    let alarm = if h.false_alarm == Some(true) {
+        " FALSE ALARM"
+    } else {
+        ""
+    };
+    format!("airspeed health: our monitor {ours}{alarm}{truth}; PX4's default checks {px4}")
 }
 
 /// Convenience for tests: evaluate a log file with defaults.

@@ -10,13 +10,25 @@
 //!     "wind_n_rmse_mps": .., "wind_n_max_mps": .., "wind_e_rmse_mps": .., "wind_e_max_mps": ..,
 //!     "wind_d_rmse_mps": .., "wind_d_max_mps": .., "samples": .., "final": {...},
 //!     "health": {"converged": 0.93, ...}}},
-//!  "skipped": {"borup2016": "reason"}}
+//!  "skipped": {"borup2016": "reason"},
+//!  "airspeed_health": {"failed_at_s": 121.3, "reason": "stuck",
+//!     "states": {"learning": .., "healthy": .., "suspect": .., "failed": ..},
+//!     "accepted_changes": 0, "truth_state": "stuck", "truth_onset_s": 121.0,
+//!     "detection_delay_s": 0.3, "false_alarm": false, "synthetic_airspeed_rmse_mps": ..,
+//!     "px4_failed_at_s": 123.1, "px4_check": "data_stuck"}}
 //! ```
+//!
+//! `airspeed_health` is our monitor's (`health::monitor`) and PX4's default checks'
+//! (`health::px4_checks`) verdict on the log's pitot; the truth fields are `null` where the
+//! log has no `true_pitot_state`.
 //!
 //! Error statistics are `null` where the log has no truth.
 
 use crate::estimators::{Estimate, Estimator, Health, SensorFrame};
 use crate::flightlog::Row;
+use crate::health::monitor::{AirspeedMonitor, HealthState, MonitorConfig};
+use crate::health::px4_checks::{Px4Checks, Px4ChecksConfig};
+use crate::sim::pitot_failure::PitotState;
 use serde::Serialize;
 use std::collections::BTreeMap;
 
@@ -136,6 +148,110 @@ pub struct Evaluation {
     pub skipped: BTreeMap<String, String>,
     /// What the estimators were told (lift constant K known or folded, stall angle).
     pub notes: Vec<String>,
+    /// The pitot's health by our monitor and by PX4's default checks, against the truth's
+    /// pitot state where the log has it.
+    pub airspeed_health: AirspeedHealthReport,
+}
+
+/// `airspeed_health` of the evaluation.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct AirspeedHealthReport {
+    /// When our monitor first declared the pitot failed, s.
+    pub failed_at_s: Option<f64>,
+    /// Why (the check: `missing`, `stuck`, `spikes`, `collapsed`, `gross`, `drift`).
+    pub reason: Option<String>,
+    /// Fraction of frames in each state (`learning`, `healthy`, `suspect`, `failed`).
+    pub states: BTreeMap<String, f64>,
+    /// Steady disagreements accepted as a change of calibration.
+    pub accepted_changes: u32,
+    /// The truth's first failed pitot state and its onset, s (simulated logs).
+    pub truth_state: Option<String>,
+    /// See `truth_state`.
+    pub truth_onset_s: Option<f64>,
+    /// `failed_at_s - truth_onset_s`, s.
+    pub detection_delay_s: Option<f64>,
+    /// A failure declared where the truth says healthy all along, or before the onset.
+    pub false_alarm: Option<bool>,
+    /// RMS error of the synthetic airspeed against the truth while failed, m/s.
+    pub synthetic_airspeed_rmse_mps: Option<f64>,
+    /// PX4's default checks on the same log: when invalid, s.
+    pub px4_failed_at_s: Option<f64>,
+    /// The PX4 check that failed first.
+    pub px4_check: Option<String>,
+}
+
+/// Runs both monitors over the rows as they pass.
+#[derive(Debug)]
+struct HealthAcc {
+    ours: AirspeedMonitor,
+    px4: Px4Checks,
+    states: [u64; 4],
+    frames: u64,
+    truth: Option<(PitotState, f64)>,
+    truth_seen: bool,
+    synthetic: ErrorStats,
+}
+
+impl HealthAcc {
+    fn new() -> Self {
+        Self {
+            ours: AirspeedMonitor::new(MonitorConfig::default()),
+            px4: Px4Checks::new(Px4ChecksConfig::default()),
+            states: [0; 4],
+            frames: 0,
+            truth: None,
+            truth_seen: false,
+            synthetic: ErrorStats::default(),
+        }
+    }
+
+    fn step(&mut self, row: &Row, frame: &SensorFrame) {
+        let h = self.ours.step(frame);
+        self.px4.step(frame);
+        self.frames += 1;
+        self.states[h.state as usize] += 1;
+        if let Some(code) = row.truth.pitot_state {
+            self.truth_seen = true;
+            let state = PitotState::from_code(code).filter(|s| *s != PitotState::Healthy);
+            if let (None, Some(s)) = (self.truth, state) {
+                self.truth = Some((s, row.t_s));
+            }
+        }
+        if let (Some(s), Some(v)) = (h.synthetic_airspeed_mps, row.truth.airspeed_mps) {
+            self.synthetic.add(s.value - v);
+        }
+    }
+
+    fn report(&self) -> AirspeedHealthReport {
+        let h = self.ours.health();
+        let onset = self.truth.map(|t| t.1);
+        let early = match (h.failed_at_s, onset) {
+            (Some(t), Some(t0)) => t < t0,
+            (Some(_), None) => true,
+            (None, _) => false,
+        };
+        let false_alarm = self.truth_seen.then_some(early);
+        let px4 = self.px4.status().invalid;
+        AirspeedHealthReport {
+            failed_at_s: h.failed_at_s,
+            reason: h.failed_at_s.and(h.reason).map(|r| r.name().to_string()),
+            states: HealthState::ALL
+                .iter()
+                .map(|s| {
+                    let n = self.states[*s as usize];
+                    (s.name().to_string(), n as f64 / self.frames.max(1) as f64)
+                })
+                .collect(),
+            accepted_changes: h.accepted_changes,
+            truth_state: self.truth.map(|t| t.0.name().to_string()),
+            truth_onset_s: onset,
+            detection_delay_s: h.failed_at_s.zip(onset).map(|(t, t0)| t - t0),
+            false_alarm,
+            synthetic_airspeed_rmse_mps: self.synthetic.rms(),
+            px4_failed_at_s: px4.map(|p| p.0),
+            px4_check: px4.map(|p| p.1.name().to_string()),
+        }
+    }
 }
 
 /// Options of [`evaluate`] besides the rows and estimators.
@@ -242,10 +358,12 @@ pub fn evaluate<'a>(
     let mut accs: Vec<Acc> = estimators.iter().map(|_| Acc::default()).collect();
     let mut n = 0u64;
     let mut t0 = None;
+    let mut health = HealthAcc::new();
     for row in rows {
         n += 1;
         let t_start = *t0.get_or_insert(row.t_s);
         let frame = SensorFrame::from(&row);
+        health.step(&row, &frame);
         for (k, est) in estimators.iter_mut().enumerate() {
             let e = est.step(&frame);
             observer(&row, k, &e);
@@ -305,6 +423,7 @@ pub fn evaluate<'a>(
         convergence_s,
         samples: n,
         skipped,
+        airspeed_health: health.report(),
         ..Default::default()
     };
     for (est, acc) in estimators.iter().zip(accs) {

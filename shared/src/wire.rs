@@ -13,35 +13,39 @@
 //! ([`quantize_frame`]), so a ground station that decodes the frame and re-runs the
 //! estimators computes bit-identical estimates.
 //!
-//! **Estimate** (kind 2), 193 to 261 bytes, all values f64 (so that a cross-check compares
+//! **Estimate** (kind 2), 193 to 271 bytes, all values f64 (so that a cross-check compares
 //! exact numbers): `version, kind, estimator id u8, health u8, flags u8 (1 c_l0, 2 c_lalpha,
-//! 4 gamma, 8 c_ybeta, 16 sources), epoch u32, epoch_start_t_s, t_s,
+//! 4 gamma, 8 c_ybeta, 16 sources, 32 pitot health), epoch u32, epoch_start_t_s, t_s,
 //! wind_steady (value, sigma) x3, wind_turb (value, sigma) x3, airspeed (v, s), alpha (v, s),
 //! alpha_kinematic, beta (v, s), [c_l0 (v, s)], [c_lalpha], [gamma], [c_ybeta],
-//! rejected counts u32 x4, [sources u8 x4: alpha, beta, airspeed, wind]`. A source's code is
-//! its position in [`Source::ALL`]. Innovations and observer conditions are not carried.
+//! rejected counts u32 x4, [sources u8 x4: alpha, beta, airspeed, wind],
+//! [pitot health: state u8, reason u8, failed_at_s f64]`. A source's code is its position
+//! in [`Source::ALL`]; the pitot's state and reason are their codes in [`HealthState::ALL`]
+//! and [`FailReason::ALL`] (reason 0: none), `failed_at_s` NaN when never failed.
+//! Innovations and observer conditions are not carried.
 //!
-//! **Versions.** 2 added the sources of the recommended estimate (flag 16). The decoder
-//! reads versions 1 and 2: a version-1 estimate is a version-2 one without sources, and
-//! frames are the same in both.
+//! **Versions.** 2 added the sources of the recommended estimate (flag 16), 3 the pitot's
+//! health (flag 32) and the source `frozen_wind`. The decoder reads versions 1 to 3: an
+//! older estimate is a newer one without those parts, and frames are the same in all.
 
 use crate::estimators::recommended::{Source, Sources};
 use crate::estimators::{
     Coefficients, Estimate, Health, RejectCounts, SensorFrame, Uncertain, ESTIMATOR_NAMES,
 };
+use crate::health::monitor::{FailReason, HealthState, PitotVerdict};
 use crate::sim::aero::Controls;
 use nalgebra::Vector3;
 
 /// Schema version of every message.
-pub const WIRE_VERSION: u8 = 2;
+pub const WIRE_VERSION: u8 = 3;
 
 /// The oldest schema version the decoders still read.
 pub const OLDEST_WIRE_VERSION: u8 = 1;
 
 /// The Zenoh encoding (MIME type) of raw frames.
-pub const ENCODING_FRAME: &str = "application/x-airdata-frame;v=2";
+pub const ENCODING_FRAME: &str = "application/x-airdata-frame;v=3";
 /// The Zenoh encoding of estimates.
-pub const ENCODING_ESTIMATE: &str = "application/x-airdata-estimate;v=2";
+pub const ENCODING_ESTIMATE: &str = "application/x-airdata-estimate;v=3";
 
 /// Kinds of messages.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -169,6 +173,8 @@ impl<'a> Reader<'a> {
 
 /// Estimate flag: the sources follow the rejected counts.
 const F_SOURCES: u8 = 16;
+/// Estimate flag: the pitot's health follows the sources.
+const F_PITOT_HEALTH: u8 = 32;
 
 const F_GNSS: u8 = 1;
 const F_PITOT: u8 = 2;
@@ -322,7 +328,7 @@ pub fn estimator_id(name: &str) -> Option<u8> {
 /// Encodes an estimate of the named estimator (`None` for an unknown name).
 pub fn encode_estimate(estimator: &str, e: &Estimate) -> Option<Vec<u8>> {
     let id = estimator_id(estimator)?;
-    let mut w = Writer(Vec::with_capacity(261));
+    let mut w = Writer(Vec::with_capacity(271));
     w.u8(WIRE_VERSION);
     w.u8(MessageKind::Estimate as u8);
     w.u8(id);
@@ -333,7 +339,13 @@ pub fn encode_estimate(estimator: &str, e: &Estimate) -> Option<Vec<u8>> {
         .iter()
         .enumerate()
         .fold(0u8, |f, (i, p)| f | ((p.is_some() as u8) << i));
-    w.u8(flags | if e.sources.is_some() { F_SOURCES } else { 0 });
+    let parts = [
+        (e.sources.is_some(), F_SOURCES),
+        (e.pitot.is_some(), F_PITOT_HEALTH),
+    ];
+    w.u8(parts
+        .iter()
+        .fold(flags, |f, (on, bit)| if *on { f | bit } else { f }));
     w.u32(e.epoch);
     w.f64(e.epoch_start_t_s);
     w.f64(e.t_s);
@@ -360,6 +372,11 @@ pub fn encode_estimate(estimator: &str, e: &Estimate) -> Option<Vec<u8>> {
             w.u8(q.code());
         }
     }
+    if let Some(p) = e.pitot {
+        w.u8(p.state as u8);
+        w.u8(p.reason.map_or(0, |r| r as u8));
+        w.f64(p.failed_at_s.unwrap_or(f64::NAN));
+    }
     Some(w.0)
 }
 
@@ -376,7 +393,11 @@ pub fn decode_estimate(buf: &[u8]) -> Result<(&'static str, Estimate), WireError
         })?;
     let health = health_from(r.u8()?)?;
     let flags = r.u8()?;
-    let known = if version >= 2 { 0x1f } else { 0x0f };
+    let known = match version {
+        1 => 0x0f,
+        2 => 0x1f,
+        _ => 0x3f,
+    };
     if flags & !known != 0 {
         return Err(WireError::InvalidField {
             field: "flags",
@@ -434,8 +455,49 @@ pub fn decode_estimate(buf: &[u8]) -> Result<(&'static str, Estimate), WireError
             wind,
         });
     }
+    if flags & F_PITOT_HEALTH != 0 {
+        e.pitot = Some(pitot_verdict(&mut r)?);
+    }
     r.finish()?;
     Ok((name, e))
+}
+
+fn pitot_verdict(r: &mut Reader) -> Result<PitotVerdict, WireError> {
+    let code = r.u8()?;
+    let state = *HealthState::ALL
+        .get(code as usize)
+        .ok_or(WireError::InvalidField {
+            field: "pitot_state",
+            value: code as u64,
+        })?;
+    let code = r.u8()?;
+    let reason = match code {
+        0 => None,
+        c => Some(
+            *FailReason::ALL
+                .get(c as usize - 1)
+                .ok_or(WireError::InvalidField {
+                    field: "pitot_reason",
+                    value: c as u64,
+                })?,
+        ),
+    };
+    let t = r.f64()?;
+    let failed_at_s = match t {
+        t if t.is_nan() => None,
+        t if t.is_finite() => Some(t),
+        _ => {
+            return Err(WireError::InvalidField {
+                field: "pitot_failed_at_s",
+                value: t.to_bits(),
+            })
+        }
+    };
+    Ok(PitotVerdict {
+        state,
+        reason,
+        failed_at_s,
+    })
 }
 
 /// What of an estimate the wire carries: the estimate with innovations and observer
@@ -589,12 +651,61 @@ mod tests {
         ));
     }
 
+    fn with_pitot(failed_at_s: Option<f64>) -> Estimate {
+        let mut e = with_sources();
+        e.pitot = Some(PitotVerdict {
+            state: HealthState::Failed,
+            reason: Some(FailReason::Drift),
+            failed_at_s,
+        });
+        e
+    }
+
+    #[test]
+    fn the_pitot_health_round_trips_and_older_versions_cannot_carry_it() {
+        for failed_at_s in [Some(121.25), None] {
+            let e = with_pitot(failed_at_s);
+            let bytes = encode_estimate("recommended", &e).unwrap();
+            assert_eq!(bytes.len(), 193 + 4 + 10);
+            assert_eq!(bytes[4], F_SOURCES | F_PITOT_HEALTH);
+            assert_eq!(decode_estimate(&bytes).unwrap().1, wire_view(&e));
+            let mut v2 = bytes.clone();
+            v2[0] = 2;
+            assert!(matches!(
+                decode_estimate(&v2),
+                Err(WireError::InvalidField { field: "flags", .. })
+            ));
+        }
+        let good = encode_estimate("recommended", &with_pitot(None)).unwrap();
+        let n = good.len();
+        let corrupt = |at: usize, bytes: &[u8]| {
+            let mut b = good.clone();
+            b[at..at + bytes.len()].copy_from_slice(bytes);
+            decode_estimate(&b)
+        };
+        let field = |r: Result<_, WireError>| match r {
+            Err(WireError::InvalidField { field, .. }) => field,
+            other => panic!("{other:?}"),
+        };
+        assert_eq!(field(corrupt(n - 10, &[4])), "pitot_state");
+        assert_eq!(field(corrupt(n - 9, &[7])), "pitot_reason");
+        let inf = f64::INFINITY.to_le_bytes();
+        assert_eq!(field(corrupt(n - 8, &inf)), "pitot_failed_at_s");
+        // a version-2 message (no pitot health) still reads
+        let mut v2 = encode_estimate("recommended", &with_sources()).unwrap();
+        v2[0] = 2;
+        assert_eq!(decode_estimate(&v2).unwrap().1.pitot, None);
+    }
+
     #[test]
     fn decoder_rejects_bad_messages_with_clear_errors() {
         let good = encode_frame(&frame(true));
-        let mut v3 = good.clone();
-        v3[0] = WIRE_VERSION + 1;
-        assert_eq!(decode_frame(&v3), Err(WireError::UnknownVersion(3)));
+        let mut newer = good.clone();
+        newer[0] = WIRE_VERSION + 1;
+        assert_eq!(
+            decode_frame(&newer),
+            Err(WireError::UnknownVersion(WIRE_VERSION + 1))
+        );
         let mut v0 = good.clone();
         v0[0] = 0;
         assert_eq!(decode_frame(&v0), Err(WireError::UnknownVersion(0)));

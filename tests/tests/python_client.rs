@@ -5,6 +5,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use airdata::estimators::{build_all, Estimate, SensorFrame, Uncertain};
+use airdata::health::monitor::{FailReason, HealthState, PitotVerdict};
 use airdata::sim::SimOptions;
 use airdata::wire;
 use onboard::node::{run_node, NodeConfig, Source, SourceSpec};
@@ -73,6 +74,11 @@ fn estimate_json(name: &str, e: &Estimate) -> Value {
         "rejected": {"non_finite": r.non_finite, "out_of_range": r.out_of_range,
             "time_backwards": r.time_backwards, "gated": r.gated},
         "sources": e.sources.map(|s| serde_json::to_value(s).unwrap()),
+        "pitot": e.pitot.map(|p| json!({
+            "state": p.state.name(),
+            "reason": p.reason.map(|r| r.name()),
+            "failed_at_s": p.failed_at_s,
+        })),
     })
 }
 
@@ -137,9 +143,18 @@ fn the_python_decoder_reads_every_message_as_the_rust_one_does() {
         .find(|m| matches!(wire::decode_estimate(m), Ok((_, e)) if e.sources.is_some()))
         .cloned()
         .expect("a recommended estimate with its sources");
+    // a failed pitot (the flight above never fails it)
+    let (_, mut failed) = wire::decode_estimate(&recommended).unwrap();
+    failed.pitot = Some(PitotVerdict {
+        state: HealthState::Failed,
+        reason: Some(FailReason::Stuck),
+        failed_at_s: Some(17.25),
+    });
+    msgs.push(wire::encode_estimate("recommended", &failed).unwrap());
+    // the wind's source code is the byte before the pitot health (10 bytes)
     let mut bad_source = recommended;
-    let last = bad_source.len() - 1;
-    bad_source[last] = 200;
+    let at = bad_source.len() - 11;
+    bad_source[at] = 200;
     msgs.push(bad_source);
     let dir = tempfile::tempdir().unwrap();
     let file = dir.path().join("messages.bin");

@@ -253,6 +253,20 @@ fn recommended_estimate_on_airframes_we_never_tuned_on() {
             100.0 * (g / gamma_true - 1.0),
             100.0 * fl.gamma_batch
         );
+        // no false alarm of the airspeed monitor on airframes and a simulator not ours (the
+        // test-bed flights have healthy pitots, some of them mis-scaled)
+        let h = &e.airspeed_health;
+        println!(
+            "| {flight} | airspeed monitor: {:?} {:?}, healthy {:.0} %, suspect {:.0} %, accepted {} |",
+            h.failed_at_s,
+            h.reason,
+            100.0 * h.states["healthy"],
+            100.0 * h.states["suspect"],
+            h.accepted_changes
+        );
+        if h.failed_at_s.is_some() {
+            failures.push(format!("{flight}: airspeed monitor false alarm {h:?}"));
+        }
         let sources = &rec.sources["alpha"];
         let share: f64 = sources.values().sum();
         if (share - 1.0).abs() > 1e-6 {

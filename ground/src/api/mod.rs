@@ -176,6 +176,11 @@ pub struct VehicleSummary {
     pub suspended: Option<String>,
     /// Alarms now active.
     pub active_alarms: usize,
+    /// Alarms dropped to keep the list bounded.
+    pub alarms_dropped: u64,
+    /// The pitot's health by the onboard recommended estimate's monitor, when it has one.
+    #[schema(value_type = Option<Object>)]
+    pub pitot: Option<airdata::health::monitor::PitotVerdict>,
     /// Stall angle of attack of the vehicle's aircraft model, deg, when known.
     pub alpha_stall_deg: Option<f64>,
     /// The flight has ended (the vehicle sent its end-of-flight message).
@@ -214,6 +219,8 @@ fn summary(
         not_comparable: vs.not_comparable,
         suspended: vs.suspended.clone(),
         active_alarms: vs.alarms.iter().filter(|a| a.active).count(),
+        alarms_dropped: vs.alarms_dropped,
+        pitot: vs.latest_onboard.get("recommended").and_then(|e| e.pitot),
         alpha_stall_deg: vs.alpha_stall_rad.map(f64::to_degrees),
         ended: vs.end.is_some(),
         frames_published: vs.end.as_ref().map(|e| e.frames_published),
@@ -279,7 +286,7 @@ async fn vehicle(
 #[utoipa::path(get, path = "/api/vehicles/{id}/estimates", tag = "estimates",
     params(("id" = String, Path, description = "Vehicle id")),
     responses(
-        (status = 200, description = "`{vehicle, onboard: {estimator: Estimate}, ground: {estimator: Estimate}}`: the latest estimate of every estimator as computed onboard and by the ground copy (Estimate: t_s, epoch, epoch_start_t_s, wind_steady_ned_mps and wind_turb_ned_mps [{value, sigma}; 3], airspeed_mps, alpha_rad, beta_rad {value, sigma}, alpha_kinematic_rad, coefficients, innovations, health, rejected, conditions, sources: {alpha, beta, airspeed, wind} for `recommended`, else null)", body = Object),
+        (status = 200, description = "`{vehicle, onboard: {estimator: Estimate}, ground: {estimator: Estimate}}`: the latest estimate of every estimator as computed onboard and by the ground copy (Estimate: t_s, epoch, epoch_start_t_s, wind_steady_ned_mps and wind_turb_ned_mps [{value, sigma}; 3], airspeed_mps, alpha_rad, beta_rad {value, sigma}, alpha_kinematic_rad, coefficients, innovations, health, rejected, conditions, sources: {alpha, beta, airspeed, wind} and pitot: {state, reason, failed_at_s} for `recommended`, else null)", body = Object),
         (status = 404, description = "Unknown vehicle", body = ErrorBody)))]
 async fn estimates(
     State(s): State<AppState>,
@@ -393,9 +400,14 @@ pub struct HistorySample {
     pub wind_turb_ned_mps: [f64; 3],
     /// Where each quantity came from (`recommended` only): `{alpha, beta, airspeed, wind}`,
     /// each one of `none`, `kinematic`, `lift_model`, `side_force_model`,
-    /// `pitot_calibrated`, `pitot`, `turbulence_filter`, `pitot_gnss_filter`.
+    /// `pitot_calibrated`, `pitot`, `turbulence_filter`, `pitot_gnss_filter`,
+    /// `frozen_wind` (the pitot failed).
     #[schema(value_type = Option<Object>)]
     pub sources: Option<airdata::estimators::recommended::Sources>,
+    /// The pitot's health by the airspeed monitor (`recommended` only):
+    /// `{state: learning|healthy|suspect|failed, reason, failed_at_s}`.
+    #[schema(value_type = Option<Object>)]
+    pub pitot: Option<airdata::health::monitor::PitotVerdict>,
     /// The ground copy's estimate of the same frame: alpha, beta (deg), airspeed (m/s),
     /// when it was compared.
     pub ground: Option<GroundSample>,
@@ -430,6 +442,7 @@ impl From<&crate::station::HistoryPoint> for HistorySample {
             wind_steady_ned_mps: e.wind_steady_ned_mps.map(|u| u.value),
             wind_turb_ned_mps: e.wind_turb_ned_mps.map(|u| u.value),
             sources: e.sources,
+            pitot: e.pitot,
             ground: p.ground.map(|g| GroundSample {
                 alpha_deg: d(g.alpha_rad.value),
                 beta_deg: d(g.beta_rad.value),
@@ -701,6 +714,7 @@ fn snapshot(station: &Station) -> Result<Value, ApiError> {
                             "health": e.health,
                             "epoch": e.epoch,
                             "sources": e.sources,
+                            "pitot": e.pitot,
                         }),
                     )
                 })
@@ -715,7 +729,7 @@ fn snapshot(station: &Station) -> Result<Value, ApiError> {
 #[utoipa::path(get, path = "/api/stream", tag = "vehicles",
     params(StreamQuery),
     responses(
-        (status = 200, description = "Server-sent events: a `vehicles` event every interval_ms whose data is `{vehicles: [VehicleSummary fields + latest: {estimator: {t_s, airspeed_mps, airspeed_sigma_mps, alpha_deg, alpha_sigma_deg, stall_margin_deg, beta_deg, beta_sigma_deg, wind_steady_ned_mps, wind_turb_ned_mps, health, epoch, sources}}]}` (sources: `recommended` only, see HistorySample)", content_type = "text/event-stream", body = String),
+        (status = 200, description = "Server-sent events: a `vehicles` event every interval_ms whose data is `{vehicles: [VehicleSummary fields + latest: {estimator: {t_s, airspeed_mps, airspeed_sigma_mps, alpha_deg, alpha_sigma_deg, stall_margin_deg, beta_deg, beta_sigma_deg, wind_steady_ned_mps, wind_turb_ned_mps, health, epoch, sources, pitot}}]}` (sources, pitot: `recommended` only, see HistorySample)", content_type = "text/event-stream", body = String),
         (status = 400, description = "interval_ms out of range", body = ErrorBody)))]
 async fn stream(
     State(s): State<AppState>,

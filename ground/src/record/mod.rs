@@ -38,6 +38,7 @@
 //! | `/world/wind/<estimator>/turbulent` | Arrows3D | gust, from the tip of the steady arrow |
 //! | `/crosscheck/<estimator>` | Scalars | onboard - ground: alpha, beta (deg), airspeed, wind N/E/D (m/s) |
 //! | `/airdata/sources/<estimator>` | TextLog | the recommended estimate's source per quantity, when it changes |
+//! | `/airdata/pitot/<estimator>` | TextLog | the pitot's health by the recommended estimate's monitor, when it changes (warning when failed) |
 //! | `/alarms` | TextLog | cross-check alarms (WARN) |
 //! | `/events` | TextLog | flight start, vehicle lost, unrecovered gaps (INFO/WARN) |
 //!
@@ -51,6 +52,7 @@ mod blueprint;
 mod file;
 #[cfg(test)]
 mod tests;
+mod text;
 
 pub use file::{
     compact, record_diagnosis, recover, repair, summarize, verify, RecordingSummary, Recovered,
@@ -65,6 +67,7 @@ use crate::station::{
 };
 use airdata::estimators::recommended::Sources;
 use airdata::estimators::{stall_margin, Estimate, SensorFrame};
+use airdata::health::monitor::PitotVerdict;
 use rerun::{RecordingStream, RecordingStreamBuilder};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -158,6 +161,8 @@ struct Flight {
     named: std::collections::BTreeSet<String>,
     /// The last recorded sources per estimator (only the estimator names of the wire: bounded).
     sources: BTreeMap<String, Sources>,
+    /// The last recorded pitot health per estimator (bounded as `sources`).
+    pitot: BTreeMap<String, PitotVerdict>,
     /// When the vehicle was lost (the file closes [`LOST_GRACE`] later).
     lost_at: Option<std::time::Instant>,
 }
@@ -196,22 +201,6 @@ impl Flight {
             );
         }
     }
-}
-
-/// A change of the sources of an estimate (`recommended`).
-fn log_sources(rec: &RecordingStream, name: &str, t_s: f64, s: Sources) {
-    at(rec, t_s);
-    let text = format!(
-        "alpha: {}, beta: {}, airspeed: {}, wind: {}",
-        s.alpha.name(),
-        s.beta.name(),
-        s.airspeed.name(),
-        s.wind.name()
-    );
-    let _ = rec.log(
-        format!("/airdata/sources/{name}"),
-        &rerun::TextLog::new(text).with_level(rerun::TextLogLevel::INFO),
-    );
 }
 
 /// One line of the flight's `/events` log.
@@ -471,6 +460,7 @@ impl Recorder {
                 before_config_over: 0,
                 named: Default::default(),
                 sources: Default::default(),
+                pitot: Default::default(),
                 lost_at: None,
             },
         );
@@ -755,7 +745,12 @@ impl StationObserver for Recorder {
                 flight.hold_until_aircraft(name, onboard);
                 if let Some(s) = onboard.sources {
                     if flight.sources.insert(name.to_string(), s) != Some(s) {
-                        log_sources(&flight.rec, name, onboard.t_s, s);
+                        text::log_sources(&flight.rec, name, onboard.t_s, s);
+                    }
+                }
+                if let Some(p) = onboard.pitot {
+                    if flight.pitot.insert(name.to_string(), p) != Some(p) {
+                        text::log_pitot(&flight.rec, name, onboard.t_s, &p);
                     }
                 }
                 if let Some(f) = self.flights.get(vehicle) {
@@ -767,11 +762,8 @@ impl StationObserver for Recorder {
                 at(&rec, alarm.since_t_s);
                 let _ = rec.log(
                     "/alarms",
-                    &rerun::TextLog::new(format!(
-                        "{}: onboard and ground {} disagree by {:.3} (threshold {})",
-                        alarm.estimator, alarm.quantity, alarm.max_difference, alarm.threshold
-                    ))
-                    .with_level(rerun::TextLogLevel::WARN),
+                    &rerun::TextLog::new(text::alarm_text(alarm))
+                        .with_level(rerun::TextLogLevel::WARN),
                 );
             }
             Observation::Gap { missed, t_s, .. } => {

@@ -1,7 +1,7 @@
 //! The recorder's files: one per flight, every sample, the blueprint, live serving.
 
 use super::*;
-use crate::station::Alarm;
+use crate::station::{Alarm, AlarmKind};
 
 fn frame(t_s: f64) -> SensorFrame {
     SensorFrame {
@@ -58,6 +58,17 @@ fn a_flight_is_one_file_with_every_sample_and_a_blueprint() {
                 31..=70 => src(Source::Kinematic),
                 _ => src(Source::LiftModel),
             });
+            use airdata::health::monitor::{FailReason, HealthState, PitotVerdict};
+            let failed = k > 80;
+            rec.pitot = Some(PitotVerdict {
+                state: if failed {
+                    HealthState::Failed
+                } else {
+                    HealthState::Healthy
+                },
+                reason: failed.then_some(FailReason::Stuck),
+                failed_at_s: failed.then_some(0.85),
+            });
             r.observe(&Observation::Estimate {
                 vehicle: v.into(),
                 name: "recommended".into(),
@@ -74,11 +85,13 @@ fn a_flight_is_one_file_with_every_sample_and_a_blueprint() {
     }
     let alarm = Alarm {
         vehicle: v.into(),
+        kind: AlarmKind::Crosscheck,
         estimator: "wenz2016".into(),
         quantity: "alpha".into(),
         since_t_s: 1.0,
-        max_difference: 0.7,
-        threshold: 0.5,
+        max_difference: Some(0.7),
+        threshold: Some(0.5),
+        reason: None,
         active: true,
     };
     r.observe(&Observation::Alarm { alarm });
@@ -114,6 +127,8 @@ fn a_flight_is_one_file_with_every_sample_and_a_blueprint() {
     assert_eq!(s.rows["/events"], 3);
     // the sources of the recommended estimate: once per change
     assert_eq!(s.rows["/airdata/sources/recommended"], 3);
+    // and the pitot's health: healthy, then failed
+    assert_eq!(s.rows["/airdata/pitot/recommended"], 2);
     assert!(s.static_entities.contains("/airdata/alpha_deg/wenz2016"));
     assert_eq!(
         s.timelines,

@@ -2,12 +2,13 @@
 //! observer, shown once the state is unlocked). No Zenoh, no disk: unit-tested directly.
 
 use super::limits::FrameTime;
-use super::vehicle::GroundCopy;
+use super::vehicle::{GroundCopy, MAX_ALARMS};
 use super::{
-    differences, Alarm, CrossCheckConfig, Event, HistoryPoint, Observation, StationLimits,
-    StationState, VehicleState, QUANTITIES,
+    differences, Alarm, AlarmKind, CrossCheckConfig, Event, HistoryPoint, Observation,
+    StationLimits, StationState, VehicleState, QUANTITIES,
 };
 use airdata::estimators::{AircraftInfo, Estimate, SensorFrame};
+use airdata::health::monitor::HealthState;
 use airdata::protocol::FlightId;
 use std::time::Instant;
 
@@ -218,6 +219,7 @@ fn estimate_in(
         vs.latest_onboard.insert(name.clone(), e);
     }
     let ground = compare(cfg, limits, &v, vs, &name, &e, seen);
+    pitot_alarm(vs, &v, &name, &e, seen);
     let h = vs.history.entry(name.clone()).or_default();
     h.push_back(HistoryPoint { onboard: e, ground });
     while h.len() > limits.max_history_points.max(1)
@@ -323,10 +325,9 @@ fn check(
         .or_default();
     s.compared += 1;
     s.last_difference = d;
-    let mut active = vs
-        .alarms
-        .iter_mut()
-        .filter(|a| a.active && a.estimator == name && a.quantity == q);
+    let mut active = vs.alarms.iter_mut().filter(|a| {
+        a.active && a.kind == AlarmKind::Crosscheck && a.estimator == name && a.quantity == q
+    });
     // (a NaN difference does not exceed: never an alarm of NaN)
     let exceeding = d > th;
     if !exceeding {
@@ -339,19 +340,72 @@ fn check(
         return;
     }
     if let Some(a) = active.next() {
-        a.max_difference = a.max_difference.max(d);
+        a.max_difference = Some(a.max_difference.map_or(d, |m| m.max(d)));
         return;
     }
     tracing::warn!(vehicle = %v, estimator = name, quantity = q, difference = d, "cross-check alarm");
     let alarm = Alarm {
         vehicle: v.to_string(),
+        kind: AlarmKind::Crosscheck,
         estimator: name.to_string(),
         quantity: q.to_string(),
         since_t_s: since,
-        max_difference: d,
-        threshold: th,
+        max_difference: Some(d),
+        threshold: Some(th),
+        reason: None,
         active: true,
     };
+    push_alarm(vs, alarm, seen);
+}
+
+/// The onboard monitor's verdict on the pitot: an alarm when it declares the pitot failed,
+/// cleared when it is no longer failed (data missing that came back).
+fn pitot_alarm(
+    vs: &mut VehicleState,
+    v: &str,
+    name: &str,
+    e: &Estimate,
+    seen: &mut Vec<Observation>,
+) {
+    let Some(p) = e.pitot else {
+        return;
+    };
+    let failed = p.state == HealthState::Failed;
+    let mut active = vs
+        .alarms
+        .iter_mut()
+        .filter(|a| a.active && a.kind == AlarmKind::Pitot && a.estimator == name);
+    if !failed {
+        active.for_each(|a| a.active = false);
+        return;
+    }
+    if active.next().is_some() {
+        return;
+    }
+    let reason = p.reason.map(|r| r.name().to_string());
+    tracing::warn!(vehicle = %v, estimator = name, reason = ?reason, "pitot declared failed");
+    let alarm = Alarm {
+        vehicle: v.to_string(),
+        kind: AlarmKind::Pitot,
+        estimator: name.to_string(),
+        quantity: "airspeed".to_string(),
+        since_t_s: p.failed_at_s.unwrap_or(e.t_s),
+        max_difference: None,
+        threshold: None,
+        reason,
+        active: true,
+    };
+    push_alarm(vs, alarm, seen);
+}
+
+/// Keeps a new alarm, within [`MAX_ALARMS`]: the oldest cleared alarm (else the oldest)
+/// makes room, counted.
+fn push_alarm(vs: &mut VehicleState, alarm: Alarm, seen: &mut Vec<Observation>) {
+    if vs.alarms.len() >= MAX_ALARMS {
+        let oldest = vs.alarms.iter().position(|a| !a.active).unwrap_or(0);
+        vs.alarms.remove(oldest);
+        vs.alarms_dropped += 1;
+    }
     seen.push(Observation::Alarm {
         alarm: alarm.clone(),
     });

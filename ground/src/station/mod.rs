@@ -104,21 +104,35 @@ pub fn differences(onboard: &Estimate, ground: &Estimate) -> [f64; 6] {
     ]
 }
 
-/// An alarm: a named estimator and quantity disagreeing between onboard and ground.
+/// What an alarm is about.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, utoipa::ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum AlarmKind {
+    /// A named estimator and quantity disagreeing between onboard and ground.
+    Crosscheck,
+    /// The onboard airspeed monitor declared the pitot failed (the airspeed is synthetic).
+    Pitot,
+}
+
+/// An alarm: a cross-check disagreement or a failed pitot.
 #[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct Alarm {
     /// Vehicle id.
     pub vehicle: String,
+    /// What it is about.
+    pub kind: AlarmKind,
     /// Estimator name.
     pub estimator: String,
     /// Quantity (one of [`QUANTITIES`]).
     pub quantity: String,
-    /// Flight time the disagreement started, s.
+    /// Flight time the disagreement or failure started, s.
     pub since_t_s: f64,
-    /// Largest |difference| seen, in the quantity's unit (deg for angles).
-    pub max_difference: f64,
-    /// The threshold it exceeded.
-    pub threshold: f64,
+    /// Largest |difference| seen, in the quantity's unit (deg for angles); cross-check only.
+    pub max_difference: Option<f64>,
+    /// The threshold it exceeded; cross-check only.
+    pub threshold: Option<f64>,
+    /// The failed check (`stuck`, `drift`, ...); pitot only.
+    pub reason: Option<String>,
     /// Whether it still holds.
     pub active: bool,
 }

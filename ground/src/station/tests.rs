@@ -1,5 +1,6 @@
 //! The station's core without Zenoh: flights, dropouts, ends and their acknowledgement.
 
+use super::vehicle::MAX_ALARMS;
 use super::*;
 use airdata::protocol::PROTOCOL_VERSION;
 use std::collections::BTreeMap;
@@ -172,10 +173,11 @@ fn a_disagreement_that_lasts_raises_one_alarm_which_clears_when_it_ends() {
         (name.as_str(), "alpha")
     );
     assert!((a.since_t_s - 2.0).abs() < 1e-9, "{}", a.since_t_s);
-    assert!(
-        (a.max_difference - 1.0).abs() < 1e-3,
-        "{}",
-        a.max_difference
+    let d = a.max_difference.unwrap();
+    assert!((d - 1.0).abs() < 1e-3, "{d}");
+    assert_eq!(
+        (a.kind, a.threshold.is_some()),
+        (AlarmKind::Crosscheck, true)
     );
     let s = st.state.lock().unwrap();
     let vs = &s.vehicles[v];
@@ -202,6 +204,77 @@ fn a_disagreement_that_lasts_raises_one_alarm_which_clears_when_it_ends() {
 }
 
 /// The ground copy's estimates of the first estimator, by frame time, and its name.
+#[test]
+fn a_failed_pitot_raises_one_alarm_cleared_when_it_recovers_and_alarms_stay_bounded() {
+    use airdata::health::monitor::{FailReason, HealthState, PitotVerdict};
+    let st = Station::default();
+    let (v, f) = ("uav-9", FlightId::new(1, 2));
+    fly(&st, v, &f, 0, 250); // 10 s: estimates up to then are plausible
+    let mut seen = Seen::default();
+    let send = |seen: &mut Seen, t: f64, state: HealthState| {
+        let mut e = Estimate::empty(t, 0);
+        e.pitot = Some(PitotVerdict {
+            state,
+            reason: (state == HealthState::Failed).then_some(FailReason::Missing),
+            failed_at_s: Some(0.4),
+        });
+        let bytes = wire::encode_estimate("recommended", &e).unwrap();
+        st.handle(Event::estimate(v.into(), &bytes), seen);
+    };
+    for k in 0..20 {
+        let state = if k < 5 {
+            HealthState::Healthy
+        } else if k < 15 {
+            HealthState::Failed
+        } else {
+            HealthState::Suspect
+        };
+        send(&mut seen, 0.1 * f64::from(k), state);
+    }
+    let alarms: Vec<Alarm> = seen
+        .0
+        .iter()
+        .filter_map(|o| match o {
+            Observation::Alarm { alarm } => Some(alarm.clone()),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(alarms.len(), 1, "{alarms:?}");
+    let a = &alarms[0];
+    assert_eq!(
+        (a.kind, a.reason.as_deref()),
+        (AlarmKind::Pitot, Some("missing"))
+    );
+    assert_eq!((a.since_t_s, a.max_difference), (0.4, None));
+    {
+        let s = st.state.lock().unwrap();
+        assert!(
+            !s.vehicles[v].alarms[0].active,
+            "cleared once no longer failed"
+        );
+    }
+    // failing and recovering over and over: the list stays bounded, the drops counted
+    for k in 0..(2 * MAX_ALARMS as u32 + 10) {
+        let state = [HealthState::Failed, HealthState::Healthy][k as usize % 2];
+        send(&mut seen, 2.0 + 0.01 * f64::from(k), state);
+    }
+    let raised = seen
+        .0
+        .iter()
+        .filter(|o| matches!(o, Observation::Alarm { alarm } if alarm.kind == AlarmKind::Pitot))
+        .count();
+    assert_eq!(raised, 1 + MAX_ALARMS + 5);
+    let s = st.state.lock().unwrap();
+    let vs = &s.vehicles[v];
+    assert_eq!(vs.alarms.len(), MAX_ALARMS);
+    let others = vs
+        .alarms
+        .iter()
+        .filter(|a| a.kind != AlarmKind::Pitot)
+        .count();
+    assert_eq!(vs.alarms_dropped as usize, raised + others - MAX_ALARMS);
+}
+
 fn ground_estimates(st: &Station, v: &str) -> (String, BTreeMap<u64, Estimate>) {
     let s = st.state.lock().unwrap();
     let g = s.vehicles[v].ground.as_ref().unwrap();

@@ -8,6 +8,9 @@ use airdata::wire;
 use std::collections::{BTreeMap, VecDeque};
 
 /// What the station knows of one vehicle.
+/// Alarms kept per vehicle.
+pub const MAX_ALARMS: usize = 256;
+
 #[derive(Debug, Default)]
 pub struct VehicleState {
     /// Liveliness token present.
@@ -52,8 +55,11 @@ pub struct VehicleState {
     pub not_comparable: u64,
     /// Frames received before the vehicle's configuration arrived.
     pub(super) pending: Vec<SensorFrame>,
-    /// Alarms raised for this vehicle.
+    /// Alarms raised for this vehicle (at most [`MAX_ALARMS`]: the oldest cleared ones go
+    /// first, counted in `alarms_dropped`).
     pub alarms: Vec<Alarm>,
+    /// Alarms dropped to keep `alarms` bounded.
+    pub alarms_dropped: u64,
     /// Recent onboard estimates per estimator (oldest first), at most
     /// [`CrossCheckConfig::history_s`] of flight time.
     pub history: BTreeMap<String, VecDeque<HistoryPoint>>,

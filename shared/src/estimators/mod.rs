@@ -192,6 +192,8 @@ pub struct Estimate {
     /// Where each quantity came from, for estimators that choose between sources
     /// (`recommended`).
     pub sources: Option<recommended::Sources>,
+    /// The pitot's health, for estimators that monitor it (`recommended`).
+    pub pitot: Option<crate::health::monitor::PitotVerdict>,
 }
 
 impl Estimate {
@@ -213,6 +215,7 @@ impl Estimate {
             rejected: RejectCounts::default(),
             conditions: None,
             sources: None,
+            pitot: None,
         }
     }
 

@@ -69,6 +69,10 @@ pub struct MonitorConfig {
     /// The reference is the mean of the snapshots over this long before `reference_lag_s`,
     /// s (a circle: a wind estimate that turns with the heading averages out).
     pub reference_mean_s: f64,
+    /// The innovation's scatter is also learnt against a reference this much older, s: a
+    /// frozen reference meets the wind's slow wander (long gusts, minutes), which the moving
+    /// one follows; the larger scatter sets the drift check's sigma.
+    pub shadow_age_s: f64,
     /// Period of the reference snapshots, s.
     pub snapshot_period_s: f64,
     /// A drift fails the pitot only after growing this much since the suspicion settled,
@@ -93,6 +97,9 @@ pub struct MonitorConfig {
     pub gross_frac: f64,
     /// ... held this long, s.
     pub gross_hold_s: f64,
+    /// Relative sigma of the pitot's scale where straight flight could not observe it (the
+    /// synthetic airspeed carries it), 0.05.
+    pub scale_prior_sigma: f64,
     /// Assumed drift of the wind after the freeze, for the synthetic airspeed's sigma,
     /// m/s per minute.
     pub wind_drift_mps_per_min: f64,
@@ -118,6 +125,7 @@ impl Default for MonitorConfig {
             stats_tau_s: 120.0,
             reference_lag_s: 20.0,
             reference_mean_s: 60.0,
+            shadow_age_s: 60.0,
             snapshot_period_s: 2.0,
             min_innov_sigma_mps: 0.2,
             drift_growth_mps: 0.5,
@@ -130,6 +138,7 @@ impl Default for MonitorConfig {
             gross_frac: 0.35,
             gross_hold_s: 0.3,
             wind_drift_mps_per_min: 0.2,
+            scale_prior_sigma: 0.05,
             wind: Px4WindConfig::default(),
         }
     }
@@ -215,6 +224,17 @@ impl FailReason {
     }
 }
 
+/// The pitot's health in short, as estimates carry it (wire, API, recordings).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct PitotVerdict {
+    /// State.
+    pub state: HealthState,
+    /// The failed check, or the suspecting one.
+    pub reason: Option<FailReason>,
+    /// When first declared failed, s.
+    pub failed_at_s: Option<f64>,
+}
+
 /// The monitor's output after a frame.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
 pub struct AirspeedHealth {
@@ -230,10 +250,23 @@ pub struct AirspeedHealth {
     pub innovation_z: Option<f64>,
     /// The synthetic airspeed, when failed.
     pub synthetic_airspeed_mps: Option<Uncertain>,
+    /// The air velocity it comes from, `v_gnss - w_ref`, NED, m/s.
+    pub synthetic_air_ned_mps: Option<[f64; 3]>,
     /// The reference wind (north, east), m/s: frozen when suspect or failed.
     pub reference_wind_ne_mps: Option<[f64; 2]>,
     /// Steady disagreements accepted as a change of the pitot's calibration.
     pub accepted_changes: u32,
+}
+
+impl AirspeedHealth {
+    /// The verdict in short.
+    pub fn verdict(&self) -> PitotVerdict {
+        PitotVerdict {
+            state: self.state,
+            reason: self.reason,
+            failed_at_s: self.failed_at_s,
+        }
+    }
 }
 
 /// A reference wind and scale.
@@ -243,6 +276,11 @@ struct Snapshot {
     wind_ne_mps: [f64; 2],
     wind_var: f64,
     gamma: f64,
+    /// Variance of gamma (relative): in straight flight the scale and the wind along the
+    /// track are one unknown, and the synthetic airspeed carries it.
+    gamma_var: f64,
+    /// Heading as a unit vector (its mean's length tells how straight the window was).
+    heading: [f64; 2],
 }
 
 /// An exponentially weighted mean and variance with memory `tau_s`.
@@ -290,11 +328,17 @@ pub struct AirspeedMonitor {
     spikes: VecDeque<f64>,
     snapshots: VecDeque<Snapshot>,
     reference: Option<Snapshot>,
+    /// The reference `shadow_age_s` older, its innovation's low-pass and statistics.
+    shadow: Option<Snapshot>,
+    shadow_lp: Option<f64>,
+    stats_shadow: Ewma,
     v_ned_mps: Option<(f64, Vector3<f64>)>,
     innov_lp: Option<(f64, f64)>,
     stats_lp: Ewma,
     stats_raw: Ewma,
     healthy_s: f64,
+    /// Time in flight with pitot samples, s.
+    pitot_flight_s: f64,
     gross_since_s: Option<f64>,
     calm_since_s: Option<f64>,
     /// When the suspicion began, and the deviation once it settled.
@@ -322,11 +366,15 @@ impl AirspeedMonitor {
             spikes: VecDeque::new(),
             snapshots: VecDeque::new(),
             reference: None,
+            shadow: None,
+            shadow_lp: None,
+            stats_shadow: Ewma::default(),
             v_ned_mps: None,
             innov_lp: None,
             stats_lp: Ewma::default(),
             stats_raw: Ewma::default(),
             healthy_s: 0.0,
+            pitot_flight_s: 0.0,
             gross_since_s: None,
             calm_since_s: None,
             suspect_since: None,
@@ -359,11 +407,13 @@ impl AirspeedMonitor {
             wind_frame.pitot_mps = None;
         }
         let w = self.wind.step(&wind_frame);
-        self.snapshot(t, &w);
+        self.snapshot(t, &w, frame.euler_rad[2]);
         if let Some(p) = frame.pitot_mps.and_then(|p| check_pitot(p).ok()) {
             self.on_pitot(t, p);
         }
         if let Some(v) = frame.gnss_vel_ned_mps.and_then(|v| check_gnss(v).ok()) {
+            // flying by the GNSS too: a pitot covered from take-off never reads flying speed
+            self.in_flight |= v.norm() > 2.0 * self.cfg.stall_speed_mps;
             self.v_ned_mps = Some((t, v));
             self.on_gnss(t, v);
         }
@@ -379,6 +429,8 @@ impl AirspeedMonitor {
         } else {
             None
         };
+        let air = synthetic.map(|(_, air)| air);
+        let synthetic = synthetic.map(|(s, _)| s);
         AirspeedHealth {
             state: self.state,
             reason: self.reason,
@@ -386,6 +438,7 @@ impl AirspeedMonitor {
             innovation_mps: z.map(|(d, _)| d),
             innovation_z: z.map(|(_, z)| z),
             synthetic_airspeed_mps: synthetic,
+            synthetic_air_ned_mps: air,
             reference_wind_ne_mps: self.reference.map(|r| r.wind_ne_mps),
             accepted_changes: self.accepted,
         }
@@ -395,6 +448,11 @@ impl AirspeedMonitor {
         if self.state == HealthState::Failed && self.reason != Some(FailReason::Missing) {
             return;
         }
+        // failed before a reference was learnt: the latest wind the filter had (not
+        // averaged, not lagged: the best there is)
+        if self.reference.is_none() {
+            self.reference = self.snapshots.back().copied();
+        }
         self.state = HealthState::Failed;
         self.reason = Some(reason);
         self.failed_at_s.get_or_insert(t);
@@ -402,7 +460,7 @@ impl AirspeedMonitor {
 
     /// Snapshots of the wind while the pitot is trusted; the reference is the newest one at
     /// least `reference_lag_s` old.
-    fn snapshot(&mut self, t: f64, w: &Estimate) {
+    fn snapshot(&mut self, t: f64, w: &Estimate, yaw_rad: f64) {
         if !matches!(self.state, HealthState::Learning | HealthState::Healthy) {
             return;
         }
@@ -418,17 +476,35 @@ impl AirspeedMonitor {
                 wind_ne_mps: [n.value, e.value],
                 wind_var: 0.5 * (n.sigma.powi(2) + e.sigma.powi(2)),
                 gamma: w.coefficients.gamma.map_or(1.0, |g| g.value),
+                gamma_var: w
+                    .coefficients
+                    .gamma
+                    .map_or(0.01, |g| (g.sigma / g.value.max(0.1)).powi(2)),
+                heading: [yaw_rad.cos(), yaw_rad.sin()],
             });
         }
-        let oldest = self.cfg.reference_lag_s + self.cfg.reference_mean_s;
-        while self.snapshots.front().is_some_and(|s| t - s.t_s > oldest) {
+        let (lag, mean_s) = (self.cfg.reference_lag_s, self.cfg.reference_mean_s);
+        let oldest = lag + mean_s;
+        let shadow_lag = lag + self.cfg.shadow_age_s;
+        while self
+            .snapshots
+            .front()
+            .is_some_and(|s| t - s.t_s > shadow_lag + mean_s)
+        {
             self.snapshots.pop_front();
         }
-        self.reference = Self::mean(
-            self.snapshots
-                .iter()
-                .filter(|s| t - s.t_s >= self.cfg.reference_lag_s),
-        );
+        let window = |from: f64| move |s: &&Snapshot| (from..=from + mean_s).contains(&(t - s.t_s));
+        self.shadow = Self::mean(self.snapshots.iter().filter(window(shadow_lag)));
+        // a reference only over a whole window (a filter just converged can be metres per
+        // second off while it says a few tenths)
+        let full = self
+            .snapshots
+            .front()
+            .is_some_and(|s| t - s.t_s >= oldest - 2.0 * self.cfg.snapshot_period_s);
+        if full || self.reference.is_some() {
+            self.reference =
+                Self::mean(self.snapshots.iter().filter(window(lag))).or(self.reference);
+        }
     }
 
     /// The mean of snapshots (time: the newest).
@@ -439,6 +515,8 @@ impl AirspeedMonitor {
             wind_ne_mps: [0.0; 2],
             wind_var: 0.0,
             gamma: 0.0,
+            gamma_var: 0.0,
+            heading: [0.0; 2],
         };
         for s in snapshots {
             n += 1.0;
@@ -447,12 +525,17 @@ impl AirspeedMonitor {
             m.wind_ne_mps[1] += s.wind_ne_mps[1];
             m.wind_var += s.wind_var;
             m.gamma += s.gamma;
+            m.gamma_var += s.gamma_var;
+            m.heading[0] += s.heading[0];
+            m.heading[1] += s.heading[1];
         }
         (n > 0.0).then(|| Snapshot {
             t_s: m.t_s,
             wind_ne_mps: m.wind_ne_mps.map(|w| w / n),
             wind_var: m.wind_var / n,
             gamma: m.gamma / n,
+            gamma_var: m.gamma_var / n,
+            heading: m.heading.map(|h| h / n),
         })
     }
 
@@ -460,6 +543,9 @@ impl AirspeedMonitor {
         self.in_flight |= p > self.cfg.stall_speed_mps;
         if let Some((t0, p0)) = self.last_pitot {
             let dt = t - t0;
+            if self.in_flight && dt > 0.0 {
+                self.pitot_flight_s += dt.min(1.0);
+            }
             if dt > 0.0 {
                 let m = self.mean_interval_s.get_or_insert(dt);
                 *m += 0.01 * (dt.min(10.0 * *m) - *m);
@@ -501,7 +587,8 @@ impl AirspeedMonitor {
         let t_run = *self
             .run_start_s
             .get_or_insert(self.last_pitot.map_or(t, |l| l.0));
-        let timeout = if self.learnt() {
+        // the runs are learnt from the readings alone, in flight
+        let timeout = if self.pitot_flight_s >= self.cfg.learn_s {
             (self.cfg.stuck_run_factor * self.longest_run_s).max(self.cfg.stuck_min_s)
         } else {
             self.cfg.stuck_default_s
@@ -550,14 +637,26 @@ impl AirspeedMonitor {
             return None;
         }
         let d = lp - self.stats_lp.mean;
-        Some((
-            d,
-            d / self.stats_lp.sigma().max(self.cfg.min_innov_sigma_mps),
-        ))
+        let shadow = if self.stats_shadow.weight_s >= self.cfg.learn_s {
+            self.stats_shadow.sigma()
+        } else {
+            0.0
+        };
+        let sigma = self.stats_lp.sigma().max(shadow);
+        Some((d, d / sigma.max(self.cfg.min_innov_sigma_mps)))
     }
 
     /// The innovation at a GNSS fix with the latest reading.
     fn on_gnss(&mut self, t: f64, v: Vector3<f64>) {
+        if self.reference.is_none() {
+            // no wind yet: a reading below flying speed at a ground speed no wind explains
+            // is still a collapse
+            if let Some((_, p)) = self.last_pitot {
+                // (collapsed in check_gross: `expected` above twice the stall speed; no
+                // wind makes a healthy pitot read below stall at twice stall over ground)
+                self.check_gross(t, p - v.norm(), v.norm(), p);
+            }
+        }
         let (Some(r), Some((tp, p))) = (self.reference, self.last_pitot) else {
             return;
         };
@@ -571,18 +670,28 @@ impl AirspeedMonitor {
         let a = (dt / self.cfg.innov_tau_s).min(1.0);
         let lp = lp0 + a * (e - lp0);
         self.innov_lp = Some((t, lp));
+        self.shadow_lp = self.shadow.map(|s| {
+            let expected = (v - Vector3::new(s.wind_ne_mps[0], s.wind_ne_mps[1], 0.0)).norm();
+            let e = s.gamma * p - expected;
+            self.shadow_lp.map_or(e, |lp0| lp0 + a * (e - lp0))
+        });
         self.check_gross(t, e, expected, r.gamma * p);
         self.judge(t, dt, e, lp);
     }
 
+    /// The reading far off the wind triangle (either way, relative to the larger of the
+    /// two) for `gross_hold_s`; before the innovation's scatter is learnt only a collapse
+    /// (a reading below flying speed where the wind triangle says twice that).
     fn check_gross(&mut self, t: f64, e: f64, expected: f64, airspeed: f64) {
-        if e.abs() <= self.cfg.gross_frac * expected.max(self.cfg.stall_speed_mps) {
+        let stall = self.cfg.stall_speed_mps;
+        let collapsed = airspeed < stall && expected > 2.0 * stall;
+        let far = e.abs() > self.cfg.gross_frac * expected.max(airspeed).max(stall);
+        if !(collapsed || far && self.innovation_z().is_some()) {
             self.gross_since_s = None;
             return;
         }
         let since = *self.gross_since_s.get_or_insert(t);
         if t - since >= self.cfg.gross_hold_s {
-            let collapsed = airspeed < self.cfg.stall_speed_mps;
             let reason = if collapsed {
                 FailReason::Collapsed
             } else {
@@ -629,6 +738,10 @@ impl AirspeedMonitor {
         let (c_lp, c_raw) = (clip(&self.stats_lp), clip(&self.stats_raw));
         self.stats_lp.add(lp, dt, tau, c_lp);
         self.stats_raw.add(e, dt, tau, c_raw);
+        if let Some(lp) = self.shadow_lp {
+            let c = clip(&self.stats_shadow);
+            self.stats_shadow.add(lp, dt, tau, c);
+        }
         self.healthy_s += dt;
     }
 
@@ -696,8 +809,8 @@ impl AirspeedMonitor {
         }
     }
 
-    /// `|v - w_ref|` with its sigma, from the latest GNSS velocity.
-    fn synthetic(&self, t: f64) -> Option<Uncertain> {
+    /// `|v - w_ref|` with its sigma, and `v - w_ref`, from the latest GNSS velocity.
+    fn synthetic(&self, t: f64) -> Option<(Uncertain, [f64; 3])> {
         let r = self.reference?;
         let (_, v) = self.v_ned_mps?;
         let air = v - Vector3::new(r.wind_ne_mps[0], r.wind_ne_mps[1], 0.0);
@@ -707,11 +820,21 @@ impl AirspeedMonitor {
         } else {
             1.0
         };
-        let sigma = (scatter + r.wind_var + drift * drift).sqrt();
-        Some(Uncertain {
+        // headings within about 25 degrees over the reference's window: the scale was not
+        // observable, its prior (a pitot installation's few per cent) stands
+        let straight = r.heading[0].hypot(r.heading[1]) > 0.9;
+        let gamma_var = if straight {
+            r.gamma_var.max(self.cfg.scale_prior_sigma.powi(2))
+        } else {
+            r.gamma_var
+        };
+        let scale = air.norm() * air.norm() * gamma_var;
+        let sigma = (scatter + r.wind_var + drift * drift + scale).sqrt();
+        let airspeed = Uncertain {
             value: air.norm().min(MAX_SPEED_MPS),
             sigma,
-        })
+        };
+        Some((airspeed, air.into()))
     }
 }
 

@@ -54,14 +54,14 @@ fn state_at(run: &[AirspeedHealth], t_s: f64) -> HealthState {
     run[(t_s * 100.0) as usize].state
 }
 
-const ONSET_S: f64 = 200.0;
+const ONSET_S: f64 = 400.0;
 
 #[test]
 fn a_healthy_pitot_is_learnt_and_never_failed() {
-    let run = fly(600.0, |_, v, _| Some(v));
+    let run = fly(900.0, |_, v, _| Some(v));
     assert_eq!(failed_at(&run), None);
     assert_eq!(state_at(&run, 10.0), HealthState::Learning);
-    assert_eq!(state_at(&run, 150.0), HealthState::Healthy);
+    assert_eq!(state_at(&run, 350.0), HealthState::Healthy);
     let healthy = run
         .iter()
         .filter(|h| h.state == HealthState::Healthy)
@@ -71,7 +71,7 @@ fn a_healthy_pitot_is_learnt_and_never_failed() {
 
 #[test]
 fn a_stuck_reading_fails_within_half_a_second() {
-    let run = fly(300.0, |t, v, _| Some(if t < ONSET_S { v } else { 19.9 }));
+    let run = fly(500.0, |t, v, _| Some(if t < ONSET_S { v } else { 19.9 }));
     let (t, reason) = failed_at(&run).unwrap();
     assert_eq!(reason, FailReason::Stuck);
     assert!((ONSET_S..ONSET_S + 0.5).contains(&t), "{t}");
@@ -79,7 +79,7 @@ fn a_stuck_reading_fails_within_half_a_second() {
 
 #[test]
 fn a_disconnected_tube_collapses_at_once() {
-    let run = fly(300.0, |t, v, k| {
+    let run = fly(500.0, |t, v, k| {
         Some(if t < ONSET_S {
             v
         } else {
@@ -94,7 +94,7 @@ fn a_disconnected_tube_collapses_at_once() {
 #[test]
 fn water_spikes_fail_the_pitot() {
     // +-40 % for 0.4 s every 1.5 s
-    let run = fly(300.0, |t, v, _| {
+    let run = fly(500.0, |t, v, _| {
         let spike = t >= ONSET_S && (t - ONSET_S) % 1.5 < 0.4;
         Some(if spike { v * 1.4 } else { v })
     });
@@ -106,7 +106,7 @@ fn water_spikes_fail_the_pitot() {
 #[test]
 fn a_slow_scale_loss_is_a_drift_and_the_synthetic_airspeed_follows_the_truth() {
     // icing-like: the reading loses 0.5 % a second
-    let run = fly(400.0, |t, v, _| {
+    let run = fly(700.0, |t, v, _| {
         Some(v * (1.0 - 0.005 * (t - ONSET_S).max(0.0)).max(0.0))
     });
     let (t, reason) = failed_at(&run).unwrap();
@@ -114,15 +114,16 @@ fn a_slow_scale_loss_is_a_drift_and_the_synthetic_airspeed_follows_the_truth() {
     assert!((ONSET_S..ONSET_S + 30.0).contains(&t), "{t}");
     // at the onset the reading is within one sigma of the truth: no suspicion before
     assert_ne!(state_at(&run, ONSET_S - 1.0), HealthState::Failed);
-    let late = &run[(390.0 * 100.0) as usize];
+    let late = &run[(690.0 * 100.0) as usize];
     let s = late.synthetic_airspeed_mps.unwrap();
     assert!((s.value - V_MPS).abs() < 0.5, "{s:?}");
-    assert!(s.sigma > 0.05 && s.sigma < 1.0, "{s:?}");
+    // the sigma grows with the assumed wind drift, 0.2 m/s a minute (5 min here)
+    assert!(s.sigma > 0.05 && s.sigma < 1.5, "{s:?}");
 }
 
 #[test]
 fn missing_data_fails_and_recovers_when_samples_return() {
-    let run = fly(400.0, |t, v, _| {
+    let run = fly(700.0, |t, v, _| {
         (!(ONSET_S..ONSET_S + 5.0).contains(&t)).then_some(v)
     });
     let (t, reason) = failed_at(&run).unwrap();
@@ -132,7 +133,7 @@ fn missing_data_fails_and_recovers_when_samples_return() {
     assert!(run[(ONSET_S as usize + 3) * 100]
         .synthetic_airspeed_mps
         .is_some());
-    assert_eq!(state_at(&run, 390.0), HealthState::Healthy);
+    assert_eq!(state_at(&run, 690.0), HealthState::Healthy);
 }
 
 #[test]

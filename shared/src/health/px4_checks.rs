@@ -91,6 +91,18 @@ pub enum Px4Check {
     LoadFactor,
 }
 
+impl Px4Check {
+    /// Stable name (JSON).
+    pub fn name(self) -> &'static str {
+        match self {
+            Px4Check::DataMissing => "data_missing",
+            Px4Check::DataStuck => "data_stuck",
+            Px4Check::Innovation => "innovation",
+            Px4Check::LoadFactor => "load_factor",
+        }
+    }
+}
+
 /// The validator's verdict after a frame.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Px4Status {

@@ -36,11 +36,13 @@ use super::wenz2016::{self, Wenz2016, Wenz2016Config};
 use super::{
     check_gnss, check_pitot, AircraftInfo, Estimate, Estimator, Health, SensorFrame, Uncertain,
 };
+use crate::health::monitor::{AirspeedMonitor, MonitorConfig};
 use crate::sim::wind::mil_f_8785c_params;
 use choice::{pick, widen_wind_to_air_data, Correction, Kinematic, HEADING_RATE_TAU_S};
 use serde::Serialize;
 
 mod choice;
+mod pitot_out;
 pub use choice::{wind_axes_factor, SWITCH_RATIO};
 
 /// Where a recommended quantity comes from.
@@ -66,11 +68,14 @@ pub enum Source {
     TurbulenceFilter = 6,
     /// The pitot + GNSS filter: steady horizontal wind only, or its airspeed.
     PitotGnssFilter = 7,
+    /// The pitot declared failed: the wind frozen before the failure (the wind), and the
+    /// wind triangle with it and the GNSS velocity (the airspeed).
+    FrozenWind = 8,
 }
 
 impl Source {
     /// Every source; a source's position is its wire code ([`crate::wire`]): append only.
-    pub const ALL: [Source; 8] = [
+    pub const ALL: [Source; 9] = [
         Source::None,
         Source::Kinematic,
         Source::LiftModel,
@@ -79,6 +84,7 @@ impl Source {
         Source::Pitot,
         Source::TurbulenceFilter,
         Source::PitotGnssFilter,
+        Source::FrozenWind,
     ];
 
     /// The wire code: its discriminant, equal to its position in [`Source::ALL`] (tested).
@@ -102,6 +108,7 @@ impl Source {
             Source::Pitot => "pitot",
             Source::TurbulenceFilter => "turbulence_filter",
             Source::PitotGnssFilter => "pitot_gnss_filter",
+            Source::FrozenWind => "frozen_wind",
         }
     }
 }
@@ -158,6 +165,9 @@ pub struct RecommendedConfig {
     pub max_pitot_noise_mps: f64,
     /// A pitot reading older than this is not the airspeed, s.
     pub max_pitot_age_s: f64,
+    /// The airspeed monitor: once it declares the pitot failed, the inner filters get no
+    /// pitot and the estimate flies on the frozen wind ([`pitot_out`]).
+    pub monitor: MonitorConfig,
     /// Below this horizontal gust intensity (m/s) the wind is the pitot + GNSS filter's
     /// steady wind rather than the turbulence filter's.
     pub calm_gust_mps: f64,
@@ -199,6 +209,7 @@ impl RecommendedConfig {
             calm_gust_mps: 0.25,
             max_pitot_noise_mps: 0.2,
             max_pitot_age_s: 0.5,
+            monitor: MonitorConfig::default(),
             inversion: LiftInversionConfig::for_aircraft(info),
         }
     }
@@ -254,6 +265,7 @@ pub struct Recommended {
     gamma_since_t_s: Option<f64>,
     /// Mean absolute heading rate, rad/s (memory [`HEADING_RATE_TAU_S`]).
     heading_rate_radps: Option<f64>,
+    monitor: AirspeedMonitor,
     epoch: u32,
 }
 
@@ -276,6 +288,7 @@ impl Recommended {
             last_gnss_t_s: None,
             gamma_since_t_s: None,
             heading_rate_radps: None,
+            monitor: AirspeedMonitor::new(cfg.monitor.clone()),
             epoch: 0,
             cfg,
         }
@@ -633,7 +646,19 @@ impl Estimator for Recommended {
         "recommended"
     }
 
-    fn step(&mut self, frame: &SensorFrame) -> Estimate {
+    fn step(&mut self, raw: &SensorFrame) -> Estimate {
+        let health = self.monitor.step(raw);
+        let mut inner = *raw;
+        if self.monitor.failed() {
+            // the inner filters fly on the synthetic airspeed as if it were the pitot
+            let fresh = raw.pitot_mps.is_some() || raw.gnss_vel_ned_mps.is_some();
+            let gamma = self.held_gamma.map_or(1.0, |g| g.value.max(0.1));
+            inner.pitot_mps = health
+                .synthetic_airspeed_mps
+                .filter(|_| fresh)
+                .map(|s| s.value / gamma);
+        }
+        let frame = &inner;
         let w = self.wind.step(frame);
         if w.health == Health::Converged {
             // gamma is taken while the pitot + GNSS filter says the scale is being learnt,
@@ -666,6 +691,10 @@ impl Estimator for Recommended {
         self.track_heading_rate(frame, dt);
         let mut e = self.combine(frame, &w, &l, dt);
         e.epoch = self.epoch;
+        e.pitot = Some(health.verdict());
+        if pitot_out::fly_on_frozen_wind(&mut e, &health) {
+            self.sources = e.sources.unwrap_or_default();
+        }
         super::publish(&mut self.last, e, frame, self.epoch, l.rejected)
     }
 
@@ -683,6 +712,7 @@ impl Estimator for Recommended {
         self.last_gnss_t_s = None;
         self.gamma_since_t_s = None;
         self.heading_rate_radps = None;
+        self.monitor.reset();
         self.epoch += 1;
     }
 
