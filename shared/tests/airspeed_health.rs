@@ -352,3 +352,49 @@ fn failures_while_the_monitor_is_learning() {
     }
     assert!(problems.is_empty(), "{problems:#?}");
 }
+
+/// Ten hours of clean simulated flight: 40 flights of 15 minutes over five scenarios, two
+/// airframes, seeds 101-108 and turbulence from none to the scenarios' own (moderate):
+/// our monitor never declares the pitot failed. PX4's checks' alarms are counted.
+#[test]
+fn ten_hours_of_clean_flight_and_no_false_alarm() {
+    let scenarios = [
+        "wenz2016",
+        "borup2016",
+        "excitation",
+        "slow_flight",
+        "sysid",
+    ];
+    let flights: Vec<Flight> = scenarios
+        .iter()
+        .flat_map(|s| (0..8u64).map(move |k| flight(s, 101 + k, k % 4 == 0, true)))
+        .collect();
+    assert_eq!(flights.len(), 40);
+    let results: Vec<(Flight, Outcome)> = std::thread::scope(|scope| {
+        let halves: Vec<_> = flights
+            .chunks(flights.len() / 2)
+            .map(|chunk| {
+                scope.spawn(move || {
+                    chunk
+                        .iter()
+                        .map(|f| (*f, run_from(*f, None, 0.0)))
+                        .collect::<Vec<_>>()
+                })
+            })
+            .collect();
+        halves.into_iter().flat_map(|h| h.join().unwrap()).collect()
+    });
+    let hours = results.len() as f64 * DURATION_S / 3600.0;
+    let ours: Vec<_> = results.iter().filter(|(_, o)| o.ours.is_some()).collect();
+    let px4 = results.iter().filter(|(_, o)| o.px4.is_some()).count();
+    println!(
+        "\n{hours:.1} h of clean flight ({} flights): our monitor {} alarms, PX4's checks {px4}",
+        results.len(),
+        ours.len()
+    );
+    for (f, o) in &ours {
+        println!("  ours: {f:?} {:?}", o.ours);
+    }
+    assert!(hours >= 10.0, "{hours} h");
+    assert!(ours.is_empty(), "false alarms: {ours:?}");
+}

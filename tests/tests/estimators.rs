@@ -625,6 +625,18 @@ fn real_flight_runs_every_applicable_estimator() {
     ] {
         assert!(json["estimators"]["wenz2016"].get(key).is_some(), "{key}");
     }
+    // a real pitot on a real flight: the airspeed monitor raises no alarm (no truth: the
+    // truth fields are null), and the recommended airspeed stays the pitot's
+    let h = &e.airspeed_health;
+    println!("ALFA airspeed health: {h:?}");
+    assert_eq!((h.failed_at_s, h.false_alarm), (None, None), "{h:?}");
+    assert!(h.states["learning"] + h.states["healthy"] + h.states["suspect"] > 0.999);
+    let frozen = e.estimators["recommended"].sources["airspeed"].get("frozen_wind");
+    assert_eq!(frozen, None, "{:?}", e.estimators["recommended"].sources);
+    assert_eq!(
+        json["airspeed_health"]["truth_onset_s"],
+        serde_json::Value::Null
+    );
 }
 
 #[test]

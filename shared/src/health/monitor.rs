@@ -716,6 +716,13 @@ impl AirspeedMonitor {
         let Some((d, z)) = z.filter(|_| !relearning) else {
             return;
         };
+        if self.state == HealthState::Learning && z.abs() > self.cfg.suspect_z {
+            // learnt on a wind or scale that was still changing: learn again (a drift is
+            // judged only from a healthy state)
+            (self.stats_lp, self.stats_shadow, self.healthy_s) =
+                (Ewma::default(), Ewma::default(), 0.0);
+            return;
+        }
         if z.abs() > self.cfg.suspect_z {
             self.suspect(t, d, z, e);
             return;
