@@ -329,9 +329,10 @@ fn failures_while_the_monitor_is_learning() {
             let d = delay(o.ours.map(|a| a.0), o.onset_s);
             let p = delay(o.px4.map(|a| a.0), o.onset_s);
             println!(
-                "| {id} | {} seed {} | {} | {} |",
+                "| {id} | {} seed {}{} | {} | {} |",
                 f.scenario,
                 f.seed,
+                if f.calm { " calm" } else { "" },
                 cell(d, o.ours.map_or("", |a| a.1.name())),
                 cell(p, &o.px4.map_or(String::new(), |a| format!("{:?}", a.1)))
             );

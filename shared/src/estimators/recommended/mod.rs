@@ -734,6 +734,6 @@ mod tests {
         let mut names: Vec<&str> = Source::ALL.iter().map(|s| s.name()).collect();
         names.sort_unstable();
         names.dedup();
-        assert_eq!(names.len(), 8);
+        assert_eq!(names.len(), Source::ALL.len());
     }
 }
