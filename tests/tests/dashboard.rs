@@ -178,6 +178,18 @@ async fn dashboard_shows_both_vehicles_live_and_restarts_an_estimator() {
             .await
             .unwrap();
         assert_eq!(cross, "cross-check ok", "{v}");
+        // the pitot's health at a glance: a healthy pitot is learning or healthy, never
+        // failed (the demo's flights have none)
+        let pitot = wait_for("the pitot badge", Duration::from_secs(10), || async {
+            text(format!("article[data-id='{v}'] .pitot"))
+                .await
+                .filter(|t| !t.is_empty())
+        })
+        .await;
+        assert!(
+            ["pitot learning", "pitot healthy"].contains(&pitot.as_str()),
+            "{v}: {pitot}"
+        );
     }
 
     // the restart button: token, click, the new epochs reported
