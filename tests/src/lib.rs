@@ -15,6 +15,19 @@ pub fn alfa_flight() -> PathBuf {
     reference_dir().join("data/alfa_carbonz_engine_failure.csv")
 }
 
+/// The 16 JSBSim test-bed flights (`tests/testbed/flights/*.csv.gz`), sorted by name.
+pub fn testbed_flights() -> Vec<PathBuf> {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("testbed/flights");
+    let mut v: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.to_string_lossy().ends_with(".csv.gz"))
+        .collect();
+    v.sort();
+    assert_eq!(v.len(), 16, "test-bed flights in {}", dir.display());
+    v
+}
+
 /// A minimal HTTP/1.1 client for the tests (one request per connection): returns the status
 /// and the body parsed as JSON (`Null` when it is not JSON).
 pub mod http {

@@ -19,15 +19,7 @@ use nalgebra::{Matrix3, Vector3};
 use std::path::PathBuf;
 
 fn flights() -> Vec<PathBuf> {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("testbed/flights");
-    let mut v: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.to_string_lossy().ends_with(".csv.gz"))
-        .collect();
-    v.sort();
-    assert_eq!(v.len(), 16, "test-bed flights in {}", dir.display());
-    v
+    airdata_e2e::testbed_flights()
 }
 
 fn name(p: &std::path::Path) -> String {

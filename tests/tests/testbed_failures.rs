@@ -29,15 +29,7 @@ const FAILURES: [&str; 5] = [
 ];
 
 fn flights() -> Vec<PathBuf> {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("testbed/flights");
-    let mut v: Vec<PathBuf> = std::fs::read_dir(&dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.to_string_lossy().ends_with(".csv.gz"))
-        .collect();
-    v.sort();
-    assert_eq!(v.len(), 16);
-    v
+    airdata_e2e::testbed_flights()
 }
 
 /// ISA static pressure at a height, Pa (only its differences are used).
