@@ -156,7 +156,8 @@ pub struct Evaluation {
 /// `airspeed_health` of the evaluation.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct AirspeedHealthReport {
-    /// When our monitor first declared the pitot failed, s.
+    /// When our monitor first declared the pitot failed, s (a later recovery from missing
+    /// data does not clear it).
     pub failed_at_s: Option<f64>,
     /// Why (the check: `missing`, `stuck`, `spikes`, `collapsed`, `gross`, `drift`).
     pub reason: Option<String>,
@@ -190,6 +191,8 @@ struct HealthAcc {
     truth: Option<(PitotState, f64)>,
     truth_seen: bool,
     synthetic: ErrorStats,
+    /// The first failure: when, and why.
+    first_failure: Option<(f64, &'static str)>,
 }
 
 impl HealthAcc {
@@ -202,6 +205,7 @@ impl HealthAcc {
             truth: None,
             truth_seen: false,
             synthetic: ErrorStats::default(),
+            first_failure: None,
         }
     }
 
@@ -210,6 +214,11 @@ impl HealthAcc {
         self.px4.step(frame);
         self.frames += 1;
         self.states[h.state as usize] += 1;
+        if let (None, HealthState::Failed, Some(t), Some(r)) =
+            (self.first_failure, h.state, h.failed_at_s, h.reason)
+        {
+            self.first_failure = Some((t, r.name()));
+        }
         if let Some(code) = row.truth.pitot_state {
             self.truth_seen = true;
             let state = PitotState::from_code(code).filter(|s| *s != PitotState::Healthy);
@@ -224,8 +233,9 @@ impl HealthAcc {
 
     fn report(&self) -> AirspeedHealthReport {
         let h = self.ours.health();
+        let first = self.first_failure;
         let onset = self.truth.map(|t| t.1);
-        let early = match (h.failed_at_s, onset) {
+        let early = match (first.map(|f| f.0), onset) {
             (Some(t), Some(t0)) => t < t0,
             (Some(_), None) => true,
             (None, _) => false,
@@ -233,8 +243,8 @@ impl HealthAcc {
         let false_alarm = self.truth_seen.then_some(early);
         let px4 = self.px4.status().invalid;
         AirspeedHealthReport {
-            failed_at_s: h.failed_at_s,
-            reason: h.failed_at_s.and(h.reason).map(|r| r.name().to_string()),
+            failed_at_s: first.map(|f| f.0),
+            reason: first.map(|f| f.1.to_string()),
             states: HealthState::ALL
                 .iter()
                 .map(|s| {
@@ -245,7 +255,7 @@ impl HealthAcc {
             accepted_changes: h.accepted_changes,
             truth_state: self.truth.map(|t| t.0.name().to_string()),
             truth_onset_s: onset,
-            detection_delay_s: h.failed_at_s.zip(onset).map(|(t, t0)| t - t0),
+            detection_delay_s: first.map(|f| f.0).zip(onset).map(|(t, t0)| t - t0),
             false_alarm,
             synthetic_airspeed_rmse_mps: self.synthetic.rms(),
             px4_failed_at_s: px4.map(|p| p.0),

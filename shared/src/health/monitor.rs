@@ -5,10 +5,11 @@
 //! | check | fails when | PX4's version |
 //! |---|---|---|
 //! | missing | no sample for 10 of the learnt intervals between samples (0.2-1 s) | 1 s |
-//! | stuck | a run of identical readings 3 times the longest seen while healthy (at least 0.3 s; 2 s until learnt) | 2 s |
-//! | spikes | 3 jumps between successive readings within 10 s, each above 12 times the learnt mean jump and 10 % of the reading | none |
-//! | gross | the reading more than 35 % off the wind triangle for 0.3 s | innovation above 5 m/s, 10 m integrated, 2 s |
-//! | drift | the wind triangle's innovation (low-passed) 6 sigma and 1 m/s from its learnt mean, and grown by 0.5 m/s since it became suspect (3 sigma); a step that stays put for 60 s is taken as a new calibration | as gross |
+//! | stuck | a run of identical readings 3 times the longest seen so far in flight (at least 0.3 s; 2 s until 30 s of flight with readings) | 2 s |
+//! | spikes | 3 jumps between successive readings within 10 s, each above 12 times the learnt mean jump, 10 % of the previous reading and 0.5 m/s | none |
+//! | collapsed | the reading below stall where the wind triangle (with no wind yet: the ground speed) says twice stall, for 0.3 s | innovation |
+//! | gross | the reading more than 35 % off the wind triangle (of the larger of the two) for 0.3 s, once the scatter is learnt | innovation above 5 m/s, 10 m integrated, 2 s |
+//! | drift | the wind triangle's innovation (low-passed) 6 sigma and 1 m/s from its learnt mean, and grown by 0.5 m/s since the suspicion (3 sigma) settled 6 s after it began; a suspicion that neither grows nor clears for 60 s is taken as a new calibration | as gross |
 //!
 //! The innovation is `gamma p - |v_gnss - w|`, at each GNSS fix with the latest pitot
 //! reading, where `w` and `gamma` are a *reference*: the mean wind and scale of our port of
@@ -20,7 +21,7 @@
 //! ten seconds).
 //!
 //! States: `learning` (no reference yet, or too little healthy flight to have learnt the
-//! thresholds: only the missing, stuck-by-PX4 and spike checks), `healthy`, `suspect` (the
+//! innovation's scatter: the missing, stuck, spike and collapse checks only), `healthy`, `suspect` (the
 //! innovation beyond 3 sigma: the reference is held), `failed` (with its reason and time;
 //! latched for the flight, except a missing-data failure, which ends when samples return).
 //!
@@ -231,7 +232,8 @@ pub struct PitotVerdict {
     pub state: HealthState,
     /// The failed check, or the suspecting one.
     pub reason: Option<FailReason>,
-    /// When first declared failed, s.
+    /// When the current (or, once recovered from missing data, the latest) failure began,
+    /// s; it goes with `reason` while failed.
     pub failed_at_s: Option<f64>,
 }
 
@@ -242,7 +244,8 @@ pub struct AirspeedHealth {
     pub state: HealthState,
     /// The failed check, or the suspecting one.
     pub reason: Option<FailReason>,
-    /// When first declared failed, s.
+    /// When the current (or, once recovered from missing data, the latest) failure began,
+    /// s; it goes with `reason` while failed.
     pub failed_at_s: Option<f64>,
     /// Low-passed innovation minus its learnt mean, m/s.
     pub innovation_mps: Option<f64>,
@@ -256,6 +259,8 @@ pub struct AirspeedHealth {
     pub reference_wind_ne_mps: Option<[f64; 2]>,
     /// Steady disagreements accepted as a change of the pitot's calibration.
     pub accepted_changes: u32,
+    /// Frames refused (time not finite or not increasing).
+    pub rejected_frames: u64,
 }
 
 impl AirspeedHealth {
@@ -345,6 +350,9 @@ pub struct AirspeedMonitor {
     suspect_since: Option<(f64, Option<f64>)>,
     relearn_until_s: Option<f64>,
     accepted: u32,
+    slow_since_s: Option<f64>,
+    last_t_s: Option<f64>,
+    rejected: u64,
     last: AirspeedHealth,
 }
 
@@ -380,6 +388,9 @@ impl AirspeedMonitor {
             suspect_since: None,
             relearn_until_s: None,
             accepted: 0,
+            slow_since_s: None,
+            last_t_s: None,
+            rejected: 0,
             last: AirspeedHealth::default(),
         }
     }
@@ -399,9 +410,16 @@ impl AirspeedMonitor {
         self.last
     }
 
-    /// Processes one frame.
+    /// Processes one frame. A frame whose time is not finite or not after the previous
+    /// one's is refused: counted in `rejected_frames`, the verdict unchanged.
     pub fn step(&mut self, frame: &SensorFrame) -> AirspeedHealth {
         let t = frame.t_s;
+        if !t.is_finite() || self.last_t_s.is_some_and(|t0| t <= t0) {
+            self.rejected += 1;
+            self.last.rejected_frames = self.rejected;
+            return self.last;
+        }
+        self.last_t_s = Some(t);
         let mut wind_frame = *frame;
         if self.failed() {
             wind_frame.pitot_mps = None;
@@ -412,8 +430,7 @@ impl AirspeedMonitor {
             self.on_pitot(t, p);
         }
         if let Some(v) = frame.gnss_vel_ned_mps.and_then(|v| check_gnss(v).ok()) {
-            // flying by the GNSS too: a pitot covered from take-off never reads flying speed
-            self.in_flight |= v.norm() > 2.0 * self.cfg.stall_speed_mps;
+            self.track_flight(t, v.norm());
             self.v_ned_mps = Some((t, v));
             self.on_gnss(t, v);
         }
@@ -441,12 +458,32 @@ impl AirspeedMonitor {
             synthetic_air_ned_mps: air,
             reference_wind_ne_mps: self.reference.map(|r| r.wind_ne_mps),
             accepted_changes: self.accepted,
+            rejected_frames: self.rejected,
+        }
+    }
+
+    /// In flight from a reading above stall or a ground speed of twice stall (a pitot
+    /// covered from take-off never reads flying speed); on the ground again after 5 s
+    /// below half the stall speed over ground.
+    fn track_flight(&mut self, t: f64, ground_speed_mps: f64) {
+        let stall = self.cfg.stall_speed_mps;
+        self.in_flight |= ground_speed_mps > 2.0 * stall;
+        if ground_speed_mps >= 0.5 * stall {
+            self.slow_since_s = None;
+        } else if t - *self.slow_since_s.get_or_insert(t) > 5.0 {
+            self.in_flight = false;
+            self.run_start_s = None;
+            self.gross_since_s = None;
         }
     }
 
     fn fail(&mut self, t: f64, reason: FailReason) {
         if self.state == HealthState::Failed && self.reason != Some(FailReason::Missing) {
             return;
+        }
+        if !(self.state == HealthState::Failed && reason == FailReason::Missing) {
+            // the time goes with the reason: when this failure began
+            self.failed_at_s = Some(t);
         }
         // failed before a reference was learnt: the latest wind the filter had (not
         // averaged, not lagged: the best there is)
@@ -455,7 +492,6 @@ impl AirspeedMonitor {
         }
         self.state = HealthState::Failed;
         self.reason = Some(reason);
-        self.failed_at_s.get_or_insert(t);
     }
 
     /// Snapshots of the wind while the pitot is trusted; the reference is the newest one at
@@ -546,29 +582,51 @@ impl AirspeedMonitor {
             if self.in_flight && dt > 0.0 {
                 self.pitot_flight_s += dt.min(1.0);
             }
+            let gap = self
+                .mean_interval_s
+                .is_some_and(|_| dt > self.missing_timeout_s());
             if dt > 0.0 {
                 let m = self.mean_interval_s.get_or_insert(dt);
                 *m += 0.01 * (dt.min(10.0 * *m) - *m);
             }
-            self.check_stuck(t, p, p0);
-            self.check_spike(t, p, p0);
+            if gap {
+                // no run or jump spans a gap; the gross check starts again
+                self.run_start_s = None;
+                self.gross_since_s = None;
+            } else {
+                self.check_stuck(t, p, p0);
+                self.check_spike(t, p, p0);
+            }
         }
         if self.failed() && self.reason == Some(FailReason::Missing) {
             // samples again: suspect until the innovation has been calm for `clear_s`
-            self.state = HealthState::Suspect;
+            // (learning again if it had not learnt yet)
             self.calm_since_s = None;
+            if self.learnt() {
+                self.state = HealthState::Suspect;
+                self.suspect_since = Some((t, None));
+            } else {
+                self.state = HealthState::Learning;
+                self.reason = None;
+            }
         }
         self.last_pitot = Some((t, p));
     }
 
     fn check_missing(&mut self, t: f64) {
-        let (Some((t0, _)), Some(m)) = (self.last_pitot, self.mean_interval_s) else {
+        let (Some((t0, _)), Some(_)) = (self.last_pitot, self.mean_interval_s) else {
             return;
         };
-        let (lo, hi) = self.cfg.missing_bounds_s;
-        if self.in_flight && t - t0 > (self.cfg.missing_intervals * m).clamp(lo, hi) {
+        if self.in_flight && t - t0 > self.missing_timeout_s() {
             self.fail(t, FailReason::Missing);
         }
+    }
+
+    /// No sample for this long is missing data, s.
+    fn missing_timeout_s(&self) -> f64 {
+        let (lo, hi) = self.cfg.missing_bounds_s;
+        self.mean_interval_s
+            .map_or(hi, |m| (self.cfg.missing_intervals * m).clamp(lo, hi))
     }
 
     fn learnt(&self) -> bool {
@@ -593,8 +651,12 @@ impl AirspeedMonitor {
         } else {
             self.cfg.stuck_default_s
         };
-        if self.in_flight && t - t_run > timeout {
-            let reason = if p < self.cfg.stall_speed_mps {
+        let stall = self.cfg.stall_speed_mps;
+        // a reading stuck below stall is a failure only while the GNSS says flying (on the
+        // ground after landing a pitot reads a steady 0)
+        let flying = p >= stall || self.v_ned_mps.is_some_and(|(_, v)| v.norm() > 2.0 * stall);
+        if self.in_flight && flying && t - t_run > timeout {
+            let reason = if p < stall {
                 FailReason::Collapsed
             } else {
                 FailReason::Stuck
@@ -819,7 +881,10 @@ impl AirspeedMonitor {
     /// `|v - w_ref|` with its sigma, and `v - w_ref`, from the latest GNSS velocity.
     fn synthetic(&self, t: f64) -> Option<(Uncertain, [f64; 3])> {
         let r = self.reference?;
-        let (_, v) = self.v_ned_mps?;
+        let (t_v, v) = self.v_ned_mps?;
+        // an old GNSS velocity: the aircraft may have turned or changed speed since (1 m/s
+        // per second of age)
+        let age = (t - t_v).max(0.0);
         let air = v - Vector3::new(r.wind_ne_mps[0], r.wind_ne_mps[1], 0.0);
         let drift = self.cfg.wind_drift_mps_per_min * (t - r.t_s).max(0.0) / 60.0;
         let scatter = if self.stats_raw.weight_s > 0.0 {
@@ -836,7 +901,7 @@ impl AirspeedMonitor {
             r.gamma_var
         };
         let scale = air.norm() * air.norm() * gamma_var;
-        let sigma = (scatter + r.wind_var + drift * drift + scale).sqrt();
+        let sigma = (scatter + r.wind_var + drift * drift + scale + age * age).sqrt();
         let airspeed = Uncertain {
             value: air.norm().min(MAX_SPEED_MPS),
             sigma,

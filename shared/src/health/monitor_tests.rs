@@ -137,6 +137,71 @@ fn missing_data_fails_and_recovers_when_samples_return() {
 }
 
 #[test]
+fn a_dropout_while_learning_goes_back_to_learning_and_the_monitor_learns_on() {
+    let run = fly(700.0, |t, v, _| (!(60.0..65.0).contains(&t)).then_some(v));
+    assert_eq!(failed_at(&run).map(|f| f.1), Some(FailReason::Missing));
+    assert_eq!(state_at(&run, 70.0), HealthState::Learning);
+    assert_eq!(state_at(&run, 690.0), HealthState::Healthy);
+}
+
+#[test]
+fn frames_with_bad_times_are_refused_counted_and_change_nothing() {
+    let mut m = AirspeedMonitor::new(MonitorConfig::default());
+    let frame = |t_s: f64| SensorFrame {
+        t_s,
+        acc_body_mps2: Vector3::new(0.0, 0.0, -9.81),
+        gyro_body_radps: Vector3::zeros(),
+        euler_rad: [0.0; 3],
+        alt_m: 100.0,
+        gnss_vel_ned_mps: Some(Vector3::new(20.0, 0.0, 0.0)),
+        pitot_mps: Some(20.0 + 0.1 * (t_s * 37.0).sin()),
+        controls: None,
+        rho_kgm3: None,
+    };
+    for k in 0..1000 {
+        m.step(&frame(f64::from(k) * 0.02));
+    }
+    let before = m.health();
+    for t in [f64::NAN, f64::INFINITY, 5.0, 19.98] {
+        let h = m.step(&frame(t));
+        assert_eq!((h.state, h.failed_at_s), (before.state, before.failed_at_s));
+    }
+    assert_eq!(m.health().rejected_frames, 4);
+    // and the flight goes on from where it was
+    let h = m.step(&frame(20.0));
+    assert_eq!(h.failed_at_s, None);
+}
+
+#[test]
+fn after_landing_a_pitot_reading_zero_is_no_failure() {
+    let mut m = AirspeedMonitor::new(MonitorConfig::default());
+    for k in 0..40_000usize {
+        let t = k as f64 * 0.01;
+        // 300 s flying at 20 m/s, a 10-s landing roll to a stop, then on the ground with
+        // the pitot at 0
+        let flying = t < 310.0;
+        let v = (20.0 * (310.0 - t) / 10.0).clamp(0.0, 20.0);
+        let frame = SensorFrame {
+            t_s: t,
+            acc_body_mps2: Vector3::new(0.0, 0.0, -9.81),
+            gyro_body_radps: Vector3::zeros(),
+            euler_rad: [0.0; 3],
+            alt_m: if flying { 100.0 } else { 0.0 },
+            gnss_vel_ned_mps: (k % 20 == 0).then_some(Vector3::new(v, 0.0, 0.0)),
+            pitot_mps: (k % 2 == 0).then_some(if flying {
+                v + 0.1 * (k as f64 * 1.7).sin()
+            } else {
+                0.0
+            }),
+            controls: None,
+            rho_kgm3: None,
+        };
+        let h = m.step(&frame);
+        assert_ne!(h.state, HealthState::Failed, "{t}: {h:?}");
+    }
+}
+
+#[test]
 fn the_codes_are_positions() {
     for (i, s) in HealthState::ALL.iter().enumerate() {
         assert_eq!(*s as usize, i);

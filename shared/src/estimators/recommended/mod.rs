@@ -165,8 +165,9 @@ pub struct RecommendedConfig {
     pub max_pitot_noise_mps: f64,
     /// A pitot reading older than this is not the airspeed, s.
     pub max_pitot_age_s: f64,
-    /// The airspeed monitor: once it declares the pitot failed, the inner filters get no
-    /// pitot and the estimate flies on the frozen wind ([`pitot_out`]).
+    /// The airspeed monitor: once it declares the pitot failed, the inner filters get the
+    /// synthetic airspeed in place of the pitot and the estimate flies on the frozen wind
+    /// ([`pitot_out`]); with no wind learnt yet (a failure in the first seconds), no pitot.
     pub monitor: MonitorConfig,
     /// Below this horizontal gust intensity (m/s) the wind is the pitot + GNSS filter's
     /// steady wind rather than the turbulence filter's.
