@@ -373,8 +373,8 @@ pub fn encode_estimate(estimator: &str, e: &Estimate) -> Option<Vec<u8>> {
         }
     }
     if let Some(p) = e.pitot {
-        w.u8(p.state as u8);
-        w.u8(p.reason.map_or(0, |r| r as u8));
+        w.u8(p.state.code());
+        w.u8(p.reason.map_or(0, FailReason::code));
         w.f64(p.failed_at_s.unwrap_or(f64::NAN));
     }
     Some(w.0)
@@ -464,23 +464,17 @@ pub fn decode_estimate(buf: &[u8]) -> Result<(&'static str, Estimate), WireError
 
 fn pitot_verdict(r: &mut Reader) -> Result<PitotVerdict, WireError> {
     let code = r.u8()?;
-    let state = *HealthState::ALL
-        .get(code as usize)
-        .ok_or(WireError::InvalidField {
-            field: "pitot_state",
-            value: code as u64,
-        })?;
+    let state = HealthState::from_code(code).ok_or(WireError::InvalidField {
+        field: "pitot_state",
+        value: code as u64,
+    })?;
     let code = r.u8()?;
     let reason = match code {
         0 => None,
-        c => Some(
-            *FailReason::ALL
-                .get(c as usize - 1)
-                .ok_or(WireError::InvalidField {
-                    field: "pitot_reason",
-                    value: c as u64,
-                })?,
-        ),
+        c => Some(FailReason::from_code(c).ok_or(WireError::InvalidField {
+            field: "pitot_reason",
+            value: c as u64,
+        })?),
     };
     let t = r.f64()?;
     let failed_at_s = match t {

@@ -170,6 +170,16 @@ impl HealthState {
         HealthState::Failed,
     ];
 
+    /// The wire code: its discriminant, equal to its position in [`HealthState::ALL`].
+    pub fn code(self) -> u8 {
+        self as u8
+    }
+
+    /// The state of a wire code (`None` for an unknown code).
+    pub fn from_code(code: u8) -> Option<Self> {
+        Self::ALL.get(code as usize).copied()
+    }
+
     /// Stable name (JSON, tables).
     pub fn name(self) -> &'static str {
         match self {
@@ -211,6 +221,17 @@ impl FailReason {
         FailReason::Gross,
         FailReason::Drift,
     ];
+
+    /// The wire code: its discriminant, its position in [`FailReason::ALL`] plus one (0
+    /// on the wire is no reason).
+    pub fn code(self) -> u8 {
+        self as u8
+    }
+
+    /// The reason of a wire code (`None` for 0 or an unknown code).
+    pub fn from_code(code: u8) -> Option<Self> {
+        Self::ALL.get(usize::from(code).checked_sub(1)?).copied()
+    }
 
     /// Stable name (JSON, tables).
     pub fn name(self) -> &'static str {

@@ -204,9 +204,16 @@ fn after_landing_a_pitot_reading_zero_is_no_failure() {
 #[test]
 fn the_codes_are_positions() {
     for (i, s) in HealthState::ALL.iter().enumerate() {
-        assert_eq!(*s as usize, i);
+        assert_eq!(s.code() as usize, i);
+        assert_eq!(HealthState::from_code(s.code()), Some(*s));
     }
+    assert_eq!(HealthState::from_code(4), None);
     for (i, r) in FailReason::ALL.iter().enumerate() {
-        assert_eq!(*r as usize, i + 1);
+        assert_eq!(r.code() as usize, i + 1);
+        assert_eq!(FailReason::from_code(r.code()), Some(*r));
     }
+    assert_eq!(
+        (FailReason::from_code(0), FailReason::from_code(7)),
+        (None, None)
+    );
 }
