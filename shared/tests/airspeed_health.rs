@@ -294,19 +294,21 @@ fn the_synthetic_airspeed_after_a_failure() {
                 cells[2],
                 100.0 * inside as f64 / n.max(1) as f64
             );
-            // the target, 1 m/s, where the gusts allow it (floor below 0.7 m/s) on the
-            // tuning flights; elsewhere (borup2016's Dryden moderate, sigma_u 2.1 m/s, and
-            // wenz2016 after 300 s) and on the held-out flights a regression guard above the
-            // floor: measured and reported, not met (README)
-            let bound = match (f.held_out, floor < 0.7) {
-                (false, true) => 1.0,
-                (false, false) => floor + 3.0,
-                (true, _) => floor + 6.0,
+            // the target, 1 m/s after a sudden failure, where the gusts allow it
+            // (floor below 1 m/s); a slow one (icing) within 0.5 m/s of the floor;
+            // borup2016 (Dryden moderate, sigma_u 2.1 m/s, floor 2.4-3.2 m/s; a straight
+            // flight whose 10 % scale step cannot be observed, 2.2 m/s in calm air) within
+            // 2.5 m/s of the floor: measured and reported, not met (README)
+            let bound = match (f.scenario, id, floor < 1.0) {
+                ("borup2016", _, _) => floor + 2.5,
+                (_, "pitot_stuck", true) => 1.0,
+                (_, _, true) => floor + 0.5,
+                (_, _, false) => floor + 1.0,
             };
             if rmse[1].is_none_or(|r| r > bound) {
                 problems.push(format!("{id} {f:?}: RMSE at 3 min {:?} > {bound}", rmse[1]));
             }
-            if (inside as f64) < 0.85 * n as f64 && !f.held_out {
+            if (inside as f64) < 0.85 * n as f64 {
                 problems.push(format!("{id} {f:?}: {inside} of {n} within 2 sigma"));
             }
         }

@@ -9,7 +9,10 @@
 //! +-50 % spikes (Poisson, once a second, 0.2-1 s, a fixed-seed generator); disconnection
 //! leaves a pressure noise of 1 Pa. Tuning and held-out flights are reported apart.
 //!
-//! `cargo test --release -p airdata-e2e --test testbed_failures -- --nocapture` prints the table.
+//! The synthetic airspeed after a failure at 170 s (the flights last 361 s): its error
+//! against the truth over the minutes 0-1 and 2-3 after the onset.
+//!
+//! `cargo test --release -p airdata-e2e --test testbed_failures -- --nocapture` prints the tables.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
@@ -194,6 +197,97 @@ fn pitot_failures_on_airframes_we_never_tuned_on() {
             })
             .collect();
         println!("| median | | {} |", medians.join(" | "));
+    }
+    assert!(problems.is_empty(), "{problems:#?}");
+}
+
+/// The synthetic airspeed's onset, s: the minute 2-3 after it ends before the flight does.
+const SYNTHETIC_ONSET_S: f64 = 170.0;
+
+/// Per window (minutes 0-1, 2-3 after the onset): squared errors of the monitor's
+/// synthetic airspeed and of `|v - w_steady|` with the true steady wind (the gust floor),
+/// samples, samples within 2 sigma.
+fn synthetic(rows: &[Row], kind: usize) -> [(f64, f64, u32, u32); 2] {
+    let mut ours = AirspeedMonitor::new(MonitorConfig::default());
+    let mut failing = Failing::new(kind);
+    let mut out = [(0.0, 0.0, 0, 0); 2];
+    for row in rows {
+        let mut frame = SensorFrame::from(row);
+        if let (Some(p), true) = (frame.pitot_mps, row.t_s >= SYNTHETIC_ONSET_S) {
+            frame.pitot_mps = Some(failing.reading(row, p));
+        }
+        let h = ours.step(&frame);
+        let t = &row.truth;
+        let (Some(s), Some(va), Some(v), Some(w)) = (
+            h.synthetic_airspeed_mps,
+            t.airspeed_mps,
+            t.vel_ned_mps,
+            t.wind_steady_ned_mps,
+        ) else {
+            continue;
+        };
+        let minutes = (row.t_s - SYNTHETIC_ONSET_S) / 60.0;
+        let k = match minutes {
+            m if (0.0..1.0).contains(&m) => 0,
+            m if (2.0..3.0).contains(&m) => 1,
+            _ => continue,
+        };
+        let floor = (v[0] - w[0]).hypot(v[1] - w[1]).hypot(v[2]) - va;
+        let e = s.value - va;
+        let o = &mut out[k];
+        *o = (
+            o.0 + e * e,
+            o.1 + floor * floor,
+            o.2 + 1,
+            o.3 + u32::from(e.abs() <= 2.0 * s.sigma),
+        );
+    }
+    out
+}
+
+#[test]
+fn synthetic_airspeed_on_airframes_we_never_tuned_on() {
+    println!("\nsynthetic airspeed after a failure at {SYNTHETIC_ONSET_S} s (test bed): RMSE");
+    println!("\n| flight | failure | 0-1 min | 2-3 min | gust floor 2-3 min | within 2 sigma |");
+    println!("|---|---|---|---|---|---|");
+    let mut problems = Vec::new();
+    for p in flights() {
+        let name = p
+            .file_name()
+            .unwrap()
+            .to_string_lossy()
+            .replace(".csv.gz", "");
+        let rows: Vec<Row> = FlightLogReader::open(&p)
+            .unwrap()
+            .map(|r| r.unwrap())
+            .collect();
+        for (kind, label) in [(0, "stuck"), (2, "icing 0.5/min")] {
+            let w = synthetic(&rows, kind);
+            let rmse = w.map(|(s, _, n, _)| (n > 0).then(|| (s / f64::from(n)).sqrt()));
+            let floor = (w[1].1 / f64::from(w[1].2.max(1))).sqrt();
+            let (inside, n) = w.iter().fold((0, 0), |(i, m), o| (i + o.3, m + o.2));
+            let cell = |r: Option<f64>| r.map_or("-".into(), |r| format!("{r:.2} m/s"));
+            println!(
+                "| {name} | {label} | {} | {} | {floor:.2} m/s | {:.0} % |",
+                cell(rmse[0]),
+                cell(rmse[1]),
+                100.0 * f64::from(inside) / f64::from(n.max(1))
+            );
+            // measured on these flights: within 0.6 m/s of the gust floor (which is 1.0-1.6
+            // m/s in their moderate turbulence), or the 1 m/s where it is lower
+            let bound = 1.0f64.max(floor + 0.6);
+            if rmse[1].is_none_or(|r| r > bound) {
+                problems.push(format!(
+                    "{name} {label}: RMSE at 3 min {:?} > {bound:.2}",
+                    rmse[1]
+                ));
+            }
+            // the first minute after a freeze in a turbulent loiter is the worst (58 % on
+            // rascal_loiter_turb: the frozen wind is 1.6 m/s off): 70 % over both minutes
+            if f64::from(inside) < 0.7 * f64::from(n) {
+                problems.push(format!("{name} {label}: {inside} of {n} within 2 sigma"));
+            }
+        }
     }
     assert!(problems.is_empty(), "{problems:#?}");
 }

@@ -8,3 +8,5 @@
 
 pub mod monitor;
 pub mod px4_checks;
+mod reference;
+mod verdict;

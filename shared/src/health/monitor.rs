@@ -25,15 +25,22 @@
 //! innovation beyond 3 sigma: the reference is held), `failed` (with its reason and time;
 //! latched for the flight, except a missing-data failure, which ends when samples return).
 //!
-//! When failed, the synthetic airspeed is `|v_gnss - w_ref|` (horizontal wind, no vertical)
-//! with sigma from the innovation's learnt scatter (the gusts and the reference's error,
-//! measured while healthy), the reference's sigma and an assumed drift of the wind.
+//! When failed, the synthetic airspeed is `|v_gnss - w_ref|` (horizontal wind, no vertical).
+//! Its wind depends on how the failure began: after a sudden one (stuck, missing, spikes,
+//! collapsed) with the innovation calm until then, the snapshots' mean over two minutes
+//! ending 2 s before it began (the wind estimate was right until then; no lag needed); after
+//! a slow one (drift, gross), the shadow reference, a minute older than the reference,
+//! since the failure began before the innovation showed it. Its sigma combines the
+//! innovation's learnt scatter (the gusts and the reference's error, measured while
+//! healthy), the reference's sigma and the wind's drift since the freeze (0.2 m/s per
+//! minute, or the wander measured against the shadow reference if larger).
 
+use super::reference::{Ewma, Snapshot, Snapshots};
+pub use super::verdict::{AirspeedHealth, FailReason, HealthState, PitotVerdict};
 use crate::estimators::px4_wind::{Px4Wind, Px4WindConfig};
-use crate::estimators::{check_gnss, check_pitot, Estimate, Estimator, Health, SensorFrame};
+use crate::estimators::{check_gnss, check_pitot, Estimate, Estimator, SensorFrame};
 use crate::estimators::{Uncertain, MAX_SPEED_MPS};
 use nalgebra::Vector3;
-use serde::Serialize;
 use std::collections::VecDeque;
 
 /// Thresholds (defaults in [`MonitorConfig::default`]; the table in the module docs).
@@ -76,6 +83,13 @@ pub struct MonitorConfig {
     pub shadow_age_s: f64,
     /// Period of the reference snapshots, s.
     pub snapshot_period_s: f64,
+    /// After a sudden failure (stuck, missing, spikes, collapsed) with the innovation calm
+    /// until it began, the synthetic airspeed's wind is the snapshots' mean over this long
+    /// ending `sudden_margin_s` before it began, s (a longer mean than the reference's:
+    /// the gusts average out; no lag: the wind estimate was right until then).
+    pub sudden_wind_mean_s: f64,
+    /// See `sudden_wind_mean_s`; also how recently the innovation must have been calm, s.
+    pub sudden_margin_s: f64,
     /// A drift fails the pitot only after growing this much since the suspicion settled,
     /// m/s.
     pub drift_growth_mps: f64,
@@ -128,6 +142,8 @@ impl Default for MonitorConfig {
             reference_mean_s: 60.0,
             shadow_age_s: 60.0,
             snapshot_period_s: 2.0,
+            sudden_wind_mean_s: 120.0,
+            sudden_margin_s: 2.0,
             min_innov_sigma_mps: 0.2,
             drift_growth_mps: 0.5,
             accept_s: 60.0,
@@ -142,197 +158,6 @@ impl Default for MonitorConfig {
             scale_prior_sigma: 0.05,
             wind: Px4WindConfig::default(),
         }
-    }
-}
-
-/// The monitor's verdict on the pitot.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
-#[serde(rename_all = "snake_case")]
-#[repr(u8)]
-pub enum HealthState {
-    /// Not enough healthy flight yet for the learnt checks.
-    #[default]
-    Learning = 0,
-    /// Every check passes.
-    Healthy = 1,
-    /// The innovation is unusual: the reference is held.
-    Suspect = 2,
-    /// Declared failed.
-    Failed = 3,
-}
-
-impl HealthState {
-    /// Every state; a state's position is its code.
-    pub const ALL: [HealthState; 4] = [
-        HealthState::Learning,
-        HealthState::Healthy,
-        HealthState::Suspect,
-        HealthState::Failed,
-    ];
-
-    /// The wire code: its discriminant, equal to its position in [`HealthState::ALL`].
-    pub fn code(self) -> u8 {
-        self as u8
-    }
-
-    /// The state of a wire code (`None` for an unknown code).
-    pub fn from_code(code: u8) -> Option<Self> {
-        Self::ALL.get(code as usize).copied()
-    }
-
-    /// Stable name (JSON, tables).
-    pub fn name(self) -> &'static str {
-        match self {
-            HealthState::Learning => "learning",
-            HealthState::Healthy => "healthy",
-            HealthState::Suspect => "suspect",
-            HealthState::Failed => "failed",
-        }
-    }
-}
-
-/// Why the pitot is suspect or failed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-#[repr(u8)]
-pub enum FailReason {
-    /// No samples.
-    Missing = 1,
-    /// The same reading for too long (a frozen sensor or its driver).
-    Stuck = 2,
-    /// Jumps no airframe makes (water in the line, a loose tube).
-    Spikes = 3,
-    /// The reading collapsed below flying speed while the wind triangle says flying (a
-    /// disconnected or fully blocked tube).
-    Collapsed = 4,
-    /// The reading far from the wind triangle.
-    Gross = 5,
-    /// The reading drifting away from the wind triangle (icing, a partial blockage).
-    Drift = 6,
-}
-
-impl FailReason {
-    /// Every reason; code = position + 1.
-    pub const ALL: [FailReason; 6] = [
-        FailReason::Missing,
-        FailReason::Stuck,
-        FailReason::Spikes,
-        FailReason::Collapsed,
-        FailReason::Gross,
-        FailReason::Drift,
-    ];
-
-    /// The wire code: its discriminant, its position in [`FailReason::ALL`] plus one (0
-    /// on the wire is no reason).
-    pub fn code(self) -> u8 {
-        self as u8
-    }
-
-    /// The reason of a wire code (`None` for 0 or an unknown code).
-    pub fn from_code(code: u8) -> Option<Self> {
-        Self::ALL.get(usize::from(code).checked_sub(1)?).copied()
-    }
-
-    /// Stable name (JSON, tables).
-    pub fn name(self) -> &'static str {
-        match self {
-            FailReason::Missing => "missing",
-            FailReason::Stuck => "stuck",
-            FailReason::Spikes => "spikes",
-            FailReason::Collapsed => "collapsed",
-            FailReason::Gross => "gross",
-            FailReason::Drift => "drift",
-        }
-    }
-}
-
-/// The pitot's health in short, as estimates carry it (wire, API, recordings).
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
-pub struct PitotVerdict {
-    /// State.
-    pub state: HealthState,
-    /// The failed check, or the suspecting one.
-    pub reason: Option<FailReason>,
-    /// When the current (or, once recovered from missing data, the latest) failure began,
-    /// s; it goes with `reason` while failed.
-    pub failed_at_s: Option<f64>,
-}
-
-/// The monitor's output after a frame.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
-pub struct AirspeedHealth {
-    /// State.
-    pub state: HealthState,
-    /// The failed check, or the suspecting one.
-    pub reason: Option<FailReason>,
-    /// When the current (or, once recovered from missing data, the latest) failure began,
-    /// s; it goes with `reason` while failed.
-    pub failed_at_s: Option<f64>,
-    /// Low-passed innovation minus its learnt mean, m/s.
-    pub innovation_mps: Option<f64>,
-    /// The same in learnt sigmas.
-    pub innovation_z: Option<f64>,
-    /// The synthetic airspeed, when failed.
-    pub synthetic_airspeed_mps: Option<Uncertain>,
-    /// The air velocity it comes from, `v_gnss - w_ref`, NED, m/s.
-    pub synthetic_air_ned_mps: Option<[f64; 3]>,
-    /// The reference wind (north, east), m/s: frozen when suspect or failed.
-    pub reference_wind_ne_mps: Option<[f64; 2]>,
-    /// Steady disagreements accepted as a change of the pitot's calibration.
-    pub accepted_changes: u32,
-    /// Frames refused (time not finite or not increasing).
-    pub rejected_frames: u64,
-}
-
-impl AirspeedHealth {
-    /// The verdict in short.
-    pub fn verdict(&self) -> PitotVerdict {
-        PitotVerdict {
-            state: self.state,
-            reason: self.reason,
-            failed_at_s: self.failed_at_s,
-        }
-    }
-}
-
-/// A reference wind and scale.
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct Snapshot {
-    t_s: f64,
-    wind_ne_mps: [f64; 2],
-    wind_var: f64,
-    gamma: f64,
-    /// Variance of gamma (relative): in straight flight the scale and the wind along the
-    /// track are one unknown, and the synthetic airspeed carries it.
-    gamma_var: f64,
-    /// Heading as a unit vector (its mean's length tells how straight the window was).
-    heading: [f64; 2],
-}
-
-/// An exponentially weighted mean and variance with memory `tau_s`.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-struct Ewma {
-    mean: f64,
-    var: f64,
-    weight_s: f64,
-}
-
-impl Ewma {
-    /// Adds `x` over `dt`; its deviation is clipped to `clip` (winsorised: a step or an
-    /// outlier moves the statistics by a bounded amount).
-    fn add(&mut self, x: f64, dt: f64, tau_s: f64, clip: f64) {
-        if self.weight_s == 0.0 {
-            self.mean = x;
-        }
-        self.weight_s += dt;
-        let a = (dt / self.weight_s.min(tau_s)).min(1.0);
-        let d = (x - self.mean).clamp(-clip, clip);
-        self.mean += a * d;
-        self.var = (1.0 - a) * (self.var + a * d * d);
-    }
-
-    fn sigma(&self) -> f64 {
-        self.var.sqrt()
     }
 }
 
@@ -352,7 +177,7 @@ pub struct AirspeedMonitor {
     longest_run_s: f64,
     mean_jump_mps: Option<f64>,
     spikes: VecDeque<f64>,
-    snapshots: VecDeque<Snapshot>,
+    snapshots: Snapshots,
     reference: Option<Snapshot>,
     /// The reference `shadow_age_s` older, its innovation's low-pass and statistics.
     shadow: Option<Snapshot>,
@@ -367,6 +192,8 @@ pub struct AirspeedMonitor {
     pitot_flight_s: f64,
     gross_since_s: Option<f64>,
     calm_since_s: Option<f64>,
+    /// The last GNSS fix with the innovation below `clear_z`, s.
+    calm_at_s: Option<f64>,
     /// When the suspicion began, and the deviation once it settled.
     suspect_since: Option<(f64, Option<f64>)>,
     relearn_until_s: Option<f64>,
@@ -380,6 +207,7 @@ pub struct AirspeedMonitor {
 impl AirspeedMonitor {
     /// A monitor before any data.
     pub fn new(cfg: MonitorConfig) -> Self {
+        let cfg_period = cfg.snapshot_period_s;
         Self {
             wind: Px4Wind::new(cfg.wind.clone()),
             cfg,
@@ -393,7 +221,7 @@ impl AirspeedMonitor {
             longest_run_s: 0.0,
             mean_jump_mps: None,
             spikes: VecDeque::new(),
-            snapshots: VecDeque::new(),
+            snapshots: Snapshots::new(cfg_period),
             reference: None,
             shadow: None,
             shadow_lp: None,
@@ -406,6 +234,7 @@ impl AirspeedMonitor {
             pitot_flight_s: 0.0,
             gross_since_s: None,
             calm_since_s: None,
+            calm_at_s: None,
             suspect_since: None,
             relearn_until_s: None,
             accepted: 0,
@@ -498,7 +327,10 @@ impl AirspeedMonitor {
         }
     }
 
-    fn fail(&mut self, t: f64, reason: FailReason) {
+    /// Declares the pitot failed for `reason` at `t`. `began_s`: when a sudden failure
+    /// (a run of identical readings, the last sample, the first spike, the collapse) began;
+    /// `None` for a slow one (a drift or a gross error that grew).
+    fn fail(&mut self, t: f64, reason: FailReason, began_s: Option<f64>) {
         if self.state == HealthState::Failed && self.reason != Some(FailReason::Missing) {
             return;
         }
@@ -506,94 +338,64 @@ impl AirspeedMonitor {
             // the time goes with the reason: when this failure began
             self.failed_at_s = Some(t);
         }
+        let wind = match began_s {
+            Some(t0) => self.wind_before_sudden(t0),
+            // a slow failure began before the innovation showed it, maybe before the
+            // reference's window ended: the shadow reference, a minute older, is clean of it
+            None => self.shadow,
+        };
+        if let Some(w) = wind {
+            self.reference = Some(w);
+        }
         // failed before a reference was learnt: the latest wind the filter had (not
         // averaged, not lagged: the best there is)
         if self.reference.is_none() {
-            self.reference = self.snapshots.back().copied();
+            self.reference = self.snapshots.last();
         }
         self.state = HealthState::Failed;
         self.reason = Some(reason);
     }
 
-    /// Snapshots of the wind while the pitot is trusted; the reference is the newest one at
-    /// least `reference_lag_s` old.
+    /// The wind a sudden failure beginning at `began_s` left: the snapshots' mean over
+    /// `sudden_wind_mean_s` up to `sudden_margin_s` before it, if the pitot was healthy
+    /// and the innovation calm until then (the lagged reference allows for a slow
+    /// failure, which a sudden one is not: up to its start the wind estimate was right).
+    fn wind_before_sudden(&self, began_s: f64) -> Option<Snapshot> {
+        let calm = self
+            .calm_at_s
+            .is_some_and(|tc| began_s - tc <= self.cfg.sudden_margin_s);
+        if self.state != HealthState::Healthy || !calm {
+            return None;
+        }
+        let to = began_s - self.cfg.sudden_margin_s;
+        let from = to - self.cfg.sudden_wind_mean_s;
+        self.snapshots
+            .reach_back_to(from)
+            .then(|| self.snapshots.mean(from, to))
+            .flatten()
+    }
+
+    /// Snapshots of the wind while the pitot is trusted; the reference is their mean over
+    /// `reference_mean_s` ending `reference_lag_s` ago, the shadow one `shadow_age_s` older.
     fn snapshot(&mut self, t: f64, w: &Estimate, yaw_rad: f64) {
         if !matches!(self.state, HealthState::Learning | HealthState::Healthy) {
             return;
         }
-        let wind_ok = matches!(w.health, Health::Converged | Health::LowExcitation);
-        let due = self
-            .snapshots
-            .back()
-            .is_none_or(|s| t - s.t_s >= self.cfg.snapshot_period_s);
-        if wind_ok && due {
-            let [n, e, _] = w.wind_steady_ned_mps;
-            self.snapshots.push_back(Snapshot {
-                t_s: t,
-                wind_ne_mps: [n.value, e.value],
-                wind_var: 0.5 * (n.sigma.powi(2) + e.sigma.powi(2)),
-                gamma: w.coefficients.gamma.map_or(1.0, |g| g.value),
-                gamma_var: w
-                    .coefficients
-                    .gamma
-                    .map_or(0.01, |g| (g.sigma / g.value.max(0.1)).powi(2)),
-                heading: [yaw_rad.cos(), yaw_rad.sin()],
-            });
-        }
+        self.snapshots.record(t, w, yaw_rad);
         let (lag, mean_s) = (self.cfg.reference_lag_s, self.cfg.reference_mean_s);
-        let oldest = lag + mean_s;
         let shadow_lag = lag + self.cfg.shadow_age_s;
-        while self
-            .snapshots
-            .front()
-            .is_some_and(|s| t - s.t_s > shadow_lag + mean_s)
-        {
-            self.snapshots.pop_front();
-        }
-        let window = |from: f64| move |s: &&Snapshot| (from..=from + mean_s).contains(&(t - s.t_s));
-        self.shadow = Self::mean(self.snapshots.iter().filter(window(shadow_lag)));
+        let keep_s =
+            (shadow_lag + mean_s).max(self.cfg.sudden_wind_mean_s + self.cfg.sudden_margin_s);
+        self.snapshots.forget_before(t - keep_s);
+        self.shadow = self.snapshots.mean(t - shadow_lag - mean_s, t - shadow_lag);
         // a reference only over a whole window (a filter just converged can be metres per
         // second off while it says a few tenths)
-        let full = self
-            .snapshots
-            .front()
-            .is_some_and(|s| t - s.t_s >= oldest - 2.0 * self.cfg.snapshot_period_s);
-        if full || self.reference.is_some() {
-            self.reference =
-                Self::mean(self.snapshots.iter().filter(window(lag))).or(self.reference);
+        if self.reference.is_some() || self.snapshots.reach_back_to(t - lag - mean_s) {
+            self.reference = self
+                .snapshots
+                .mean(t - lag - mean_s, t - lag)
+                .or(self.reference);
         }
-    }
-
-    /// The mean of snapshots (time: the newest).
-    fn mean<'a>(snapshots: impl Iterator<Item = &'a Snapshot>) -> Option<Snapshot> {
-        let mut n = 0.0;
-        let mut m = Snapshot {
-            t_s: f64::NEG_INFINITY,
-            wind_ne_mps: [0.0; 2],
-            wind_var: 0.0,
-            gamma: 0.0,
-            gamma_var: 0.0,
-            heading: [0.0; 2],
-        };
-        for s in snapshots {
-            n += 1.0;
-            m.t_s = m.t_s.max(s.t_s);
-            m.wind_ne_mps[0] += s.wind_ne_mps[0];
-            m.wind_ne_mps[1] += s.wind_ne_mps[1];
-            m.wind_var += s.wind_var;
-            m.gamma += s.gamma;
-            m.gamma_var += s.gamma_var;
-            m.heading[0] += s.heading[0];
-            m.heading[1] += s.heading[1];
-        }
-        (n > 0.0).then(|| Snapshot {
-            t_s: m.t_s,
-            wind_ne_mps: m.wind_ne_mps.map(|w| w / n),
-            wind_var: m.wind_var / n,
-            gamma: m.gamma / n,
-            gamma_var: m.gamma_var / n,
-            heading: m.heading.map(|h| h / n),
-        })
     }
 
     fn on_pitot(&mut self, t: f64, p: f64) {
@@ -639,7 +441,7 @@ impl AirspeedMonitor {
             return;
         };
         if self.in_flight && t - t0 > self.missing_timeout_s() {
-            self.fail(t, FailReason::Missing);
+            self.fail(t, FailReason::Missing, Some(t0));
         }
     }
 
@@ -682,7 +484,7 @@ impl AirspeedMonitor {
             } else {
                 FailReason::Stuck
             };
-            self.fail(t, reason);
+            self.fail(t, reason, Some(t_run));
         }
     }
 
@@ -710,7 +512,8 @@ impl AirspeedMonitor {
         }
         let window = self.spikes.front().map_or(f64::INFINITY, |t0| t - t0);
         if self.spikes.len() >= self.cfg.spike_count && window <= self.cfg.spike_window_s {
-            self.fail(t, FailReason::Spikes);
+            let first = self.spikes.front().copied();
+            self.fail(t, FailReason::Spikes, first);
         }
     }
 
@@ -780,7 +583,8 @@ impl AirspeedMonitor {
             } else {
                 FailReason::Gross
             };
-            self.fail(t, reason);
+            // a collapse is sudden; a gross error may have grown slowly
+            self.fail(t, reason, collapsed.then_some(since));
         }
     }
 
@@ -799,6 +603,9 @@ impl AirspeedMonitor {
         let Some((d, z)) = z.filter(|_| !relearning) else {
             return;
         };
+        if z.abs() < self.cfg.clear_z {
+            self.calm_at_s = Some(t);
+        }
         if self.state == HealthState::Learning && z.abs() > self.cfg.suspect_z {
             // learnt on a wind or scale that was still changing: learn again (a drift is
             // judged only from a healthy state)
@@ -861,7 +668,7 @@ impl AirspeedMonitor {
         let grew = d.abs() - base > self.cfg.drift_growth_mps;
         if grew && z.abs() > self.cfg.fail_z && d.abs() > self.cfg.fail_floor_mps {
             let reason = self.name_disagreement(t, e);
-            self.fail(t, reason);
+            self.fail(t, reason, None);
         } else if t - t0 > self.cfg.accept_s {
             self.accept(t);
         }
@@ -907,7 +714,12 @@ impl AirspeedMonitor {
         // per second of age)
         let age = (t - t_v).max(0.0);
         let air = v - Vector3::new(r.wind_ne_mps[0], r.wind_ne_mps[1], 0.0);
-        let drift = self.cfg.wind_drift_mps_per_min * (t - r.t_s).max(0.0) / 60.0;
+        // the wind's wander: the assumed rate, or the one measured while healthy (how much
+        // more the innovation scatters against a reference a minute older)
+        let wander = (self.stats_shadow.var - self.stats_lp.var).max(0.0).sqrt()
+            / (self.cfg.shadow_age_s / 60.0);
+        let rate = self.cfg.wind_drift_mps_per_min.max(wander);
+        let drift = rate * (t - r.t_s).max(0.0) / 60.0;
         let scatter = if self.stats_raw.weight_s > 0.0 {
             self.stats_raw.var + self.stats_raw.mean.powi(2)
         } else {
