@@ -370,7 +370,12 @@ fn pitot_alarm(
     let Some(p) = e.pitot else {
         return;
     };
+    // only the newest verdict counts: one that came late neither clears nor raises
+    if vs.latest_onboard.get(name).is_some_and(|l| e.t_s < l.t_s) {
+        return;
+    }
     let failed = p.state == HealthState::Failed;
+    let reason = p.reason.map(|r| r.name().to_string());
     let mut active = vs
         .alarms
         .iter_mut()
@@ -379,10 +384,15 @@ fn pitot_alarm(
         active.for_each(|a| a.active = false);
         return;
     }
-    if active.next().is_some() {
+    if let Some(a) = active.next() {
+        // the failure's reason can change while failed (missing data, then stuck)
+        if a.reason != reason {
+            tracing::warn!(vehicle = %v, estimator = name, reason = ?reason, "pitot failure's reason changed");
+            a.reason = reason;
+            a.since_t_s = p.failed_at_s.unwrap_or(e.t_s);
+        }
         return;
     }
-    let reason = p.reason.map(|r| r.name().to_string());
     tracing::warn!(vehicle = %v, estimator = name, reason = ?reason, "pitot declared failed");
     let alarm = Alarm {
         vehicle: v.to_string(),

@@ -253,6 +253,38 @@ fn a_failed_pitot_raises_one_alarm_cleared_when_it_recovers_and_alarms_stay_boun
             "cleared once no longer failed"
         );
     }
+    // a late verdict (older than the newest) neither raises nor clears
+    send(&mut seen, 1.0, HealthState::Failed);
+    let late = |seen: &Seen| {
+        seen.0
+            .iter()
+            .filter(|o| matches!(o, Observation::Alarm { .. }))
+            .count()
+    };
+    assert_eq!(late(&seen), 1, "the newest verdict (1.9 s) is suspect");
+    send(&mut seen, 1.95, HealthState::Failed);
+    assert_eq!(late(&seen), 2);
+    send(&mut seen, 1.5, HealthState::Healthy);
+    {
+        let s = st.state.lock().unwrap();
+        let a = s.vehicles[v].alarms.last().unwrap();
+        assert!(a.active, "a late healthy verdict does not clear");
+    }
+    // a failure whose reason changes while failed: the active alarm says so
+    let mut e = Estimate::empty(1.97, 0);
+    e.pitot = Some(PitotVerdict {
+        state: HealthState::Failed,
+        reason: Some(FailReason::Stuck),
+        failed_at_s: Some(1.96),
+    });
+    let bytes = wire::encode_estimate("recommended", &e).unwrap();
+    st.handle(Event::estimate(v.into(), &bytes), &mut seen);
+    {
+        let s = st.state.lock().unwrap();
+        let a = s.vehicles[v].alarms.last().unwrap();
+        assert_eq!((a.reason.as_deref(), a.since_t_s), (Some("stuck"), 1.96));
+    }
+    send(&mut seen, 1.99, HealthState::Healthy);
     // failing and recovering over and over: the list stays bounded, the drops counted
     for k in 0..(2 * MAX_ALARMS as u32 + 10) {
         let state = [HealthState::Failed, HealthState::Healthy][k as usize % 2];
@@ -263,7 +295,7 @@ fn a_failed_pitot_raises_one_alarm_cleared_when_it_recovers_and_alarms_stay_boun
         .iter()
         .filter(|o| matches!(o, Observation::Alarm { alarm } if alarm.kind == AlarmKind::Pitot))
         .count();
-    assert_eq!(raised, 1 + MAX_ALARMS + 5);
+    assert_eq!(raised, 2 + MAX_ALARMS + 5);
     let s = st.state.lock().unwrap();
     let vs = &s.vehicles[v];
     assert_eq!(vs.alarms.len(), MAX_ALARMS);
