@@ -7,7 +7,7 @@
 //! | missing | no sample for 10 of the learnt intervals between samples (0.2-1 s) | 1 s |
 //! | stuck | a run of identical readings 3 times the longest seen so far in flight (at least 0.3 s; 2 s until 30 s of flight with readings) | 2 s |
 //! | spikes | 3 jumps between successive readings within 10 s, each above 12 times the learnt mean jump, 10 % of the previous reading and 0.5 m/s | none |
-//! | collapsed | the reading below stall where the wind triangle (with no wind yet: the ground speed) says twice stall, for 0.3 s | innovation |
+//! | collapsed | the reading below stall where the wind triangle (with no wind yet: the ground speed) says twice stall, for 0.3 s; or a drop from 1.5 stall to below half stall within a second | innovation |
 //! | gross | the reading more than 35 % off the wind triangle (of the larger of the two) for 0.3 s, once the scatter is learnt | innovation above 5 m/s, 10 m integrated, 2 s |
 //! | drift | the wind triangle's innovation (low-passed) 6 sigma and 1 m/s from its learnt mean, and grown by 0.5 m/s since the suspicion (3 sigma) settled 6 s after it began; a suspicion that neither grows nor clears for 60 s is taken as a new calibration | as gross |
 //!
@@ -64,6 +64,12 @@ pub struct MonitorConfig {
     pub spike_jump_factor: f64,
     /// ... and above this fraction of the reading.
     pub spike_min_frac: f64,
+    /// A reading from this multiple of the stall speed ...
+    pub drop_from_stall: f64,
+    /// ... to below this multiple ...
+    pub drop_to_stall: f64,
+    /// ... within this long is a collapse, s.
+    pub drop_within_s: f64,
     /// Spikes within `spike_window_s` that fail the pitot.
     pub spike_count: usize,
     /// Window of the spike count, s.
@@ -134,6 +140,9 @@ impl Default for MonitorConfig {
             missing_bounds_s: (0.2, 1.0),
             spike_jump_factor: 12.0,
             spike_min_frac: 0.1,
+            drop_from_stall: 1.5,
+            drop_to_stall: 0.5,
+            drop_within_s: 1.0,
             spike_count: 3,
             spike_window_s: 10.0,
             innov_tau_s: 2.0,
@@ -194,6 +203,8 @@ pub struct AirspeedMonitor {
     calm_since_s: Option<f64>,
     /// The last GNSS fix with the innovation below `clear_z`, s.
     calm_at_s: Option<f64>,
+    /// The last reading at flying speed (`drop_from_stall`), s.
+    fast_at_s: Option<f64>,
     /// When the suspicion began, and the deviation once it settled.
     suspect_since: Option<(f64, Option<f64>)>,
     relearn_until_s: Option<f64>,
@@ -235,6 +246,7 @@ impl AirspeedMonitor {
             gross_since_s: None,
             calm_since_s: None,
             calm_at_s: None,
+            fast_at_s: None,
             suspect_since: None,
             relearn_until_s: None,
             accepted: 0,
@@ -419,6 +431,7 @@ impl AirspeedMonitor {
             } else {
                 self.check_stuck(t, p, p0);
                 self.check_spike(t, p, p0);
+                self.check_drop(t, p);
             }
         }
         if self.failed() && self.reason == Some(FailReason::Missing) {
@@ -485,6 +498,21 @@ impl AirspeedMonitor {
                 FailReason::Stuck
             };
             self.fail(t, reason, Some(t_run));
+        }
+    }
+
+    /// A drop from flying speed (1.5 stall) to below half the stall speed within a second,
+    /// in flight: no gust or manoeuvre does that (a landing roll takes seconds), a
+    /// disconnected or burst line does; caught with no wind known yet.
+    fn check_drop(&mut self, t: f64, p: f64) {
+        let stall = self.cfg.stall_speed_mps;
+        if p >= self.cfg.drop_from_stall * stall {
+            self.fast_at_s = Some(t);
+            return;
+        }
+        let recent = self.fast_at_s.filter(|t0| t - t0 <= self.cfg.drop_within_s);
+        if self.in_flight && p < self.cfg.drop_to_stall * stall && recent.is_some() {
+            self.fail(t, FailReason::Collapsed, recent);
         }
     }
 

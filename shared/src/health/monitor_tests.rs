@@ -217,3 +217,28 @@ fn the_codes_are_positions() {
         (None, None)
     );
 }
+
+#[test]
+fn a_sudden_drop_is_a_collapse_with_no_wind_known() {
+    // 20 s into the flight (no reference wind yet), the line comes off: 1 m/s at once
+    let run = fly(40.0, |t, v, _| Some(if t < 20.0 { v } else { 1.0 }));
+    let (t, why) = failed_at(&run).expect("caught");
+    assert_eq!(why, FailReason::Collapsed);
+    assert!((20.0..20.05).contains(&t), "at {t}");
+    assert!(
+        run[1900].reference_wind_ne_mps.is_none(),
+        "no wind known yet"
+    );
+    // the same fall over 3 s (faster than a flight decelerates) is caught later, once
+    // below stall where the ground speed says flying, not as a drop
+    let run = fly(40.0, |t, v, _| {
+        Some(if t < 20.0 {
+            v
+        } else {
+            (v * (1.0 - (t - 20.0) / 3.0)).max(1.0)
+        })
+    });
+    let (t, why) = failed_at(&run).expect("caught");
+    assert_eq!(why, FailReason::Collapsed);
+    assert!(t > 22.2, "at {t}: only once below stall");
+}
