@@ -49,7 +49,7 @@ SOURCES = ["none", "kinematic", "lift_model", "side_force_model", "pitot_calibra
 F_SOURCES = 16
 # shared/src/health/monitor.rs, HealthState::ALL and FailReason::ALL
 PITOT_STATES = ["learning", "healthy", "suspect", "failed"]
-PITOT_REASONS = ["missing", "stuck", "spikes", "collapsed", "gross", "drift"]
+PITOT_REASONS = ["missing", "stuck", "spikes", "collapsed", "gross", "drift", "blocked"]
 F_PITOT_HEALTH = 32
 KNOWN_FLAGS = {1: 0x0F, 2: 0x1F, 3: 0x3F}
 

@@ -5,7 +5,7 @@
 //!
 //! The log has the reading, not its parts, so: stuck holds the reading; blockage keeps the
 //! dynamic pressure read at the onset plus the static pressure lost since (ISA, from the
-//! altitude); icing scales the dynamic pressure read; water takes 10 % of it and adds
+//! true altitude) with the generator's 1.5 Pa sensor noise; icing scales the dynamic pressure read; water takes 10 % of it and adds
 //! +-50 % spikes (Poisson, once a second, 0.2-1 s, a fixed-seed generator); disconnection
 //! leaves a pressure noise of 1 Pa. Tuning and held-out flights are reported apart.
 //!
@@ -84,8 +84,13 @@ impl Failing {
         match self.kind {
             0 => *self.held.get_or_insert(p),
             1 => {
-                let (q0, p0) = *self.trapped.get_or_insert((q, static_pa(row.alt_m)));
-                from_q(q0 + p0 - static_pa(row.alt_m))
+                // the static pressure at the true height (the altimeter reads it with its
+                // own noise, which the monitor then sees)
+                let h = row.truth.alt_m.unwrap_or(row.alt_m);
+                let (q0, p0) = *self.trapped.get_or_insert((q, static_pa(h)));
+                // the sensor's own noise stays: 1.5 Pa as the generator's (uniform here)
+                let noise = 1.5 * 3f64.sqrt() * (2.0 * self.rng.next() - 1.0);
+                from_q(q0 + p0 - static_pa(h) + noise)
             }
             2 => from_q(q * (1.0 - 0.5 * (row.t_s - ONSET_S) / 60.0).max(0.0)),
             3 => {

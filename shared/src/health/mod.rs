@@ -6,6 +6,7 @@
 //!
 //! The failures themselves are simulated by [`crate::sim::pitot_failure`].
 
+mod blockage;
 pub mod monitor;
 pub mod px4_checks;
 mod reference;

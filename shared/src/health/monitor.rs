@@ -35,6 +35,8 @@
 //! healthy), the reference's sigma and the wind's drift since the freeze (0.2 m/s per
 //! minute, or the wander measured against the shadow reference if larger).
 
+use super::blockage::BlockageCheck;
+pub use super::blockage::BlockageConfig;
 use super::reference::{Ewma, Snapshot, Snapshots};
 pub use super::verdict::{AirspeedHealth, FailReason, HealthState, PitotVerdict};
 use crate::estimators::px4_wind::{Px4Wind, Px4WindConfig};
@@ -124,6 +126,8 @@ pub struct MonitorConfig {
     /// Assumed drift of the wind after the freeze, for the synthetic airspeed's sigma,
     /// m/s per minute.
     pub wind_drift_mps_per_min: f64,
+    /// The blockage check ([`super::blockage`]).
+    pub blockage: BlockageConfig,
     /// The wind estimator inside.
     pub wind: Px4WindConfig,
 }
@@ -165,6 +169,7 @@ impl Default for MonitorConfig {
             gross_hold_s: 0.3,
             wind_drift_mps_per_min: 0.2,
             scale_prior_sigma: 0.05,
+            blockage: BlockageConfig::default(),
             wind: Px4WindConfig::default(),
         }
     }
@@ -205,6 +210,7 @@ pub struct AirspeedMonitor {
     calm_at_s: Option<f64>,
     /// The last reading at flying speed (`drop_from_stall`), s.
     fast_at_s: Option<f64>,
+    blockage: BlockageCheck,
     /// When the suspicion began, and the deviation once it settled.
     suspect_since: Option<(f64, Option<f64>)>,
     relearn_until_s: Option<f64>,
@@ -219,6 +225,7 @@ impl AirspeedMonitor {
     /// A monitor before any data.
     pub fn new(cfg: MonitorConfig) -> Self {
         let cfg_period = cfg.snapshot_period_s;
+        let blockage = BlockageCheck::new(cfg.blockage.clone());
         Self {
             wind: Px4Wind::new(cfg.wind.clone()),
             cfg,
@@ -247,6 +254,7 @@ impl AirspeedMonitor {
             calm_since_s: None,
             calm_at_s: None,
             fast_at_s: None,
+            blockage,
             suspect_since: None,
             relearn_until_s: None,
             accepted: 0,
@@ -289,7 +297,7 @@ impl AirspeedMonitor {
         let w = self.wind.step(&wind_frame);
         self.snapshot(t, &w, frame.euler_rad[2]);
         if let Some(p) = frame.pitot_mps.and_then(|p| check_pitot(p).ok()) {
-            self.on_pitot(t, p);
+            self.on_pitot(t, p, frame.alt_m);
         }
         if let Some(v) = frame.gnss_vel_ned_mps.and_then(|v| check_gnss(v).ok()) {
             self.track_flight(t, v.norm());
@@ -410,7 +418,7 @@ impl AirspeedMonitor {
         }
     }
 
-    fn on_pitot(&mut self, t: f64, p: f64) {
+    fn on_pitot(&mut self, t: f64, p: f64, alt_m: f64) {
         self.in_flight |= p > self.cfg.stall_speed_mps;
         if let Some((t0, p0)) = self.last_pitot {
             let dt = t - t0;
@@ -428,10 +436,12 @@ impl AirspeedMonitor {
                 // no run or jump spans a gap; the gross check starts again
                 self.run_start_s = None;
                 self.gross_since_s = None;
+                self.blockage.clear();
             } else {
                 self.check_stuck(t, p, p0);
                 self.check_spike(t, p, p0);
                 self.check_drop(t, p);
+                self.check_blockage(t, p, alt_m);
             }
         }
         if self.failed() && self.reason == Some(FailReason::Missing) {
@@ -513,6 +523,25 @@ impl AirspeedMonitor {
         let recent = self.fast_at_s.filter(|t0| t - t0 <= self.cfg.drop_within_s);
         if self.in_flight && p < self.cfg.drop_to_stall * stall && recent.is_some() {
             self.fail(t, FailReason::Collapsed, recent);
+        }
+    }
+
+    /// The reading following the height ([`super::blockage`]), in flight above stall.
+    fn check_blockage(&mut self, t: f64, p: f64, alt_m: f64) {
+        if !self.in_flight || p < self.cfg.stall_speed_mps || !alt_m.is_finite() {
+            self.blockage.clear();
+            return;
+        }
+        let gamma = self.reference.map_or(1.0, |r| r.gamma);
+        let expected = self
+            .reference
+            .zip(self.v_ned_mps)
+            .and_then(|(r, (t_v, v))| {
+                let w = Vector3::new(r.wind_ne_mps[0], r.wind_ne_mps[1], 0.0);
+                (t - t_v <= 0.5).then(|| (v - w).norm())
+            });
+        if let Some(began) = self.blockage.add(t, gamma * p, alt_m, expected) {
+            self.fail(t, FailReason::Blocked, Some(began));
         }
     }
 

@@ -68,17 +68,21 @@ pub enum FailReason {
     Gross = 5,
     /// The reading drifting away from the wind triangle (icing, a partial blockage).
     Drift = 6,
+    /// The reading following the height, not the airspeed: the total-pressure port and
+    /// its drain blocked, the trapped pressure read against the static pressure.
+    Blocked = 7,
 }
 
 impl FailReason {
     /// Every reason; code = position + 1.
-    pub const ALL: [FailReason; 6] = [
+    pub const ALL: [FailReason; 7] = [
         FailReason::Missing,
         FailReason::Stuck,
         FailReason::Spikes,
         FailReason::Collapsed,
         FailReason::Gross,
         FailReason::Drift,
+        FailReason::Blocked,
     ];
 
     /// The wire code: its discriminant, its position in [`FailReason::ALL`] plus one (0
@@ -101,6 +105,7 @@ impl FailReason {
             FailReason::Collapsed => "collapsed",
             FailReason::Gross => "gross",
             FailReason::Drift => "drift",
+            FailReason::Blocked => "blocked",
         }
     }
 }
