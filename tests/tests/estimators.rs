@@ -614,6 +614,16 @@ fn real_flight_runs_every_applicable_estimator() {
         println!("{name}: wind vs ArduPlane reference RMS N {n:.2} E {ea:.2} m/s");
         assert!(n < 1.6 && ea < 1.6, "{name}: {n} {ea}");
     }
+    // issue 13: the recommended wind within 1.0 m/s RMS per axis of ArduPlane's (no mass
+    // or wing area in this log: the pitot + GNSS filter's steady wind)
+    let r = &e.estimators["recommended"];
+    let (n, ea) = (
+        r.ref_wind_n_rms_diff_mps.unwrap(),
+        r.ref_wind_e_rms_diff_mps.unwrap(),
+    );
+    println!("recommended: wind vs ArduPlane reference RMS N {n:.2} E {ea:.2} m/s");
+    assert!(n < 1.0 && ea < 1.0, "recommended: {n} {ea}");
+    assert_eq!(r.sources["wind"].get("pitot_gnss_filter"), Some(&1.0));
     let json = serde_json::to_value(&e).unwrap();
     for key in [
         "alpha_rmse_deg",

@@ -573,9 +573,15 @@ impl Recommended {
         if self.steady_wind_if_calm(prev, gusts, w, e) {
             return (Source::PitotGnssFilter, Source::TurbulenceFilter);
         }
+        let wind = if self.cfg.inversion.is_none() {
+            self.steady_wind_unanchored(gusts, w, e);
+            Source::PitotGnssFilter
+        } else {
+            Source::TurbulenceFilter
+        };
         let learnt_s = self.gamma_learnt_s(frame, w);
         let Some(va) = self.pitot_airspeed(frame.t_s, gusts, learnt_s) else {
-            return (Source::TurbulenceFilter, Source::TurbulenceFilter);
+            return (wind, Source::TurbulenceFilter);
         };
         // in turbulence the calibrated pitot itself: the turbulence filter's airspeed lags
         // the gusts (test bed, turbulent loiters: 0.23-0.30 m/s against the pitot's
@@ -586,7 +592,22 @@ impl Recommended {
         } else {
             Source::Pitot
         };
-        (Source::TurbulenceFilter, pitot)
+        (wind, pitot)
+    }
+
+    /// Without mass or wing area (no lift inversion) the turbulence filter's gust states
+    /// follow a lift model learnt with nothing to anchor it: the pitot + GNSS filter's
+    /// steady wind instead, the gusts (where measured, else the filter's own turbulence
+    /// sigma) as its turbulent part's sigma. ALFA, against ArduPlane's wind: 1.32 / 1.13
+    /// m/s (N / E) with the turbulence filter's, 0.74 / 0.67 with the steady one.
+    fn steady_wind_unanchored(&self, gusts: &Gusts, w: &Estimate, e: &mut Estimate) {
+        let gust = self.horizontal_gust_sigma_mps(gusts, e.airspeed_mps.value);
+        let turb = e.wind_turb_ned_mps;
+        e.wind_steady_ned_mps = w.wind_steady_ned_mps;
+        e.wind_turb_ned_mps = [0, 1, 2].map(|i| Uncertain {
+            value: 0.0,
+            sigma: gust.unwrap_or(turb[i].sigma.max(turb[i].value.abs())),
+        });
     }
 
     fn combine(&mut self, frame: &SensorFrame, w: &Estimate, l: &Estimate, dt: f64) -> Estimate {
