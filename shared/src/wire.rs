@@ -682,7 +682,7 @@ mod tests {
             other => panic!("{other:?}"),
         };
         assert_eq!(field(corrupt(n - 10, &[4])), "pitot_state");
-        assert_eq!(field(corrupt(n - 9, &[7])), "pitot_reason");
+        assert_eq!(field(corrupt(n - 9, &[8])), "pitot_reason");
         let inf = f64::INFINITY.to_le_bytes();
         assert_eq!(field(corrupt(n - 8, &inf)), "pitot_failed_at_s");
         // a version-2 message (no pitot health) still reads

@@ -213,7 +213,7 @@ fn the_codes_are_positions() {
         assert_eq!(FailReason::from_code(r.code()), Some(*r));
     }
     assert_eq!(
-        (FailReason::from_code(0), FailReason::from_code(7)),
+        (FailReason::from_code(0), FailReason::from_code(8)),
         (None, None)
     );
 }
