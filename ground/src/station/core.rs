@@ -390,6 +390,7 @@ fn pitot_alarm(
             tracing::warn!(vehicle = %v, estimator = name, reason = ?reason, "pitot failure's reason changed");
             a.reason = reason;
             a.since_t_s = p.failed_at_s.unwrap_or(e.t_s);
+            seen.push(Observation::Alarm { alarm: a.clone() });
         }
         return;
     }

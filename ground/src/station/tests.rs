@@ -295,7 +295,8 @@ fn a_failed_pitot_raises_one_alarm_cleared_when_it_recovers_and_alarms_stay_boun
         .iter()
         .filter(|o| matches!(o, Observation::Alarm { alarm } if alarm.kind == AlarmKind::Pitot))
         .count();
-    assert_eq!(raised, 2 + MAX_ALARMS + 5);
+    // (the reason's change is observed too)
+    assert_eq!(raised, 3 + MAX_ALARMS + 5);
     let s = st.state.lock().unwrap();
     let vs = &s.vehicles[v];
     assert_eq!(vs.alarms.len(), MAX_ALARMS);
@@ -304,7 +305,8 @@ fn a_failed_pitot_raises_one_alarm_cleared_when_it_recovers_and_alarms_stay_boun
         .iter()
         .filter(|a| a.kind != AlarmKind::Pitot)
         .count();
-    assert_eq!(vs.alarms_dropped as usize, raised + others - MAX_ALARMS);
+    // (one observation was the reason's change, not a new alarm)
+    assert_eq!(vs.alarms_dropped as usize, raised - 1 + others - MAX_ALARMS);
 }
 
 fn ground_estimates(st: &Station, v: &str) -> (String, BTreeMap<u64, Estimate>) {

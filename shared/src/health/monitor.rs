@@ -7,7 +7,7 @@
 //! | missing | no sample for 10 of the learnt intervals between samples (0.2-1 s) | 1 s |
 //! | stuck | a run of identical readings 3 times the longest seen so far in flight (at least 0.3 s; 2 s until 30 s of flight with readings) | 2 s |
 //! | spikes | 3 jumps between successive readings within 10 s, each above 12 times the learnt mean jump, 10 % of the previous reading and 0.5 m/s | none |
-//! | collapsed | the reading below stall where the wind triangle (with no wind yet: the ground speed) says twice stall, for 0.3 s; or a drop from 1.5 stall to below half stall within a second | innovation |
+//! | collapsed | the reading below stall where the wind triangle (with no wind yet: the ground speed) says twice stall, for 0.3 s; or a drop from 1.5 stall to below half stall within a second, held 0.3 s with a GNSS ground speed above stall | innovation |
 //! | gross | the reading more than 35 % off the wind triangle (of the larger of the two) for 0.3 s, once the scatter is learnt | innovation above 5 m/s, 10 m integrated, 2 s |
 //! | drift | the wind triangle's innovation (low-passed) 6 sigma and 1 m/s from its learnt mean, and grown by 0.5 m/s since the suspicion (3 sigma) settled 6 s after it began; a suspicion that neither grows nor clears for 60 s is taken as a new calibration | as gross |
 //! | blocked | the reading following the height, not the airspeed, over 30 s ([`super::blockage`]) | innovation |
@@ -45,6 +45,10 @@ use crate::estimators::{check_gnss, check_pitot, Estimate, Estimator, SensorFram
 use crate::estimators::{Uncertain, MAX_SPEED_MPS};
 use nalgebra::Vector3;
 use std::collections::VecDeque;
+
+/// A sudden failure's wind is the one before it only if the innovation was calm for this
+/// long before it began, s.
+const SUDDEN_CALM_S: f64 = 10.0;
 
 /// Thresholds (defaults in [`MonitorConfig::default`]; the table in the module docs).
 #[derive(Debug, Clone, PartialEq)]
@@ -209,6 +213,15 @@ pub struct AirspeedMonitor {
     calm_since_s: Option<f64>,
     /// The last GNSS fix with the innovation below `clear_z`, s.
     calm_at_s: Option<f64>,
+    /// The GNSS fixes of the last minute with the innovation at or beyond `clear_z`, s.
+    unquiet_s: VecDeque<f64>,
+    /// Whether the shadow reference's window was whole.
+    shadow_whole: bool,
+    /// The reference before a failure replaced it (restored when missing data returns).
+    reference_before_failure: Option<Snapshot>,
+    /// When the reading first fell below `drop_to_stall` after a drop, and the flying
+    /// reading before it, s.
+    dropped: Option<(f64, f64)>,
     /// The last reading at flying speed (`drop_from_stall`), s.
     fast_at_s: Option<f64>,
     blockage: BlockageCheck,
@@ -254,6 +267,10 @@ impl AirspeedMonitor {
             gross_since_s: None,
             calm_since_s: None,
             calm_at_s: None,
+            unquiet_s: VecDeque::new(),
+            shadow_whole: false,
+            reference_before_failure: None,
+            dropped: None,
             fast_at_s: None,
             blockage,
             suspect_since: None,
@@ -362,9 +379,13 @@ impl AirspeedMonitor {
         let wind = match began_s {
             Some(t0) => self.wind_before_sudden(t0),
             // a slow failure began before the innovation showed it, maybe before the
-            // reference's window ended: the shadow reference, a minute older, is clean of it
-            None => self.shadow,
+            // reference's window ended: the shadow reference, a minute older, is clean of
+            // it (if its window was whole: a filter just converged can be metres off)
+            None => self.shadow.filter(|_| self.shadow_whole),
         };
+        if self.state != HealthState::Failed {
+            self.reference_before_failure = self.reference;
+        }
         if let Some(w) = wind {
             self.reference = Some(w);
         }
@@ -382,10 +403,15 @@ impl AirspeedMonitor {
     /// and the innovation calm until then (the lagged reference allows for a slow
     /// failure, which a sudden one is not: up to its start the wind estimate was right).
     fn wind_before_sudden(&self, began_s: f64) -> Option<Snapshot> {
-        let calm = self
+        // judged calm before it began, and never unquiet in the 10 s before
+        let judged = self
             .calm_at_s
-            .is_some_and(|tc| began_s - tc <= self.cfg.sudden_margin_s);
-        if self.state != HealthState::Healthy || !calm {
+            .is_some_and(|tc| tc >= began_s - SUDDEN_CALM_S);
+        let unquiet = self
+            .unquiet_s
+            .iter()
+            .any(|tu| (began_s - SUDDEN_CALM_S..=began_s).contains(tu));
+        if self.state != HealthState::Healthy || !judged || unquiet {
             return None;
         }
         let to = began_s - self.cfg.sudden_margin_s;
@@ -405,10 +431,14 @@ impl AirspeedMonitor {
         self.snapshots.record(t, w, yaw_rad);
         let (lag, mean_s) = (self.cfg.reference_lag_s, self.cfg.reference_mean_s);
         let shadow_lag = lag + self.cfg.shadow_age_s;
-        let keep_s =
-            (shadow_lag + mean_s).max(self.cfg.sudden_wind_mean_s + self.cfg.sudden_margin_s);
+        // a sudden failure's wind reaches back from its start, which the blockage check
+        // finds a window late
+        let lookback = self.cfg.blockage.window_s as f64 + 2.0;
+        let keep_s = (shadow_lag + mean_s)
+            .max(self.cfg.sudden_wind_mean_s + self.cfg.sudden_margin_s + lookback);
         self.snapshots.forget_before(t - keep_s);
         self.shadow = self.snapshots.mean(t - shadow_lag - mean_s, t - shadow_lag);
+        self.shadow_whole = self.snapshots.reach_back_to(t - shadow_lag - mean_s);
         // a reference only over a whole window (a filter just converged can be metres per
         // second off while it says a few tenths)
         if self.reference.is_some() || self.snapshots.reach_back_to(t - lag - mean_s) {
@@ -449,6 +479,10 @@ impl AirspeedMonitor {
             // samples again: suspect until the innovation has been calm for `clear_s`
             // (learning again if it had not learnt yet)
             self.calm_since_s = None;
+            // judged again against the reference it learnt with, not the failure's wind
+            if let Some(r) = self.reference_before_failure.take() {
+                self.reference = Some(r);
+            }
             if self.learnt() {
                 self.state = HealthState::Suspect;
                 self.suspect_since = Some((t, None));
@@ -513,17 +547,30 @@ impl AirspeedMonitor {
     }
 
     /// A drop from flying speed (1.5 stall) to below half the stall speed within a second,
-    /// in flight: no gust or manoeuvre does that (a landing roll takes seconds), a
-    /// disconnected or burst line does; caught with no wind known yet.
+    /// staying there for `gross_hold_s`, while the GNSS says flying (a ground speed above
+    /// stall in the last second): no gust or manoeuvre does that (a landing roll takes
+    /// seconds), a disconnected or burst line does; caught with no wind known yet. A
+    /// single bad sample, or letting go after blowing into the pitot on the ground, is not.
     fn check_drop(&mut self, t: f64, p: f64) {
         let stall = self.cfg.stall_speed_mps;
         if p >= self.cfg.drop_from_stall * stall {
             self.fast_at_s = Some(t);
+        }
+        if p >= self.cfg.drop_to_stall * stall {
+            self.dropped = None;
             return;
         }
         let recent = self.fast_at_s.filter(|t0| t - t0 <= self.cfg.drop_within_s);
-        if self.in_flight && p < self.cfg.drop_to_stall * stall && recent.is_some() {
-            self.fail(t, FailReason::Collapsed, recent);
+        if let (None, Some(t_fast)) = (self.dropped, recent) {
+            self.dropped = Some((t, t_fast));
+        }
+        let flying = self
+            .v_ned_mps
+            .is_some_and(|(t_v, v)| t - t_v <= 1.0 && v.norm() > stall);
+        if let (Some((t_low, t_fast)), true, true) = (self.dropped, self.in_flight, flying) {
+            if t - t_low >= self.cfg.gross_hold_s {
+                self.fail(t, FailReason::Collapsed, Some(t_fast));
+            }
         }
     }
 
@@ -663,6 +710,11 @@ impl AirspeedMonitor {
         };
         if z.abs() < self.cfg.clear_z {
             self.calm_at_s = Some(t);
+        } else {
+            self.unquiet_s.push_back(t);
+        }
+        while self.unquiet_s.front().is_some_and(|tu| t - tu > 60.0) {
+            self.unquiet_s.pop_front();
         }
         if self.state == HealthState::Learning && z.abs() > self.cfg.suspect_z {
             // learnt on a wind or scale that was still changing: learn again (a drift is

@@ -224,11 +224,16 @@ fn a_sudden_drop_is_a_collapse_with_no_wind_known() {
     let run = fly(40.0, |t, v, _| Some(if t < 20.0 { v } else { 1.0 }));
     let (t, why) = failed_at(&run).expect("caught");
     assert_eq!(why, FailReason::Collapsed);
-    assert!((20.0..20.05).contains(&t), "at {t}");
+    assert!((20.3..20.45).contains(&t), "at {t}: held 0.3 s");
     assert!(
         run[1900].reference_wind_ne_mps.is_none(),
         "no wind known yet"
     );
+    // one bad sample (or two) is not a collapse
+    let run = fly(40.0, |t, v, _| {
+        Some(if (20.0..20.05).contains(&t) { 1.0 } else { v })
+    });
+    assert_eq!(failed_at(&run), None);
     // the same fall over 3 s (faster than a flight decelerates) is caught later, once
     // below stall where the ground speed says flying, not as a drop
     let run = fly(40.0, |t, v, _| {
