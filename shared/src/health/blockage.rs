@@ -10,10 +10,8 @@
 //! innovation against the wind triangle (with the monitor's reference wind) must grow with
 //! the height too: the check needs a reference.
 
+use crate::estimators::GRAVITY_MPS2 as G_MPS2;
 use std::collections::VecDeque;
-
-/// Gravity, m/s^2.
-const G_MPS2: f64 = 9.80665;
 
 /// Thresholds.
 #[derive(Debug, Clone, PartialEq)]
@@ -90,23 +88,19 @@ impl BlockageCheck {
         h_m: f64,
         expected_mps: Option<f64>,
     ) -> Option<f64> {
-        let bin = self.open.get_or_insert(Bin {
-            t0_s: t_s,
-            ..Bin::default()
-        });
-        if t_s - bin.t0_s >= 1.0 {
-            let done = *bin;
-            self.open = None;
-            self.bins.push_back(done);
-            while self.bins.len() > self.cfg.window_s {
-                self.bins.pop_front();
+        let verdict = match self.open {
+            Some(done) if t_s - done.t0_s >= 1.0 => {
+                self.open = None;
+                self.bins.push_back(done);
+                while self.bins.len() > self.cfg.window_s {
+                    self.bins.pop_front();
+                }
+                self.judge()
             }
-            let verdict = self.judge();
-            self.add_to_open(t_s, p_mps, h_m, expected_mps);
-            return verdict;
-        }
+            _ => None,
+        };
         self.add_to_open(t_s, p_mps, h_m, expected_mps);
-        None
+        verdict
     }
 
     fn add_to_open(&mut self, t_s: f64, p_mps: f64, h_m: f64, expected_mps: Option<f64>) {

@@ -584,10 +584,7 @@ impl AirspeedMonitor {
         let expected = self
             .reference
             .zip(self.v_ned_mps)
-            .and_then(|(r, (t_v, v))| {
-                let w = Vector3::new(r.wind_ne_mps[0], r.wind_ne_mps[1], 0.0);
-                (t - t_v <= 0.5).then(|| (v - w).norm())
-            });
+            .and_then(|(r, (t_v, v))| (t - t_v <= 0.5).then(|| r.air_velocity(v).norm()));
         if let Some(began) = self.blockage.add(t, gamma * p, alt_m, expected) {
             self.fail(t, FailReason::Blocked, Some(began));
         }
@@ -654,7 +651,7 @@ impl AirspeedMonitor {
         if !self.in_flight || t - tp > 0.5 || self.failed() {
             return;
         }
-        let expected = (v - Vector3::new(r.wind_ne_mps[0], r.wind_ne_mps[1], 0.0)).norm();
+        let expected = r.air_velocity(v).norm();
         let e = r.gamma * p - expected;
         let (t0, lp0) = self.innov_lp.unwrap_or((t, e));
         let dt = (t - t0).clamp(0.0, 1.0);
@@ -662,7 +659,7 @@ impl AirspeedMonitor {
         let lp = lp0 + a * (e - lp0);
         self.innov_lp = Some((t, lp));
         self.shadow_lp = self.shadow.map(|s| {
-            let expected = (v - Vector3::new(s.wind_ne_mps[0], s.wind_ne_mps[1], 0.0)).norm();
+            let expected = s.air_velocity(v).norm();
             let e = s.gamma * p - expected;
             self.shadow_lp.map_or(e, |lp0| lp0 + a * (e - lp0))
         });
@@ -823,7 +820,7 @@ impl AirspeedMonitor {
         // an old GNSS velocity: the aircraft may have turned or changed speed since (1 m/s
         // per second of age)
         let age = (t - t_v).max(0.0);
-        let air = v - Vector3::new(r.wind_ne_mps[0], r.wind_ne_mps[1], 0.0);
+        let air = r.air_velocity(v);
         // the wind's wander: the assumed rate, or the one measured while healthy (how much
         // more the innovation scatters against a reference a minute older)
         let wander = (self.stats_shadow.var - self.stats_lp.var).max(0.0).sqrt()

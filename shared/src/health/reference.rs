@@ -3,6 +3,7 @@
 //! sudden failure left), and the exponentially weighted statistics of the innovation.
 
 use crate::estimators::{Estimate, Health};
+use nalgebra::Vector3;
 use std::collections::VecDeque;
 
 /// A wind and scale: one snapshot, or the mean of several.
@@ -21,6 +22,12 @@ pub(super) struct Snapshot {
 }
 
 impl Snapshot {
+    /// The air velocity `v - w` (NED, m/s) of a ground velocity `v` in this wind (no
+    /// vertical wind): the wind triangle.
+    pub fn air_velocity(&self, v: Vector3<f64>) -> Vector3<f64> {
+        v - Vector3::new(self.wind_ne_mps[0], self.wind_ne_mps[1], 0.0)
+    }
+
     fn of(t_s: f64, w: &Estimate, yaw_rad: f64) -> Self {
         let [n, e, _] = w.wind_steady_ned_mps;
         Self {

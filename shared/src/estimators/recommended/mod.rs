@@ -270,6 +270,13 @@ pub struct Recommended {
     epoch: u32,
 }
 
+/// The pitot + GNSS filter's steady wind `w` as the estimate's wind, its turbulent part
+/// zero with `turb_sigma_mps` per axis.
+fn take_steady_wind(e: &mut Estimate, w: &Estimate, turb_sigma_mps: [f64; 3]) {
+    e.wind_steady_ned_mps = w.wind_steady_ned_mps;
+    e.wind_turb_ned_mps = turb_sigma_mps.map(|sigma| Uncertain { value: 0.0, sigma });
+}
+
 impl Recommended {
     /// The estimate with a configuration.
     pub fn new(cfg: RecommendedConfig) -> Self {
@@ -453,8 +460,7 @@ impl Recommended {
         if gust >= limit {
             return false;
         }
-        e.wind_steady_ned_mps = w.wind_steady_ned_mps;
-        e.wind_turb_ned_mps = [0.0, 0.0, 0.0].map(|value| Uncertain { value, sigma: gust });
+        take_steady_wind(e, w, [gust; 3]);
         true
     }
 
@@ -603,11 +609,8 @@ impl Recommended {
     fn steady_wind_unanchored(&self, gusts: &Gusts, w: &Estimate, e: &mut Estimate) {
         let gust = self.horizontal_gust_sigma_mps(gusts, e.airspeed_mps.value);
         let turb = e.wind_turb_ned_mps;
-        e.wind_steady_ned_mps = w.wind_steady_ned_mps;
-        e.wind_turb_ned_mps = [0, 1, 2].map(|i| Uncertain {
-            value: 0.0,
-            sigma: gust.unwrap_or(turb[i].sigma.max(turb[i].value.abs())),
-        });
+        let sigma = [0, 1, 2].map(|i| gust.unwrap_or(turb[i].sigma.max(turb[i].value.abs())));
+        take_steady_wind(e, w, sigma);
     }
 
     fn combine(&mut self, frame: &SensorFrame, w: &Estimate, l: &Estimate, dt: f64) -> Estimate {
