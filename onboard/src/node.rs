@@ -507,17 +507,23 @@ async fn fly(
 /// After a clean end: stays until every ground station that asked for the configuration
 /// acknowledges the end (it then holds every frame, recovered from the caches where
 /// needed), at most `end_wait_s`; with none, lingers five heartbeats, so that another
-/// subscriber that missed the final samples learns of them and recovers them. Returns the
-/// acknowledgements received.
+/// subscriber that missed the final samples learns of them and recovers them, and a ground
+/// station that asked only then (one that discovered a short flight late) is waited for
+/// too. Returns the acknowledgements received.
 async fn linger(
     config: &NodeConfig,
     handshake: &Handshake,
     mut acks: tokio::sync::watch::Receiver<u32>,
 ) -> u32 {
-    let expected = handshake.config_queries.load(Ordering::Relaxed);
-    if expected == 0 {
-        tokio::time::sleep(Duration::from_secs_f64(5.0 * config.heartbeat_s)).await;
-        return 0;
+    let quiet_until = Instant::now() + Duration::from_secs_f64(5.0 * config.heartbeat_s);
+    let mut expected = handshake.config_queries.load(Ordering::Relaxed);
+    while expected == 0 {
+        let left = quiet_until.saturating_duration_since(Instant::now());
+        if left.is_zero() {
+            return 0;
+        }
+        tokio::time::sleep(left.min(Duration::from_millis(50))).await;
+        expected = handshake.config_queries.load(Ordering::Relaxed);
     }
     let wait = Duration::from_secs_f64(config.end_wait_s);
     // (an error: the control task has gone, no acknowledgement can come)
