@@ -22,9 +22,14 @@ pub struct Converted {
     pub warnings: Vec<String>,
 }
 
-/// Converts `log` into the CSV v1 file `out` (not the input itself). The output is written
-/// to `out.partial` and renamed when complete, so a failed conversion leaves no half file.
-pub fn convert(log: &Path, out: &Path) -> anyhow::Result<Converted> {
+/// Converts `log` into the CSV v1 file `out` (not the input itself), the control demands
+/// to surfaces with `surface_throws` if given. The output is written to `out.partial` and
+/// renamed when complete, so a failed conversion leaves no half file.
+pub fn convert(
+    log: &Path,
+    out: &Path,
+    surface_throws: Option<airdata::aplog::SurfaceThrows>,
+) -> anyhow::Result<Converted> {
     let same = std::fs::canonicalize(log)
         .ok()
         .zip(std::fs::canonicalize(out).ok());
@@ -33,6 +38,7 @@ pub fn convert(log: &Path, out: &Path) -> anyhow::Result<Converted> {
     }
     let options = ReaderOptions {
         keep: REFERENCE_COLUMNS.iter().map(|s| s.to_string()).collect(),
+        surface_throws,
     };
     let mut reader = AnyLog::open(log, options)?;
     let has = |c: &str| reader.has_column(c);

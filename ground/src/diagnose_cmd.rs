@@ -34,6 +34,11 @@ pub struct DiagnoseArgs {
     /// Only these candidate effects (repeatable).
     #[arg(long = "candidate")]
     pub only: Vec<String>,
+    /// Autopilot logs: full-scale aileron, elevator and rudder deflections, degrees
+    /// (`20,25,25`), to map the logged control demands to surface angles; without them no
+    /// surface is mapped (the logs carry no throws).
+    #[arg(long = "surface-throws-deg")]
+    pub surface_throws: Option<airdata::aplog::SurfaceThrows>,
 }
 
 /// The JSON result (`ground diagnose --format json`).
@@ -122,7 +127,11 @@ fn accuracy(
 
 /// Runs the diagnosis and writes its outputs.
 pub fn run_diagnose(args: &DiagnoseArgs) -> anyhow::Result<Report> {
-    let mut reader = AnyLog::open(&args.log, ReaderOptions::default())?;
+    let options = ReaderOptions {
+        surface_throws: args.surface_throws,
+        ..Default::default()
+    };
+    let mut reader = AnyLog::open(&args.log, options)?;
     let meta = reader.metadata().clone();
     // a file needs --aircraft: the log's metadata may name a built-in aircraft only (a
     // log must not make the tool read a file of its choosing)

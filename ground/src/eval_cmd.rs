@@ -2,7 +2,7 @@
 //! against truth where the log has it.
 
 use airdata::aircraft::Aircraft;
-use airdata::estimators::{build_all, AircraftInfo, Estimate, ESTIMATOR_NAMES};
+use airdata::estimators::{build_for, AircraftInfo, Channels, Estimate, ESTIMATOR_NAMES};
 use airdata::eval::{evaluate, EvalOptions, Evaluation};
 use airdata::flightlog::{AnyLog, ReaderOptions, Row};
 use anyhow::Context;
@@ -44,6 +44,11 @@ pub struct EvalArgs {
     /// Only these estimators (repeatable).
     #[arg(long = "estimator")]
     pub only: Vec<String>,
+    /// Autopilot logs: full-scale aileron, elevator and rudder deflections, degrees
+    /// (`20,25,25`), to map the logged control demands to surface angles; without them no
+    /// surface is mapped (the logs carry no throws).
+    #[arg(long = "surface-throws-deg")]
+    pub surface_throws: Option<airdata::aplog::SurfaceThrows>,
 }
 
 /// Aircraft knowledge from the arguments or the log's metadata.
@@ -110,13 +115,14 @@ fn opt(v: Option<f64>) -> String {
 pub fn run_eval(args: &EvalArgs) -> anyhow::Result<Evaluation> {
     let options = ReaderOptions {
         keep: vec!["ref_wind_n_mps".into(), "ref_wind_e_mps".into()],
+        surface_throws: args.surface_throws,
     };
     let reader = AnyLog::open(&args.log, options)?;
     let reference = (reader.extra_names().len() == 2).then_some((0, 1));
     for w in reader.warnings() {
         tracing::warn!("{w}");
     }
-    let has_controls = reader.has_column("elevator_rad") && reader.has_column("throttle");
+    let channels = Channels::of_log(|c| reader.has_column(c));
     let info = aircraft_info(args.aircraft.as_deref(), reader.metadata())?;
     let alpha_stall_rad = reader
         .metadata()
@@ -134,7 +140,7 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<Evaluation> {
         Some(a) => format!("stall angle {:.2} deg", a.to_degrees()),
         None => "stall angle unknown: no stall margin".to_string(),
     });
-    let (mut ests, mut skipped) = build_all(&info, has_controls);
+    let (mut ests, mut skipped) = build_for(&info, channels);
     if !args.only.is_empty() {
         ests.retain(|e| args.only.iter().any(|o| o == e.name()));
         skipped.retain(|k, _| args.only.contains(k));
@@ -365,5 +371,6 @@ pub fn eval_file(path: &Path, aircraft: Option<&str>) -> anyhow::Result<Evaluati
         series_csv: None,
         plot: None,
         only: Vec::new(),
+        surface_throws: None,
     })
 }

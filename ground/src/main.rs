@@ -28,6 +28,10 @@ enum Command {
         /// Output CSV v1 file.
         #[arg(long)]
         out: PathBuf,
+        /// Full-scale aileron, elevator and rudder deflections, degrees (`20,25,25`): the
+        /// logged control demands become surface angles (without them, none is mapped).
+        #[arg(long = "surface-throws-deg")]
+        surface_throws: Option<airdata::aplog::SurfaceThrows>,
     },
     /// Run every applicable estimator over a flight log and report errors against truth.
     Eval(ground::eval_cmd::EvalArgs),
@@ -129,8 +133,12 @@ fn main() -> anyhow::Result<()> {
             }
         }
         Command::LogInfo { log } => print!("{}", ground::log_info(&log)?),
-        Command::Convert { log, out } => {
-            let c = ground::convert::convert(&log, &out)?;
+        Command::Convert {
+            log,
+            out,
+            surface_throws,
+        } => {
+            let c = ground::convert::convert(&log, &out, surface_throws)?;
             println!("{}", serde_json::to_string(&c)?);
         }
         Command::Eval(args) => {

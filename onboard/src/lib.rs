@@ -156,6 +156,10 @@ pub struct RunArgs {
     /// Duration of a simulated source, s.
     #[arg(long)]
     pub duration: Option<f64>,
+    /// A replayed autopilot log: full-scale aileron, elevator and rudder deflections,
+    /// degrees (`20,25,25`), to map its control demands to surface angles.
+    #[arg(long = "surface-throws-deg")]
+    pub surface_throws: Option<airdata::aplog::SurfaceThrows>,
 }
 
 /// Completes on SIGINT (Ctrl-C) or SIGTERM (what `systemctl stop`, `docker stop` and `kill`
@@ -191,7 +195,11 @@ pub async fn run_live(args: &RunArgs) -> anyhow::Result<node::NodeReport> {
         options.seed = args.seed;
         options.duration_s = args.duration;
     }
-    let source = node::Source::open(&spec)?;
+    let options = airdata::flightlog::ReaderOptions {
+        surface_throws: args.surface_throws,
+        ..Default::default()
+    };
+    let source = node::Source::open_with(&spec, &options)?;
     let zc = args.zenoh.config()?;
     zconfig::warn_if_open(&zc, &format!("vehicle {}", args.vehicle));
     let session = zenoh::open(zc)

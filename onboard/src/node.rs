@@ -13,7 +13,7 @@
 pub use crate::pipeline::NodeReport;
 use crate::pipeline::{self, Output, Pipeline, Request};
 pub use crate::zconfig::zenoh_config;
-use airdata::estimators::{build_all, AircraftInfo, Estimator, SensorFrame};
+use airdata::estimators::{build_for, AircraftInfo, Channels, Estimator, SensorFrame};
 use airdata::flightlog::{AnyLog, LogError, Metadata, ReaderOptions};
 use airdata::keys;
 use airdata::protocol::{
@@ -105,6 +105,8 @@ pub struct Source {
     pub info: AircraftInfo,
     /// Whether frames carry control inputs.
     pub has_controls: bool,
+    /// The channels the frames carry (a live link: those it is asked for).
+    pub channels: Channels,
     /// The frames; an `Err` ends the stream (a read error of a replayed log).
     pub frames: Frames,
     /// A live source's frames instead (they come at their own pace: no timing applied).
@@ -133,6 +135,11 @@ fn info_from(meta: &Metadata) -> AircraftInfo {
 impl Source {
     /// Opens a source.
     pub fn open(spec: &SourceSpec) -> Result<Self, NodeError> {
+        Self::open_with(spec, &ReaderOptions::default())
+    }
+
+    /// Opens a source; a replayed log is read with `options`.
+    pub fn open_with(spec: &SourceSpec, options: &ReaderOptions) -> Result<Self, NodeError> {
         match spec {
             SourceSpec::Sim { scenario, options } => {
                 let sc = Scenario::load(scenario).map_err(|e| NodeError::Source(e.to_string()))?;
@@ -142,22 +149,27 @@ impl Source {
                 Ok(Self {
                     info,
                     has_controls: true,
+                    channels: Channels {
+                        gnss: true,
+                        pitot: true,
+                        controls: true,
+                    },
                     frames: Box::new(sim.map(|row| Ok(SensorFrame::from(&row)))),
                     live: None,
                 })
             }
             SourceSpec::Replay(path) => {
-                let reader = AnyLog::open(path, ReaderOptions::default())
+                let reader = AnyLog::open(path, options.clone())
                     .map_err(|e| NodeError::Source(e.to_string()))?;
                 for w in reader.warnings() {
                     tracing::warn!("{w}");
                 }
                 let info = info_from(reader.metadata());
-                let has_controls =
-                    reader.has_column("elevator_rad") && reader.has_column("throttle");
+                let channels = Channels::of_log(|c| reader.has_column(c));
                 Ok(Self {
                     info,
-                    has_controls,
+                    has_controls: channels.controls,
+                    channels,
                     frames: Box::new(reader.map(|r| r.map(|row| SensorFrame::from(&row)))),
                     live: None,
                 })
@@ -168,6 +180,11 @@ impl Source {
                 Ok(Self {
                     info: AircraftInfo::from_metadata(&Metadata::default()),
                     has_controls: false,
+                    channels: Channels {
+                        gnss: true,
+                        pitot: true,
+                        controls: false,
+                    },
                     frames: Box::new(std::iter::empty()),
                     live: Some(feed),
                 })
@@ -223,7 +240,7 @@ pub async fn run_node(
     config: NodeConfig,
     shutdown: impl Future<Output = ()>,
 ) -> Result<NodeReport, NodeError> {
-    let (ests, skipped) = build_all(&source.info, source.has_controls);
+    let (ests, skipped) = build_for(&source.info, source.channels);
     run_node_with(session, source, ests, skipped, config, shutdown).await
 }
 

@@ -9,7 +9,17 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use airdata::aircraft::Aircraft;
-use airdata::aplog::{self, ardupilot, px4};
+use airdata::aplog::{self, ardupilot, px4, MapOptions, SurfaceThrows};
+
+/// The reference wind kept and the surfaces mapped: every path of the mapping taken.
+const MAP: MapOptions = MapOptions {
+    keep_ref_wind: true,
+    surface_throws: Some(SurfaceThrows {
+        aileron_rad: 0.35,
+        elevator_rad: 0.44,
+        rudder_rad: 0.44,
+    }),
+};
 use airdata::estimators::SensorFrame;
 use airdata::flightlog::{ColumnSet, FlightLogReader, FlightLogWriter, ReaderOptions, Row};
 use airdata::sim::{Scenario, SimOptions, Simulation};
@@ -273,13 +283,13 @@ proptest! {
     #[test]
     fn the_ulog_reader_takes_mutated_logs(e in edits()) {
         let b = apply(ulog_bytes(), &e);
-        check_mapped(px4::read(&b, "fuzz", true))?;
+        check_mapped(px4::read(&b, "fuzz", MAP))?;
     }
 
     #[test]
     fn the_dataflash_reader_takes_mutated_logs(e in edits()) {
         let b = apply(dataflash_bytes(), &e);
-        check_mapped(ardupilot::read(&b, "fuzz", true))?;
+        check_mapped(ardupilot::read(&b, "fuzz", MAP))?;
     }
 
     #[test]
@@ -288,9 +298,9 @@ proptest! {
     ) {
         let mut u = ulog_bytes()[..16].to_vec();
         u.extend(&junk);
-        check_mapped(px4::read(&u, "fuzz", true))?;
+        check_mapped(px4::read(&u, "fuzz", MAP))?;
         let mut d = dataflash_bytes()[..89].to_vec();
         d.extend(&junk);
-        check_mapped(ardupilot::read(&d, "fuzz", true))?;
+        check_mapped(ardupilot::read(&d, "fuzz", MAP))?;
     }
 }

@@ -8,7 +8,8 @@ reference decoder), for tests/tests/autopilot_logs.rs, which runs it (JSON on st
 Per log and topic (instance 0): the number of samples, the sum of each field over all
 samples and the first 200 samples; and for the CubeOrange log, an independent mapping
 (numpy) of every 25th row: IMU time, specific force, rates, Euler angles from the latest
-attitude quaternion at or before it, baro height relative to the first sample.
+attitude quaternion at or before it, baro height relative to the first sample, and the
+fixed-wing control demands (roll, pitch, yaw, throttle; group 1 on a VTOL) at or before it.
 """
 import json
 import os
@@ -27,7 +28,11 @@ TOPICS = {
     "airspeed": ["true_airspeed_m_s", "air_temperature_celsius"],
     "vehicle_air_data": ["baro_alt_meter", "baro_pressure_pa", "rho"],
     "wind_estimate": ["windspeed_north", "windspeed_east"],
+    "actuator_controls_0": ["control[0]", "control[1]", "control[2]", "control[3]"],
+    "actuator_controls_1": ["control[0]", "control[1]", "control[2]", "control[3]"],
 }
+# MAV_TYPE of a VTOL: its fixed-wing control demands are group 1
+VTOL_TYPES = range(19, 26)
 FIRST = 200
 
 
@@ -52,6 +57,9 @@ def mapped_rows(ulog):
     h = air.data["baro_alt_meter"].astype(float)
     start = max(ta[0], tb[0])
     t = sc.data["timestamp"]
+    group = 1 if int(ulog.initial_parameters.get("MAV_TYPE", 1)) in VTOL_TYPES else 0
+    ctl = topic(ulog, f"actuator_controls_{group}")
+    tc = ctl.data["timestamp"]
     keep = np.nonzero(t >= start)[0]
     t0 = int(t[keep[0]])
     rows = []
@@ -60,7 +68,10 @@ def mapped_rows(ulog):
             continue
         ia = np.searchsorted(ta, t[i], side="right") - 1
         ib = np.searchsorted(tb, t[i], side="right") - 1
+        ic = np.searchsorted(tc, t[i], side="right") - 1
+        controls = [float(ctl.data[f"control[{k}]"][ic]) for k in range(4)] if ic >= 0 else None
         rows.append({
+            "controls": controls,
             "index": int(n),
             "t_s": (int(t[i]) - t0) * 1e-6,
             "acc": [float(sc.data[f"accelerometer_m_s2[{k}]"][i]) for k in range(3)],

@@ -8,7 +8,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use airdata::aplog::{dataflash, ulog, Want};
+use airdata::aplog::{dataflash, servo_demands, ulog, SurfaceThrows, Want};
 use airdata::flightlog::{AnyLog, ReaderOptions, Row};
 use serde_json::Value;
 use std::collections::BTreeMap;
@@ -40,9 +40,22 @@ fn reference() -> Value {
     serde_json::from_str(&python("autopilot_logs.py", &[])).unwrap()
 }
 
+/// The surface throws the tests map with: 20, 25 and 30 degrees.
+fn throws() -> SurfaceThrows {
+    "20,25,30".parse().unwrap()
+}
+
 fn rows(name: &str) -> (AnyLog, Vec<Row>) {
+    rows_with(name, Some(throws()))
+}
+
+fn rows_with(name: &str, surface_throws: Option<SurfaceThrows>) -> (AnyLog, Vec<Row>) {
     let keep = vec!["ref_wind_n_mps".into(), "ref_wind_e_mps".into()];
-    let mut log = AnyLog::open(logs().join(name), ReaderOptions { keep }).unwrap();
+    let options = ReaderOptions {
+        keep,
+        surface_throws,
+    };
+    let mut log = AnyLog::open(logs().join(name), options).unwrap();
     let rows = log.by_ref().collect::<Result<Vec<_>, _>>().unwrap();
     (log, rows)
 }
@@ -109,7 +122,24 @@ fn px4_rows_match_an_independent_mapping() {
             );
         }
         assert!((row.alt_m - e["alt_m"].as_f64().unwrap()).abs() < 1e-9);
+        // a VTOL: the fixed-wing group's demands, to surfaces with Beard & McLain's signs
+        let c = v("controls");
+        let th = throws();
+        let surfaces = [
+            row.aileron_rad,
+            row.elevator_rad,
+            row.rudder_rad,
+            row.throttle,
+        ];
+        let expected = [
+            c[0] * th.aileron_rad,
+            -c[1] * th.elevator_rad,
+            -c[2] * th.rudder_rad,
+            c[3],
+        ];
+        assert_eq!(surfaces.map(Option::unwrap), expected, "t {}", row.t_s);
     }
+    assert!(log.has_column("elevator_rad") && log.has_column("throttle"));
     // the GNSS had a 3-D fix: its velocities are on the rows, each once
     let gnss = rows.iter().filter(|r| r.gnss_vel_ned_mps.is_some()).count();
     assert!(gnss > 20, "{gnss} GNSS samples");
@@ -137,13 +167,23 @@ fn a_log_without_gnss_or_airspeed_says_so() {
     );
     // a ULog version 0: the altitude from sensor_combined.baro_alt_meter
     assert!(rows.iter().all(|r| r.alt_m.is_finite()));
+    // a quadrotor's actuator controls are no control surfaces
+    assert!(!log.has_column("throttle") && rows.iter().all(|r| r.throttle.is_none()));
+    assert!(w.contains("MAV_TYPE 2 is no fixed wing"), "{w}");
+    // `ground eval` skips every estimator, with the reason
+    let e = ground::eval_cmd::eval_file(&logs().join("px4_sample_quad.ulg"), None).unwrap();
+    assert!(e.estimators.is_empty(), "{:?}", e.estimators.keys());
+    assert_eq!(e.skipped.len(), airdata::estimators::ESTIMATOR_NAMES.len());
+    for why in e.skipped.values() {
+        assert_eq!(why, "the log has no GNSS velocity and no pitot airspeed");
+    }
 }
 
 /// pymavlink's decoding (run now): per message name, the numeric fields of each message in
 /// file order.
 fn pymavlink_dump() -> BTreeMap<String, Vec<BTreeMap<String, f64>>> {
     let bin = logs().join("ardupilot_plane_sample.bin");
-    let types = ["IMU", "IMU2", "ATT", "GPS", "BARO", "NKF2"];
+    let types = ["IMU", "IMU2", "ATT", "GPS", "BARO", "NKF2", "AETR"];
     let mut args = vec![bin.to_str().unwrap()];
     args.extend(types);
     let mut out: BTreeMap<String, Vec<BTreeMap<String, f64>>> = BTreeMap::new();
@@ -243,6 +283,82 @@ fn ardupilot_rows_follow_the_messages() {
         .warnings()
         .iter()
         .any(|w| w.contains("no ARSP messages")));
+    // the control demands: AETR (the controllers' outputs) held, to surfaces
+    let aetr = &dump["AETR"];
+    let t_aetr: Vec<f64> = aetr.iter().map(|m| m["TimeUS"]).collect();
+    let th = throws();
+    for (row, m) in rows.iter().zip(&imu[first_imu..]) {
+        let Some(k) = t_aetr.partition_point(|&t| t <= m["TimeUS"]).checked_sub(1) else {
+            assert_eq!(row.elevator_rad, None);
+            continue;
+        };
+        let a = &aetr[k];
+        let expected = [
+            a["Ail"] / 4500.0 * th.aileron_rad,
+            -a["Elev"] / 4500.0 * th.elevator_rad,
+            -a["Rudd"] / 4500.0 * th.rudder_rad,
+            a["Thr"] / 100.0,
+        ];
+        let ours = [
+            row.aileron_rad,
+            row.elevator_rad,
+            row.rudder_rad,
+            row.throttle,
+        ];
+        assert_eq!(ours.map(Option::unwrap), expected, "t {}", row.t_s);
+    }
+    // without throws: the throttle only, and why
+    let (log, rows) = rows_with("ardupilot_plane_sample.bin", None);
+    assert!(log.has_column("throttle") && !log.has_column("elevator_rad"));
+    assert!(rows.iter().all(|r| r.aileron_rad.is_none()));
+}
+
+/// pymavlink's parameters (their last values).
+fn pymavlink_params() -> BTreeMap<String, f64> {
+    let bin = logs().join("ardupilot_plane_sample.bin");
+    let out = python("dataflash_dump.py", &[bin.to_str().unwrap(), "PARM"]);
+    out.lines()
+        .map(|l| {
+            let v: Value = serde_json::from_str(l).unwrap();
+            let name = v["name"].as_str().unwrap().to_string();
+            (name, v["fields"]["Value"].as_f64().unwrap())
+        })
+        .collect()
+}
+
+#[test]
+fn servo_outputs_give_back_the_controllers_demands() {
+    // our parameters are pymavlink's
+    let params = pymavlink_params();
+    let bytes = std::fs::read(logs().join("ardupilot_plane_sample.bin")).unwrap();
+    let want = Want::default().add("RCOU", &["C1", "C2", "C3", "C4", "C5"]);
+    let d = dataflash::decode(&bytes, &want).unwrap();
+    assert_eq!(d.params, params);
+    // the servo outputs (integer pulse widths after reversal) through SERVOn_ give back the
+    // AETR demands pymavlink decodes, within one microsecond of the channel's half range
+    let (demands, throttle) = servo_demands(&d.params, d.get("RCOU", 0).unwrap()).unwrap();
+    let aetr = &pymavlink_dump()["AETR"];
+    assert_eq!(demands.len(), aetr.len());
+    let tol = |n: usize| {
+        let s = airdata::aplog::Servo::from_params(&params, n).unwrap();
+        1.0 / (s.max - s.trim).min(s.trim - s.min)
+    };
+    for (i, a) in aetr.iter().enumerate() {
+        let d = demands[i].1;
+        assert!(
+            (d[0] - a["Ail"] / 4500.0).abs() <= tol(1),
+            "{i}: {d:?} {a:?}"
+        );
+        assert!(
+            (d[1] - a["Elev"] / 4500.0).abs() <= tol(2),
+            "{i}: {d:?} {a:?}"
+        );
+        assert!(
+            (d[2] - a["Rudd"] / 4500.0).abs() <= tol(4),
+            "{i}: {d:?} {a:?}"
+        );
+        assert!((throttle[i].1[0] - a["Thr"] / 100.0).abs() <= 1.0 / 800.0);
+    }
 }
 
 #[test]

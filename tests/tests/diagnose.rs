@@ -561,6 +561,7 @@ fn ground_diagnose_writes_the_corrected_model_and_the_estimators_improve() {
         max_effects: 3,
         segment_s: 30.0,
         only: Vec::new(),
+        surface_throws: None,
     };
     let r = ground::diagnose_cmd::run_diagnose(&args).unwrap();
     let named = named(&r.diagnosis);

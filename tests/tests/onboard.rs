@@ -327,6 +327,7 @@ fn garbage_source() -> Source {
     Source {
         info: base.info,
         has_controls: true,
+        channels: base.channels,
         frames: Box::new(out.into_iter()),
         live: None,
     }

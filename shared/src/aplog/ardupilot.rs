@@ -10,9 +10,10 @@
 //! | pitot | `ARSP.Airspeed` (equivalent) x sqrt(1.225 / rho) |
 //! | pressure, density | `BARO.Press`; rho from it and `ARSP.Temp`, else the ISA temperature |
 //! | reference wind | `XKF2.VWN/VWE` (EKF3, core 0) or `NKF2.VWN/VWE` (EKF2) |
+//! | control demands | `AETR.Ail/Elev/Rudd` / 4500, `.Thr` / 100; else `RCOU.Cn` through the `SERVOn_` parameters (functions 4, 19, 21, 70) |
 
 use super::rows::{density, finish, isa_temperature, samples, RowBuilder, Samples};
-use super::{dataflash, AplogError, Decoded, Mapped, Want};
+use super::{dataflash, servo_demands, AplogError, Decoded, MapOptions, Mapped, Want};
 
 const FORMAT: &str = "ArduPilot DataFlash";
 const RHO0: f64 = 1.225;
@@ -26,7 +27,16 @@ fn want() -> Want {
         .add("ARSP", &["Airspeed", "Temp"])
         .add("XKF2", &["VWN", "VWE"])
         .add("NKF2", &["VWN", "VWE"])
+        .add("AETR", &["Ail", "Elev", "Thr", "Rudd"])
+        .add("RCOU", &RCOU)
 }
+
+/// The servo output channels of `RCOU` (14 in older logs, up to 32 in newer).
+const RCOU: [&str; 32] = [
+    "C1", "C2", "C3", "C4", "C5", "C6", "C7", "C8", "C9", "C10", "C11", "C12", "C13", "C14", "C15",
+    "C16", "C17", "C18", "C19", "C20", "C21", "C22", "C23", "C24", "C25", "C26", "C27", "C28",
+    "C29", "C30", "C31", "C32",
+];
 
 /// The value of `s` held at `t` (the latest sample at or before it, else the first).
 fn at(s: &Samples<1>, t: u64) -> Option<f64> {
@@ -34,8 +44,8 @@ fn at(s: &Samples<1>, t: u64) -> Option<f64> {
     s.get(i.saturating_sub(1)).map(|x| x.1[0])
 }
 
-/// Decodes and maps a DataFlash log; `keep_ref_wind` keeps the EKF's wind as extra columns.
-pub fn read(bytes: &[u8], label: &str, keep_ref_wind: bool) -> Result<Mapped, AplogError> {
+/// Decodes and maps a DataFlash log (the EKF's wind as extra columns if asked).
+pub fn read(bytes: &[u8], label: &str, options: MapOptions) -> Result<Mapped, AplogError> {
     let d = dataflash::decode(bytes, &want())?;
     let mut warnings = d.warnings.clone();
     let b = builder(&d, &mut warnings)?;
@@ -44,7 +54,7 @@ pub fn read(bytes: &[u8], label: &str, keep_ref_wind: bool) -> Result<Mapped, Ap
         "ArduPilot DataFlash {label}: {}",
         firmware.unwrap_or_else(|| "firmware not named".into())
     );
-    finish(FORMAT, b, warnings, keep_ref_wind, &source)
+    finish(FORMAT, b, warnings, options, &source)
 }
 
 fn builder(d: &Decoded, warnings: &mut Vec<String>) -> Result<RowBuilder, AplogError> {
@@ -95,7 +105,28 @@ fn builder(d: &Decoded, warnings: &mut Vec<String>) -> Result<RowBuilder, AplogE
     b.ref_wind_ne_mps = samples(d.get("XKF2", 0), ["VWN", "VWE"])
         .or_else(|| samples(d.get("NKF2", 0), ["VWN", "VWE"]))
         .unwrap_or_default();
+    (b.demands, b.throttle) = controls(d, warnings);
     Ok(b)
+}
+
+/// The control demands: the `AETR` message (the controllers' outputs before mixing and
+/// reversal), else the servo outputs through their parameters.
+fn controls(d: &Decoded, warnings: &mut Vec<String>) -> (Samples<3>, Samples<1>) {
+    if let Some(a) = samples(d.get("AETR", 0), ["Ail", "Elev", "Rudd", "Thr"]) {
+        let demands = a
+            .iter()
+            .map(|&(t, v)| (t, [v[0], v[1], v[2]].map(|x| x / 4500.0)));
+        let throttle = a.iter().map(|&(t, v)| (t, [v[3] / 100.0]));
+        return (demands.collect(), throttle.collect());
+    }
+    let Some(rcou) = d.get("RCOU", 0).filter(|s| !s.is_empty()) else {
+        warnings.push("ArduPilot DataFlash: no AETR or RCOU messages: no control columns".into());
+        return Default::default();
+    };
+    servo_demands(&d.params, rcou).unwrap_or_else(|why| {
+        warnings.push(format!("ArduPilot DataFlash: RCOU not mapped: {why}"));
+        Default::default()
+    })
 }
 
 /// GNSS velocity NED of 3-D fixes from speed, course and vertical speed; others counted.

@@ -266,6 +266,9 @@ fn take(
         .map(|f| t.value(p, f))
         .collect::<Option<_>>()
         .ok_or("messages lacking a field an earlier FMT of their name had")?;
+    if s.t_us.len() >= super::MAX_SAMPLES {
+        return Err("messages of a name beyond the most read (MAX_SAMPLES) not read");
+    }
     s.t_us.push(time.max(0.0) as u64);
     for (c, v) in s.values.iter_mut().zip(values) {
         c.push(v);

@@ -13,6 +13,7 @@
 //! [`Decoded::warnings`].
 
 pub mod ardupilot;
+mod controls;
 pub mod dataflash;
 pub mod px4;
 mod rows;
@@ -23,6 +24,7 @@ mod tests;
 
 use std::collections::BTreeMap;
 
+pub use controls::{servo_demands, Servo};
 pub use rows::{euler_from_quaternion, Mapped, RowBuilder};
 
 /// The largest log file read, bytes: the whole file is held in memory while decoding.
@@ -30,6 +32,59 @@ pub const MAX_FILE_BYTES: u64 = 2 << 30;
 
 /// Most entries kept of a log's info and parameter messages (each).
 pub const MAX_KEYS: usize = 50_000;
+
+/// Most samples kept of one message (topic and instance): 5.5 h of a 200 Hz IMU. Its rows
+/// take about 0.5 kB each in memory; samples beyond are counted in the warnings.
+pub const MAX_SAMPLES: usize = 4_000_000;
+
+/// Full-scale control-surface deflections: an autopilot's normalised demand of 1 is this
+/// deflection. No log carries them (servo throws are set mechanically), so the user gives
+/// them; without them the surfaces are not mapped.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SurfaceThrows {
+    /// Aileron, rad.
+    pub aileron_rad: f64,
+    /// Elevator, rad.
+    pub elevator_rad: f64,
+    /// Rudder, rad (0: the aircraft has none).
+    pub rudder_rad: f64,
+}
+
+impl std::str::FromStr for SurfaceThrows {
+    type Err = String;
+
+    /// `AILERON,ELEVATOR,RUDDER` in degrees, each 0 to 90 (aileron and elevator above 0).
+    fn from_str(s: &str) -> Result<Self, String> {
+        let v: Vec<f64> = s
+            .split(',')
+            .map(|x| x.trim().parse::<f64>())
+            .collect::<Result<_, _>>()
+            .map_err(|e| {
+                format!("surface throws '{s}': {e} (AILERON,ELEVATOR,RUDDER in degrees)")
+            })?;
+        let ok = |x: f64, zero: bool| x.is_finite() && x <= 90.0 && (x > 0.0 || zero && x == 0.0);
+        match v[..] {
+            [a, e, r] if ok(a, false) && ok(e, false) && ok(r, true) => Ok(Self {
+                aileron_rad: a.to_radians(),
+                elevator_rad: e.to_radians(),
+                rudder_rad: r.to_radians(),
+            }),
+            _ => Err(format!(
+                "surface throws '{s}': three degrees AILERON,ELEVATOR,RUDDER, each 0 to 90 \
+                 (aileron and elevator above 0)"
+            )),
+        }
+    }
+}
+
+/// How a decoded log becomes rows.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct MapOptions {
+    /// Keep the autopilot's wind estimate as the extra columns `ref_wind_n_mps`, `_e_mps`.
+    pub keep_ref_wind: bool,
+    /// Map the control demands to surface deflections with these throws.
+    pub surface_throws: Option<SurfaceThrows>,
+}
 
 /// The formats a log file can be in.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -10,9 +10,10 @@
 //! | pressure, density | `vehicle_air_data.baro_pressure_pa`, `.rho` |
 //! | temperature | `airspeed.air_temperature_celsius` + 273.15 (the probe's; the baro's is the board's) |
 //! | reference wind | `wind.windspeed_north/east` (newer) or `wind_estimate` |
+//! | control demands | fixed-wing group: `actuator_controls_0.control[0..4]` (roll, pitch, yaw, throttle), instance 1 / `actuator_controls_1` on a VTOL (`MAV_TYPE` 19-25); newer logs `vehicle_torque_setpoint.xyz` and `vehicle_thrust_setpoint.xyz[0]`; none on a multicopter |
 
 use super::rows::{euler_from_quaternion, finish, samples, RowBuilder, Samples};
-use super::{ulog, AplogError, Decoded, Mapped, Want};
+use super::{ulog, AplogError, Decoded, MapOptions, Mapped, Want};
 
 const FORMAT: &str = "PX4 ULog";
 
@@ -53,7 +54,14 @@ fn want() -> Want {
         .add("vehicle_local_position", &["z"])
         .add("wind", &wind)
         .add("wind_estimate", &wind)
+        .add("actuator_controls_0", &CONTROLS)
+        .add("actuator_controls_1", &CONTROLS)
+        .add("vehicle_torque_setpoint", &["xyz[0]", "xyz[1]", "xyz[2]"])
+        .add("vehicle_thrust_setpoint", &["xyz[0]"])
 }
+
+/// Roll, pitch, yaw and throttle of an actuator-controls group.
+const CONTROLS: [&str; 4] = ["control[0]", "control[1]", "control[2]", "control[3]"];
 
 /// Relative to the first sample.
 fn relative(mut s: Samples<1>) -> Samples<1> {
@@ -63,8 +71,8 @@ fn relative(mut s: Samples<1>) -> Samples<1> {
     s
 }
 
-/// Decodes and maps a ULog; `keep_ref_wind` keeps PX4's wind estimate as extra columns.
-pub fn read(bytes: &[u8], label: &str, keep_ref_wind: bool) -> Result<Mapped, AplogError> {
+/// Decodes and maps a ULog (PX4's wind estimate as extra columns if asked).
+pub fn read(bytes: &[u8], label: &str, options: MapOptions) -> Result<Mapped, AplogError> {
     let d = ulog::decode(bytes, &want())?;
     let mut warnings = d.warnings.clone();
     let b = builder(&d, &mut warnings)?;
@@ -75,7 +83,7 @@ pub fn read(bytes: &[u8], label: &str, keep_ref_wind: bool) -> Result<Mapped, Ap
         info("ver_hw"),
         info("ver_sw")
     );
-    finish(FORMAT, b, warnings, keep_ref_wind, &source)
+    finish(FORMAT, b, warnings, options, &source)
 }
 
 fn builder(d: &Decoded, warnings: &mut Vec<String>) -> Result<RowBuilder, AplogError> {
@@ -131,7 +139,47 @@ fn builder(d: &Decoded, warnings: &mut Vec<String>) -> Result<RowBuilder, AplogE
     b.ref_wind_ne_mps = samples(d.get("wind", 0), wind)
         .or_else(|| samples(d.get("wind_estimate", 0), wind))
         .unwrap_or_default();
+    (b.demands, b.throttle) = controls(d, warnings);
     Ok(b)
+}
+
+/// The fixed-wing control demands: group 0 (instance 0) on a fixed wing, group 1 (instance
+/// 1) on a VTOL, whose group 0 is its multicopter's; none on a multicopter.
+fn controls(d: &Decoded, warnings: &mut Vec<String>) -> (Samples<3>, Samples<1>) {
+    let mav_type = d.params.get("MAV_TYPE").copied();
+    let vtol = mav_type.is_some_and(|t| (19.0..=25.0).contains(&t));
+    if mav_type.is_some_and(|t| t != 1.0 && !vtol) {
+        warnings.push(format!(
+            "PX4 ULog: MAV_TYPE {} is no fixed wing: no control columns",
+            mav_type.unwrap_or_default()
+        ));
+        return Default::default();
+    }
+    let group = usize::from(vtol);
+    let legacy = samples(d.get(&format!("actuator_controls_{group}"), 0), CONTROLS);
+    let split = |s: Samples<4>| -> (Samples<3>, Samples<1>) {
+        let demands = s.iter().map(|&(t, c)| (t, [c[0], c[1], c[2]])).collect();
+        (demands, s.iter().map(|&(t, c)| (t, [c[3]])).collect())
+    };
+    if let Some(c) = legacy {
+        return split(c);
+    }
+    let i = group as u8;
+    let torque = samples(
+        d.get("vehicle_torque_setpoint", i),
+        ["xyz[0]", "xyz[1]", "xyz[2]"],
+    );
+    let thrust = samples(d.get("vehicle_thrust_setpoint", i), ["xyz[0]"]);
+    match (torque, thrust) {
+        (Some(q), Some(f)) => (q, f),
+        _ => {
+            warnings.push(format!(
+                "PX4 ULog: no actuator_controls_{group} or vehicle_torque_setpoint and \
+                 vehicle_thrust_setpoint (instance {i}): no control columns"
+            ));
+            Default::default()
+        }
+    }
 }
 
 /// GNSS velocity of 3-D fixes with a valid NED velocity; the others are counted.

@@ -34,6 +34,21 @@ pub struct RowBuilder {
     pub rho_kgm3: Samples<1>,
     /// The autopilot's own wind estimate, N and E, m/s.
     pub ref_wind_ne_mps: Samples<2>,
+    /// The autopilot's control demands, roll, pitch, yaw, -1 to 1 (its own convention:
+    /// positive right wing down, nose up, nose right).
+    pub demands: Samples<3>,
+    /// Throttle demand, 0 to 1.
+    pub throttle: Samples<1>,
+}
+
+/// Surface deflections (Beard & McLain's signs: a positive elevator pitches the nose down,
+/// a positive rudder yaws it left) of demands in the autopilot's convention.
+fn surfaces(d: [f64; 3], t: &super::SurfaceThrows) -> [f64; 3] {
+    [
+        d[0] * t.aileron_rad,
+        -d[1] * t.elevator_rad,
+        -d[2] * t.rudder_rad,
+    ]
 }
 
 /// Rows, metadata and warnings of a mapped log.
@@ -101,8 +116,9 @@ fn sort<const N: usize>(s: &mut Samples<N>, name: &str, warnings: &mut Vec<Strin
 }
 
 impl RowBuilder {
-    /// Builds the rows; `keep_ref_wind` adds the reference wind as extra columns.
-    pub fn build(mut self, keep_ref_wind: bool) -> Result<Mapped, String> {
+    /// Builds the rows: the reference wind as extra columns if asked, the surfaces if their
+    /// throws are given.
+    pub fn build(mut self, options: super::MapOptions) -> Result<Mapped, String> {
         let mut w = Vec::new();
         sort(&mut self.attitude, "attitude", &mut w);
         sort(&mut self.alt_m, "altitude", &mut w);
@@ -112,6 +128,16 @@ impl RowBuilder {
         sort(&mut self.temp_k, "temperature", &mut w);
         sort(&mut self.rho_kgm3, "density", &mut w);
         sort(&mut self.ref_wind_ne_mps, "reference wind", &mut w);
+        sort(&mut self.demands, "control demand", &mut w);
+        sort(&mut self.throttle, "throttle", &mut w);
+        let throws = options.surface_throws.filter(|_| !self.demands.is_empty());
+        if options.surface_throws.is_none() && !self.demands.is_empty() {
+            w.push(
+                "control demands logged, but no surface throws given (--surface-throws-deg): \
+                 no aileron, elevator or rudder column"
+                    .into(),
+            );
+        }
         if self.imu.is_empty() {
             return Err("no IMU samples".into());
         }
@@ -126,10 +152,10 @@ impl RowBuilder {
             ));
         };
         let start = a0.0.max(h0.0);
-        let keep_ref = keep_ref_wind && !self.ref_wind_ne_mps.is_empty();
+        let keep_ref = options.keep_ref_wind && !self.ref_wind_ne_mps.is_empty();
         let mut out = Mapped::default();
         let (mut before, mut not_increasing, mut merged, mut not_finite) = (0u64, 0, 0, 0);
-        let mut ix = [0usize; 8];
+        let mut ix = [0usize; 10];
         let mut prev: Option<u64> = None;
         let mut gnss_after = Some(start.saturating_sub(1));
         let mut pitot_after = gnss_after;
@@ -167,6 +193,13 @@ impl RowBuilder {
             row.pitot_mps =
                 fresh(&self.pitot_mps, &mut ix[6], pitot_after, t, &mut merged).map(|v| v[0]);
             pitot_after = None;
+            row.throttle = held(&self.throttle, &mut ix[8], t).map(|v| v[0]);
+            if let Some(th) = &throws {
+                let s = held(&self.demands, &mut ix[9], t).map(|d| surfaces(d, th));
+                row.aileron_rad = s.map(|s| s[0]);
+                row.elevator_rad = s.map(|s| s[1]);
+                row.rudder_rad = s.map(|s| s[2]);
+            }
             if keep_ref {
                 let r = held(&self.ref_wind_ne_mps, &mut ix[7], t);
                 row.extra = vec![r.map(|v| v[0]), r.map(|v| v[1])];
@@ -207,7 +240,7 @@ impl RowBuilder {
                 .filter(|c| c.0 > 0)
                 .map(|(n, what)| format!("{n} {what}")),
         );
-        out.columns = self.columns();
+        out.columns = self.columns(throws.is_some());
         if keep_ref {
             out.extra_names = vec!["ref_wind_n_mps".into(), "ref_wind_e_mps".into()];
         }
@@ -215,7 +248,7 @@ impl RowBuilder {
         Ok(out)
     }
 
-    fn columns(&self) -> Vec<&'static str> {
+    fn columns(&self, surfaces: bool) -> Vec<&'static str> {
         let mut c = vec![
             "t_s",
             "acc_x_mps2",
@@ -239,6 +272,12 @@ impl RowBuilder {
             (self.rho_kgm3.is_empty(), "rho_kgm3"),
         ];
         c.extend(optional.iter().filter(|o| !o.0).map(|o| o.1));
+        if surfaces {
+            c.extend(["aileron_rad", "elevator_rad", "rudder_rad"]);
+        }
+        if !self.throttle.is_empty() {
+            c.push("throttle");
+        }
         c
     }
 }
@@ -295,11 +334,11 @@ pub fn finish(
     format: &'static str,
     b: RowBuilder,
     mut warnings: Vec<String>,
-    keep_ref_wind: bool,
+    options: super::MapOptions,
     source: &str,
 ) -> Result<Mapped, super::AplogError> {
     let mut m = b
-        .build(keep_ref_wind)
+        .build(options)
         .map_err(|what| super::AplogError::Mapping { format, what })?;
     warnings.append(&mut m.warnings);
     m.warnings = warnings;

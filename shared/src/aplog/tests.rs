@@ -192,7 +192,7 @@ fn rows_hold_attitude_and_put_sparse_samples_once() {
         gnss_vel_ned_mps: vec![(30_000, [1.0, 2.0, 3.0]), (30_500, [4.0, 5.0, 6.0])],
         ..RowBuilder::default()
     };
-    let m = b.build(false).unwrap();
+    let m = b.build(MapOptions::default()).unwrap();
     // the first IMU sample (1000 us) is before the first attitude
     assert_eq!(m.rows.len(), 9);
     assert_eq!(m.t0_us, 11_000);
@@ -231,4 +231,98 @@ fn ulog_formats_that_would_expand_without_end_are_refused_quickly() {
         "{:?}",
         start.elapsed()
     );
+}
+
+#[test]
+fn demands_become_surfaces_with_beard_and_mclains_signs_only_with_throws() {
+    let b = RowBuilder {
+        imu: (0..4).map(|i| (i * 10_000, [0.0; 6])).collect(),
+        attitude: vec![(0, [0.0; 3])],
+        alt_m: vec![(0, [0.0])],
+        // right roll, nose up, nose right, each half
+        demands: vec![(5_000, [0.5, 0.5, 0.5])],
+        throttle: vec![(5_000, [0.7])],
+        ..RowBuilder::default()
+    };
+    let throws: SurfaceThrows = "20,25,30".parse().unwrap();
+    let m = b.clone().build(MapOptions {
+        surface_throws: Some(throws),
+        ..Default::default()
+    });
+    let m = m.unwrap();
+    // held from the first row at or after the demand
+    assert_eq!(m.rows[0].aileron_rad, None);
+    let r = &m.rows[1];
+    assert!((r.aileron_rad.unwrap() - 10f64.to_radians()).abs() < 1e-12);
+    // nose up is a negative (trailing edge up) elevator; nose right a negative rudder
+    assert!((r.elevator_rad.unwrap() + 12.5f64.to_radians()).abs() < 1e-12);
+    assert!((r.rudder_rad.unwrap() + 15f64.to_radians()).abs() < 1e-12);
+    assert_eq!(r.throttle, Some(0.7));
+    assert!(m.columns.contains(&"elevator_rad") && m.columns.contains(&"throttle"));
+    // without throws: the throttle, no surfaces, and the reason
+    let m = b.build(MapOptions::default()).unwrap();
+    assert_eq!(
+        (m.rows[1].elevator_rad, m.rows[1].throttle),
+        (None, Some(0.7))
+    );
+    assert!(!m.columns.contains(&"elevator_rad"));
+    assert!(
+        m.warnings.iter().any(|w| w.contains("no surface throws")),
+        "{:?}",
+        m.warnings
+    );
+    for bad in [
+        "20,25",
+        "0,25,25",
+        "20,25,-1",
+        "20,25,91",
+        "a,b,c",
+        "20,25,NaN",
+    ] {
+        assert!(bad.parse::<SurfaceThrows>().is_err(), "{bad}");
+    }
+}
+
+#[test]
+fn servo_outputs_invert_ardupilots_pulse_mapping() {
+    use std::collections::BTreeMap;
+    let mut params = BTreeMap::new();
+    // aileron reversed with an off-centre trim, elevator, throttle reversed, no rudder
+    for (n, f, min, max, trim, rev) in [
+        (1, 4.0, 1000.0, 2000.0, 1557.0, 1.0),
+        (2, 19.0, 1100.0, 1900.0, 1500.0, 0.0),
+        (3, 70.0, 1100.0, 1900.0, 1100.0, 1.0),
+    ] {
+        for (k, v) in [
+            ("FUNCTION", f),
+            ("MIN", min),
+            ("MAX", max),
+            ("TRIM", trim),
+            ("REVERSED", rev),
+        ] {
+            params.insert(format!("SERVO{n}_{k}"), v);
+        }
+    }
+    let rcou = Series {
+        t_us: vec![1, 2],
+        fields: vec!["C1".into(), "C2".into(), "C3".into()],
+        // pwm_from_angle of 0.5 reversed: trim - 0.5 (trim - min); of -0.25: trim - 0.25 x 400
+        values: vec![
+            vec![1557.0 - 278.5, 1557.0],
+            vec![1400.0, 1900.0],
+            vec![1900.0, 1300.0],
+        ],
+    };
+    let (d, t) = servo_demands(&params, &rcou).unwrap();
+    assert!((d[0].1[0] - 0.5).abs() < 1e-12 && (d[0].1[1] + 0.25).abs() < 1e-12);
+    assert_eq!((d[0].1[2], d[1].1[0], d[1].1[1]), (0.0, 0.0, 1.0));
+    assert!((t[0].1[0] - 0.0).abs() < 1e-12 && (t[1].1[0] - 0.75).abs() < 1e-12);
+    // an elevon is not unmixed: said
+    params.insert("SERVO2_FUNCTION".into(), 77.0);
+    let e = servo_demands(&params, &rcou).unwrap_err();
+    assert!(e.contains("elevon"), "{e}");
+    params.insert("SERVO2_FUNCTION".into(), 0.0);
+    assert!(servo_demands(&params, &rcou)
+        .unwrap_err()
+        .contains("no elevator servo"));
 }

@@ -520,6 +520,13 @@ impl State {
         let Some(series) = self.out.series.get_mut(&sub.key) else {
             return;
         };
+        if series.t_us.len() >= super::MAX_SAMPLES {
+            self.skipped.add(
+                "samples of a topic beyond the most read (MAX_SAMPLES) not read",
+                1,
+            );
+            return;
+        }
         series.t_us.push(t as u64);
         for (col, v) in series.values.iter_mut().zip(values) {
             col.push(v);

@@ -598,6 +598,60 @@ pub const ESTIMATOR_NAMES: [&str; 7] = [
     "recommended",
 ];
 
+/// The sensor channels a flight gives the estimators.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Channels {
+    /// GNSS velocity.
+    pub gnss: bool,
+    /// Pitot airspeed.
+    pub pitot: bool,
+    /// Control inputs (surfaces and throttle).
+    pub controls: bool,
+}
+
+impl Channels {
+    /// The channels of a log, from whether it has a column.
+    pub fn of_log(has: impl Fn(&str) -> bool) -> Self {
+        Self {
+            gnss: has("gnss_vn_mps"),
+            pitot: has("pitot_mps"),
+            controls: has("elevator_rad") && has("throttle"),
+        }
+    }
+
+    /// What every estimator lacks without GNSS or pitot (each needs both), if anything.
+    fn missing(&self) -> Option<&'static str> {
+        match (self.gnss, self.pitot) {
+            (true, true) => None,
+            (false, true) => Some("the log has no GNSS velocity"),
+            (true, false) => Some("the log has no pitot airspeed"),
+            (false, false) => Some("the log has no GNSS velocity and no pitot airspeed"),
+        }
+    }
+}
+
+/// Builds the estimators that can run on `channels`: every estimator needs GNSS velocity
+/// and the pitot; the others come back with the reason they cannot run.
+pub fn build_for(
+    info: &AircraftInfo,
+    channels: Channels,
+) -> (
+    Vec<Box<dyn Estimator>>,
+    std::collections::BTreeMap<String, String>,
+) {
+    let (ests, mut skipped) = build_all(info, channels.controls);
+    let Some(why) = channels.missing() else {
+        return (ests, skipped);
+    };
+    for e in ests {
+        skipped.insert(e.name().to_string(), why.to_string());
+    }
+    for reason in skipped.values_mut() {
+        *reason = why.to_string();
+    }
+    (Vec::new(), skipped)
+}
+
 /// Builds every estimator that can run with what is known; the others come back with the
 /// reason they cannot (e.g. `borup2016` without control inputs or aircraft model).
 pub fn build_all(

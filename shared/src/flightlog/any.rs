@@ -59,13 +59,16 @@ impl AnyLog {
         if all.len() as u64 > aplog::MAX_FILE_BYTES {
             return Err(err(LogErrorKind::TooLarge(aplog::MAX_FILE_BYTES)));
         }
-        let keep_wind = options.keep.iter().any(|k| k.starts_with("ref_wind_"));
+        let map = aplog::MapOptions {
+            keep_ref_wind: options.keep.iter().any(|k| k.starts_with("ref_wind_")),
+            surface_throws: options.surface_throws,
+        };
         let name = path
             .file_name()
             .map_or(label.clone(), |n| n.to_string_lossy().into_owned());
         let mapped = match format {
-            Format::ULog => aplog::px4::read(&all, &name, keep_wind),
-            _ => aplog::ardupilot::read(&all, &name, keep_wind),
+            Format::ULog => aplog::px4::read(&all, &name, map),
+            _ => aplog::ardupilot::read(&all, &name, map),
         }
         .map_err(|e| err(LogErrorKind::Autopilot(e)))?;
         Ok(Self {

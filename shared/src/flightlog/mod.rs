@@ -420,6 +420,9 @@ impl Row {
 pub struct ReaderOptions {
     /// Unknown columns to keep (parsed as numbers, empty = no sample) instead of ignoring.
     pub keep: Vec<String>,
+    /// Autopilot logs: map the control demands to surface deflections with these throws
+    /// (a CSV has its surfaces in radians already).
+    pub surface_throws: Option<crate::aplog::SurfaceThrows>,
 }
 
 /// A streaming reader: an iterator of rows that stops at the first error.

@@ -223,6 +223,7 @@ fn unknown_columns_warned_once_and_keepable() {
     assert_eq!(r.collect::<Result<Vec<_>, _>>().unwrap().len(), 2);
     let opts = ReaderOptions {
         keep: vec!["ref_x".into()],
+        ..Default::default()
     };
     let r = FlightLogReader::new(text.as_bytes(), "m", opts).unwrap();
     assert_eq!(r.extra_names(), ["ref_x".to_string()]);
