@@ -110,7 +110,7 @@ fn main() -> anyhow::Result<()> {
     std::fs::File::create(&log)?.write_all(&bytes)?;
     for _ in 0..runs {
         let start = std::time::Instant::now();
-        let c = ground::convert::convert(&log, &dir.path().join("long.csv"))?;
+        let c = ground::convert::convert(&log, &dir.path().join("long.csv"), None)?;
         let seconds = start.elapsed().as_secs_f64();
         println!(
             "{}",

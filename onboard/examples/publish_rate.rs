@@ -125,6 +125,11 @@ async fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
     let replay = Source {
         info,
         has_controls,
+        channels: airdata::estimators::Channels {
+            gnss: true,
+            pitot: true,
+            controls: has_controls,
+        },
         frames: Box::new(frames.into_iter().map(Ok)),
         live: None,
     };

@@ -160,6 +160,10 @@ pub struct RunArgs {
     /// degrees (`20,25,25`), to map its control demands to surface angles.
     #[arg(long = "surface-throws-deg")]
     pub surface_throws: Option<airdata::aplog::SurfaceThrows>,
+    /// Aircraft model (built-in name or file) for the model-based estimators: a live link
+    /// carries none; for a replayed log it replaces the log's.
+    #[arg(long)]
+    pub aircraft: Option<String>,
 }
 
 /// Completes on SIGINT (Ctrl-C) or SIGTERM (what `systemctl stop`, `docker stop` and `kill`
@@ -199,7 +203,11 @@ pub async fn run_live(args: &RunArgs) -> anyhow::Result<node::NodeReport> {
         surface_throws: args.surface_throws,
         ..Default::default()
     };
-    let source = node::Source::open_with(&spec, &options)?;
+    let mut source = node::Source::open_with(&spec, &options)?;
+    if let Some(a) = &args.aircraft {
+        let ac = airdata::aircraft::Aircraft::load(a)?;
+        source.info = airdata::estimators::AircraftInfo::from_aircraft(&ac);
+    }
     let zc = args.zenoh.config()?;
     zconfig::warn_if_open(&zc, &format!("vehicle {}", args.vehicle));
     let session = zenoh::open(zc)

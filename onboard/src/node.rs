@@ -175,15 +175,15 @@ impl Source {
                 })
             }
             SourceSpec::Mavlink(link) => {
-                let feed =
-                    crate::mavlink::open(link).map_err(|e| NodeError::Source(e.to_string()))?;
+                let feed = crate::mavlink::open(link, options.surface_throws)
+                    .map_err(|e| NodeError::Source(e.to_string()))?;
                 Ok(Self {
                     info: AircraftInfo::from_metadata(&Metadata::default()),
-                    has_controls: false,
+                    has_controls: options.surface_throws.is_some(),
                     channels: Channels {
                         gnss: true,
                         pitot: true,
-                        controls: false,
+                        controls: options.surface_throws.is_some(),
                     },
                     frames: Box::new(std::iter::empty()),
                     live: Some(feed),

@@ -1,8 +1,10 @@
 //! The live MAVLink source against a fake autopilot on loopback: a simulated flight sent as
-//! MAVLink (HIGHRES_IMU, ATTITUDE, GPS_RAW_INT, GLOBAL_POSITION_INT, SCALED_PRESSURE, in
-//! MAVLink's units) with a 2.5 s silence in the middle; the frames that come out are the
-//! flight's (to MAVLink's resolution), every one, the rates were asked for, and the node flies
-//! on it over Zenoh.
+//! MAVLink (HIGHRES_IMU, ATTITUDE, GPS_RAW_INT, GLOBAL_POSITION_INT, SCALED_PRESSURE and the
+//! surfaces as SERVO_OUTPUT_RAW pulse widths, answering the servo parameters asked for, in
+//! MAVLink's units) with a 2.5 s silence in the middle, and another system on the same link
+//! sending nonsense; the frames that come out are the flight's (to MAVLink's resolution),
+//! every one, the rates were asked for, and the node flies on it over Zenoh to a ground
+//! station that holds every frame and cross-checks every estimate.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
@@ -16,9 +18,76 @@ use std::time::Duration;
 
 const P_PA: f64 = 95_000.0;
 const T_K: f64 = 288.15;
+/// The throws the node is told (the simulator's surfaces are at most 30 degrees).
+const THROWS_DEG: &str = "30,30,30";
+
+/// The fake autopilot's servos: channel, function, min, max, trim, reversed (aileron,
+/// elevator reversed off-centre, throttle, rudder); channels 5-16 unused.
+const SERVOS: [(usize, f32, f32, f32, f32, f32); 4] = [
+    (1, 4.0, 1000.0, 2000.0, 1500.0, 0.0),
+    (2, 19.0, 1000.0, 2000.0, 1450.0, 1.0),
+    (3, 70.0, 1100.0, 1900.0, 1100.0, 0.0),
+    (4, 21.0, 1000.0, 2000.0, 1500.0, 0.0),
+];
+
+fn servo_param(name: &str) -> Option<f32> {
+    let (n, what) = name.strip_prefix("SERVO")?.split_once('_')?;
+    let n: usize = n.parse().ok()?;
+    let s = SERVOS.iter().find(|s| s.0 == n);
+    let v = match what {
+        "FUNCTION" => s.map_or(0.0, |s| s.1),
+        "MIN" => s.map_or(1100.0, |s| s.2),
+        "MAX" => s.map_or(1900.0, |s| s.3),
+        "TRIM" => s.map_or(1500.0, |s| s.4),
+        "REVERSED" => s.map_or(0.0, |s| s.5),
+        _ => return None,
+    };
+    (1..=16).contains(&n).then_some(v)
+}
+
+/// ArduPilot's `pwm_from_angle` / `pwm_from_range` of the surfaces (rad, the throws above;
+/// Beard & McLain's signs back to the autopilot's demands).
+fn servo_output(c: &airdata::sim::aero::Controls) -> MavMessage {
+    let throw = 30f64.to_radians();
+    let demands = [
+        c.aileron_rad / throw,
+        -c.elevator_rad / throw,
+        c.throttle,
+        -c.rudder_rad / throw,
+    ];
+    let mut pwm = [0u16; 4];
+    for (k, (_, f, min, max, trim, rev)) in SERVOS.iter().enumerate() {
+        let (min, max, trim) = (f64::from(*min), f64::from(*max), f64::from(*trim));
+        let mut d = demands[k];
+        let p = if *f == 70.0 {
+            min + d * (max - min)
+        } else {
+            if *rev != 0.0 {
+                d = -d;
+            }
+            if d >= 0.0 {
+                trim + d * (max - trim)
+            } else {
+                trim + d * (trim - min)
+            }
+        };
+        pwm[k] = p.round() as u16;
+    }
+    MavMessage::SERVO_OUTPUT_RAW(mav::SERVO_OUTPUT_RAW_DATA {
+        servo1_raw: pwm[0],
+        servo2_raw: pwm[1],
+        servo3_raw: pwm[2],
+        servo4_raw: pwm[3],
+        ..Default::default()
+    })
+}
 
 fn flight(duration_s: f64) -> Vec<SensorFrame> {
-    let s = Source::open(&SourceSpec::Sim {
+    sim_source(duration_s).frames.map(|f| f.unwrap()).collect()
+}
+
+fn sim_source(duration_s: f64) -> Source {
+    Source::open(&SourceSpec::Sim {
         scenario: "wenz2016".into(),
         options: SimOptions {
             duration_s: Some(duration_s),
@@ -26,8 +95,14 @@ fn flight(duration_s: f64) -> Vec<SensorFrame> {
             ..Default::default()
         },
     })
-    .unwrap();
-    s.frames.map(|f| f.unwrap()).collect()
+    .unwrap()
+}
+
+fn with_throws() -> airdata::flightlog::ReaderOptions {
+    airdata::flightlog::ReaderOptions {
+        surface_throws: Some(THROWS_DEG.parse().unwrap()),
+        ..Default::default()
+    }
 }
 
 fn free_udp_port() -> u16 {
@@ -77,6 +152,9 @@ fn messages(f: &SensorFrame, v_held: &mut nalgebra::Vector3<f64>) -> Vec<MavMess
             ..Default::default()
         }));
     }
+    if let Some(c) = &f.controls {
+        m.push(servo_output(c));
+    }
     let (a, g) = (f.acc_body_mps2, f.gyro_body_radps);
     m.push(MavMessage::HIGHRES_IMU(mav::HIGHRES_IMU_DATA {
         time_usec,
@@ -112,20 +190,50 @@ fn fake_autopilot(port: u16, frames: Vec<SensorFrame>) -> std::thread::JoinHandl
         let requests = Arc::new(Mutex::new(Vec::new()));
         let done = Arc::new(std::sync::atomic::AtomicBool::new(false));
         let (c2, r2, d2) = (conn.clone(), requests.clone(), done.clone());
-        let reader = std::thread::spawn(move || {
-            while !d2.load(std::sync::atomic::Ordering::Relaxed) {
-                if let Ok((_, MavMessage::COMMAND_LONG(c))) = c2.recv() {
-                    if c.command == mav::MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL {
-                        r2.lock().unwrap().push((c.param1 as u32, c.param2));
-                    }
-                }
-            }
-        });
         let me = MavHeader {
             system_id: 1,
             component_id: 1,
             sequence: 0,
         };
+        let reader = std::thread::spawn(move || {
+            while !d2.load(std::sync::atomic::Ordering::Relaxed) {
+                match c2.recv() {
+                    Ok((_, MavMessage::COMMAND_LONG(c)))
+                        if c.command == mav::MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL =>
+                    {
+                        r2.lock().unwrap().push((c.param1 as u32, c.param2));
+                    }
+                    Ok((_, MavMessage::PARAM_REQUEST_READ(p))) => {
+                        let name = p.param_id.to_str().unwrap().trim_end_matches('\0');
+                        if let Some(v) = servo_param(name) {
+                            let reply = mav::PARAM_VALUE_DATA {
+                                param_value: v,
+                                param_id: p.param_id,
+                                ..Default::default()
+                            };
+                            c2.send(&me, &MavMessage::PARAM_VALUE(reply)).unwrap();
+                        }
+                    }
+                    _ => {}
+                }
+            }
+        });
+        // another system on the link, sending nonsense the node must not take
+        let stranger = MavHeader {
+            system_id: 7,
+            component_id: 1,
+            sequence: 0,
+        };
+        let nonsense = [
+            MavMessage::ATTITUDE(mav::ATTITUDE_DATA {
+                roll: 3.0,
+                ..Default::default()
+            }),
+            MavMessage::HIGHRES_IMU(mav::HIGHRES_IMU_DATA {
+                time_usec: 5,
+                ..Default::default()
+            }),
+        ];
         conn.send(&me, &heartbeat()).unwrap();
         // a GNSS receiver without a fix yet (counted, not used)
         let no_fix = MavMessage::GPS_RAW_INT(mav::GPS_RAW_INT_DATA::default());
@@ -138,6 +246,11 @@ fn fake_autopilot(port: u16, frames: Vec<SensorFrame>) -> std::thread::JoinHandl
             }
             if k % 100 == 0 {
                 conn.send(&me, &heartbeat()).unwrap();
+            }
+            if k % 50 == 25 {
+                for m in &nonsense {
+                    conn.send(&stranger, m).unwrap();
+                }
             }
             for m in messages(f, &mut v_held) {
                 conn.send(&me, &m).unwrap();
@@ -157,7 +270,8 @@ async fn frames_from_a_mavlink_autopilot_are_the_flight_through_a_silence() {
     let flown = flight(12.0);
     let port = free_udp_port();
     let spec: SourceSpec = format!("mavlink:udpin:127.0.0.1:{port}").parse().unwrap();
-    let mut source = Source::open(&spec).unwrap();
+    let mut source = Source::open_with(&spec, &with_throws()).unwrap();
+    assert!(source.has_controls);
     let fake = fake_autopilot(port, flown.clone());
     let feed = source.live.as_mut().unwrap();
     let mut got = Vec::new();
@@ -199,11 +313,27 @@ async fn frames_from_a_mavlink_autopilot_are_the_flight_through_a_silence() {
         if let (Some(a), Some(b)) = (g.pitot_mps, f.pitot_mps) {
             assert!((a - b).abs() < 0.01, "{at}: {a} against {b}");
         }
+        // the surfaces back from the pulse widths: within half a microsecond of the
+        // smallest half range (450 us) times the throw
+        let (a, b) = (g.controls.unwrap(), f.controls.unwrap());
+        let bound = 0.5 / 450.0 * 30f64.to_radians() + 1e-9;
+        for (x, y) in [
+            (a.aileron_rad, b.aileron_rad),
+            (a.elevator_rad, b.elevator_rad),
+            (a.rudder_rad, b.rudder_rad),
+        ] {
+            assert!((x - y).abs() <= bound, "{at}: {a:?} against {b:?}");
+        }
+        assert!(
+            (a.throttle - b.throttle).abs() <= 0.5 / 800.0 + 1e-9,
+            "{at}"
+        );
     }
-    // the rates were asked for at the first heartbeat
+    // the rates were asked for at the first heartbeat (the servo outputs too: throws given)
     for (id, hz) in [
         (mav::HIGHRES_IMU_DATA::ID, 100.0),
         (mav::GPS_RAW_INT_DATA::ID, 5.0),
+        (mav::SERVO_OUTPUT_RAW_DATA::ID, 10.0),
     ] {
         let us = (1e6 / hz) as f32;
         assert!(
@@ -214,12 +344,27 @@ async fn frames_from_a_mavlink_autopilot_are_the_flight_through_a_silence() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn the_node_flies_on_a_mavlink_link_and_stops_on_shutdown() {
+async fn the_node_flies_on_a_mavlink_link_to_a_ground_station_and_stops_on_shutdown() {
+    use ground::station::{run_station, CrossCheckConfig, Station};
     let flown = flight(6.0);
     let port = free_udp_port();
     let spec: SourceSpec = format!("mavlink:udpin:127.0.0.1:{port}").parse().unwrap();
-    let source = Source::open(&spec).unwrap();
-    let (session, _) = airdata_e2e::loopback::hub().await;
+    let mut source = Source::open_with(&spec, &with_throws()).unwrap();
+    // the aircraft flown, as `onboard run --aircraft` gives it (a link carries none)
+    source.info = sim_source(6.0).info;
+    let (ground_s, ep) = airdata_e2e::loopback::hub().await;
+    let station = Station::new(CrossCheckConfig::default());
+    let (st, gs) = (station.clone(), ground_s.clone());
+    let (ground_stop, ground_stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let ground = tokio::spawn(async move {
+        run_station(&gs, st, async {
+            let _ = ground_stop_rx.await;
+        })
+        .await
+        .unwrap();
+    });
+    let session = airdata_e2e::loopback::peer(&ep).await;
+    tokio::time::sleep(Duration::from_millis(300)).await;
     let fake = fake_autopilot(port, flown.clone());
     let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
     let shutdown = async move {
@@ -230,7 +375,7 @@ async fn the_node_flies_on_a_mavlink_link_and_stops_on_shutdown() {
         let _ = stop_tx.send(());
     });
     let mut cfg = NodeConfig::new("mav-1");
-    cfg.end_wait_s = 0.0;
+    cfg.end_wait_s = 10.0;
     let report = tokio::time::timeout(
         Duration::from_secs(60),
         run_node(&session, source, cfg, shutdown),
@@ -239,7 +384,50 @@ async fn the_node_flies_on_a_mavlink_link_and_stops_on_shutdown() {
     .expect("the node stopped")
     .unwrap();
     stopper.await.unwrap();
+    session.close().await.unwrap();
     assert_eq!(report.frames_in, flown.len() as u64);
+    // the ground station acknowledged the end: it holds every frame
+    assert_eq!(report.end_acks, 1);
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(20);
+    while tokio::time::Instant::now() < deadline {
+        let lost = station
+            .state
+            .lock()
+            .unwrap()
+            .vehicles
+            .get("mav-1")
+            .is_some_and(|v| !v.alive);
+        if lost {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    {
+        let state = station.state.lock().unwrap();
+        let v = &state.vehicles["mav-1"];
+        assert_eq!(v.frames, report.frames_published);
+        assert_eq!(v.missed, 0);
+        // every estimator ran (the surfaces came with the servo outputs), on board and on
+        // the ground, on the same frames: the same numbers
+        let names = airdata::estimators::ESTIMATOR_NAMES;
+        assert_eq!(
+            v.latest_onboard.len(),
+            names.len(),
+            "{:?}",
+            v.latest_onboard.keys()
+        );
+        assert_eq!(v.crosscheck.len(), names.len());
+        for (name, cc) in &v.crosscheck {
+            for (q, c) in cc {
+                assert!(c.compared >= 20, "{name} {q}: {}", c.compared);
+                assert_eq!(c.last_difference, 0.0, "{name} {q}");
+            }
+        }
+        assert!(v.alarms.is_empty(), "{:?}", v.alarms);
+    }
+    ground_stop.send(()).unwrap();
+    ground.await.unwrap();
+    ground_s.close().await.unwrap();
 }
 
 /// The real ALFA flight sent by pymavlink (another MAVLink implementation) at 10x real time,

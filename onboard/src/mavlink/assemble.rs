@@ -3,7 +3,8 @@
 //!
 //! One frame per IMU message (`HIGHRES_IMU`, else `SCALED_IMU`), at the IMU's own time.
 //! Attitude (`ATTITUDE` or `ATTITUDE_QUATERNION`) and altitude (`GLOBAL_POSITION_INT`'s
-//! relative altitude, else the IMU's pressure altitude from its first value) are the latest
+//! relative altitude, else `LOCAL_POSITION_NED`'s height, else the IMU's pressure altitude
+//! from its first value) are the latest
 //! received; the GNSS velocity and the pitot go on the next frame after their own message,
 //! once:
 //! - GNSS: `GPS_RAW_INT`'s ground speed and course (a 3-D fix only) for north and east, with
@@ -14,10 +15,20 @@
 //!   temperature; with no differential pressure ever, `VFR_HUD.airspeed` (which carries the
 //!   autopilot's own airspeed scale).
 //!
+//! - controls: the autopilot's normalised demands (`ACTUATOR_CONTROL_TARGET`, or ArduPilot's
+//!   servo outputs through its `SERVOn_` parameters) to surfaces with the throws given, on
+//!   every frame while the latest demand is at most 1 s old;
+//! - with neither `GPS_RAW_INT` nor `GLOBAL_POSITION_INT`, `LOCAL_POSITION_NED`'s velocity
+//!   (fused) and height.
+//!
 //! Values that are not finite, IMU times that do not increase and IMU messages before the
-//! first attitude and altitude are counted in [`Counts`], not passed on.
+//! first attitude and altitude are counted in [`Counts`], not passed on. An IMU time more
+//! than 1 s behind the last (the autopilot rebooted, or one forged time stamp went before)
+//! is a clock reset: counted, and the frames' time goes on from the last frame's.
 
+use airdata::aplog::SurfaceThrows;
 use airdata::estimators::SensorFrame;
+use airdata::sim::aero::Controls;
 use nalgebra::Vector3;
 
 /// The messages the assembler uses, in SI units (the link module converts MAVLink's).
@@ -56,6 +67,11 @@ pub enum Input {
     },
     /// The autopilot's airspeed (scaled by its own calibration), m/s.
     VfrAirspeed(f64),
+    /// The autopilot's local position estimate: velocity NED (m/s), down position (m).
+    LocalPosition { vel_ned_mps: [f64; 3], z_m: f64 },
+    /// Control demands: roll, pitch, yaw (-1 to 1, positive right wing down, nose up, nose
+    /// right) and throttle (0 to 1).
+    Demands { rpy: [f64; 3], throttle: f64 },
 }
 
 /// What did not become part of a frame, by reason.
@@ -73,13 +89,20 @@ pub struct Counts {
     pub no_fix: u64,
     /// 3-D fixes without a vertical velocity (no GLOBAL_POSITION_INT within 1 s).
     pub no_vertical: u64,
+    /// IMU times more than 1 s behind the last: the clock restarted.
+    pub clock_resets: u64,
 }
+
+/// An IMU time this far behind the last is a clock reset, not a late message, us.
+const CLOCK_RESET_US: u64 = 1_000_000;
+/// Control demands older than this (IMU clock) are not put on frames, us.
+const DEMAND_MAX_AGE_US: u64 = 1_000_000;
 
 /// The assembler's state.
 #[derive(Debug, Clone, Default)]
 pub struct Assembler {
     counts: Counts,
-    t0_us: Option<u64>,
+    t0_us: Option<i128>,
     last_us: Option<u64>,
     attitude: Option<[f64; 3]>,
     alt_m: Option<f64>,
@@ -87,17 +110,33 @@ pub struct Assembler {
     /// (velocity NED, IMU time it arrived at, us)
     global_vel: Option<([f64; 3], u64)>,
     gps_seen: bool,
+    local_seen: bool,
     gnss: Option<[f64; 3]>,
     pitot: Option<f64>,
     diff_seen: bool,
     static_pa: Option<f64>,
     temperature_k: Option<f64>,
     rho: Option<f64>,
+    throws: Option<SurfaceThrows>,
+    /// (demands, throttle, IMU time they arrived at, us)
+    demands: Option<([f64; 3], f64, u64)>,
+    /// Added to the autopilot's IMU time after a clock reset, us.
+    shift_us: i128,
+    last_frame_us: Option<i128>,
+    last_dt_us: i128,
 }
 
 const R_AIR: f64 = 287.053;
 
 impl Assembler {
+    /// An assembler that maps control demands to surfaces with `throws` (none: no controls).
+    pub fn new(throws: Option<SurfaceThrows>) -> Self {
+        Self {
+            throws,
+            ..Self::default()
+        }
+    }
+
     /// What was counted so far.
     pub fn counts(&self) -> Counts {
         self.counts
@@ -152,8 +191,58 @@ impl Assembler {
                     self.pitot = Some(v);
                 }
             }
+            Input::LocalPosition { vel_ned_mps, z_m } => {
+                // the fallback of the fallbacks: only without the global position
+                if self.global_vel.is_none() {
+                    self.local_seen = true;
+                    self.alt_m = Some(-z_m);
+                    if !self.gps_seen {
+                        self.gnss = Some(vel_ned_mps);
+                    }
+                }
+            }
+            Input::Demands { rpy, throttle } => {
+                self.demands = Some((rpy, throttle, self.last_us.unwrap_or(0)));
+            }
         }
         None
+    }
+
+    /// The controls of the latest demand at most 1 s old, with the throws.
+    fn controls(&self) -> Option<Controls> {
+        let th = self.throws?;
+        let (d, throttle, at) = self.demands?;
+        let now = self.last_us.unwrap_or(at);
+        (now.saturating_sub(at) <= DEMAND_MAX_AGE_US).then(|| Controls {
+            aileron_rad: d[0] * th.aileron_rad,
+            elevator_rad: -d[1] * th.elevator_rad,
+            rudder_rad: -d[2] * th.rudder_rad,
+            throttle,
+        })
+    }
+
+    /// The IMU time on the frames' clock (after clock resets), or None (counted) when it
+    /// does not increase.
+    fn frame_time(&mut self, time_us: u64) -> Option<i128> {
+        if let Some(l) = self.last_us {
+            if time_us.saturating_add(CLOCK_RESET_US) < l {
+                self.counts.clock_resets += 1;
+                let last = self.last_frame_us.unwrap_or(i128::from(l) + self.shift_us);
+                self.shift_us = last + self.last_dt_us.max(1) - i128::from(time_us);
+                // (the demand's age is measured on the new clock)
+                self.demands = None;
+                self.global_vel = self.global_vel.map(|(v, _)| (v, time_us));
+            } else if time_us <= l {
+                self.counts.time_not_increasing += 1;
+                return None;
+            }
+        }
+        self.last_us = Some(time_us);
+        let t = i128::from(time_us) + self.shift_us;
+        if let Some(p) = self.last_frame_us {
+            self.last_dt_us = (t - p).clamp(1, 100_000);
+        }
+        Some(t)
     }
 
     /// The vertical velocity of a GLOBAL_POSITION_INT at most 1 s old (by the IMU's clock).
@@ -203,30 +292,27 @@ impl Assembler {
         }
         if let Some(h) = pressure_alt_m {
             let h0 = *self.pressure_alt0_m.get_or_insert(h);
-            if self.global_vel.is_none() {
+            if self.global_vel.is_none() && !self.local_seen {
                 self.alt_m = Some(h - h0);
             }
         }
-        if self.last_us.is_some_and(|l| time_us <= l) {
-            self.counts.time_not_increasing += 1;
-            return None;
-        }
-        self.last_us = Some(time_us);
+        let t_us = self.frame_time(time_us)?;
         let (Some(euler), Some(alt)) = (self.attitude, self.alt_m) else {
             self.counts.before_attitude += 1;
             return None;
         };
-        let t0 = *self.t0_us.get_or_insert(time_us);
+        self.last_frame_us = Some(t_us);
+        let t0 = *self.t0_us.get_or_insert(t_us);
         self.counts.frames += 1;
         Some(SensorFrame {
-            t_s: (time_us - t0) as f64 * 1e-6,
+            t_s: (t_us - t0) as f64 * 1e-6,
             acc_body_mps2: Vector3::from(acc_mps2),
             gyro_body_radps: Vector3::from(gyro_radps),
             euler_rad: euler,
             alt_m: alt,
             gnss_vel_ned_mps: self.gnss.take().map(Vector3::from),
             pitot_mps: self.pitot.take(),
-            controls: None,
+            controls: self.controls(),
             rho_kgm3: self.rho,
         })
     }
@@ -271,6 +357,8 @@ fn finite(input: &Input) -> bool {
             temperature_k,
         } => all(&[abs_pa, diff_pa, temperature_k]),
         Input::VfrAirspeed(v) => v.is_finite(),
+        Input::LocalPosition { vel_ned_mps, z_m } => all(&vel_ned_mps) && z_m.is_finite(),
+        Input::Demands { rpy, throttle } => all(&rpy) && throttle.is_finite(),
     }
 }
 
@@ -374,5 +462,80 @@ mod tests {
         let rho = 100_000.0 / (287.053 * 288.0);
         let v = a.push(imu(30_000)).unwrap().pitot_mps.unwrap();
         assert!((v - (100.0f64 / rho).sqrt()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_clock_reset_goes_on_from_the_last_frame_and_a_late_message_is_refused() {
+        let mut a = Assembler::default();
+        a.push(Input::Attitude([0.0; 3]));
+        a.push(Input::GlobalPosition {
+            vel_ned_mps: [0.0; 3],
+            relative_alt_m: 1.0,
+        });
+        for k in 0..5 {
+            a.push(imu(100_000_000 + k * 10_000)).unwrap();
+        }
+        // 0.5 s back: a late (reordered) message, refused
+        assert!(a.push(imu(99_540_000)).is_none());
+        // the autopilot rebooted: its clock starts again, the frames' time goes on
+        let f = a.push(imu(2_000)).unwrap();
+        assert!((f.t_s - 0.05).abs() < 1e-9, "{}", f.t_s);
+        let g = a.push(imu(12_000)).unwrap();
+        assert!((g.t_s - 0.06).abs() < 1e-9, "{}", g.t_s);
+        // one forged time far ahead, then the real clock again: one reset, time increasing
+        let h = a.push(imu(u64::MAX / 4)).unwrap();
+        let k = a.push(imu(22_000)).unwrap();
+        assert!(k.t_s > h.t_s && h.t_s > g.t_s);
+        let c = a.counts();
+        assert_eq!((c.clock_resets, c.time_not_increasing, c.frames), (2, 1, 9));
+    }
+
+    #[test]
+    fn local_position_is_the_last_fallback_and_demands_become_surfaces() {
+        let throws: SurfaceThrows = "20,25,30".parse().unwrap();
+        let mut a = Assembler::new(Some(throws));
+        a.push(Input::Attitude([0.0; 3]));
+        a.push(Input::LocalPosition {
+            vel_ned_mps: [5.0, 6.0, -0.5],
+            z_m: -30.0,
+        });
+        a.push(Input::Demands {
+            rpy: [0.5, 0.5, -1.0],
+            throttle: 0.6,
+        });
+        let f = a.push(imu(0)).unwrap();
+        assert_eq!(f.alt_m, 30.0);
+        assert_eq!(f.gnss_vel_ned_mps, Some(Vector3::new(5.0, 6.0, -0.5)));
+        let c = f.controls.unwrap();
+        assert!((c.aileron_rad - 10f64.to_radians()).abs() < 1e-12);
+        assert!((c.elevator_rad + 12.5f64.to_radians()).abs() < 1e-12);
+        assert!((c.rudder_rad - 30f64.to_radians()).abs() < 1e-12);
+        assert_eq!(c.throttle, 0.6);
+        // the global position wins over the local one
+        a.push(Input::GlobalPosition {
+            vel_ned_mps: [1.0, 1.0, 0.0],
+            relative_alt_m: 40.0,
+        });
+        a.push(Input::LocalPosition {
+            vel_ned_mps: [5.0, 6.0, -0.5],
+            z_m: -30.0,
+        });
+        let f = a.push(imu(500_000)).unwrap();
+        assert_eq!(f.alt_m, 40.0);
+        assert!(f.controls.is_some());
+        // demands older than 1 s are not put on frames
+        assert!(a.push(imu(1_200_000)).unwrap().controls.is_none());
+        // without throws, no controls
+        let mut b = Assembler::default();
+        b.push(Input::Attitude([0.0; 3]));
+        b.push(Input::LocalPosition {
+            vel_ned_mps: [0.0; 3],
+            z_m: 0.0,
+        });
+        b.push(Input::Demands {
+            rpy: [0.5; 3],
+            throttle: 0.5,
+        });
+        assert!(b.push(imu(0)).unwrap().controls.is_none());
     }
 }

@@ -1,7 +1,7 @@
 //! The MAVLink link: addresses, the receiving thread, message conversion and rates.
 
 use super::assemble::{Assembler, Input};
-use airdata::aplog::euler_from_quaternion;
+use airdata::aplog::{euler_from_quaternion, ServoMap, SurfaceThrows};
 use airdata::estimators::SensorFrame;
 use mavlink::dialects::ardupilotmega::{self as mav, MavMessage};
 use mavlink::error::MessageReadError;
@@ -114,15 +114,16 @@ impl Drop for LiveFeed {
     }
 }
 
-/// Opens the link and starts its thread.
-pub fn open(link: &Link) -> Result<LiveFeed, LinkError> {
+/// Opens the link and starts its thread; with `throws`, the autopilot's control demands
+/// become the frames' surfaces.
+pub fn open(link: &Link, throws: Option<SurfaceThrows>) -> Result<LiveFeed, LinkError> {
     let conn = connect(link).map_err(|e| LinkError::Open(link.to_string(), e))?;
     let (tx, rx) = mpsc::channel(FRAME_QUEUE);
     let stop = Arc::new(AtomicBool::new(false));
     let (l, s) = (link.clone(), stop.clone());
     std::thread::Builder::new()
         .name("mavlink".into())
-        .spawn(move || Receiver::new(l, tx, s).run(conn))
+        .spawn(move || Receiver::new(l, tx, s, throws).run(conn))
         .map_err(|e| LinkError::Open(link.to_string(), e))?;
     Ok(LiveFeed { frames: rx, stop })
 }
@@ -141,6 +142,32 @@ const WANTED: [(u32, &str, f64); 6] = [
     (mav::VFR_HUD_DATA::ID, "VFR_HUD", 10.0),
 ];
 
+/// The control message asked for (when throws are given): ArduPilot's servo outputs, or
+/// the others' (PX4's) actuator control targets.
+const CONTROLS_ARDUPILOT: (u32, &str, f64) =
+    (mav::SERVO_OUTPUT_RAW_DATA::ID, "SERVO_OUTPUT_RAW", 10.0);
+const CONTROLS_OTHER: (u32, &str, f64) = (
+    mav::ACTUATOR_CONTROL_TARGET_DATA::ID,
+    "ACTUATOR_CONTROL_TARGET",
+    10.0,
+);
+
+/// The servo parameters asked for (ArduPilot): `SERVOn_` of these, n = 1 to 16.
+const SERVO_PARAMS: [&str; 5] = ["FUNCTION", "MIN", "MAX", "TRIM", "REVERSED"];
+const SERVO_CHANNELS: usize = 16;
+
+/// IMU messages by preference: a better one replaces a worse one when it comes.
+const IMU_RANK: [&str; 3] = ["RAW_IMU", "SCALED_IMU", "HIGHRES_IMU"];
+
+/// The autopilot followed: the first that sent a heartbeat.
+#[derive(Debug, Clone, Copy)]
+struct Target {
+    system: u32,
+    component: u8,
+    ardupilot: bool,
+    vtol: bool,
+}
+
 /// The receiving thread's state.
 struct Receiver {
     link: Link,
@@ -155,7 +182,15 @@ struct Receiver {
     dropped_frames: u64,
     imu_kind: Option<&'static str>,
     other_imu: u64,
-    target: Option<(u8, u8)>,
+    /// Messages of other systems than the target's, and RAW_IMU of non-ArduPilots.
+    other_system: u64,
+    raw_imu_ignored: u64,
+    target: Option<Target>,
+    throws: Option<SurfaceThrows>,
+    /// The servo parameters received (only those asked for), and their map once complete.
+    servo_params: BTreeMap<String, f64>,
+    servo_map: Option<ServoMap>,
+    servo_map_error: Option<String>,
     last_request: Option<Instant>,
     last_report: Instant,
     last_rx: Instant,
@@ -163,13 +198,18 @@ struct Receiver {
 }
 
 impl Receiver {
-    fn new(link: Link, tx: mpsc::Sender<SensorFrame>, stop: Arc<AtomicBool>) -> Self {
+    fn new(
+        link: Link,
+        tx: mpsc::Sender<SensorFrame>,
+        stop: Arc<AtomicBool>,
+        throws: Option<SurfaceThrows>,
+    ) -> Self {
         let now = Instant::now();
         Self {
             link,
             tx,
             stop,
-            asm: Assembler::default(),
+            asm: Assembler::new(throws),
             window: BTreeMap::new(),
             total: BTreeMap::new(),
             parse_errors: 0,
@@ -177,7 +217,13 @@ impl Receiver {
             dropped_frames: 0,
             imu_kind: None,
             other_imu: 0,
+            other_system: 0,
+            raw_imu_ignored: 0,
             target: None,
+            throws,
+            servo_params: BTreeMap::new(),
+            servo_map: None,
+            servo_map_error: None,
             last_request: None,
             last_report: now,
             last_rx: now,
@@ -187,11 +233,19 @@ impl Receiver {
 
     fn run(mut self, mut conn: Connection<MavMessage>) {
         tracing::info!("mavlink: listening on {}", self.link);
+        // a serial port's blocking read retries its timeouts for ever inside the crate: poll
+        let serial = matches!(self.link, Link::Serial { .. });
         while !self.stop.load(Ordering::Relaxed) && !self.tx.is_closed() {
-            match conn.recv() {
+            let got = if serial { conn.try_recv() } else { conn.recv() };
+            match got {
                 Ok((h, msg)) => self.message(&conn, h, msg),
                 Err(MessageReadError::Io(e))
-                    if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) => {}
+                    if matches!(e.kind(), ErrorKind::WouldBlock | ErrorKind::TimedOut) =>
+                {
+                    if serial {
+                        std::thread::sleep(Duration::from_millis(2));
+                    }
+                }
                 // on UDP a read error is one datagram's (an empty one reads as the end of
                 // the stream): counted, the socket stays
                 Err(MessageReadError::Io(e)) if !matches!(self.link, Link::Tcp(_)) => {
@@ -232,6 +286,11 @@ impl Receiver {
     }
 
     fn message(&mut self, conn: &Connection<MavMessage>, h: MavHeader, msg: MavMessage) {
+        // (MAVLink on a link is unauthenticated: only the autopilot followed is listened to)
+        if self.target.is_some_and(|t| t.system != h.system_id) {
+            self.other_system += 1;
+            return;
+        }
         self.last_rx = Instant::now();
         if self.lost {
             self.lost = false;
@@ -242,11 +301,10 @@ impl Receiver {
         if self.total.len() < 1024 || self.total.contains_key(&name) {
             *self.total.entry(name).or_default() += 1;
         }
-        if let MavMessage::HEARTBEAT(hb) = &msg {
-            if self.target.is_none() && hb.autopilot != mav::MavAutopilot::MAV_AUTOPILOT_INVALID {
-                self.target = Some((h.system_id.min(255) as u8, h.component_id));
-                self.request_rates(conn, true);
-            }
+        match &msg {
+            MavMessage::HEARTBEAT(hb) if self.target.is_none() => self.follow(conn, h, hb),
+            MavMessage::PARAM_VALUE(p) => self.servo_param(p),
+            _ => {}
         }
         for input in self.inputs(&msg) {
             let Some(frame) = self.asm.push(input) else {
@@ -261,21 +319,139 @@ impl Receiver {
             .is_some_and(|t| t.elapsed().as_secs_f64() > REQUEST_S)
         {
             self.request_rates(conn, false);
+            self.request_servo_params(conn);
+        }
+    }
+
+    /// The first autopilot's heartbeat: it is the one followed; its rates are asked for
+    /// (and ArduPilot's servo parameters, when throws are given).
+    fn follow(&mut self, conn: &Connection<MavMessage>, h: MavHeader, hb: &mav::HEARTBEAT_DATA) {
+        use mav::MavType as T;
+        if hb.autopilot == mav::MavAutopilot::MAV_AUTOPILOT_INVALID {
+            return;
+        }
+        let vtol = matches!(
+            hb.mavtype,
+            T::MAV_TYPE_VTOL_TAILSITTER_DUOROTOR
+                | T::MAV_TYPE_VTOL_TAILSITTER_QUADROTOR
+                | T::MAV_TYPE_VTOL_TILTROTOR
+                | T::MAV_TYPE_VTOL_FIXEDROTOR
+                | T::MAV_TYPE_VTOL_TAILSITTER
+                | T::MAV_TYPE_VTOL_TILTWING
+        );
+        let ardupilot = hb.autopilot == mav::MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA;
+        self.target = Some(Target {
+            system: h.system_id,
+            component: h.component_id,
+            ardupilot,
+            vtol,
+        });
+        tracing::info!(
+            "mavlink {}: following system {} ({:?}, {:?})",
+            self.link,
+            h.system_id,
+            hb.autopilot,
+            hb.mavtype
+        );
+        self.request_rates(conn, true);
+        self.request_servo_params(conn);
+    }
+
+    /// Asks for the servo parameters not received yet (ArduPilot, throws given, no map).
+    fn request_servo_params(&mut self, conn: &Connection<MavMessage>) {
+        let Some(t) = self.target.filter(|t| t.ardupilot) else {
+            return;
+        };
+        if self.throws.is_none() || self.servo_map.is_some() {
+            return;
+        }
+        if !self.servo_params.is_empty() {
+            self.map_servos();
+            if self.servo_map.is_some() {
+                return;
+            }
+        }
+        for n in 1..=SERVO_CHANNELS {
+            for p in SERVO_PARAMS {
+                let name = format!("SERVO{n}_{p}");
+                if self.servo_params.contains_key(&name) {
+                    continue;
+                }
+                let req = MavMessage::PARAM_REQUEST_READ(mav::PARAM_REQUEST_READ_DATA {
+                    param_index: -1,
+                    target_system: t.system.min(255) as u8,
+                    target_component: t.component,
+                    param_id: name.as_str().into(),
+                });
+                if let Err(e) = conn.send(&me(), &req) {
+                    tracing::warn!("mavlink: parameter request for {name} not sent: {e}");
+                    return;
+                }
+            }
+        }
+    }
+
+    /// Keeps a servo parameter asked for (others are not kept: the map stays bounded);
+    /// when every one is in, the servo map is made, or why not is logged.
+    fn servo_param(&mut self, p: &mav::PARAM_VALUE_DATA) {
+        let Ok(name) = p.param_id.to_str() else {
+            return;
+        };
+        let name = name.trim_end_matches('\0');
+        let asked = name
+            .strip_prefix("SERVO")
+            .and_then(|r| r.split_once('_'))
+            .is_some_and(|(n, what)| {
+                n.parse::<usize>()
+                    .is_ok_and(|n| (1..=SERVO_CHANNELS).contains(&n))
+                    && SERVO_PARAMS.contains(&what)
+            });
+        if !asked || self.servo_map.is_some() || !p.param_value.is_finite() {
+            return;
+        }
+        self.servo_params
+            .insert(name.to_string(), f64::from(p.param_value));
+        if self.servo_params.len() == SERVO_CHANNELS * SERVO_PARAMS.len() {
+            self.map_servos();
+        }
+    }
+
+    /// The servo map from the parameters received: when all are in, or at the next request
+    /// with those that came (an autopilot with fewer channels does not answer for the rest).
+    fn map_servos(&mut self) {
+        match ServoMap::from_params(&self.servo_params) {
+            Ok(m) => {
+                tracing::info!(
+                    "mavlink {}: servo channels {:?} mapped",
+                    self.link,
+                    m.channels()
+                );
+                self.servo_map = Some(m);
+            }
+            Err(why) if self.servo_map_error.as_deref() != Some(why.as_str()) => {
+                tracing::warn!("mavlink {}: servo outputs not mapped: {why}", self.link);
+                self.servo_map_error = Some(why);
+            }
+            Err(_) => {}
         }
     }
 
     /// Asks for every wanted message (all of them, or those below half their rate).
     fn request_rates(&mut self, conn: &Connection<MavMessage>, all: bool) {
-        let Some((system, component)) = self.target else {
+        let Some(target) = self.target else {
             return;
         };
+        let (system, component) = (target.system.min(255) as u8, target.component);
         let window_s = self.last_report.elapsed().as_secs_f64().max(1e-3);
-        let me = MavHeader {
-            system_id: 255,
-            component_id: 190,
-            sequence: 0,
+        let controls = match target.ardupilot {
+            true => CONTROLS_ARDUPILOT,
+            false => CONTROLS_OTHER,
         };
-        for (id, name, hz) in WANTED {
+        let wanted = WANTED
+            .iter()
+            .copied()
+            .chain(self.throws.is_some().then_some(controls));
+        for (id, name, hz) in wanted {
             let rate = *self.window.get(name).unwrap_or(&0) as f64 / window_s;
             if !all && rate >= 0.5 * hz {
                 continue;
@@ -288,7 +464,7 @@ impl Receiver {
                 param2: (1e6 / hz) as f32,
                 ..Default::default()
             });
-            if let Err(e) = conn.send(&me, &cmd) {
+            if let Err(e) = conn.send(&me(), &cmd) {
                 tracing::warn!("mavlink: rate request for {name} not sent: {e}");
             }
         }
@@ -317,10 +493,15 @@ impl Receiver {
         let c = self.asm.counts();
         tracing::info!(
             "mavlink {}: {}; frames {} (not made: {} before attitude, {} time not increasing, \
-             {} not finite; {} GNSS without 3-D fix, {} without vertical velocity; {} other IMU), {} not parsed, {} read errors, \
-             {} dropped (node behind)",
+             {} not finite; {} GNSS without 3-D fix, {} without vertical velocity; {} other IMU, \
+             {} RAW_IMU of a non-ArduPilot; {} clock resets), {} of other systems ignored, \
+             {} not parsed, {} read errors, {} dropped (node behind)",
             self.link,
-            if rates.is_empty() { "nothing received".to_string() } else { rates.join(", ") },
+            if rates.is_empty() {
+                "nothing received".to_string()
+            } else {
+                rates.join(", ")
+            },
             c.frames,
             c.before_attitude,
             c.time_not_increasing,
@@ -328,6 +509,9 @@ impl Receiver {
             c.no_fix,
             c.no_vertical,
             self.other_imu,
+            self.raw_imu_ignored,
+            c.clock_resets,
+            self.other_system,
             self.parse_errors,
             self.io_errors,
             self.dropped_frames,
@@ -336,20 +520,85 @@ impl Receiver {
         self.last_report = Instant::now();
     }
 
-    /// The assembler's inputs of one message (one IMU kind only: the first that came).
+    /// The assembler's inputs of one message: one IMU kind (the best that came: HIGHRES,
+    /// else SCALED, else ArduPilot's RAW_IMU), the controls through the servo map or the
+    /// fixed-wing control group.
     fn inputs(&mut self, msg: &MavMessage) -> Vec<Input> {
-        let imu_kind = match msg {
-            MavMessage::HIGHRES_IMU(_) => Some("HIGHRES_IMU"),
-            MavMessage::SCALED_IMU(_) => Some("SCALED_IMU"),
-            _ => None,
-        };
-        if let Some(k) = imu_kind {
-            if *self.imu_kind.get_or_insert(k) != k {
-                self.other_imu += 1;
+        let ardupilot = self.target.is_some_and(|t| t.ardupilot);
+        match msg {
+            MavMessage::RAW_IMU(_) if !ardupilot => {
+                // (its units are the sensor's, but ArduPilot's are SCALED_IMU's)
+                self.raw_imu_ignored += 1;
                 return Vec::new();
+            }
+            MavMessage::SERVO_OUTPUT_RAW(d) => return self.servo_demands(d),
+            MavMessage::ACTUATOR_CONTROL_TARGET(d) => {
+                let group = u8::from(self.target.is_some_and(|t| t.vtol));
+                if d.group_mlx != group {
+                    return Vec::new();
+                }
+                let c = d.controls.map(f64::from);
+                return vec![Input::Demands {
+                    rpy: [c[0], c[1], c[2]],
+                    throttle: c[3],
+                }];
+            }
+            _ => {}
+        }
+        let kind = msg.message_name();
+        if let Some(rank) = IMU_RANK.iter().position(|k| *k == kind) {
+            let current = self
+                .imu_kind
+                .and_then(|k| IMU_RANK.iter().position(|r| *r == k));
+            match current {
+                Some(c) if rank < c => {
+                    self.other_imu += 1;
+                    return Vec::new();
+                }
+                Some(c) if rank > c => {
+                    tracing::info!("mavlink {}: IMU from {kind} now", self.link);
+                    self.imu_kind = Some(IMU_RANK[rank]);
+                }
+                Some(_) => {}
+                None => self.imu_kind = Some(IMU_RANK[rank]),
             }
         }
         convert(msg)
+    }
+
+    /// The demands of ArduPilot's servo outputs (port 0: channels 1-8, port 1: 9-16), once
+    /// the servo map is known.
+    fn servo_demands(&self, d: &mav::SERVO_OUTPUT_RAW_DATA) -> Vec<Input> {
+        let Some(map) = self.servo_map else {
+            return Vec::new();
+        };
+        let raw = [
+            d.servo1_raw,
+            d.servo2_raw,
+            d.servo3_raw,
+            d.servo4_raw,
+            d.servo5_raw,
+            d.servo6_raw,
+            d.servo7_raw,
+            d.servo8_raw,
+        ];
+        let first = 1 + 8 * usize::from(d.port);
+        let pwm = |n: usize| {
+            let i = n.checked_sub(first).filter(|i| *i < 8)?;
+            Some(f64::from(raw[i])).filter(|p| *p > 0.0)
+        };
+        map.demands(pwm)
+            .map(|(rpy, throttle)| vec![Input::Demands { rpy, throttle }])
+            .unwrap_or_default()
+    }
+}
+
+/// This end's MAVLink identity: a ground station.
+fn me() -> MavHeader {
+    MavHeader {
+        system_id: 255,
+        component_id: 190,
+        sequence: 0,
     }
 }
 
@@ -374,14 +623,20 @@ pub fn convert(msg: &MavMessage) -> Vec<Input> {
                 pressure_alt_m: has(11).then(|| f(d.pressure_alt)),
             }]
         }
-        MavMessage::SCALED_IMU(d) => vec![Input::Imu {
-            time_us: u64::from(d.time_boot_ms) * 1000,
-            acc_mps2: [d.xacc, d.yacc, d.zacc].map(|a| f64::from(a) * 1e-3 * G0),
-            gyro_radps: [d.xgyro, d.ygyro, d.zgyro].map(|g| f64::from(g) * 1e-3),
-            abs_pressure_pa: None,
-            diff_pressure_pa: None,
-            temperature_k: None,
-            pressure_alt_m: None,
+        MavMessage::SCALED_IMU(d) => vec![scaled_imu(
+            u64::from(d.time_boot_ms) * 1000,
+            [d.xacc, d.yacc, d.zacc],
+            [d.xgyro, d.ygyro, d.zgyro],
+        )],
+        // ArduPilot's: milli-g and milli-rad/s, as SCALED_IMU (the caller checks whose)
+        MavMessage::RAW_IMU(d) => vec![scaled_imu(
+            d.time_usec,
+            [d.xacc, d.yacc, d.zacc],
+            [d.xgyro, d.ygyro, d.zgyro],
+        )],
+        MavMessage::LOCAL_POSITION_NED(d) => vec![Input::LocalPosition {
+            vel_ned_mps: [f(d.vx), f(d.vy), f(d.vz)],
+            z_m: f(d.z),
         }],
         MavMessage::ATTITUDE(d) => vec![Input::Attitude([f(d.roll), f(d.pitch), f(d.yaw)])],
         MavMessage::ATTITUDE_QUATERNION(d) => {
@@ -413,5 +668,18 @@ pub fn convert(msg: &MavMessage) -> Vec<Input> {
         }],
         MavMessage::VFR_HUD(d) => vec![Input::VfrAirspeed(f(d.airspeed))],
         _ => Vec::new(),
+    }
+}
+
+/// An IMU sample in milli-g and milli-rad/s.
+fn scaled_imu(time_us: u64, acc_mg: [i16; 3], gyro_mradps: [i16; 3]) -> Input {
+    Input::Imu {
+        time_us,
+        acc_mps2: acc_mg.map(|a| f64::from(a) * 1e-3 * G0),
+        gyro_radps: gyro_mradps.map(|g| f64::from(g) * 1e-3),
+        abs_pressure_pa: None,
+        diff_pressure_pa: None,
+        temperature_k: None,
+        pressure_alt_m: None,
     }
 }

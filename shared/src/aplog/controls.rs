@@ -76,53 +76,92 @@ impl Servo {
     }
 }
 
-/// Demands (roll, pitch, yaw: -1 to 1, positive right wing down, nose up, nose right) and
-/// throttle (0 to 1) from the `RCOU` servo outputs and the `SERVOn_` parameters. An error
-/// says why not: a channel missing, a mixed surface.
+/// The servo channels (1-based) of the aileron, elevator, throttle and (if any) rudder, with
+/// their parameters.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ServoMap {
+    aileron: (usize, Servo),
+    elevator: (usize, Servo),
+    throttle: (usize, Servo),
+    rudder: Option<(usize, Servo)>,
+}
+
+impl ServoMap {
+    /// From the `SERVOn_` parameters (channels 1 to 32); an error says why not: a channel
+    /// missing, a mixed surface.
+    pub fn from_params(params: &BTreeMap<String, f64>) -> Result<Self, String> {
+        let servos: Vec<(usize, Servo)> = (1..=32)
+            .filter_map(|n| Some((n, Servo::from_params(params, n)?)))
+            .collect();
+        if let Some((n, s)) = servos
+            .iter()
+            .find(|(_, s)| MIXED.iter().any(|m| m.0 == s.function))
+        {
+            let kind = MIXED.iter().find(|m| m.0 == s.function).map_or("", |m| m.1);
+            return Err(format!(
+                "servo {n} is a {kind} (SERVO{n}_FUNCTION {}): mixed surfaces are not unmixed",
+                s.function
+            ));
+        }
+        let find = |f: u32| servos.iter().find(|(_, s)| s.function == f).copied();
+        let need = |f: u32, what: &str| {
+            find(f).ok_or_else(|| format!("no {what} servo (SERVOn_FUNCTION {f} with its range)"))
+        };
+        Ok(Self {
+            aileron: need(AILERON, "aileron")?,
+            elevator: need(ELEVATOR, "elevator")?,
+            throttle: need(THROTTLE, "throttle")?,
+            rudder: find(RUDDER),
+        })
+    }
+
+    /// The channels it reads, 1-based.
+    pub fn channels(&self) -> Vec<usize> {
+        let mut c = vec![self.aileron.0, self.elevator.0, self.throttle.0];
+        c.extend(self.rudder.map(|r| r.0));
+        c
+    }
+
+    /// Demands (roll, pitch, yaw: -1 to 1, positive right wing down, nose up, nose right)
+    /// and throttle (0 to 1) from the pulse widths `pwm(channel)`, µs; None if one is
+    /// missing.
+    pub fn demands(&self, pwm: impl Fn(usize) -> Option<f64>) -> Option<([f64; 3], f64)> {
+        let angle = |c: (usize, Servo)| pwm(c.0).map(|p| c.1.angle(p));
+        let yaw = match self.rudder {
+            Some(r) => angle(r)?,
+            None => 0.0,
+        };
+        let thr = pwm(self.throttle.0).map(|p| self.throttle.1.range(p))?;
+        Some(([angle(self.aileron)?, angle(self.elevator)?, yaw], thr))
+    }
+}
+
+/// Demands and throttle ([`ServoMap::demands`]) of every `RCOU` sample; an error says why
+/// not (see [`ServoMap::from_params`], or a channel the log lacks).
 pub fn servo_demands(
     params: &BTreeMap<String, f64>,
     rcou: &Series,
 ) -> Result<(Samples<3>, Samples<1>), String> {
-    let servos: Vec<(usize, Servo)> = (1..=32)
-        .filter_map(|n| Some((n, Servo::from_params(params, n)?)))
-        .collect();
-    if let Some((n, s)) = servos
-        .iter()
-        .find(|(_, s)| MIXED.iter().any(|m| m.0 == s.function))
-    {
-        let kind = MIXED.iter().find(|m| m.0 == s.function).map_or("", |m| m.1);
-        return Err(format!(
-            "servo {n} is a {kind} (SERVO{n}_FUNCTION {}): mixed surfaces are not unmixed",
-            s.function
-        ));
-    }
-    let channel = |f: u32| -> Option<(&[f64], Servo)> {
-        let (n, s) = servos.iter().find(|(_, s)| s.function == f)?;
-        Some((rcou.field(&format!("C{n}"))?, *s))
-    };
-    let need = |f: u32, what: &str| {
-        channel(f).ok_or_else(|| {
-            format!("no {what} servo (SERVOn_FUNCTION {f} with its range and an RCOU channel)")
+    let map = ServoMap::from_params(params)?;
+    let cols: Vec<(usize, &[f64])> = map
+        .channels()
+        .into_iter()
+        .map(|n| {
+            let c = rcou.field(&format!("C{n}"));
+            c.map(|c| (n, c)).ok_or(format!("RCOU has no channel C{n}"))
         })
-    };
-    let (ail, ele, thr) = (
-        need(AILERON, "aileron")?,
-        need(ELEVATOR, "elevator")?,
-        need(THROTTLE, "throttle")?,
-    );
-    let rud = channel(RUDDER);
+        .collect::<Result<_, _>>()?;
     let mut demands = Samples::<3>::with_capacity(rcou.len());
     let mut throttle = Samples::<1>::with_capacity(rcou.len());
     for (i, &t) in rcou.t_us.iter().enumerate() {
-        let at = |c: (&[f64], Servo), range: bool| {
-            c.0.get(i).map_or(
-                f64::NAN,
-                |&p| if range { c.1.range(p) } else { c.1.angle(p) },
-            )
+        let pwm = |n: usize| {
+            cols.iter()
+                .find(|c| c.0 == n)
+                .and_then(|c| c.1.get(i).copied())
         };
-        let yaw = rud.map_or(0.0, |r| at(r, false));
-        demands.push((t, [at(ail, false), at(ele, false), yaw]));
-        throttle.push((t, [at(thr, true)]));
+        let (d, thr) = map.demands(pwm).unwrap_or(([f64::NAN; 3], f64::NAN));
+        demands.push((t, d));
+        throttle.push((t, [thr]));
     }
     Ok((demands, throttle))
 }

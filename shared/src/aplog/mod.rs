@@ -24,7 +24,7 @@ mod tests;
 
 use std::collections::BTreeMap;
 
-pub use controls::{servo_demands, Servo};
+pub use controls::{servo_demands, Servo, ServoMap};
 pub use rows::{euler_from_quaternion, Mapped, RowBuilder};
 
 /// The largest log file read, bytes: the whole file is held in memory while decoding.
