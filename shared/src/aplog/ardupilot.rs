@@ -57,11 +57,49 @@ pub fn read(bytes: &[u8], label: &str, options: MapOptions) -> Result<Mapped, Ap
     finish(FORMAT, b, warnings, options, &source)
 }
 
+/// The units the mapping takes its fields in (ArduPilot's unit characters): a log whose
+/// FMTU declares another unit for one of them is not mapped (it would be a guess).
+const UNITS: [(&str, &[&str], &[char], &str); 10] = [
+    ("IMU", &["AccX", "AccY", "AccZ"], &['o'], "m/s/s"),
+    ("IMU", &["GyrX", "GyrY", "GyrZ"], &['E'], "rad/s"),
+    ("ATT", &["Roll", "Pitch"], &['d'], "degrees"),
+    ("ATT", &["Yaw"], &['d', 'h'], "degrees"),
+    ("GPS", &["Spd", "VZ"], &['n'], "m/s"),
+    ("GPS", &["GCrs"], &['d', 'h'], "degrees"),
+    ("BARO", &["Alt"], &['m'], "m"),
+    ("BARO", &["Press"], &['P'], "Pa"),
+    ("ARSP", &["Airspeed"], &['n'], "m/s"),
+    ("ARSP", &["Temp"], &['O'], "degrees Celsius"),
+];
+
+/// Checks the FMTU units of the mapped fields (none declared, or no unit: taken as expected).
+fn check_units(d: &Decoded) -> Result<(), AplogError> {
+    for (msg, fields, ok, name) in UNITS {
+        for f in fields {
+            let Some(&u) = d.units.get(msg).and_then(|u| u.get(*f)) else {
+                continue;
+            };
+            if u != '-' && !ok.contains(&u) {
+                return Err(AplogError::Mapping {
+                    format: FORMAT,
+                    what: format!(
+                        "{msg}.{f} is in unit '{u}' by the log's FMTU; the mapping takes {name} \
+                         ('{}'): not mapped",
+                        ok[0]
+                    ),
+                });
+            }
+        }
+    }
+    Ok(())
+}
+
 fn builder(d: &Decoded, warnings: &mut Vec<String>) -> Result<RowBuilder, AplogError> {
     let missing = |what: &str| AplogError::Mapping {
         format: FORMAT,
         what: what.to_string(),
     };
+    check_units(d)?;
     let imu = samples(
         d.get("IMU", 0),
         ["AccX", "AccY", "AccZ", "GyrX", "GyrY", "GyrZ"],

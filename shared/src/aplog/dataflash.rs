@@ -9,6 +9,9 @@
 //! double to the decimal, `x * 0.01` is not always. Times are the `TimeUS` column (or `TimeMS`), microseconds; the
 //! instance of a message is its `I` column (or `C`, the EKF core), else 0.
 //!
+//! `FMTU` messages (newer logs) give each field's unit: kept in [`Decoded::units`] so that
+//! the mapping can check them.
+//!
 //! Hostile input: bytes that are not a message header are skipped up to the next header and
 //! counted; an FMT whose length does not match its format makes its messages skipped (by
 //! their length) and counted; a partial last message is counted.
@@ -161,6 +164,7 @@ pub fn decode(bytes: &[u8], want: &Want) -> Result<Decoded, AplogError> {
     let mut out = Decoded::default();
     let mut skipped = Skipped::default();
     let mut dropped_keys = 0;
+    let mut fmtu: BTreeMap<u8, String> = BTreeMap::new();
     let mut pos = 0;
     while pos + 3 <= bytes.len() {
         if bytes[pos..pos + 2] != HEAD {
@@ -201,6 +205,11 @@ pub fn decode(bytes: &[u8], want: &Want) -> Result<Decoded, AplogError> {
             }
         } else {
             let t = t.clone();
+            if t.name == "FMTU" && fmtu.len() < 256 {
+                if let (Some(ty), Some(u)) = (t.value(p, "FmtType"), t.string(p, "UnitIds")) {
+                    fmtu.insert(ty.clamp(0.0, 255.0) as u8, u);
+                }
+            }
             if let Err(what) = take(&t, p, want, &mut out, &mut dropped_keys) {
                 skipped.add(what, 1);
             }
@@ -208,8 +217,26 @@ pub fn decode(bytes: &[u8], want: &Want) -> Result<Decoded, AplogError> {
         pos = end;
     }
     skipped.add("info or parameter entries beyond the limit", dropped_keys);
+    out.units = units(&types, &fmtu);
     out.warnings = skipped.into_warnings(FORMAT);
     Ok(out)
+}
+
+/// The units of each message's fields: its FMTU's unit characters, column by column.
+fn units(
+    types: &BTreeMap<u8, Type>,
+    fmtu: &BTreeMap<u8, String>,
+) -> BTreeMap<String, BTreeMap<String, char>> {
+    fmtu.iter()
+        .filter_map(|(ty, ids)| {
+            let t = types.get(ty)?;
+            let cols = t.cols.iter().zip(ids.chars());
+            Some((
+                t.name.clone(),
+                cols.map(|((_, _, n), u)| (n.clone(), u)).collect(),
+            ))
+        })
+        .collect()
 }
 
 fn find_head(bytes: &[u8], from: usize) -> usize {

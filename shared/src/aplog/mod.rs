@@ -201,6 +201,9 @@ pub struct Decoded {
     pub info: BTreeMap<String, String>,
     /// Parameters (their last value).
     pub params: BTreeMap<String, f64>,
+    /// DataFlash: each message's field units as its FMTU declares them (ArduPilot's unit
+    /// characters, e.g. `o` m/s/s, `E` rad/s, `d` degrees), by message name and field.
+    pub units: BTreeMap<String, BTreeMap<String, char>>,
     /// Everything not read or read only in part, one line per kind with its count.
     pub warnings: Vec<String>,
 }

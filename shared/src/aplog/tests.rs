@@ -326,3 +326,69 @@ fn servo_outputs_invert_ardupilots_pulse_mapping() {
         .unwrap_err()
         .contains("no elevator servo"));
 }
+
+/// A DataFlash log of IMU, ATT and BARO messages whose FMTU gives the IMU's units `imu`.
+fn dataflash_with_units(imu: &str) -> Vec<u8> {
+    let mut f = df_fmt(0x80, 89, "FMT", "BBnNZ", "Type,Length,Name,Format,Columns");
+    f.extend(df_fmt(
+        20,
+        3 + 8 + 24,
+        "IMU",
+        "Qffffff",
+        "TimeUS,AccX,AccY,AccZ,GyrX,GyrY,GyrZ",
+    ));
+    f.extend(df_fmt(
+        21,
+        3 + 8 + 12,
+        "ATT",
+        "Qfff",
+        "TimeUS,Roll,Pitch,Yaw",
+    ));
+    f.extend(df_fmt(22, 3 + 8 + 8, "BARO", "Qff", "TimeUS,Alt,Press"));
+    f.extend(df_fmt(
+        23,
+        3 + 8 + 1 + 32,
+        "FMTU",
+        "QBNN",
+        "TimeUS,FmtType,UnitIds,MultIds",
+    ));
+    let fmtu = |ty: u8, units: &str| {
+        let mut p = 0u64.to_le_bytes().to_vec();
+        p.push(ty);
+        for s in [units, ""] {
+            let mut v = s.as_bytes().to_vec();
+            v.resize(16, 0);
+            p.extend(v);
+        }
+        df(23, &p)
+    };
+    f.extend(fmtu(20, imu));
+    f.extend(fmtu(21, "sddh"));
+    f.extend(fmtu(22, "smP"));
+    let floats = |t: u64, v: &[f32]| {
+        let mut p = t.to_le_bytes().to_vec();
+        v.iter().for_each(|x| p.extend(x.to_le_bytes()));
+        p
+    };
+    f.extend(df(21, &floats(1000, &[1.0, 2.0, 3.0])));
+    f.extend(df(22, &floats(1000, &[10.0, 95_000.0])));
+    for t in [2000, 3000] {
+        f.extend(df(20, &floats(t, &[0.0, 0.0, -9.8, 0.1, 0.0, 0.0])));
+    }
+    f
+}
+
+#[test]
+fn dataflash_units_are_checked_against_the_mapping() {
+    let good = dataflash_with_units("soooEEE");
+    let d = dataflash::decode(&good, &Want::default()).unwrap();
+    assert_eq!(d.units["IMU"]["GyrZ"], 'E');
+    assert_eq!(d.units["ATT"]["Yaw"], 'h');
+    let m = ardupilot::read(&good, "units", MapOptions::default()).unwrap();
+    assert_eq!(m.rows.len(), 2);
+    assert!((m.rows[0].euler_rad[0] - 1f64.to_radians()).abs() < 1e-12);
+    // gyros declared in degrees per second: refused, not guessed
+    let bad = dataflash_with_units("soookkk");
+    let e = ardupilot::read(&bad, "units", MapOptions::default()).unwrap_err();
+    assert!(e.to_string().contains("IMU.GyrX is in unit 'k'"), "{e}");
+}
