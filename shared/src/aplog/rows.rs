@@ -44,10 +44,11 @@ pub struct RowBuilder {
 /// Surface deflections (Beard & McLain's signs: a positive elevator pitches the nose down,
 /// a positive rudder yaws it left) of demands in the autopilot's convention.
 fn surfaces(d: [f64; 3], t: &super::SurfaceThrows) -> [f64; 3] {
+    // (+ 0.0: a zero demand is 0, not -0, in a CSV)
     [
-        d[0] * t.aileron_rad,
-        -d[1] * t.elevator_rad,
-        -d[2] * t.rudder_rad,
+        d[0] * t.aileron_rad + 0.0,
+        -d[1] * t.elevator_rad + 0.0,
+        -d[2] * t.rudder_rad + 0.0,
     ]
 }
 
