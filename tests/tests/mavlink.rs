@@ -238,7 +238,9 @@ fn fake_autopilot(port: u16, frames: Vec<SensorFrame>) -> std::thread::JoinHandl
         // a GNSS receiver without a fix yet (counted, not used)
         let no_fix = MavMessage::GPS_RAW_INT(mav::GPS_RAW_INT_DATA::default());
         conn.send(&me, &no_fix).unwrap();
-        std::thread::sleep(Duration::from_millis(200));
+        // (time for the node to ask for the 80 servo parameters, in batches of 16 every
+        // 0.25 s or at its next read timeout of 0.2 s: about 2 s)
+        std::thread::sleep(Duration::from_millis(3000));
         let mut v_held = nalgebra::Vector3::zeros();
         for (k, f) in frames.iter().enumerate() {
             if k == frames.len() / 2 {
@@ -284,6 +286,13 @@ async fn frames_from_a_mavlink_autopilot_are_the_flight_through_a_silence() {
     let requests = fake.join().unwrap();
     // every frame, through the silence, none dropped
     assert_eq!(got.len(), flown.len());
+    let with = got.iter().filter(|g| g.controls.is_some()).count();
+    let first = got.iter().position(|g| g.controls.is_some());
+    assert_eq!(
+        with,
+        got.len(),
+        "frames with controls; the first at {first:?}"
+    );
     let t0 = flown[0].t_s;
     for (g, f) in got.iter().zip(&flown) {
         let at = f.t_s;

@@ -23,8 +23,9 @@
 //!
 //! Values that are not finite, IMU times that do not increase and IMU messages before the
 //! first attitude and altitude are counted in [`Counts`], not passed on. An IMU time more
-//! than 1 s behind the last (the autopilot rebooted, or one forged time stamp went before)
-//! is a clock reset: counted, and the frames' time goes on from the last frame's.
+//! than 1 s behind the last or an hour ahead is off the clock: dropped and counted, unless the
+//! next two agree with it (the autopilot rebooted, or came back after a long silence); then
+//! it is the clock, and after a reboot the frames' time goes on from the last frame's.
 
 use airdata::aplog::SurfaceThrows;
 use airdata::estimators::SensorFrame;
@@ -89,12 +90,19 @@ pub struct Counts {
     pub no_fix: u64,
     /// 3-D fixes without a vertical velocity (no GLOBAL_POSITION_INT within 1 s).
     pub no_vertical: u64,
-    /// IMU times more than 1 s behind the last: the clock restarted.
+    /// Clock jumps confirmed: the autopilot's clock restarted (or resumed after a long gap).
     pub clock_resets: u64,
+    /// IMU messages off the clock (more than 1 s back or 1 h ahead) not confirmed by the
+    /// next ones: a forged or corrupt time stamp, or the first of a confirmed jump.
+    pub clock_outliers: u64,
 }
 
-/// An IMU time this far behind the last is a clock reset, not a late message, us.
-const CLOCK_RESET_US: u64 = 1_000_000;
+/// An IMU time this far behind the last is a clock jump, not a late message, us.
+const CLOCK_BACK_US: u64 = 1_000_000;
+/// An IMU time this far ahead of the last is a clock jump, not a gap (a link silence), us.
+const CLOCK_AHEAD_US: u64 = 3_600_000_000;
+/// A clock jump is taken after this many IMU messages that agree with the new clock.
+const CLOCK_CONFIRM: u32 = 3;
 /// Control demands older than this (IMU clock) are not put on frames, us.
 const DEMAND_MAX_AGE_US: u64 = 1_000_000;
 
@@ -118,10 +126,12 @@ pub struct Assembler {
     temperature_k: Option<f64>,
     rho: Option<f64>,
     throws: Option<SurfaceThrows>,
-    /// (demands, throttle, IMU time they arrived at, us)
-    demands: Option<([f64; 3], f64, u64)>,
+    /// (demands, throttle, IMU time they arrived at, us: None before the first IMU time)
+    demands: Option<([f64; 3], f64, Option<u64>)>,
     /// Added to the autopilot's IMU time after a clock reset, us.
     shift_us: i128,
+    /// A clock jump seen: the latest time on the new clock and how many agreed.
+    jump: Option<(u64, u32)>,
     last_frame_us: Option<i128>,
     last_dt_us: i128,
 }
@@ -202,7 +212,7 @@ impl Assembler {
                 }
             }
             Input::Demands { rpy, throttle } => {
-                self.demands = Some((rpy, throttle, self.last_us.unwrap_or(0)));
+                self.demands = Some((rpy, throttle, self.last_us));
             }
         }
         None
@@ -212,7 +222,8 @@ impl Assembler {
     fn controls(&self) -> Option<Controls> {
         let th = self.throws?;
         let (d, throttle, at) = self.demands?;
-        let now = self.last_us.unwrap_or(at);
+        let now = self.last_us.unwrap_or(0);
+        let at = at.unwrap_or(now);
         (now.saturating_sub(at) <= DEMAND_MAX_AGE_US).then(|| Controls {
             aileron_rad: d[0] * th.aileron_rad,
             elevator_rad: -d[1] * th.elevator_rad,
@@ -222,19 +233,30 @@ impl Assembler {
     }
 
     /// The IMU time on the frames' clock (after clock resets), or None (counted) when it
-    /// does not increase.
+    /// does not increase or is off the clock.
     fn frame_time(&mut self, time_us: u64) -> Option<i128> {
         if let Some(l) = self.last_us {
-            if time_us.saturating_add(CLOCK_RESET_US) < l {
+            let back = time_us.saturating_add(CLOCK_BACK_US) < l;
+            let ahead = time_us > l.saturating_add(CLOCK_AHEAD_US);
+            if back || ahead {
+                if !self.confirm_jump(time_us) {
+                    self.counts.clock_outliers += 1;
+                    return None;
+                }
                 self.counts.clock_resets += 1;
-                let last = self.last_frame_us.unwrap_or(i128::from(l) + self.shift_us);
-                self.shift_us = last + self.last_dt_us.max(1) - i128::from(time_us);
-                // (the demand's age is measured on the new clock)
+                if back {
+                    // the frames' time goes on from the last frame's
+                    let last = self.last_frame_us.unwrap_or(i128::from(l) + self.shift_us);
+                    self.shift_us = last + self.last_dt_us.max(1) - i128::from(time_us);
+                }
+                // (ages are measured on the new clock)
                 self.demands = None;
                 self.global_vel = self.global_vel.map(|(v, _)| (v, time_us));
             } else if time_us <= l {
                 self.counts.time_not_increasing += 1;
                 return None;
+            } else {
+                self.jump = None;
             }
         }
         self.last_us = Some(time_us);
@@ -243,6 +265,17 @@ impl Assembler {
             self.last_dt_us = (t - p).clamp(1, 100_000);
         }
         Some(t)
+    }
+
+    /// Whether a time off the clock is confirmed: the `CLOCK_CONFIRM`-th in a row that
+    /// increases by less than 1 s from the one before it.
+    fn confirm_jump(&mut self, time_us: u64) -> bool {
+        let n = match self.jump {
+            Some((p, n)) if time_us > p && time_us - p < CLOCK_BACK_US => n + 1,
+            _ => 1,
+        };
+        self.jump = (n < CLOCK_CONFIRM).then_some((time_us, n));
+        n >= CLOCK_CONFIRM
     }
 
     /// The vertical velocity of a GLOBAL_POSITION_INT at most 1 s old (by the IMU's clock).
@@ -297,6 +330,10 @@ impl Assembler {
             }
         }
         let t_us = self.frame_time(time_us)?;
+        // (a demand that came before any IMU time is as old as this one)
+        if let Some((_, _, at @ None)) = &mut self.demands {
+            *at = Some(time_us);
+        }
         let (Some(euler), Some(alt)) = (self.attitude, self.alt_m) else {
             self.counts.before_attitude += 1;
             return None;
@@ -465,7 +502,7 @@ mod tests {
     }
 
     #[test]
-    fn a_clock_reset_goes_on_from_the_last_frame_and_a_late_message_is_refused() {
+    fn a_clock_reset_goes_on_from_the_last_frame_and_outliers_are_dropped() {
         let mut a = Assembler::default();
         a.push(Input::Attitude([0.0; 3]));
         a.push(Input::GlobalPosition {
@@ -477,17 +514,38 @@ mod tests {
         }
         // 0.5 s back: a late (reordered) message, refused
         assert!(a.push(imu(99_540_000)).is_none());
-        // the autopilot rebooted: its clock starts again, the frames' time goes on
-        let f = a.push(imu(2_000)).unwrap();
+        // one forged time, far back then far ahead: dropped, the clock goes on
+        assert!(a.push(imu(5)).is_none());
+        assert!(a.push(imu(u64::MAX / 4)).is_none());
+        let f = a.push(imu(100_050_000)).unwrap();
         assert!((f.t_s - 0.05).abs() < 1e-9, "{}", f.t_s);
-        let g = a.push(imu(12_000)).unwrap();
+        // the autopilot rebooted: confirmed by the third message on its new clock, the
+        // frames' time goes on from the last frame's
+        assert!(a.push(imu(2_000)).is_none());
+        assert!(a.push(imu(12_000)).is_none());
+        let g = a.push(imu(22_000)).unwrap();
         assert!((g.t_s - 0.06).abs() < 1e-9, "{}", g.t_s);
-        // one forged time far ahead, then the real clock again: one reset, time increasing
-        let h = a.push(imu(u64::MAX / 4)).unwrap();
-        let k = a.push(imu(22_000)).unwrap();
-        assert!(k.t_s > h.t_s && h.t_s > g.t_s);
+        let h = a.push(imu(32_000)).unwrap();
+        assert!((h.t_s - 0.07).abs() < 1e-9, "{}", h.t_s);
+        // a 60 s silence is a gap; 2 h more, a jump to confirm, then the gap is kept
+        let k = a.push(imu(60_032_000)).unwrap();
+        assert!((k.t_s - 60.07).abs() < 1e-9, "{}", k.t_s);
+        let two_h = 7_200_000_000;
+        for t in [two_h + 60_032_000, two_h + 60_042_000] {
+            assert!(a.push(imu(t)).is_none());
+        }
+        let k = a.push(imu(two_h + 60_052_000)).unwrap();
+        assert!((k.t_s - 7260.09).abs() < 1e-6, "{}", k.t_s);
         let c = a.counts();
-        assert_eq!((c.clock_resets, c.time_not_increasing, c.frames), (2, 1, 9));
+        assert_eq!(
+            (
+                c.clock_resets,
+                c.clock_outliers,
+                c.time_not_increasing,
+                c.frames
+            ),
+            (2, 6, 1, 10)
+        );
     }
 
     #[test]

@@ -155,6 +155,9 @@ const CONTROLS_OTHER: (u32, &str, f64) = (
 /// The servo parameters asked for (ArduPilot): `SERVOn_` of these, n = 1 to 16.
 const SERVO_PARAMS: [&str; 5] = ["FUNCTION", "MIN", "MAX", "TRIM", "REVERSED"];
 const SERVO_CHANNELS: usize = 16;
+/// Parameter requests sent at a time, one batch every `PARAM_BATCH_S`.
+const PARAM_BATCH: usize = 16;
+const PARAM_BATCH_S: f64 = 0.25;
 
 /// IMU messages by preference: a better one replaces a worse one when it comes.
 const IMU_RANK: [&str; 3] = ["RAW_IMU", "SCALED_IMU", "HIGHRES_IMU"];
@@ -166,6 +169,8 @@ struct Target {
     component: u8,
     ardupilot: bool,
     vtol: bool,
+    /// A fixed wing or a VTOL: its control demands are a fixed wing's.
+    fixed_wing: bool,
 }
 
 /// The receiving thread's state.
@@ -184,6 +189,7 @@ struct Receiver {
     other_imu: u64,
     /// Messages of other systems than the target's, and RAW_IMU of non-ArduPilots.
     other_system: u64,
+    before_heartbeat: u64,
     raw_imu_ignored: u64,
     target: Option<Target>,
     throws: Option<SurfaceThrows>,
@@ -191,6 +197,10 @@ struct Receiver {
     servo_params: BTreeMap<String, f64>,
     servo_map: Option<ServoMap>,
     servo_map_error: Option<String>,
+    /// Servo parameter requests: the next to send, rounds over all of them, the last time.
+    param_cursor: usize,
+    param_rounds: u32,
+    last_param_request: Option<Instant>,
     last_request: Option<Instant>,
     last_report: Instant,
     last_rx: Instant,
@@ -218,12 +228,16 @@ impl Receiver {
             imu_kind: None,
             other_imu: 0,
             other_system: 0,
+            before_heartbeat: 0,
             raw_imu_ignored: 0,
             target: None,
             throws,
             servo_params: BTreeMap::new(),
             servo_map: None,
             servo_map_error: None,
+            param_cursor: 0,
+            param_rounds: 0,
+            last_param_request: None,
             last_request: None,
             last_report: now,
             last_rx: now,
@@ -266,6 +280,13 @@ impl Receiver {
                 }
             }
             self.tick();
+            // (also while the link is quiet: the autopilot may be waiting for nothing else)
+            if self
+                .last_param_request
+                .is_some_and(|t| t.elapsed().as_secs_f64() > PARAM_BATCH_S)
+            {
+                self.request_servo_params(&conn);
+            }
         }
     }
 
@@ -286,10 +307,18 @@ impl Receiver {
     }
 
     fn message(&mut self, conn: &Connection<MavMessage>, h: MavHeader, msg: MavMessage) {
-        // (MAVLink on a link is unauthenticated: only the autopilot followed is listened to)
-        if self.target.is_some_and(|t| t.system != h.system_id) {
-            self.other_system += 1;
-            return;
+        // (MAVLink on a link is unauthenticated: only the autopilot followed is listened to,
+        // and nothing before its first heartbeat)
+        match self.target {
+            Some(t) if t.system != h.system_id => {
+                self.other_system += 1;
+                return;
+            }
+            None if !matches!(msg, MavMessage::HEARTBEAT(_)) => {
+                self.before_heartbeat += 1;
+                return;
+            }
+            _ => {}
         }
         self.last_rx = Instant::now();
         if self.lost {
@@ -319,7 +348,6 @@ impl Receiver {
             .is_some_and(|t| t.elapsed().as_secs_f64() > REQUEST_S)
         {
             self.request_rates(conn, false);
-            self.request_servo_params(conn);
         }
     }
 
@@ -340,11 +368,20 @@ impl Receiver {
                 | T::MAV_TYPE_VTOL_TILTWING
         );
         let ardupilot = hb.autopilot == mav::MavAutopilot::MAV_AUTOPILOT_ARDUPILOTMEGA;
+        let fixed_wing = vtol || hb.mavtype == T::MAV_TYPE_FIXED_WING;
+        if !fixed_wing && self.throws.is_some() {
+            tracing::warn!(
+                "mavlink {}: a {:?} is no fixed wing: its control demands are not taken",
+                self.link,
+                hb.mavtype
+            );
+        }
         self.target = Some(Target {
             system: h.system_id,
             component: h.component_id,
             ardupilot,
             vtol,
+            fixed_wing,
         });
         tracing::info!(
             "mavlink {}: following system {} ({:?}, {:?})",
@@ -365,29 +402,40 @@ impl Receiver {
         if self.throws.is_none() || self.servo_map.is_some() {
             return;
         }
-        if !self.servo_params.is_empty() {
+        // after two whole rounds, what came is all there is (fewer channels answer)
+        if self.param_rounds >= 2 && !self.servo_params.is_empty() {
             self.map_servos();
             if self.servo_map.is_some() {
                 return;
             }
         }
-        for n in 1..=SERVO_CHANNELS {
-            for p in SERVO_PARAMS {
-                let name = format!("SERVO{n}_{p}");
-                if self.servo_params.contains_key(&name) {
-                    continue;
-                }
-                let req = MavMessage::PARAM_REQUEST_READ(mav::PARAM_REQUEST_READ_DATA {
-                    param_index: -1,
-                    target_system: t.system.min(255) as u8,
-                    target_component: t.component,
-                    param_id: name.as_str().into(),
-                });
-                if let Err(e) = conn.send(&me(), &req) {
-                    tracing::warn!("mavlink: parameter request for {name} not sent: {e}");
-                    return;
-                }
+        self.last_param_request = Some(Instant::now());
+        let all: Vec<String> = (1..=SERVO_CHANNELS)
+            .flat_map(|n| SERVO_PARAMS.iter().map(move |p| format!("SERVO{n}_{p}")))
+            .collect();
+        // a batch at a time (an autopilot queues few requests), on from the last batch
+        let mut sent = 0;
+        while sent < PARAM_BATCH && self.param_cursor < all.len() {
+            let name = &all[self.param_cursor];
+            self.param_cursor += 1;
+            if self.servo_params.contains_key(name) {
+                continue;
             }
+            let req = MavMessage::PARAM_REQUEST_READ(mav::PARAM_REQUEST_READ_DATA {
+                param_index: -1,
+                target_system: t.system.min(255) as u8,
+                target_component: t.component,
+                param_id: name.as_str().into(),
+            });
+            if let Err(e) = conn.send(&me(), &req) {
+                tracing::warn!("mavlink: parameter request for {name} not sent: {e}");
+                return;
+            }
+            sent += 1;
+        }
+        if self.param_cursor >= all.len() {
+            self.param_cursor = 0;
+            self.param_rounds += 1;
         }
     }
 
@@ -398,14 +446,12 @@ impl Receiver {
             return;
         };
         let name = name.trim_end_matches('\0');
-        let asked = name
-            .strip_prefix("SERVO")
-            .and_then(|r| r.split_once('_'))
-            .is_some_and(|(n, what)| {
-                n.parse::<usize>()
-                    .is_ok_and(|n| (1..=SERVO_CHANNELS).contains(&n))
-                    && SERVO_PARAMS.contains(&what)
-            });
+        // (exactly a name asked for: `SERVO01_MIN` is none)
+        let asked = (1..=SERVO_CHANNELS).any(|n| {
+            SERVO_PARAMS
+                .iter()
+                .any(|what| name == format!("SERVO{n}_{what}"))
+        });
         if !asked || self.servo_map.is_some() || !p.param_value.is_finite() {
             return;
         }
@@ -426,6 +472,13 @@ impl Receiver {
                     self.link,
                     m.channels()
                 );
+                if m.channels().iter().any(|c| (9..=16).contains(c)) {
+                    tracing::warn!(
+                        "mavlink {}: a surface on servo channels 9-16, which SERVO_OUTPUT_RAW \
+                         carries in extension fields this link does not read: no controls",
+                        self.link
+                    );
+                }
                 self.servo_map = Some(m);
             }
             Err(why) if self.servo_map_error.as_deref() != Some(why.as_str()) => {
@@ -447,10 +500,13 @@ impl Receiver {
             true => CONTROLS_ARDUPILOT,
             false => CONTROLS_OTHER,
         };
+        // ArduPilot without HIGHRES_IMU (older firmware): its RAW_IMU, at the next check
+        let raw_imu = target.ardupilot && !all && !self.total.contains_key("HIGHRES_IMU");
         let wanted = WANTED
             .iter()
             .copied()
-            .chain(self.throws.is_some().then_some(controls));
+            .chain(self.throws.is_some().then_some(controls))
+            .chain(raw_imu.then_some((mav::RAW_IMU_DATA::ID, "RAW_IMU", 100.0)));
         for (id, name, hz) in wanted {
             let rate = *self.window.get(name).unwrap_or(&0) as f64 / window_s;
             if !all && rate >= 0.5 * hz {
@@ -494,7 +550,8 @@ impl Receiver {
         tracing::info!(
             "mavlink {}: {}; frames {} (not made: {} before attitude, {} time not increasing, \
              {} not finite; {} GNSS without 3-D fix, {} without vertical velocity; {} other IMU, \
-             {} RAW_IMU of a non-ArduPilot; {} clock resets), {} of other systems ignored, \
+             {} RAW_IMU of a non-ArduPilot; {} clock jumps, {} off-clock times), {} of other systems \
+             and {} before the first heartbeat ignored, \
              {} not parsed, {} read errors, {} dropped (node behind)",
             self.link,
             if rates.is_empty() {
@@ -511,7 +568,9 @@ impl Receiver {
             self.other_imu,
             self.raw_imu_ignored,
             c.clock_resets,
+            c.clock_outliers,
             self.other_system,
+            self.before_heartbeat,
             self.parse_errors,
             self.io_errors,
             self.dropped_frames,
@@ -531,10 +590,12 @@ impl Receiver {
                 self.raw_imu_ignored += 1;
                 return Vec::new();
             }
-            MavMessage::SERVO_OUTPUT_RAW(d) => return self.servo_demands(d),
+            MavMessage::SERVO_OUTPUT_RAW(d) if self.target.is_some_and(|t| t.fixed_wing) => {
+                return self.servo_demands(d)
+            }
             MavMessage::ACTUATOR_CONTROL_TARGET(d) => {
                 let group = u8::from(self.target.is_some_and(|t| t.vtol));
-                if d.group_mlx != group {
+                if d.group_mlx != group || !self.target.is_some_and(|t| t.fixed_wing) {
                     return Vec::new();
                 }
                 let c = d.controls.map(f64::from);
@@ -566,8 +627,9 @@ impl Receiver {
         convert(msg)
     }
 
-    /// The demands of ArduPilot's servo outputs (port 0: channels 1-8, port 1: 9-16), once
-    /// the servo map is known.
+    /// The demands of ArduPilot's servo outputs, once the servo map is known: port 0 carries
+    /// channels 1-16, 9-16 in MAVLink 2 extension fields that the crate (0.21) does not
+    /// read, so only 1-8 are taken (the map warns of a surface on 9-16); port 1 is 17-32.
     fn servo_demands(&self, d: &mav::SERVO_OUTPUT_RAW_DATA) -> Vec<Input> {
         let Some(map) = self.servo_map else {
             return Vec::new();
@@ -582,7 +644,7 @@ impl Receiver {
             d.servo7_raw,
             d.servo8_raw,
         ];
-        let first = 1 + 8 * usize::from(d.port);
+        let first = 1 + 16 * usize::from(d.port);
         let pwm = |n: usize| {
             let i = n.checked_sub(first).filter(|i| *i < 8)?;
             Some(f64::from(raw[i])).filter(|p| *p > 0.0)

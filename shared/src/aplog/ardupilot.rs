@@ -31,7 +31,8 @@ fn want() -> Want {
         .add("RCOU", &RCOU)
 }
 
-/// The servo output channels of `RCOU` (14 in older logs, up to 32 in newer).
+/// The servo output channels of `RCOU` (14 in older logs, 16 in newer; `RCO2` and `RCO3`,
+/// with the channels above, are not read: a surface there is said to be missing).
 const RCOU: [&str; 32] = [
     "C1", "C2", "C3", "C4", "C5", "C6", "C7", "C8", "C9", "C10", "C11", "C12", "C13", "C14", "C15",
     "C16", "C17", "C18", "C19", "C20", "C21", "C22", "C23", "C24", "C25", "C26", "C27", "C28",

@@ -51,28 +51,34 @@ impl Servo {
         (s.min < s.max && s.min <= s.trim && s.trim <= s.max).then_some(s)
     }
 
-    /// An angle output's demand, -1 to 1, from its pulse width.
-    pub fn angle(&self, pwm: f64) -> f64 {
+    /// Whether a pulse width can be this servo's output: within its range (give or take
+    /// 50 us); 0 (an output not driven) or anything else is no reading.
+    fn valid(&self, pwm: f64) -> bool {
+        pwm > 0.0 && pwm >= self.min - 50.0 && pwm <= self.max + 50.0
+    }
+
+    /// An angle output's demand, -1 to 1, from its pulse width (None: not a valid one).
+    pub fn angle(&self, pwm: f64) -> Option<f64> {
+        if !self.valid(pwm) {
+            return None;
+        }
         let v = if pwm >= self.trim {
             (pwm - self.trim) / (self.max - self.trim).max(1.0)
         } else {
             (pwm - self.trim) / (self.trim - self.min).max(1.0)
         };
-        if self.reversed {
-            -v
-        } else {
-            v
-        }
+        let v = v.clamp(-1.0, 1.0);
+        Some(if self.reversed { -v } else { v })
     }
 
-    /// A range output's (throttle's) demand, 0 to 1, from its pulse width.
-    pub fn range(&self, pwm: f64) -> f64 {
-        let v = (pwm - self.min) / (self.max - self.min);
-        if self.reversed {
-            1.0 - v
-        } else {
-            v
+    /// A range output's (throttle's) demand, 0 to 1, from its pulse width (None: not a
+    /// valid one).
+    pub fn range(&self, pwm: f64) -> Option<f64> {
+        if !self.valid(pwm) {
+            return None;
         }
+        let v = ((pwm - self.min) / (self.max - self.min)).clamp(0.0, 1.0);
+        Some(if self.reversed { 1.0 - v } else { v })
     }
 }
 
@@ -126,12 +132,12 @@ impl ServoMap {
     /// and throttle (0 to 1) from the pulse widths `pwm(channel)`, µs; None if one is
     /// missing.
     pub fn demands(&self, pwm: impl Fn(usize) -> Option<f64>) -> Option<([f64; 3], f64)> {
-        let angle = |c: (usize, Servo)| pwm(c.0).map(|p| c.1.angle(p));
+        let angle = |c: (usize, Servo)| pwm(c.0).and_then(|p| c.1.angle(p));
         let yaw = match self.rudder {
             Some(r) => angle(r)?,
             None => 0.0,
         };
-        let thr = pwm(self.throttle.0).map(|p| self.throttle.1.range(p))?;
+        let thr = pwm(self.throttle.0).and_then(|p| self.throttle.1.range(p))?;
         Some(([angle(self.aileron)?, angle(self.elevator)?, yaw], thr))
     }
 }

@@ -317,6 +317,12 @@ fn servo_outputs_invert_ardupilots_pulse_mapping() {
     assert!((d[0].1[0] - 0.5).abs() < 1e-12 && (d[0].1[1] + 0.25).abs() < 1e-12);
     assert_eq!((d[0].1[2], d[1].1[0], d[1].1[1]), (0.0, 0.0, 1.0));
     assert!((t[0].1[0] - 0.0).abs() < 1e-12 && (t[1].1[0] - 0.75).abs() < 1e-12);
+    // a pulse width of 0 (an output not driven) or far out of range is no demand
+    let mut bad = rcou.clone();
+    bad.values[0][0] = 0.0;
+    bad.values[1][1] = 2500.0;
+    let (d, _) = servo_demands(&params, &bad).unwrap();
+    assert!(d[0].1[0].is_nan() && d[1].1[1].is_nan());
     // an elevon is not unmixed: said
     params.insert("SERVO2_FUNCTION".into(), 77.0);
     let e = servo_demands(&params, &rcou).unwrap_err();
