@@ -164,6 +164,8 @@ pub struct VehicleSummary {
     pub flight: u32,
     /// Raw frames received.
     pub frames: u64,
+    /// Flight time of the latest raw frame, s.
+    pub last_frame_t_s: Option<f64>,
     /// Raw frames lost and not recovered.
     pub missed: u64,
     /// Payloads that failed to decode.
@@ -213,6 +215,7 @@ fn summary(
         lost_count: vs.lost_count,
         flight: vs.flight,
         frames: vs.frames,
+        last_frame_t_s: vs.last_frame_t_s,
         missed: vs.missed,
         bad_payloads: vs.bad_payloads,
         onboard_estimates: vs.onboard_estimates,

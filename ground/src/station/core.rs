@@ -181,6 +181,7 @@ fn configured(
 /// A raw frame: counted, held until the configuration comes, or run through the ground copy.
 fn frame_in(vs: &mut VehicleState, f: SensorFrame) {
     vs.frames += 1;
+    vs.last_frame_t_s = Some(f.t_s);
     if vs.ground.is_none() && vs.suspended.is_none() {
         if vs.pending.len() < MAX_PENDING {
             vs.pending.push(f);

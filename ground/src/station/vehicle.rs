@@ -65,6 +65,8 @@ pub struct VehicleState {
     pub history: BTreeMap<String, VecDeque<HistoryPoint>>,
     /// Stall angle of attack of the vehicle's aircraft model, rad, when known.
     pub alpha_stall_rad: Option<f64>,
+    /// Flight time of the latest raw frame taken, s.
+    pub last_frame_t_s: Option<f64>,
     pub(super) ground: Option<GroundCopy>,
     /// Its frames' timeline (time jumps held until confirmed).
     pub(super) timeline: Timeline,

@@ -9,8 +9,14 @@
 //!   Rerun recording to a temporary folder, API); reports frames published vs received,
 //!   missed samples, and the station's lag behind real time.
 //!
+//! - `load --vehicles N [--rate-hz 50] [--duration-s 30]`: the ground alone in its process
+//!   under N vehicles of a load generator in another (`load.rs`); one JSON line.
+//!
 //! `cargo run --release -p ground --example fleet -- latency 30`
 //! `cargo run --release -p ground --example fleet -- fleet 30 10 20 40`
+//! `cargo run --release -p ground --example fleet -- load --vehicles 100`
+
+mod load;
 
 use airdata::sim::SimOptions;
 use onboard::node::{run_node, zenoh_config, NodeConfig, Source, SourceSpec};
@@ -325,6 +331,12 @@ async fn main() -> anyhow::Result<()> {
             }
             Ok(())
         }
-        _ => anyhow::bail!("usage: fleet latency [DURATION_S] | fleet fleet DURATION_S N..."),
+        Some("load") => load::load(&args[1..]).await,
+        Some("load-gen") => load::generator(&args[1..]).await,
+        Some("load-ground") => load::ground_process(&args[1..]).await,
+        _ => anyhow::bail!(
+            "usage: fleet latency [DURATION_S] | fleet fleet DURATION_S N... | fleet load \
+             --vehicles N [--rate-hz 50] [--duration-s 30]"
+        ),
     }
 }

@@ -1,0 +1,370 @@
+//! `fleet load`: the ground alone under a fleet's load, in separate processes on 127.0.0.1.
+//!
+//! - `load-gen` (one process): N vehicles in one Zenoh session, each the onboard node
+//!   itself (liveliness token, advanced publishers with caches, control queryable, the end
+//!   handshake) replaying one simulated flight whose estimates were computed once: its
+//!   estimators return the recorded estimates, so a vehicle costs its encoding and
+//!   publishing only. It records when a few sample vehicles published each frame (a
+//!   subscriber in its own session) and prints them with its totals.
+//! - `load-ground` (one process): `ground serve`'s code (station, ground re-run of every
+//!   estimator, Rerun recording to a temporary folder, API) listening for the generator.
+//! - `load` starts both, polls the API (the sample vehicles every 100 ms, the vehicle list
+//!   every second), reads the ground's CPU time and memory from /proc, and prints one JSON
+//!   line.
+//!
+//! Latency is publish -> API, an upper bound: a poll that shows frame `t` as the latest is
+//! taken as `t`'s arrival, though it may have arrived up to one frame interval before.
+
+use airdata::estimators::{build_all, Estimate, Estimator, SensorFrame};
+use onboard::node::{run_node_with, zenoh_config, NodeConfig, Source};
+use std::collections::BTreeMap;
+use std::io::{BufRead, BufReader, Write};
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+/// Vehicles whose publication times are recorded for the latency.
+const SAMPLES: usize = 5;
+
+fn unix_ms() -> f64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64() * 1e3)
+}
+
+fn arg<T: std::str::FromStr>(args: &[String], name: &str, default: T) -> anyhow::Result<T> {
+    match args.iter().position(|a| a == name) {
+        None => Ok(default),
+        Some(i) => args
+            .get(i + 1)
+            .and_then(|v| v.parse().ok())
+            .ok_or_else(|| anyhow::anyhow!("{name} needs a value")),
+    }
+}
+
+/// An estimator that returns the estimates recorded of another on the same frames.
+#[derive(Debug)]
+struct Recorded {
+    name: &'static str,
+    config: String,
+    estimates: Arc<Vec<Estimate>>,
+    next: usize,
+    epoch: u32,
+}
+
+impl Estimator for Recorded {
+    fn name(&self) -> &'static str {
+        self.name
+    }
+    fn step(&mut self, _frame: &SensorFrame) -> Estimate {
+        let i = self.next.min(self.estimates.len().saturating_sub(1));
+        self.next += 1;
+        let mut e = self.estimates[i];
+        e.epoch = self.epoch;
+        e
+    }
+    fn reset(&mut self) {
+        self.epoch += 1;
+    }
+    fn epoch(&self) -> u32 {
+        self.epoch
+    }
+    fn config_summary(&self) -> String {
+        self.config.clone()
+    }
+}
+
+/// One simulated flight: its source (for the aircraft), frames and every estimator's
+/// estimates on them.
+struct Recording {
+    source: Source,
+    frames: Vec<SensorFrame>,
+    estimates: Vec<(&'static str, String, Arc<Vec<Estimate>>)>,
+    skipped: BTreeMap<String, String>,
+}
+
+fn record(duration_s: f64) -> anyhow::Result<Recording> {
+    let mut source = super::source(1, duration_s)?;
+    let frames: Vec<SensorFrame> = source.frames.by_ref().collect::<Result<_, _>>()?;
+    let (mut ests, skipped) = build_all(&source.info, source.has_controls);
+    let estimates = ests
+        .iter_mut()
+        .map(|e| {
+            let all: Vec<Estimate> = frames.iter().map(|f| e.step(f)).collect();
+            (e.name(), e.config_summary(), Arc::new(all))
+        })
+        .collect();
+    Ok(Recording {
+        source,
+        frames,
+        estimates,
+        skipped,
+    })
+}
+
+/// `load-gen --vehicles N --rate-hz R --duration-s S --connect ENDPOINT`
+pub async fn generator(args: &[String]) -> anyhow::Result<()> {
+    let n: usize = arg(args, "--vehicles", 10)?;
+    let rate_hz: f64 = arg(args, "--rate-hz", 50.0)?;
+    let duration_s: f64 = arg(args, "--duration-s", 30.0)?;
+    let connect: String = arg(args, "--connect", String::new())?;
+    let rec = record(duration_s)?;
+    let decimation = (100.0 / rate_hz).round().max(1.0) as u32;
+    let zc = zenoh_config(None, &[connect], &[], false).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let session = zenoh::open(zc).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    // publication times of the sample vehicles' frames, by the bits of their t_s
+    let published: Arc<Mutex<Vec<BTreeMap<u64, f64>>>> =
+        Arc::new(Mutex::new(vec![BTreeMap::new(); SAMPLES.min(n)]));
+    let mut subs = Vec::new();
+    for k in 0..SAMPLES.min(n) {
+        let p = published.clone();
+        let sub = session
+            .declare_subscriber(airdata::keys::sensors(&format!("fleet-{k:04}")))
+            .callback(move |s| {
+                if let Ok(f) = airdata::wire::decode_frame(&s.payload().to_bytes()) {
+                    if let Ok(mut p) = p.lock() {
+                        p[k].insert(f.t_s.to_bits(), unix_ms());
+                    }
+                }
+            })
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        subs.push(sub);
+    }
+    let mut tasks = Vec::new();
+    for k in 0..n {
+        let s = session.clone();
+        let source = Source {
+            info: rec.source.info.clone(),
+            has_controls: rec.source.has_controls,
+            channels: rec.source.channels,
+            frames: Box::new(rec.frames.clone().into_iter().map(Ok)),
+            live: None,
+        };
+        let ests: Vec<Box<dyn Estimator>> = rec
+            .estimates
+            .iter()
+            .map(|(name, config, e)| {
+                Box::new(Recorded {
+                    name,
+                    config: config.clone(),
+                    estimates: e.clone(),
+                    next: 0,
+                    epoch: 0,
+                }) as Box<dyn Estimator>
+            })
+            .collect();
+        let skipped = rec.skipped.clone();
+        let mut cfg = NodeConfig::new(&format!("fleet-{k:04}"));
+        cfg.raw_decimation = decimation;
+        cfg.end_wait_s = 20.0;
+        tasks.push(tokio::spawn(async move {
+            run_node_with(&s, source, ests, skipped, cfg, std::future::pending()).await
+        }));
+    }
+    let (mut frames, mut estimates, mut acks, mut failed) = (0u64, 0u64, 0u64, 0u64);
+    for t in tasks {
+        match t.await? {
+            Ok(r) => {
+                frames += r.frames_published;
+                estimates += r.estimates_published;
+                acks += u64::from(r.end_acks);
+            }
+            Err(e) => {
+                failed += 1;
+                eprintln!("a vehicle failed: {e}");
+            }
+        }
+    }
+    drop(subs);
+    let published = published.lock().map(|p| p.clone()).unwrap_or_default();
+    let samples: Vec<Vec<(f64, f64)>> = published
+        .iter()
+        .map(|m| m.iter().map(|(b, t)| (f64::from_bits(*b), *t)).collect())
+        .collect();
+    let out = serde_json::json!({
+        "published": frames,
+        "estimates_published": estimates,
+        "end_acks": acks,
+        "failed": failed,
+        "samples": samples,
+    });
+    println!("{out}");
+    session.close().await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    Ok(())
+}
+
+/// `load-ground --listen ENDPOINT [--no-record]`: prints its API address, serves until
+/// stdin closes.
+pub async fn ground_process(args: &[String]) -> anyhow::Result<()> {
+    let listen: String = arg(args, "--listen", String::new())?;
+    let zc = zenoh_config(None, &[], &[listen], false).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let session = zenoh::open(zc).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    let dir = tempfile::tempdir()?;
+    let record = (!args.iter().any(|a| a == "--no-record")).then(|| dir.path().to_path_buf());
+    let (addr, stop, task) = super::start_ground(session, record).await?;
+    println!("{addr}");
+    std::io::stdout().flush()?;
+    tokio::task::spawn_blocking(|| {
+        let mut line = String::new();
+        while std::io::stdin().read_line(&mut line).is_ok_and(|n| n > 0) {
+            line.clear();
+        }
+    })
+    .await?;
+    let _ = stop.send(());
+    task.await??;
+    Ok(())
+}
+
+/// CPU seconds (user + system) and resident memory (MB, now and peak) of a process.
+fn usage(pid: u32) -> Option<(f64, f64, f64)> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // (the fields after the command name, which is in parentheses)
+    let rest = stat.rsplit_once(')')?.1;
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let kb = |name: &str| -> Option<f64> {
+        status
+            .lines()
+            .find_map(|l| l.strip_prefix(name))?
+            .split_whitespace()
+            .next()?
+            .parse()
+            .ok()
+    };
+    Some((
+        ticks / 100.0,
+        kb("VmRSS:")? / 1024.0,
+        kb("VmHWM:")? / 1024.0,
+    ))
+}
+
+fn spawn(args: &[&str]) -> anyhow::Result<Child> {
+    Ok(Command::new(std::env::current_exe()?)
+        .args(args)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()?)
+}
+
+fn free_port() -> anyhow::Result<u16> {
+    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port())
+}
+
+/// `load --vehicles N [--rate-hz 50] [--duration-s 30] [--grounds 1] [--no-record]`
+pub async fn load(args: &[String]) -> anyhow::Result<()> {
+    let n: usize = arg(args, "--vehicles", 10)?;
+    let rate_hz: f64 = arg(args, "--rate-hz", 50.0)?;
+    let duration_s: f64 = arg(args, "--duration-s", 30.0)?;
+    let grounds: usize = arg(args, "--grounds", 1)?;
+    anyhow::ensure!(grounds == 1, "--grounds: only 1 is measured yet (issue 18)");
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port()?);
+    let no_record = args.iter().any(|a| a == "--no-record");
+    let mut ground_args = vec!["load-ground", "--listen", &endpoint];
+    ground_args.extend(no_record.then_some("--no-record"));
+    let mut ground = spawn(&ground_args)?;
+    let mut line = String::new();
+    let mut out = BufReader::new(ground.stdout.take().ok_or(anyhow::anyhow!("no stdout"))?);
+    out.read_line(&mut line)?;
+    let api: std::net::SocketAddr = line.trim().parse()?;
+    let (n_s, r_s, d_s) = (n.to_string(), rate_hz.to_string(), duration_s.to_string());
+    let gen_args = [
+        "load-gen",
+        "--vehicles",
+        &n_s,
+        "--rate-hz",
+        &r_s,
+        "--duration-s",
+        &d_s,
+        "--connect",
+        &endpoint,
+    ];
+    let gen = spawn(&gen_args)?;
+    let gen_pid = gen.id();
+    let (cpu0, _, _) = usage(ground.id()).unwrap_or_default();
+    let mut gen_cpu = 0.0;
+    let t0 = Instant::now();
+    let gen_out = tokio::task::spawn_blocking(move || gen.wait_with_output());
+    tokio::pin!(gen_out);
+    let mut polls: Vec<Vec<(f64, f64)>> = vec![Vec::new(); SAMPLES.min(n)];
+    let mut last_list = Instant::now();
+    let output = loop {
+        tokio::select! {
+            o = &mut gen_out => break o??,
+            _ = tokio::time::sleep(Duration::from_millis(100)) => {}
+        }
+        for (k, p) in polls.iter_mut().enumerate() {
+            if let Ok(v) = super::get(api, &format!("/api/vehicles/fleet-{k:04}")) {
+                if let Some(t) = v["last_frame_t_s"].as_f64() {
+                    p.push((t, unix_ms()));
+                }
+            }
+        }
+        if last_list.elapsed() > Duration::from_secs(1) {
+            let _ = super::get(api, "/api/vehicles");
+            last_list = Instant::now();
+            // (the generator's, while it runs: it is gone when it has ended)
+            gen_cpu = usage(gen_pid).map_or(gen_cpu, |u| u.0);
+        }
+    };
+    let elapsed = t0.elapsed().as_secs_f64();
+    let (cpu1, rss, hwm) = usage(ground.id()).unwrap_or_default();
+    let gen: serde_json::Value = serde_json::from_slice(&output.stdout)?;
+    let list = super::get(api, "/api/vehicles")?;
+    let vehicles = list["vehicles"].as_array().cloned().unwrap_or_default();
+    let sum = |k: &str| vehicles.iter().filter_map(|v| v[k].as_u64()).sum::<u64>();
+    let mut lat = latencies(&gen["samples"], &polls);
+    lat.sort_by(f64::total_cmp);
+    drop(ground.stdin.take());
+    let _ = tokio::task::spawn_blocking(move || ground.wait()).await?;
+    let line = serde_json::json!({
+        "vehicles": n,
+        "rate_hz": rate_hz,
+        "grounds": grounds,
+        "recording": !no_record,
+        "published": gen["published"],
+        "received": sum("frames"),
+        "missed": sum("missed"),
+        "end_acks": gen["end_acks"],
+        "p50_ms": super::percentile(&lat, 0.5),
+        "p99_ms": super::percentile(&lat, 0.99),
+        "latency_samples": lat.len(),
+        "ground_cpu_pct": 100.0 * (cpu1 - cpu0) / elapsed,
+        "generator_cpu_pct": 100.0 * gen_cpu / elapsed,
+        "ground_rss_mb": rss,
+        "ground_peak_rss_mb": hwm,
+        "seconds": elapsed,
+    });
+    println!("{line}");
+    Ok(())
+}
+
+/// Poll time minus the publication time of the frame the poll showed as the latest, ms.
+fn latencies(samples: &serde_json::Value, polls: &[Vec<(f64, f64)>]) -> Vec<f64> {
+    let mut out = Vec::new();
+    for (k, p) in polls.iter().enumerate() {
+        let published: BTreeMap<u64, f64> = samples[k]
+            .as_array()
+            .map(|a| {
+                a.iter()
+                    .filter_map(|x| Some((x[0].as_f64()?.to_bits(), x[1].as_f64()?)))
+                    .collect()
+            })
+            .unwrap_or_default();
+        // (each frame once: its first poll)
+        let mut seen = std::collections::BTreeSet::new();
+        for (t, at) in p {
+            if let Some(pub_ms) = published.get(&t.to_bits()) {
+                if seen.insert(t.to_bits()) {
+                    out.push(at - pub_ms);
+                }
+            }
+        }
+    }
+    out
+}
