@@ -48,7 +48,7 @@ pub fn convert(
         baro: has("baro_pa"),
         temp: has("temp_k"),
         rho: has("rho_kgm3"),
-        controls: has("elevator_rad") && has("throttle"),
+        controls: airdata::estimators::Channels::of_log(has).controls,
         rpm: has("rpm"),
         truth: has("true_alpha_rad"),
         truth_ext: has("true_vn_mps"),

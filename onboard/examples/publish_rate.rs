@@ -124,7 +124,6 @@ async fn main() -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
     );
     let replay = Source {
         info,
-        has_controls,
         channels: airdata::estimators::Channels {
             gnss: true,
             pitot: true,

@@ -103,9 +103,8 @@ pub type Frames = Box<dyn Iterator<Item = Result<SensorFrame, LogError>> + Send>
 pub struct Source {
     /// Aircraft knowledge for the estimators.
     pub info: AircraftInfo,
-    /// Whether frames carry control inputs.
-    pub has_controls: bool,
-    /// The channels the frames carry (a live link: those it is asked for).
+    /// The channels the frames carry (a live link: those it is asked for; `controls`:
+    /// whether frames carry control inputs).
     pub channels: Channels,
     /// The frames; an `Err` ends the stream (a read error of a replayed log).
     pub frames: Frames,
@@ -116,7 +115,7 @@ pub struct Source {
 impl std::fmt::Debug for Source {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Source")
-            .field("has_controls", &self.has_controls)
+            .field("channels", &self.channels)
             .finish()
     }
 }
@@ -148,7 +147,6 @@ impl Source {
                 let info = AircraftInfo::from_aircraft(sim.aircraft());
                 Ok(Self {
                     info,
-                    has_controls: true,
                     channels: Channels {
                         gnss: true,
                         pitot: true,
@@ -168,7 +166,6 @@ impl Source {
                 let channels = Channels::of_log(|c| reader.has_column(c));
                 Ok(Self {
                     info,
-                    has_controls: channels.controls,
                     channels,
                     frames: Box::new(reader.map(|r| r.map(|row| SensorFrame::from(&row)))),
                     live: None,
@@ -179,7 +176,6 @@ impl Source {
                     .map_err(|e| NodeError::Source(e.to_string()))?;
                 Ok(Self {
                     info: AircraftInfo::from_metadata(&Metadata::default()),
-                    has_controls: options.surface_throws.is_some(),
                     channels: Channels {
                         gnss: true,
                         pitot: true,
@@ -601,7 +597,7 @@ fn describe(
     NodeDescription {
         v: PROTOCOL_VERSION,
         flight: flight.clone(),
-        has_controls: source.has_controls,
+        has_controls: source.channels.controls,
         aircraft: source.info.clone(),
         node: config.clone(),
         estimators: ests

@@ -366,7 +366,7 @@ fn onboard_replays_an_autopilot_log_frame_by_frame() {
     let path = logs().join("px4_cubeorange_vtol_ground.ulg");
     let spec: onboard::node::SourceSpec = format!("replay:{}", path.display()).parse().unwrap();
     let source = onboard::node::Source::open(&spec).unwrap();
-    assert!(!source.has_controls);
+    assert!(!source.channels.controls);
     let frames: Vec<_> = source.frames.collect::<Result<_, _>>().unwrap();
     let (_, rows) = rows("px4_cubeorange_vtol_ground.ulg");
     assert_eq!(frames.len(), rows.len());

@@ -90,7 +90,7 @@ async fn two_vehicles_cross_checked_without_alarm_and_a_faulty_tuning_raises_one
     let s = peer(&ep).await;
     nodes.push(tokio::spawn(async move {
         let src = source(3);
-        let (mut ests, skipped) = build_all(&src.info, src.has_controls);
+        let (mut ests, skipped) = build_all(&src.info, src.channels.controls);
         let mut cfg = Wenz2016Config::for_aircraft(&src.info, false);
         cfg.x0[8] = 1.1;
         let k = ests.iter().position(|e| e.name() == "wenz2016").unwrap();

@@ -273,7 +273,7 @@ async fn frames_from_a_mavlink_autopilot_are_the_flight_through_a_silence() {
     let port = free_udp_port();
     let spec: SourceSpec = format!("mavlink:udpin:127.0.0.1:{port}").parse().unwrap();
     let mut source = Source::open_with(&spec, &with_throws()).unwrap();
-    assert!(source.has_controls);
+    assert!(source.channels.controls);
     let fake = fake_autopilot(port, flown.clone());
     let feed = source.live.as_mut().unwrap();
     let mut got = Vec::new();

@@ -326,7 +326,6 @@ fn garbage_source() -> Source {
     }
     Source {
         info: base.info,
-        has_controls: true,
         channels: base.channels,
         frames: Box::new(out.into_iter()),
         live: None,

@@ -97,7 +97,7 @@ fn sim(duration_s: f64, seed: u64) -> Source {
 /// Frames of a simulated flight and the estimates of every estimator on them, encoded.
 fn messages(duration_s: f64) -> Vec<Vec<u8>> {
     let source = sim(duration_s, 8);
-    let (mut ests, _) = build_all(&source.info, source.has_controls);
+    let (mut ests, _) = build_all(&source.info, source.channels.controls);
     let mut out = Vec::new();
     for (k, f) in source.frames.enumerate() {
         let f = wire::quantize_frame(&f.unwrap());

@@ -86,7 +86,7 @@ struct Recording {
 fn record(duration_s: f64) -> anyhow::Result<Recording> {
     let mut source = super::source(1, duration_s)?;
     let frames: Vec<SensorFrame> = source.frames.by_ref().collect::<Result<_, _>>()?;
-    let (mut ests, skipped) = build_all(&source.info, source.has_controls);
+    let (mut ests, skipped) = build_all(&source.info, source.channels.controls);
     let estimates = ests
         .iter_mut()
         .map(|e| {
@@ -136,7 +136,6 @@ pub async fn generator(args: &[String]) -> anyhow::Result<()> {
         let s = session.clone();
         let source = Source {
             info: rec.source.info.clone(),
-            has_controls: rec.source.has_controls,
             channels: rec.source.channels,
             frames: Box::new(rec.frames.clone().into_iter().map(Ok)),
             live: None,

@@ -224,11 +224,14 @@ impl Assembler {
         let (d, throttle, at) = self.demands?;
         let now = self.last_us.unwrap_or(0);
         let at = at.unwrap_or(now);
-        (now.saturating_sub(at) <= DEMAND_MAX_AGE_US).then(|| Controls {
-            aileron_rad: d[0] * th.aileron_rad,
-            elevator_rad: -d[1] * th.elevator_rad,
-            rudder_rad: -d[2] * th.rudder_rad,
-            throttle,
+        (now.saturating_sub(at) <= DEMAND_MAX_AGE_US).then(|| {
+            let [aileron_rad, elevator_rad, rudder_rad] = th.surfaces(d);
+            Controls {
+                aileron_rad,
+                elevator_rad,
+                rudder_rad,
+                throttle,
+            }
         })
     }
 

@@ -410,9 +410,7 @@ impl Receiver {
             }
         }
         self.last_param_request = Some(Instant::now());
-        let all: Vec<String> = (1..=SERVO_CHANNELS)
-            .flat_map(|n| SERVO_PARAMS.iter().map(move |p| format!("SERVO{n}_{p}")))
-            .collect();
+        let all = servo_param_names();
         // a batch at a time (an autopilot queues few requests), on from the last batch
         let mut sent = 0;
         while sent < PARAM_BATCH && self.param_cursor < all.len() {
@@ -447,11 +445,7 @@ impl Receiver {
         };
         let name = name.trim_end_matches('\0');
         // (exactly a name asked for: `SERVO01_MIN` is none)
-        let asked = (1..=SERVO_CHANNELS).any(|n| {
-            SERVO_PARAMS
-                .iter()
-                .any(|what| name == format!("SERVO{n}_{what}"))
-        });
+        let asked = servo_param_names().iter().any(|n| n == name);
         if !asked || self.servo_map.is_some() || !p.param_value.is_finite() {
             return;
         }
@@ -653,6 +647,13 @@ impl Receiver {
             .map(|(rpy, throttle)| vec![Input::Demands { rpy, throttle }])
             .unwrap_or_default()
     }
+}
+
+/// The servo parameters asked for, in the order they are asked.
+fn servo_param_names() -> Vec<String> {
+    (1..=SERVO_CHANNELS)
+        .flat_map(|n| SERVO_PARAMS.iter().map(move |p| format!("SERVO{n}_{p}")))
+        .collect()
 }
 
 /// This end's MAVLink identity: a ground station.

@@ -99,11 +99,10 @@ impl ServoMap {
         let servos: Vec<(usize, Servo)> = (1..=32)
             .filter_map(|n| Some((n, Servo::from_params(params, n)?)))
             .collect();
-        if let Some((n, s)) = servos
+        let mixed = servos
             .iter()
-            .find(|(_, s)| MIXED.iter().any(|m| m.0 == s.function))
-        {
-            let kind = MIXED.iter().find(|m| m.0 == s.function).map_or("", |m| m.1);
+            .find_map(|(n, s)| Some((n, s, MIXED.iter().find(|m| m.0 == s.function)?.1)));
+        if let Some((n, s, kind)) = mixed {
             return Err(format!(
                 "servo {n} is a {kind} (SERVO{n}_FUNCTION {}): mixed surfaces are not unmixed",
                 s.function

@@ -50,6 +50,20 @@ pub struct SurfaceThrows {
     pub rudder_rad: f64,
 }
 
+impl SurfaceThrows {
+    /// Aileron, elevator and rudder deflections (rad, Beard & McLain's signs: a positive
+    /// elevator pitches the nose down, a positive rudder yaws it left) of an autopilot's
+    /// roll, pitch and yaw demands (-1 to 1, positive right wing down, nose up, nose right).
+    pub fn surfaces(&self, demands: [f64; 3]) -> [f64; 3] {
+        // (+ 0.0: a zero demand is 0, not -0, in a CSV)
+        [
+            demands[0] * self.aileron_rad + 0.0,
+            -demands[1] * self.elevator_rad + 0.0,
+            -demands[2] * self.rudder_rad + 0.0,
+        ]
+    }
+}
+
 impl std::str::FromStr for SurfaceThrows {
     type Err = String;
 

@@ -41,17 +41,6 @@ pub struct RowBuilder {
     pub throttle: Samples<1>,
 }
 
-/// Surface deflections (Beard & McLain's signs: a positive elevator pitches the nose down,
-/// a positive rudder yaws it left) of demands in the autopilot's convention.
-fn surfaces(d: [f64; 3], t: &super::SurfaceThrows) -> [f64; 3] {
-    // (+ 0.0: a zero demand is 0, not -0, in a CSV)
-    [
-        d[0] * t.aileron_rad + 0.0,
-        -d[1] * t.elevator_rad + 0.0,
-        -d[2] * t.rudder_rad + 0.0,
-    ]
-}
-
 /// Rows, metadata and warnings of a mapped log.
 #[derive(Debug, Clone, Default)]
 pub struct Mapped {
@@ -196,7 +185,7 @@ impl RowBuilder {
             pitot_after = None;
             row.throttle = held(&self.throttle, &mut ix[8], t).map(|v| v[0]);
             if let Some(th) = &throws {
-                let s = held(&self.demands, &mut ix[9], t).map(|d| surfaces(d, th));
+                let s = held(&self.demands, &mut ix[9], t).map(|d| th.surfaces(d));
                 row.aileron_rad = s.map(|s| s[0]);
                 row.elevator_rad = s.map(|s| s[1]);
                 row.rudder_rad = s.map(|s| s[2]);

@@ -44,16 +44,13 @@ pub fn build_for(
     Vec<Box<dyn Estimator>>,
     std::collections::BTreeMap<String, String>,
 ) {
-    let (ests, mut skipped) = build_all(info, channels.controls);
     let Some(why) = channels.missing() else {
-        return (ests, skipped);
+        return build_all(info, channels.controls);
     };
-    for e in ests {
-        skipped.insert(e.name().to_string(), why.to_string());
-    }
-    for reason in skipped.values_mut() {
-        *reason = why.to_string();
-    }
+    let skipped = super::ESTIMATOR_NAMES
+        .iter()
+        .map(|n| (n.to_string(), why.to_string()))
+        .collect();
     (Vec::new(), skipped)
 }
 
