@@ -246,6 +246,12 @@ struct Publishers {
     estimates: Vec<AdvancedPublisher<'static>>,
     status: zenoh::pubsub::Publisher<'static>,
     end: zenoh::pubsub::Publisher<'static>,
+    /// The raw frames' and estimates' key expressions, declared to the network: samples
+    /// carry a numeric id instead of the key, and a receiver (a ground, a router) routes
+    /// them by a cached route instead of matching the key against every subscription
+    /// (session 16's profile: key matching was 15 % of a loaded ground's CPU).
+    declared: Vec<zenoh::key_expr::KeyExpr<'static>>,
+    session: zenoh::Session,
 }
 
 impl Publishers {
@@ -257,7 +263,13 @@ impl Publishers {
         names: &[&str],
     ) -> Result<Self, NodeError> {
         let v = &config.vehicle;
-        let advanced = |key: String, encoding: &'static str| {
+        let mut declared = Vec::new();
+        for key in
+            std::iter::once(keys::sensors(v)).chain(names.iter().map(|n| keys::estimate(v, n)))
+        {
+            declared.push(session.declare_keyexpr(key).await.map_err(z)?);
+        }
+        let advanced = |key: zenoh::key_expr::KeyExpr<'static>, encoding: &'static str| {
             session
                 .declare_publisher(key)
                 .encoding(Encoding::from(encoding))
@@ -268,12 +280,12 @@ impl Publishers {
                 )
                 .publisher_detection()
         };
-        let raw = advanced(keys::sensors(v), wire::ENCODING_FRAME)
+        let raw = advanced(declared[0].clone(), wire::ENCODING_FRAME)
             .await
             .map_err(z)?;
         let mut estimates = Vec::new();
-        for name in names {
-            let p = advanced(keys::estimate(v, name), wire::ENCODING_ESTIMATE);
+        for key in &declared[1..] {
+            let p = advanced(key.clone(), wire::ENCODING_ESTIMATE);
             estimates.push(p.await.map_err(z)?);
         }
         Ok(Self {
@@ -281,6 +293,8 @@ impl Publishers {
             estimates,
             status: json_publisher(session, keys::status(v)).await?,
             end: json_publisher(session, keys::end(v)).await?,
+            declared,
+            session: session.clone(),
         })
     }
 
@@ -303,6 +317,11 @@ impl Publishers {
         }
         let _ = self.status.undeclare().await;
         let _ = self.end.undeclare().await;
+        for key in self.declared {
+            if let Err(e) = self.session.undeclare(key).await {
+                tracing::debug!("undeclaring a key expression: {e}");
+            }
+        }
     }
 }
 

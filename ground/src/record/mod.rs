@@ -49,6 +49,7 @@
 //! time series, the wind in 3-D, stall margin, sensors, alarms) so it opens on these views.
 
 mod blueprint;
+mod columns;
 mod file;
 #[cfg(test)]
 mod tests;
@@ -60,6 +61,7 @@ pub use file::{
 };
 
 use blueprint::{activate, flight_blueprint};
+use columns::{Columns, Stamp};
 use file::{check_writable, marker};
 
 use crate::station::{
@@ -149,6 +151,8 @@ impl rerun::sink::LogSink for SharedSink {
 
 struct Flight {
     rec: RecordingStream,
+    /// The time series not sent yet.
+    cols: Columns,
     path: Option<PathBuf>,
     alpha_stall_rad: Option<f64>,
     /// Whether the vehicle's configuration (its aircraft) has arrived.
@@ -157,8 +161,6 @@ struct Flight {
     /// arrives (at most [`MAX_BEFORE_CONFIG`]; more are counted in `before_config_over`).
     before_config: Vec<(String, Estimate)>,
     before_config_over: u64,
-    /// Estimators whose series have been named.
-    named: std::collections::BTreeSet<String>,
     /// The last recorded sources per estimator (only the estimator names of the wire: bounded).
     sources: BTreeMap<String, Sources>,
     /// The last recorded pitot health per estimator (bounded as `sources`).
@@ -189,10 +191,16 @@ impl Flight {
         self.aircraft_known = true;
         let held = std::mem::take(&mut self.before_config);
         if let Some(stall) = alpha_stall_rad {
+            let wall_clock_s = wall_secs(SystemTime::now());
             for (name, e) in &held {
-                at(&self.rec, e.t_s);
-                log_stall_margin(&self.rec, name, stall, e);
+                let at = Stamp {
+                    flight_time_s: e.t_s,
+                    wall_clock_s,
+                };
+                let (series, _) = self.cols.estimator(name);
+                push_stall_margin(series, at, stall, e);
             }
+            self.cols.touched();
         }
         if self.before_config_over > 0 {
             tracing::warn!(
@@ -201,6 +209,104 @@ impl Flight {
             );
         }
     }
+
+    /// Buffers a raw frame's series.
+    fn frame(&mut self, f: &SensorFrame) {
+        let at = stamp(f.t_s);
+        let s = &mut self.cols.sensors;
+        let (a, g) = (f.acc_body_mps2, f.gyro_body_radps);
+        s.accel.push(at, &[a.x, a.y, a.z]);
+        s.gyro.push(at, &[g.x, g.y, g.z].map(f64::to_degrees));
+        s.attitude.push(at, &f.euler_rad.map(f64::to_degrees));
+        s.alt.push(at, &[f.alt_m]);
+        if let Some(p) = f.pitot_mps {
+            s.pitot.push(at, &[p]);
+        }
+        if let Some(v) = f.gnss_vel_ned_mps {
+            s.gnss_vel.push(at, &[v.x, v.y, v.z]);
+        }
+        if let Some(c) = f.controls {
+            let deg = f64::to_degrees;
+            let values = [
+                deg(c.aileron_rad),
+                deg(c.elevator_rad),
+                deg(c.rudder_rad),
+                c.throttle,
+            ];
+            s.controls.push(at, &values);
+        }
+        self.cols.touched();
+    }
+
+    /// Buffers an onboard estimate's series (and its cross-check against the ground's);
+    /// names the estimator's series on its first estimate.
+    fn estimate(&mut self, name: &str, e: &Estimate, ground: Option<&Estimate>) {
+        let at = stamp(e.t_s);
+        let stall = self.alpha_stall_rad;
+        let (s, first) = self.cols.estimator(name);
+        if first {
+            name_estimator(&self.rec, name);
+        }
+        let deg = f64::to_degrees;
+        s.alpha.push(
+            at,
+            &with_band(deg(e.alpha_rad.value), deg(e.alpha_rad.sigma)),
+        );
+        s.beta
+            .push(at, &with_band(deg(e.beta_rad.value), deg(e.beta_rad.sigma)));
+        s.airspeed
+            .push(at, &with_band(e.airspeed_mps.value, e.airspeed_mps.sigma));
+        if let Some(stall) = stall {
+            push_stall_margin(s, at, stall, e);
+        }
+        let steady = e.wind_steady_ned_mps.map(|u| u.value);
+        let turb = e.wind_turb_ned_mps.map(|u| u.value);
+        s.wind_steady.push(at, &steady);
+        s.wind_turbulent.push(at, &turb);
+        s.arrow_steady.push(at, &steady);
+        let [n, e_, d] = steady;
+        s.arrow_turbulent
+            .push(at, &[turb[0], turb[1], turb[2], n, e_, d]);
+        if let Some(g) = ground {
+            s.crosscheck.push(at, &differences(e, g));
+        }
+        self.cols.touched();
+    }
+
+    /// Sends the buffered series when they are due.
+    fn flush_due(&mut self, tick: Duration) {
+        if self.cols.due(tick) {
+            self.cols.send_all(&self.rec);
+        }
+    }
+}
+
+/// Names an estimator's series (static), and labels its steady wind arrow.
+fn name_estimator(rec: &RecordingStream, name: &str) {
+    for q in ["alpha_deg", "beta_deg", "airspeed_mps"] {
+        names(
+            rec,
+            &format!("/airdata/{q}/{name}"),
+            &[name, "-2 sigma", "+2 sigma"],
+        );
+    }
+    names(
+        rec,
+        &format!("/airdata/stall_margin_deg/{name}"),
+        &[name, "-3 sigma"],
+    );
+    for w in ["steady", "turbulent"] {
+        names(
+            rec,
+            &format!("/wind/{w}_ned_mps/{name}"),
+            &["north", "east", "down"],
+        );
+    }
+    names(rec, &format!("/crosscheck/{name}"), &QUANTITIES);
+    let _ = rec.log_static(
+        format!("/world/wind/{name}/steady"),
+        &rerun::Arrows3D::update_fields().with_labels([format!("{name} steady")]),
+    );
 }
 
 /// One line of the flight's `/events` log.
@@ -208,13 +314,17 @@ fn event(rec: &RecordingStream, text: String, level: &str) {
     let _ = rec.log("/events", &rerun::TextLog::new(text).with_level(level));
 }
 
-fn log_stall_margin(rec: &RecordingStream, name: &str, alpha_stall_rad: f64, e: &Estimate) {
+fn push_stall_margin(
+    series: &mut columns::EstimatorSeries,
+    at: Stamp,
+    alpha_stall_rad: f64,
+    e: &Estimate,
+) {
     let m = stall_margin(alpha_stall_rad, e);
     let deg = f64::to_degrees;
-    let _ = rec.log(
-        format!("/airdata/stall_margin_deg/{name}"),
-        &rerun::Scalars::new([deg(m.margin_rad), deg(m.lower_3sigma_rad)]),
-    );
+    series
+        .stall_margin
+        .push(at, &[deg(m.margin_rad), deg(m.lower_3sigma_rad)]);
 }
 
 /// Records every vehicle's flights; the station calls it for each observation.
@@ -299,12 +409,23 @@ fn names(rec: &RecordingStream, path: &str, names: &[&str]) {
     );
 }
 
-fn set_wall_time(rec: &RecordingStream, now: SystemTime) {
-    let secs = now
-        .duration_since(SystemTime::UNIX_EPOCH)
+/// Seconds since the Unix epoch.
+fn wall_secs(t: SystemTime) -> f64 {
+    t.duration_since(SystemTime::UNIX_EPOCH)
         .map(|d| d.as_secs_f64())
-        .unwrap_or(0.0);
-    rec.set_timestamp_secs_since_epoch("wall_clock", secs);
+        .unwrap_or(0.0)
+}
+
+fn set_wall_time(rec: &RecordingStream, now: SystemTime) {
+    rec.set_timestamp_secs_since_epoch("wall_clock", wall_secs(now));
+}
+
+/// Both timelines of a sample of sensor time `t_s` received now.
+fn stamp(t_s: f64) -> Stamp {
+    Stamp {
+        flight_time_s: t_s,
+        wall_clock_s: wall_secs(SystemTime::now()),
+    }
 }
 
 /// Sets both timelines for what follows on this thread.
@@ -377,6 +498,15 @@ impl Recorder {
         self.live.as_ref().map(|s| s.uri().to_string())
     }
 
+    /// The file sink's options: without the footer's chunk manifest when the file is
+    /// compacted at the end (compaction writes the footer; building the manifest while
+    /// streaming cost about a fifth of the writer's time and memory all flight long).
+    fn sink_options(&self) -> rerun::sink::FileSinkOptions {
+        rerun::sink::FileSinkOptions {
+            write_footer: !self.compact,
+        }
+    }
+
     /// Every file started so far.
     pub fn files(&self) -> &[PathBuf] {
         &self.files
@@ -413,7 +543,8 @@ impl Recorder {
         let mut sinks: Vec<Box<dyn rerun::sink::LogSink>> = Vec::new();
         if let Some(p) = &path {
             sinks.push(Box::new(
-                rerun::sink::FileSink::new(p).map_err(|e| err(e.to_string()))?,
+                rerun::sink::FileSink::with_options(p, self.sink_options())
+                    .map_err(|e| err(e.to_string()))?,
             ));
             // "being written": a recording found with its marker after a crash is repaired
             std::fs::File::create(marker(p)).map_err(|e| err(format!("marker: {e}")))?;
@@ -453,12 +584,12 @@ impl Recorder {
             vehicle.to_string(),
             Flight {
                 rec,
+                cols: Columns::default(),
                 path,
                 alpha_stall_rad: None,
                 aircraft_known: false,
                 before_config: Vec::new(),
                 before_config_over: 0,
-                named: Default::default(),
                 sources: Default::default(),
                 pitot: Default::default(),
                 lost_at: None,
@@ -469,7 +600,8 @@ impl Recorder {
 
     /// Ends a vehicle's flight: flushes and closes its file.
     pub fn close(&mut self, vehicle: &str) {
-        if let Some(f) = self.flights.remove(vehicle) {
+        if let Some(mut f) = self.flights.remove(vehicle) {
+            f.cols.send_all(&f.rec);
             set_wall_time(&f.rec, SystemTime::now());
             event(
                 &f.rec,
@@ -539,124 +671,13 @@ impl Recorder {
             let _ = h.join();
         }
     }
-
-    fn frame(&self, rec: &RecordingStream, f: &SensorFrame) {
-        at(rec, f.t_s);
-        let a = f.acc_body_mps2;
-        let g = f.gyro_body_radps;
-        let _ = rec.log(
-            "/sensors/accel_body_mps2",
-            &rerun::Scalars::new([a.x, a.y, a.z]),
-        );
-        let _ = rec.log(
-            "/sensors/gyro_body_degps",
-            &rerun::Scalars::new([g.x, g.y, g.z].map(f64::to_degrees)),
-        );
-        let _ = rec.log(
-            "/sensors/attitude_deg",
-            &rerun::Scalars::new(f.euler_rad.map(f64::to_degrees)),
-        );
-        let _ = rec.log("/sensors/alt_m", &rerun::Scalars::new([f.alt_m]));
-        if let Some(p) = f.pitot_mps {
-            let _ = rec.log("/sensors/pitot_mps", &rerun::Scalars::new([p]));
-        }
-        if let Some(v) = f.gnss_vel_ned_mps {
-            let _ = rec.log(
-                "/sensors/gnss_vel_ned_mps",
-                &rerun::Scalars::new([v.x, v.y, v.z]),
-            );
-        }
-        if let Some(c) = f.controls {
-            let _ = rec.log(
-                "/sensors/controls",
-                &rerun::Scalars::new([
-                    c.aileron_rad.to_degrees(),
-                    c.elevator_rad.to_degrees(),
-                    c.rudder_rad.to_degrees(),
-                    c.throttle,
-                ]),
-            );
-        }
-    }
-
-    fn estimate(
-        &self,
-        flight: &Flight,
-        name: &str,
-        e: &Estimate,
-        ground: Option<&Estimate>,
-        first: bool,
-    ) {
-        let rec = &flight.rec;
-        if first {
-            for q in ["alpha_deg", "beta_deg", "airspeed_mps"] {
-                names(
-                    rec,
-                    &format!("/airdata/{q}/{name}"),
-                    &[name, "-2 sigma", "+2 sigma"],
-                );
-            }
-            names(
-                rec,
-                &format!("/airdata/stall_margin_deg/{name}"),
-                &[name, "-3 sigma"],
-            );
-            for w in ["steady", "turbulent"] {
-                names(
-                    rec,
-                    &format!("/wind/{w}_ned_mps/{name}"),
-                    &["north", "east", "down"],
-                );
-            }
-            names(rec, &format!("/crosscheck/{name}"), &QUANTITIES);
-        }
-        at(rec, e.t_s);
-        let deg = f64::to_degrees;
-        let _ = rec.log(
-            format!("/airdata/alpha_deg/{name}"),
-            &rerun::Scalars::new(with_band(deg(e.alpha_rad.value), deg(e.alpha_rad.sigma))),
-        );
-        let _ = rec.log(
-            format!("/airdata/beta_deg/{name}"),
-            &rerun::Scalars::new(with_band(deg(e.beta_rad.value), deg(e.beta_rad.sigma))),
-        );
-        let _ = rec.log(
-            format!("/airdata/airspeed_mps/{name}"),
-            &rerun::Scalars::new(with_band(e.airspeed_mps.value, e.airspeed_mps.sigma)),
-        );
-        if let Some(stall) = flight.alpha_stall_rad {
-            log_stall_margin(rec, name, stall, e);
-        }
-        let steady = e.wind_steady_ned_mps.map(|u| u.value);
-        let turb = e.wind_turb_ned_mps.map(|u| u.value);
-        let _ = rec.log(
-            format!("/wind/steady_ned_mps/{name}"),
-            &rerun::Scalars::new(steady),
-        );
-        let _ = rec.log(
-            format!("/wind/turbulent_ned_mps/{name}"),
-            &rerun::Scalars::new(turb),
-        );
-        let f32v = |v: [f64; 3]| [v[0] as f32, v[1] as f32, v[2] as f32];
-        let _ = rec.log(
-            format!("/world/wind/{name}/steady"),
-            &rerun::Arrows3D::from_vectors([f32v(steady)]).with_labels([format!("{name} steady")]),
-        );
-        let _ = rec.log(
-            format!("/world/wind/{name}/turbulent"),
-            &rerun::Arrows3D::from_vectors([f32v(turb)]).with_origins([f32v(steady)]),
-        );
-        if let Some(g) = ground {
-            let _ = rec.log(
-                format!("/crosscheck/{name}"),
-                &rerun::Scalars::new(differences(e, g)),
-            );
-        }
-    }
 }
 
 impl StationObserver for Recorder {
     fn tick(&mut self) {
+        for f in self.flights.values_mut() {
+            f.flush_due(self.flush_tick);
+        }
         let done: Vec<String> = self
             .flights
             .iter()
@@ -731,17 +752,13 @@ impl StationObserver for Recorder {
             Observation::Aircraft {
                 alpha_stall_rad, ..
             } => flight.aircraft_arrived(*alpha_stall_rad),
-            Observation::Frame { frame, .. } => {
-                let rec = flight.rec.clone();
-                self.frame(&rec, frame);
-            }
+            Observation::Frame { frame, .. } => flight.frame(frame),
             Observation::Estimate {
                 name,
                 onboard,
                 ground,
                 ..
             } => {
-                let first = flight.named.insert(name.to_string());
                 flight.hold_until_aircraft(name, onboard);
                 if let Some(s) = onboard.sources {
                     if flight.sources.insert(name.to_string(), s) != Some(s) {
@@ -753,9 +770,7 @@ impl StationObserver for Recorder {
                         text::log_pitot(&flight.rec, name, onboard.t_s, &p);
                     }
                 }
-                if let Some(f) = self.flights.get(vehicle) {
-                    self.estimate(f, name, onboard, ground.as_ref(), first);
-                }
+                flight.estimate(name, onboard, ground.as_ref());
             }
             Observation::Alarm { alarm } => {
                 let rec = flight.rec.clone();
@@ -795,6 +810,7 @@ impl StationObserver for Recorder {
                 );
             }
         }
+        flight.flush_due(self.flush_tick);
     }
 }
 

@@ -68,6 +68,7 @@ pub async fn run_station_with(
         dropped: station.dropped.clone(),
     };
     let subscriptions = subscribe_all(session, &tx).await?;
+    let mut routes = RouteKeys::new(station.limits.max_vehicles);
     tokio::pin!(shutdown);
     let mut ticks = tokio::time::interval(Duration::from_secs(1));
     loop {
@@ -75,19 +76,83 @@ pub async fn run_station_with(
             _ = &mut shutdown => break,
             _ = ticks.tick() => {
                 observer.tick();
+                routes.retain_followed(session, &station).await;
                 continue;
             }
             ev = rx.recv() => match ev { Some(ev) => ev, None => break },
         };
         for action in station.handle(ev, observer) {
             match action {
-                Action::AskConfig(v) => spawn_config_query(session, &v, &tx),
+                Action::AskConfig(v) => {
+                    routes.declare(session, &v).await;
+                    spawn_config_query(session, &v, &tx);
+                }
                 Action::AckEnd(v, ack) => spawn_end_ack(session, &v, ack),
             }
         }
     }
     drop(subscriptions);
     Ok(())
+}
+
+/// The followed vehicles' raw-frame and estimate keys, declared on the station's session.
+///
+/// A sample whose key has no resource of its own in Zenoh's routing tables is routed by
+/// matching its key against every subscription and resource, at every sample (the key
+/// matching was the largest cost of a loaded ground in session 16's profile, ahead of the
+/// recorder once that was columnar). A declared key gets a resource that caches its route
+/// and its subscribers. At most [`super::StationLimits::max_vehicles`] vehicles' keys are
+/// declared; those of vehicles no longer followed are undeclared at the next tick.
+struct RouteKeys {
+    declared: std::collections::HashMap<String, Vec<zenoh::key_expr::KeyExpr<'static>>>,
+    max_vehicles: usize,
+}
+
+impl RouteKeys {
+    fn new(max_vehicles: usize) -> Self {
+        Self {
+            declared: Default::default(),
+            max_vehicles,
+        }
+    }
+
+    /// Declares a vehicle's high-rate keys (a failure only costs speed: logged).
+    async fn declare(&mut self, session: &zenoh::Session, vehicle: &str) {
+        if self.declared.contains_key(vehicle) || self.declared.len() >= self.max_vehicles {
+            return;
+        }
+        let names = airdata::estimators::ESTIMATOR_NAMES.iter();
+        let all = std::iter::once(keys::sensors(vehicle))
+            .chain(names.map(|n| keys::estimate(vehicle, n)));
+        let mut declared = Vec::new();
+        for key in all {
+            match session.declare_keyexpr(key).await {
+                Ok(k) => declared.push(k),
+                Err(e) => tracing::debug!(vehicle, "declaring a key expression: {e}"),
+            }
+        }
+        self.declared.insert(vehicle.to_string(), declared);
+    }
+
+    /// Undeclares the keys of vehicles the station no longer follows.
+    async fn retain_followed(&mut self, session: &zenoh::Session, station: &Station) {
+        let gone: Vec<String> = match station.state.lock() {
+            Ok(s) => self
+                .declared
+                .keys()
+                .filter(|v| !s.vehicles.contains_key(*v))
+                .cloned()
+                .collect(),
+            Err(_) => return,
+        };
+        for v in gone {
+            for k in self.declared.remove(&v).unwrap_or_default() {
+                if let Err(e) = session.undeclare(k).await {
+                    tracing::debug!(vehicle = %v, "undeclaring a key expression: {e}");
+                }
+            }
+        }
+    }
 }
 
 /// The vehicle a sample's key names, when it is one of ours.
