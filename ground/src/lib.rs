@@ -271,6 +271,7 @@ pub async fn serve(
     if let Some(uri) = recorder.live_uri() {
         println!("live Rerun stream: rerun --connect {uri}");
     }
+    let mut recorder = record::RecorderThread::spawn(recorder)?;
     let app = api::app(api::AppState::new(
         station.clone(),
         Some(session.clone()),

@@ -54,11 +54,13 @@ mod file;
 #[cfg(test)]
 mod tests;
 mod text;
+mod worker;
 
 pub use file::{
     compact, record_diagnosis, recover, repair, summarize, verify, RecordingSummary, Recovered,
     Verification,
 };
+pub use worker::{RecorderThread, QUEUE as RECORDER_QUEUE};
 
 use blueprint::{activate, flight_blueprint};
 use columns::{Columns, Stamp};

@@ -195,9 +195,14 @@ fn frame_in(vs: &mut VehicleState, f: SensorFrame) {
     if let Some(g) = vs.ground.as_mut() {
         g.step(f);
         for e in &g.estimators {
-            let last = g.by_t.get(e.name()).and_then(|m| m.last_key_value());
-            if let Some((_, last)) = last {
-                vs.latest_ground.insert(e.name().to_string(), *last);
+            let Some(last) = g.by_t.get(e.name()).and_then(|m| m.last()) else {
+                continue;
+            };
+            match vs.latest_ground.get_mut(e.name()) {
+                Some(l) => *l = *last,
+                None => {
+                    vs.latest_ground.insert(e.name().to_string(), *last);
+                }
             }
         }
     }
@@ -271,7 +276,7 @@ fn compare(
         vs.not_comparable += 1;
         return None;
     }
-    let ge = *g.by_t.get(name).and_then(|m| m.get(&e.t_s.to_bits()))?;
+    let ge = *g.by_t.get(name).and_then(|m| m.get(e.t_s))?;
     let thresholds = cfg.thresholds();
     for (k, d) in differences(e, &ge).into_iter().enumerate() {
         check(

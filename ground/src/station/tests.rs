@@ -144,7 +144,7 @@ fn a_disagreement_that_lasts_raises_one_alarm_which_clears_when_it_ends() {
         let s = st.state.lock().unwrap();
         let g = s.vehicles[v].ground.as_ref().unwrap();
         let (name, by_t) = g.by_t.iter().next().unwrap();
-        (name.clone(), by_t.clone())
+        (name.clone(), by_t.to_map())
     };
     let mut seen = Seen::default();
     for k in 0..250u32 {
@@ -313,7 +313,7 @@ fn ground_estimates(st: &Station, v: &str) -> (String, BTreeMap<u64, Estimate>) 
     let s = st.state.lock().unwrap();
     let g = s.vehicles[v].ground.as_ref().unwrap();
     let (name, by_t) = g.by_t.iter().next().unwrap();
-    (name.clone(), by_t.clone())
+    (name.clone(), by_t.to_map())
 }
 
 fn estimate_bytes(name: &str, mut e: Estimate, epoch: u32, start_t_s: f64) -> Vec<u8> {

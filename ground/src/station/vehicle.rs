@@ -224,8 +224,8 @@ pub(super) struct GroundCopy {
     pub(super) epoch_start: BTreeMap<String, (u32, f64)>,
     /// Recent frames (for replay after a restart).
     pub(super) frames: VecDeque<SensorFrame>,
-    /// Ground estimates by time (bits of t_s), per estimator, recent ones.
-    pub(super) by_t: BTreeMap<String, BTreeMap<u64, Estimate>>,
+    /// Ground estimates by time, per estimator, recent ones.
+    pub(super) by_t: BTreeMap<String, ByTime>,
     /// Flight time of the latest replay, per estimator (replays are rate-limited).
     last_replay_t_s: BTreeMap<String, f64>,
     /// Replays done.
@@ -264,11 +264,12 @@ impl GroundCopy {
             self.frames.pop_front();
         }
         for e in self.estimators.iter_mut() {
-            let est = e.step(&f);
-            let m = self.by_t.entry(e.name().to_string()).or_default();
-            m.insert(f.t_s.to_bits(), wire::wire_view(&est));
-            while m.len() > KEEP_ESTIMATES {
-                m.pop_first();
+            let est = wire::wire_view(&e.step(&f));
+            if !self.by_t.contains_key(e.name()) {
+                self.by_t.insert(e.name().to_string(), ByTime::default());
+            }
+            if let Some(m) = self.by_t.get_mut(e.name()) {
+                m.insert(f.t_s, est);
             }
         }
     }
@@ -325,11 +326,123 @@ impl GroundCopy {
             let mut e = wire::wire_view(&est.step(f));
             e.epoch = epoch;
             e.epoch_start_t_s = start_t_s;
-            m.insert(f.t_s.to_bits(), e);
+            m.insert(f.t_s, e);
         }
         self.estimators[k] = est;
         self.epoch_start
             .insert(name.to_string(), (epoch, start_t_s));
         true
+    }
+}
+
+/// One estimator's ground estimates of the latest [`KEEP_ESTIMATES`] frames, in order of
+/// frame time; found by the exact time of their frame.
+///
+/// Frames come in time order but for those recovered late, so an estimate is appended in
+/// constant time, and one out of order is put in its place. (A `BTreeMap` of these
+/// estimates, a few hundred bytes each, cost a fifth of the station's time in shifting
+/// them within its nodes: session 16's profile.)
+#[derive(Debug, Clone)]
+pub(super) struct ByTime<T = Estimate> {
+    items: VecDeque<(f64, T)>,
+}
+
+impl<T> Default for ByTime<T> {
+    fn default() -> Self {
+        Self {
+            items: VecDeque::new(),
+        }
+    }
+}
+
+impl<T: Copy> ByTime<T> {
+    /// Keeps the estimate of the frame at `t_s` (replacing one of the same time), and drops
+    /// the oldest beyond [`KEEP_ESTIMATES`].
+    pub(super) fn insert(&mut self, t_s: f64, e: T) {
+        match self.items.back() {
+            Some(&(last, _)) if t_s <= last || last.is_nan() => {
+                let k = self.items.partition_point(|(t, _)| *t < t_s);
+                match self.items.get_mut(k) {
+                    Some(item) if item.0.to_bits() == t_s.to_bits() => item.1 = e,
+                    _ => self.items.insert(k, (t_s, e)),
+                }
+            }
+            _ => self.items.push_back((t_s, e)),
+        }
+        while self.items.len() > KEEP_ESTIMATES {
+            self.items.pop_front();
+        }
+    }
+
+    /// The estimate of the frame at exactly `t_s`.
+    pub(super) fn get(&self, t_s: f64) -> Option<&T> {
+        let k = self.items.partition_point(|(t, _)| *t < t_s);
+        self.items
+            .get(k)
+            .filter(|(t, _)| t.to_bits() == t_s.to_bits())
+            .map(|(_, e)| e)
+    }
+
+    /// The estimate of the latest frame.
+    pub(super) fn last(&self) -> Option<&T> {
+        self.items.back().map(|(_, e)| e)
+    }
+
+    pub(super) fn clear(&mut self) {
+        self.items.clear();
+    }
+
+    /// The estimates by the bits of their frame's time (tests).
+    #[cfg(test)]
+    pub(super) fn to_map(&self) -> BTreeMap<u64, T> {
+        self.items.iter().map(|(t, e)| (t.to_bits(), *e)).collect()
+    }
+}
+
+#[cfg(test)]
+mod by_time_tests {
+    use super::*;
+
+    /// A stand-in for the estimate of the frame at `t_s`.
+    fn est(t_s: f64) -> f64 {
+        t_s * 10.0
+    }
+
+    /// Against a `BTreeMap` (the structure it replaces), on times in and out of order,
+    /// repeated, and beyond the capacity.
+    #[test]
+    fn holds_what_a_map_of_the_latest_times_holds() {
+        let mut fast = ByTime::default();
+        let mut map: BTreeMap<u64, (f64, f64)> = BTreeMap::new();
+        let mut x: u64 = 12345;
+        for k in 0..3000u32 {
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            // mostly in order; one in eight from the last 40 frames (recovered late)
+            let t = if x >> 61 == 0 {
+                f64::from(k.saturating_sub((x >> 20) as u32 % 40)) * 0.02
+            } else {
+                f64::from(k) * 0.02
+            };
+            fast.insert(t, est(t));
+            // the map keeps the latest KEEP_ESTIMATES times: the same rule
+            map.insert((t * 1e6) as u64, (t, est(t)));
+            while map.len() > KEEP_ESTIMATES {
+                map.pop_first();
+            }
+            assert_eq!(fast.items.len(), map.len());
+        }
+        for (t, e) in map.values() {
+            assert_eq!(fast.get(*t), Some(e));
+        }
+        assert!(fast.get(-1.0).is_none());
+        assert!(fast.get(1e9).is_none());
+        let times: Vec<f64> = fast.items.iter().map(|(t, _)| *t).collect();
+        assert!(
+            times.windows(2).all(|w| w[0] < w[1]),
+            "sorted, no duplicates"
+        );
+        assert_eq!(fast.last(), map.values().last().map(|(_, e)| e));
     }
 }
