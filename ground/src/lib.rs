@@ -202,6 +202,10 @@ pub struct ServeArgs {
     /// Samples queued between Zenoh and the station's core.
     #[arg(long, default_value_t = 100_000)]
     pub max_queue: usize,
+    /// The vehicles this station follows: a vehicle id with `*` wildcards (`fleet-a*`), or
+    /// the key expression `airdata/fleet-a*/**`; several stations share a fleet so.
+    #[arg(long, default_value = "*")]
+    pub vehicles: airdata::keys::VehiclePattern,
 }
 
 /// What `ground serve` runs with, beside the session and the listener.
@@ -215,6 +219,8 @@ pub struct ServeOptions {
     pub crosscheck: station::CrossCheckConfig,
     /// What outside input may make the station hold or do.
     pub limits: station::StationLimits,
+    /// The vehicles the station follows.
+    pub vehicles: airdata::keys::VehiclePattern,
 }
 
 impl ServeArgs {
@@ -249,6 +255,7 @@ impl ServeArgs {
                 min_replay_interval_s: self.min_replay_interval_s,
                 max_queue: self.max_queue,
             },
+            vehicles: self.vehicles.clone(),
         })
     }
 }
@@ -265,7 +272,9 @@ pub async fn serve(
         !options.token.trim().is_empty(),
         "the bearer token is empty: give --token or AIRDATA_TOKEN (restarts need it)"
     );
-    let station = station::Station::with_limits(options.crosscheck, options.limits);
+    let mut station = station::Station::with_limits(options.crosscheck, options.limits);
+    station.vehicles = options.vehicles.clone();
+    tracing::info!(vehicles = %station.vehicles, "station follows");
     let mut recorder = record::Recorder::new(&options.record)?;
     recorder.report_to(station.recordings.clone());
     if let Some(uri) = recorder.live_uri() {
@@ -386,6 +395,7 @@ pub async fn demo(
         },
         crosscheck: station::CrossCheckConfig::default(),
         limits: station::StationLimits::default(),
+        vehicles: airdata::keys::VehiclePattern::all(),
     };
     let server = tokio::spawn(serve(session.clone(), listener, options, async move {
         let _ = rx.changed().await;

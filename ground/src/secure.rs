@@ -377,9 +377,13 @@ pub fn router_config(
 
 /// `ground router`: a Zenoh router on `config` until `shutdown`.
 pub async fn router(
-    config: zenoh::Config,
+    mut config: zenoh::Config,
     shutdown: impl std::future::Future<Output = ()>,
 ) -> Result<(), zenoh::Error> {
+    // a router whatever the configuration file says (without one, the default is a peer)
+    config
+        .insert_json5("mode", "\"router\"")
+        .map_err(|e| format!("mode: {e}"))?;
     let session = zenoh::open(config).await?;
     for l in session.info().locators().await {
         tracing::info!(%l, "router listening");

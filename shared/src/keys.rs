@@ -41,6 +41,9 @@ pub enum KeyError {
     /// Not a key of this key space.
     #[error("'{0}' is not an airdata key")]
     NotOurs(String),
+    /// Not a vehicle pattern.
+    #[error("invalid vehicle pattern '{0}': use vehicle-id characters with '*' wildcards (e.g. 'fleet-a*'), or 'airdata/<that>/**'")]
+    InvalidPattern(String),
 }
 
 /// Checks a vehicle id.
@@ -105,6 +108,112 @@ pub fn control_config(vehicle: &str) -> String {
 /// `airdata/<vehicle>/control/ack`.
 pub fn control_ack(vehicle: &str) -> String {
     format!("{ROOT}/{vehicle}/control/ack")
+}
+
+/// Which vehicles a ground station follows: a vehicle id in which `*` stands for any run
+/// of id characters (`fleet-a*`, `*-survey`, `*` for every vehicle). Partitions a fleet
+/// between ground stations: `ground serve --vehicles 'fleet-a*'`.
+///
+/// In Zenoh's key expressions a `*` inside a segment is written `$*`; [`Self::sensors`]
+/// and the other keys are built in that form.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct VehiclePattern(String);
+
+impl Default for VehiclePattern {
+    fn default() -> Self {
+        Self("*".into())
+    }
+}
+
+impl std::fmt::Display for VehiclePattern {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::str::FromStr for VehiclePattern {
+    type Err = KeyError;
+
+    /// `fleet-a*`, or the whole key expression `airdata/fleet-a*/**` (or `airdata/fleet-a*`).
+    fn from_str(s: &str) -> Result<Self, KeyError> {
+        let bad = || KeyError::InvalidPattern(s.to_string());
+        let p = match s.strip_prefix("airdata/") {
+            Some(rest) => rest.strip_suffix("/**").unwrap_or(rest),
+            None => s,
+        };
+        let literal = p.replace('*', "");
+        let ok = !p.is_empty()
+            && p.len() <= 64
+            && !p.contains("**")
+            && (literal.is_empty() || check_vehicle(&literal).is_ok());
+        if ok {
+            Ok(Self(p.to_string()))
+        } else {
+            Err(bad())
+        }
+    }
+}
+
+impl VehiclePattern {
+    /// Every vehicle.
+    pub fn all() -> Self {
+        Self::default()
+    }
+
+    /// The pattern as the user wrote it (`fleet-a*`).
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
+
+    /// The vehicle segment in Zenoh's form (`fleet-a$*`, or `*`).
+    fn segment(&self) -> String {
+        if self.0 == "*" {
+            "*".into()
+        } else {
+            self.0.replace('*', "$*")
+        }
+    }
+
+    /// `airdata/<pattern>/alive`.
+    pub fn alive(&self) -> String {
+        alive(&self.segment())
+    }
+
+    /// `airdata/<pattern>/sensors`.
+    pub fn sensors(&self) -> String {
+        sensors(&self.segment())
+    }
+
+    /// `airdata/<pattern>/estimate/*`.
+    pub fn estimates(&self) -> String {
+        estimates(&self.segment())
+    }
+
+    /// `airdata/<pattern>/status`.
+    pub fn status(&self) -> String {
+        status(&self.segment())
+    }
+
+    /// `airdata/<pattern>/end`.
+    pub fn end(&self) -> String {
+        end(&self.segment())
+    }
+
+    /// Whether a vehicle id is one of the pattern's.
+    pub fn matches(&self, vehicle: &str) -> bool {
+        glob(self.0.as_bytes(), vehicle.as_bytes())
+    }
+}
+
+/// `*` matches any run (also empty) of bytes.
+fn glob(p: &[u8], s: &[u8]) -> bool {
+    match p.split_first() {
+        None => s.is_empty(),
+        Some((b'*', rest)) => (0..=s.len()).any(|k| glob(rest, &s[k..])),
+        Some((c, rest)) => s
+            .split_first()
+            .is_some_and(|(d, t)| c == d && glob(rest, t)),
+    }
 }
 
 /// A parsed key of this key space.
@@ -190,6 +299,39 @@ mod tests {
             );
         }
         assert!(parse("airdata/x/unknown").is_err());
+    }
+
+    #[test]
+    fn vehicle_patterns_parse_match_and_build_keys() {
+        let p: VehiclePattern = "fleet-a*".parse().unwrap();
+        assert_eq!(p.sensors(), "airdata/fleet-a$*/sensors");
+        assert_eq!(p.estimates(), "airdata/fleet-a$*/estimate/*");
+        for same in ["airdata/fleet-a*/**", "airdata/fleet-a*"] {
+            assert_eq!(same.parse::<VehiclePattern>().unwrap(), p);
+        }
+        assert!(p.matches("fleet-a") && p.matches("fleet-a-07"));
+        assert!(!p.matches("fleet-b-01") && !p.matches("xfleet-a"));
+        let all = VehiclePattern::all();
+        assert_eq!(all.sensors(), ALL_SENSORS);
+        assert_eq!(all.alive(), ALL_ALIVE);
+        assert_eq!(all.estimates(), ALL_ESTIMATES);
+        assert_eq!(all.status(), ALL_STATUS);
+        assert_eq!(all.end(), ALL_END);
+        assert!(all.matches("x8-01"));
+        let mid: VehiclePattern = "*-survey-*".parse().unwrap();
+        assert!(mid.matches("a-survey-1") && !mid.matches("a-surve-1"));
+        for bad in [
+            "",
+            "**",
+            "a**",
+            "a/b",
+            "a b",
+            "x$y",
+            "airdata/a/b/**",
+            &"x".repeat(65),
+        ] {
+            assert!(bad.parse::<VehiclePattern>().is_err(), "{bad}");
+        }
     }
 
     #[test]

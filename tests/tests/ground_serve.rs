@@ -49,6 +49,7 @@ async fn serve_reports_vehicles_cross_checks_restarts_and_records_a_killed_vehic
         },
         crosscheck: Default::default(),
         limits: Default::default(),
+        vehicles: Default::default(),
     };
     let server = tokio::spawn(ground::serve(ground_s, listener, options, async {
         let _ = stop_rx.await;

@@ -105,6 +105,7 @@ async fn start_ground(
         },
         crosscheck: Default::default(),
         limits: Default::default(),
+        vehicles: Default::default(),
     };
     let h = tokio::spawn(ground::serve(session, listener, options, async {
         let _ = rx.await;

@@ -309,6 +309,9 @@ async fn estimates(
 pub struct StationSummary {
     /// Vehicles followed.
     pub vehicles: usize,
+    /// The vehicles this station follows (`ground serve --vehicles`; `*`: all): its
+    /// partition of a fleet that several stations share.
+    pub partition: String,
     /// What outside input may make the station hold or do.
     pub limits: crate::station::StationLimits,
     /// Samples of vehicle ids refused because `limits.max_vehicles` are followed.
@@ -334,6 +337,7 @@ async fn station(State(s): State<AppState>) -> Result<Json<StationSummary>, ApiE
     let st = locked(&s.station)?;
     Ok(Json(StationSummary {
         vehicles: st.vehicles.len(),
+        partition: s.station.vehicles.to_string(),
         limits: s.station.limits,
         refused_vehicles: st.refused_vehicles,
         last_refused_vehicle: st.last_refused_vehicle.clone(),

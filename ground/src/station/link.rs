@@ -67,7 +67,7 @@ pub async fn run_station_with(
         sender,
         dropped: station.dropped.clone(),
     };
-    let subscriptions = subscribe_all(session, &tx).await?;
+    let subscriptions = subscribe_all(session, &tx, &station.vehicles).await?;
     let mut routes = RouteKeys::new(station.limits.max_vehicles);
     tokio::pin!(shutdown);
     let mut ticks = tokio::time::interval(Duration::from_secs(1));
@@ -177,12 +177,13 @@ pub(super) const MAX_SOURCES: usize = 4096;
 async fn subscribe_all(
     session: &zenoh::Session,
     tx: &Tx,
+    vehicles: &keys::VehiclePattern,
 ) -> Result<Vec<Box<dyn std::any::Any + Send>>, StationError> {
     let ze = |e: zenoh::Error| StationError::Zenoh(e.to_string());
     let t = tx.clone();
     let alive = session
         .liveliness()
-        .declare_subscriber(keys::ALL_ALIVE)
+        .declare_subscriber(vehicles.alive())
         .history(true)
         .callback(move |s| {
             if let Ok(keys::Key::Alive(v)) = keys::parse(s.key_expr().as_str()) {
@@ -197,7 +198,7 @@ async fn subscribe_all(
         Arc::default();
     let (t, src) = (tx.clone(), sources.clone());
     let frames = session
-        .declare_subscriber(keys::ALL_SENSORS)
+        .declare_subscriber(vehicles.sensors())
         .history(HistoryConfig::default().detect_late_publishers())
         .recovery(RecoveryConfig::default().heartbeat())
         .subscriber_detection()
@@ -228,7 +229,7 @@ async fn subscribe_all(
         .map_err(ze)?;
     let t = tx.clone();
     let estimates = session
-        .declare_subscriber(keys::ALL_ESTIMATES)
+        .declare_subscriber(vehicles.estimates())
         .history(HistoryConfig::default().detect_late_publishers())
         .recovery(RecoveryConfig::default().heartbeat())
         .callback(move |s| {
@@ -238,8 +239,8 @@ async fn subscribe_all(
         })
         .await
         .map_err(ze)?;
-    let status = subscribe_plain(session, keys::ALL_STATUS, tx, Event::status).await?;
-    let end = subscribe_plain(session, keys::ALL_END, tx, Event::end).await?;
+    let status = subscribe_plain(session, vehicles.status(), tx, Event::status).await?;
+    let end = subscribe_plain(session, vehicles.end(), tx, Event::end).await?;
     Ok(vec![
         Box::new(alive),
         Box::new(frames),
@@ -253,7 +254,7 @@ async fn subscribe_all(
 /// A plain subscriber on `key` whose samples become `event(vehicle, payload)` on `tx`.
 async fn subscribe_plain(
     session: &zenoh::Session,
-    key: &'static str,
+    key: String,
     tx: &Tx,
     event: fn(String, &[u8]) -> Event,
 ) -> Result<zenoh::pubsub::Subscriber<()>, StationError> {

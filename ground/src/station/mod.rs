@@ -23,7 +23,7 @@ pub use vehicle::VehicleState;
 
 use airdata::estimators::{AircraftInfo, Estimate, SensorFrame};
 use airdata::protocol::{self, EndAck, EndOfFlight, FlightId, Status};
-use airdata::wire;
+use airdata::{keys, wire};
 use serde::Serialize;
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
@@ -321,6 +321,8 @@ pub struct Station {
     pub config: CrossCheckConfig,
     /// What outside input may make it hold or do.
     pub limits: StationLimits,
+    /// The vehicles it follows (its partition of a fleet; every vehicle by default).
+    pub vehicles: keys::VehiclePattern,
     /// Samples the link dropped on a full queue (it counts, the core reacts).
     pub(super) dropped: Arc<std::sync::atomic::AtomicU64>,
 }
@@ -416,6 +418,7 @@ impl Station {
             recordings: Arc::default(),
             config,
             limits,
+            vehicles: keys::VehiclePattern::all(),
             dropped: Arc::default(),
         }
     }
