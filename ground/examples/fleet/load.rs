@@ -42,6 +42,41 @@ fn arg<T: std::str::FromStr>(args: &[String], name: &str, default: T) -> anyhow:
     }
 }
 
+/// The id of vehicle `k` of a fleet shared by `grounds` stations: `fleet-0007` for one,
+/// `fleet-g1-0007` (partition `fleet-g1-*`, the ground `k % grounds`) for several.
+fn vehicle_id(k: usize, grounds: usize) -> String {
+    if grounds <= 1 {
+        format!("fleet-{k:04}")
+    } else {
+        format!("fleet-g{}-{k:04}", k % grounds)
+    }
+}
+
+/// The partition of ground `j` of `grounds`.
+fn partition(j: usize, grounds: usize) -> String {
+    if grounds <= 1 {
+        "*".into()
+    } else {
+        format!("fleet-g{j}-*")
+    }
+}
+
+/// Zenoh configuration of a generator or ground: a peer listening or connecting for one
+/// ground, a client of the router for several.
+fn config(args: &[String]) -> anyhow::Result<zenoh::Config> {
+    let connect: String = arg(args, "--connect", String::new())?;
+    let listen: String = arg(args, "--listen", String::new())?;
+    let client = args.iter().any(|a| a == "--client");
+    let (c, l): (Vec<String>, Vec<String>) = (
+        (!connect.is_empty())
+            .then_some(connect)
+            .into_iter()
+            .collect(),
+        (!listen.is_empty()).then_some(listen).into_iter().collect(),
+    );
+    zenoh_config(None, &c, &l, client).map_err(|e| anyhow::anyhow!("{e}"))
+}
+
 /// An estimator that returns the estimates recorded of another on the same frames.
 #[derive(Debug)]
 struct Recorded {
@@ -102,15 +137,15 @@ fn record(duration_s: f64) -> anyhow::Result<Recording> {
     })
 }
 
-/// `load-gen --vehicles N --rate-hz R --duration-s S --connect ENDPOINT`
+/// `load-gen --vehicles N --rate-hz R --duration-s S --connect ENDPOINT [--grounds K --client]`
 pub async fn generator(args: &[String]) -> anyhow::Result<()> {
     let n: usize = arg(args, "--vehicles", 10)?;
     let rate_hz: f64 = arg(args, "--rate-hz", 50.0)?;
     let duration_s: f64 = arg(args, "--duration-s", 30.0)?;
-    let connect: String = arg(args, "--connect", String::new())?;
+    let grounds: usize = arg(args, "--grounds", 1)?;
     let rec = record(duration_s)?;
     let decimation = (100.0 / rate_hz).round().max(1.0) as u32;
-    let zc = zenoh_config(None, &[connect], &[], false).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let zc = config(args)?;
     let session = zenoh::open(zc).await.map_err(|e| anyhow::anyhow!("{e}"))?;
     // publication times of the sample vehicles' frames, by the bits of their t_s
     let published: Arc<Mutex<Vec<BTreeMap<u64, f64>>>> =
@@ -119,7 +154,7 @@ pub async fn generator(args: &[String]) -> anyhow::Result<()> {
     for k in 0..SAMPLES.min(n) {
         let p = published.clone();
         let sub = session
-            .declare_subscriber(airdata::keys::sensors(&format!("fleet-{k:04}")))
+            .declare_subscriber(airdata::keys::sensors(&vehicle_id(k, grounds)))
             .callback(move |s| {
                 if let Ok(f) = airdata::wire::decode_frame(&s.payload().to_bytes()) {
                     if let Ok(mut p) = p.lock() {
@@ -154,7 +189,7 @@ pub async fn generator(args: &[String]) -> anyhow::Result<()> {
             })
             .collect();
         let skipped = rec.skipped.clone();
-        let mut cfg = NodeConfig::new(&format!("fleet-{k:04}"));
+        let mut cfg = NodeConfig::new(&vehicle_id(k, grounds));
         cfg.raw_decimation = decimation;
         cfg.end_wait_s = 20.0;
         tasks.push(tokio::spawn(async move {
@@ -193,27 +228,45 @@ pub async fn generator(args: &[String]) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// `load-ground --listen ENDPOINT [--no-record]`: prints its API address, serves until
-/// stdin closes.
-pub async fn ground_process(args: &[String]) -> anyhow::Result<()> {
-    let listen: String = arg(args, "--listen", String::new())?;
-    let zc = zenoh_config(None, &[], &[listen], false).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let session = zenoh::open(zc).await.map_err(|e| anyhow::anyhow!("{e}"))?;
-    let dir = tempfile::tempdir()?;
-    let record = (!args.iter().any(|a| a == "--no-record")).then(|| dir.path().to_path_buf());
-    let (addr, stop, task) = super::start_ground(session, record).await?;
-    println!("{addr}");
-    std::io::stdout().flush()?;
-    tokio::task::spawn_blocking(|| {
+/// Returns when stdin closes (the orchestrator has dropped it or died).
+async fn stdin_closed() {
+    let _ = tokio::task::spawn_blocking(|| {
         let mut line = String::new();
         while std::io::stdin().read_line(&mut line).is_ok_and(|n| n > 0) {
             line.clear();
         }
     })
-    .await?;
+    .await;
+}
+
+/// `load-ground (--listen | --connect ENDPOINT [--client]) [--vehicles PATTERN]
+/// [--no-record]`: prints its API address, serves until stdin closes.
+pub async fn ground_process(args: &[String]) -> anyhow::Result<()> {
+    let zc = config(args)?;
+    let vehicles: airdata::keys::VehiclePattern = arg(args, "--vehicles", "*".to_string())?
+        .parse()
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let session = zenoh::open(zc).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+    let dir = tempfile::tempdir()?;
+    let record = (!args.iter().any(|a| a == "--no-record")).then(|| dir.path().to_path_buf());
+    let (addr, stop, task) = super::start_ground(session, record, vehicles).await?;
+    println!("{addr}");
+    std::io::stdout().flush()?;
+    stdin_closed().await;
     let _ = stop.send(());
     task.await??;
     Ok(())
+}
+
+/// `load-router --listen ENDPOINT`: a Zenoh router (`ground router`'s code) until stdin
+/// closes; prints `ready`.
+pub async fn router_process(args: &[String]) -> anyhow::Result<()> {
+    let zc = config(args)?;
+    println!("ready");
+    std::io::stdout().flush()?;
+    ground::secure::router(zc, stdin_closed())
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))
 }
 
 /// CPU seconds (user + system) and resident memory (MB, now and peak) of a process.
@@ -255,24 +308,70 @@ fn free_port() -> anyhow::Result<u16> {
         .port())
 }
 
+/// A ground process and its API address.
+struct GroundProc {
+    child: Child,
+    api: std::net::SocketAddr,
+}
+
+/// Starts a process and reads the first line it prints.
+fn spawn_reading(args: &[&str]) -> anyhow::Result<(Child, String)> {
+    let mut child = spawn(args)?;
+    let mut line = String::new();
+    let mut out = BufReader::new(child.stdout.take().ok_or(anyhow::anyhow!("no stdout"))?);
+    out.read_line(&mut line)?;
+    Ok((child, line.trim().to_string()))
+}
+
+/// The router (for several grounds) and the grounds, each on its partition; the endpoint
+/// the generator connects to.
+fn start_grounds(
+    grounds: usize,
+    no_record: bool,
+) -> anyhow::Result<(Option<Child>, Vec<GroundProc>, String)> {
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port()?);
+    let router = if grounds > 1 {
+        let (child, ready) = spawn_reading(&["load-router", "--listen", &endpoint])?;
+        anyhow::ensure!(ready == "ready", "router: {ready}");
+        Some(child)
+    } else {
+        None
+    };
+    let mut procs = Vec::new();
+    for j in 0..grounds {
+        let part = partition(j, grounds);
+        let mut a = vec!["load-ground", "--vehicles", &part];
+        if grounds > 1 {
+            a.extend(["--connect", &endpoint, "--client"]);
+        } else {
+            a.extend(["--listen", &endpoint]);
+        }
+        a.extend(no_record.then_some("--no-record"));
+        let (child, line) = spawn_reading(&a)?;
+        procs.push(GroundProc {
+            child,
+            api: line.parse()?,
+        });
+    }
+    Ok((router, procs, endpoint))
+}
+
 /// `load --vehicles N [--rate-hz 50] [--duration-s 30] [--grounds 1] [--no-record]`
 pub async fn load(args: &[String]) -> anyhow::Result<()> {
     let n: usize = arg(args, "--vehicles", 10)?;
     let rate_hz: f64 = arg(args, "--rate-hz", 50.0)?;
     let duration_s: f64 = arg(args, "--duration-s", 30.0)?;
     let grounds: usize = arg(args, "--grounds", 1)?;
-    anyhow::ensure!(grounds == 1, "--grounds: only 1 is measured yet (issue 18)");
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port()?);
+    anyhow::ensure!((1..=8).contains(&grounds), "--grounds: 1 to 8");
     let no_record = args.iter().any(|a| a == "--no-record");
-    let mut ground_args = vec!["load-ground", "--listen", &endpoint];
-    ground_args.extend(no_record.then_some("--no-record"));
-    let mut ground = spawn(&ground_args)?;
-    let mut line = String::new();
-    let mut out = BufReader::new(ground.stdout.take().ok_or(anyhow::anyhow!("no stdout"))?);
-    out.read_line(&mut line)?;
-    let api: std::net::SocketAddr = line.trim().parse()?;
-    let (n_s, r_s, d_s) = (n.to_string(), rate_hz.to_string(), duration_s.to_string());
-    let gen_args = [
+    let (mut router, mut procs, endpoint) = start_grounds(grounds, no_record)?;
+    let (n_s, r_s, d_s, k_s) = (
+        n.to_string(),
+        rate_hz.to_string(),
+        duration_s.to_string(),
+        grounds.to_string(),
+    );
+    let mut gen_args = vec![
         "load-gen",
         "--vehicles",
         &n_s,
@@ -282,10 +381,18 @@ pub async fn load(args: &[String]) -> anyhow::Result<()> {
         &d_s,
         "--connect",
         &endpoint,
+        "--grounds",
+        &k_s,
     ];
+    gen_args.extend((grounds > 1).then_some("--client"));
     let gen = spawn(&gen_args)?;
     let gen_pid = gen.id();
-    let (cpu0, _, _) = usage(ground.id()).unwrap_or_default();
+    let cpu = |p: &GroundProc| usage(p.child.id()).unwrap_or_default();
+    let cpu0: Vec<f64> = procs.iter().map(|p| cpu(p).0).collect();
+    let router_cpu0 = router
+        .as_ref()
+        .and_then(|r| usage(r.id()))
+        .map_or(0.0, |u| u.0);
     let mut gen_cpu = 0.0;
     let t0 = Instant::now();
     let gen_out = tokio::task::spawn_blocking(move || gen.wait_with_output());
@@ -298,29 +405,51 @@ pub async fn load(args: &[String]) -> anyhow::Result<()> {
             _ = tokio::time::sleep(Duration::from_millis(100)) => {}
         }
         for (k, p) in polls.iter_mut().enumerate() {
-            if let Ok(v) = super::get(api, &format!("/api/vehicles/fleet-{k:04}")) {
+            let (api, id) = (procs[k % grounds].api, vehicle_id(k, grounds));
+            if let Ok(v) = super::get(api, &format!("/api/vehicles/{id}")) {
                 if let Some(t) = v["last_frame_t_s"].as_f64() {
                     p.push((t, unix_ms()));
                 }
             }
         }
         if last_list.elapsed() > Duration::from_secs(1) {
-            let _ = super::get(api, "/api/vehicles");
+            for p in &procs {
+                let _ = super::get(p.api, "/api/vehicles");
+            }
             last_list = Instant::now();
             // (the generator's, while it runs: it is gone when it has ended)
             gen_cpu = usage(gen_pid).map_or(gen_cpu, |u| u.0);
         }
     };
     let elapsed = t0.elapsed().as_secs_f64();
-    let (cpu1, rss, hwm) = usage(ground.id()).unwrap_or_default();
+    let after: Vec<(f64, f64, f64)> = procs.iter().map(cpu).collect();
+    let router_cpu = router
+        .as_ref()
+        .and_then(|r| usage(r.id()))
+        .map_or(0.0, |u| u.0);
     let gen: serde_json::Value = serde_json::from_slice(&output.stdout)?;
-    let list = super::get(api, "/api/vehicles")?;
-    let vehicles = list["vehicles"].as_array().cloned().unwrap_or_default();
+    let mut vehicles = Vec::new();
+    for p in &procs {
+        let list = super::get(p.api, "/api/vehicles")?;
+        vehicles.extend(list["vehicles"].as_array().cloned().unwrap_or_default());
+    }
     let sum = |k: &str| vehicles.iter().filter_map(|v| v[k].as_u64()).sum::<u64>();
     let mut lat = latencies(&gen["samples"], &polls);
     lat.sort_by(f64::total_cmp);
-    drop(ground.stdin.take());
-    let _ = tokio::task::spawn_blocking(move || ground.wait()).await?;
+    for p in &mut procs {
+        drop(p.child.stdin.take());
+    }
+    if let Some(r) = &mut router {
+        drop(r.stdin.take());
+    }
+    for mut p in procs {
+        let _ = tokio::task::spawn_blocking(move || p.child.wait()).await?;
+    }
+    if let Some(mut r) = router {
+        let _ = tokio::task::spawn_blocking(move || r.wait()).await?;
+    }
+    let pct = |c: f64| 100.0 * c / elapsed;
+    let each: Vec<f64> = after.iter().zip(&cpu0).map(|(a, b)| pct(a.0 - b)).collect();
     let line = serde_json::json!({
         "vehicles": n,
         "rate_hz": rate_hz,
@@ -329,14 +458,18 @@ pub async fn load(args: &[String]) -> anyhow::Result<()> {
         "published": gen["published"],
         "received": sum("frames"),
         "missed": sum("missed"),
+        "followed": vehicles.len(),
         "end_acks": gen["end_acks"],
         "p50_ms": super::percentile(&lat, 0.5),
         "p99_ms": super::percentile(&lat, 0.99),
         "latency_samples": lat.len(),
-        "ground_cpu_pct": 100.0 * (cpu1 - cpu0) / elapsed,
-        "generator_cpu_pct": 100.0 * gen_cpu / elapsed,
-        "ground_rss_mb": rss,
-        "ground_peak_rss_mb": hwm,
+        "ground_cpu_pct": each.iter().sum::<f64>(),
+        "ground_cpu_pct_each": each,
+        "router_cpu_pct": pct(router_cpu - router_cpu0),
+        "generator_cpu_pct": pct(gen_cpu),
+        "ground_rss_mb": after.iter().map(|u| u.1).sum::<f64>(),
+        "ground_rss_mb_each": after.iter().map(|u| u.1).collect::<Vec<_>>(),
+        "ground_peak_rss_mb": after.iter().map(|u| u.2).sum::<f64>(),
         "seconds": elapsed,
     });
     println!("{line}");

@@ -9,8 +9,10 @@
 //!   Rerun recording to a temporary folder, API); reports frames published vs received,
 //!   missed samples, and the station's lag behind real time.
 //!
-//! - `load --vehicles N [--rate-hz 50] [--duration-s 30]`: the ground alone in its process
-//!   under N vehicles of a load generator in another (`load.rs`); one JSON line.
+//! - `load --vehicles N [--rate-hz 50] [--duration-s 30] [--grounds K] [--no-record]`: the
+//!   ground alone in its process under N vehicles of a load generator in another
+//!   (`load.rs`); with K > 1, K grounds, each its partition of the fleet, and the generator
+//!   all clients of a router process; one JSON line.
 //!
 //! `cargo run --release -p ground --example fleet -- latency 30`
 //! `cargo run --release -p ground --example fleet -- fleet 30 10 20 40`
@@ -84,6 +86,7 @@ fn get(addr: SocketAddr, path: &str) -> anyhow::Result<serde_json::Value> {
 async fn start_ground(
     session: zenoh::Session,
     record: Option<std::path::PathBuf>,
+    vehicles: airdata::keys::VehiclePattern,
 ) -> anyhow::Result<(
     SocketAddr,
     tokio::sync::oneshot::Sender<()>,
@@ -105,7 +108,7 @@ async fn start_ground(
         },
         crosscheck: Default::default(),
         limits: Default::default(),
-        vehicles: Default::default(),
+        vehicles,
     };
     let h = tokio::spawn(ground::serve(session, listener, options, async {
         let _ = rx.await;
@@ -211,7 +214,8 @@ fn latency_line(lat: &[f64]) -> String {
 async fn latency(duration_s: f64) -> anyhow::Result<()> {
     let (gs, ep) = hub().await?;
     let dir = tempfile::tempdir()?;
-    let (addr, stop, server) = start_ground(gs, Some(dir.path().to_path_buf())).await?;
+    let (addr, stop, server) =
+        start_ground(gs, Some(dir.path().to_path_buf()), Default::default()).await?;
     let vs = peer(&ep).await?;
     let (published, _sub) = watch_publications(&vs, "bench-1").await?;
     let node_session = vs.clone();
@@ -248,7 +252,8 @@ async fn latency(duration_s: f64) -> anyhow::Result<()> {
 async fn fleet(duration_s: f64, n: usize) -> anyhow::Result<bool> {
     let (gs, ep) = hub().await?;
     let dir = tempfile::tempdir()?;
-    let (addr, stop, server) = start_ground(gs, Some(dir.path().to_path_buf())).await?;
+    let (addr, stop, server) =
+        start_ground(gs, Some(dir.path().to_path_buf()), Default::default()).await?;
     let mut sessions = Vec::new();
     for _ in 0..n {
         sessions.push(peer(&ep).await?);
@@ -335,9 +340,10 @@ async fn main() -> anyhow::Result<()> {
         Some("load") => load::load(&args[1..]).await,
         Some("load-gen") => load::generator(&args[1..]).await,
         Some("load-ground") => load::ground_process(&args[1..]).await,
+        Some("load-router") => load::router_process(&args[1..]).await,
         _ => anyhow::bail!(
             "usage: fleet latency [DURATION_S] | fleet fleet DURATION_S N... | fleet load \
-             --vehicles N [--rate-hz 50] [--duration-s 30]"
+             --vehicles N [--rate-hz 50] [--duration-s 30] [--grounds K] [--no-record]"
         ),
     }
 }
