@@ -364,6 +364,8 @@ pub async fn load(args: &[String]) -> anyhow::Result<()> {
     let grounds: usize = arg(args, "--grounds", 1)?;
     anyhow::ensure!((1..=8).contains(&grounds), "--grounds: 1 to 8");
     let no_record = args.iter().any(|a| a == "--no-record");
+    // every vehicle followed, however large the fleet (the grounds read it at start)
+    std::env::set_var("MAX_VEHICLES", n.max(256).to_string());
     let (mut router, mut procs, endpoint) = start_grounds(grounds, no_record)?;
     let (n_s, r_s, d_s, k_s) = (
         n.to_string(),

@@ -107,7 +107,14 @@ async fn start_ground(
             no_compact: std::env::var("NO_COMPACT").is_ok(),
         },
         crosscheck: Default::default(),
-        limits: Default::default(),
+        // (a fleet larger than the default 256 would have vehicles refused)
+        limits: ground::station::StationLimits {
+            max_vehicles: std::env::var("MAX_VEHICLES")
+                .ok()
+                .and_then(|s| s.parse().ok())
+                .unwrap_or(256),
+            ..Default::default()
+        },
         vehicles,
     };
     let h = tokio::spawn(ground::serve(session, listener, options, async {

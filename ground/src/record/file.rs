@@ -336,3 +336,29 @@ pub fn recover(dir: &Path) -> Result<Vec<Recovered>, RecordError> {
     }
     Ok(out)
 }
+
+/// `YYYYMMDDTHHMMSSZ` of a time.
+pub(super) fn utc_stamp(t: std::time::SystemTime) -> String {
+    let secs = t
+        .duration_since(std::time::SystemTime::UNIX_EPOCH)
+        .map(|d| d.as_secs() as i64)
+        .unwrap_or(0);
+    match jiff::Timestamp::from_second(secs) {
+        Ok(ts) => ts.strftime("%Y%m%dT%H%M%SZ").to_string(),
+        Err(_) => format!("{secs}"),
+    }
+}
+
+/// A file name that is safe on every file system for a vehicle id.
+pub(super) fn safe_name(vehicle: &str) -> String {
+    vehicle
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect()
+}

@@ -7,13 +7,16 @@
 //! flight and a new file. Files are named `<vehicle>_<UTC start, YYYYMMDDTHHMMSSZ>.rrd`, so
 //! a directory listing sorts each vehicle's flights by time.
 //!
-//! The SDK batches for at most [`FLUSH_TICK`] (1 s) and its file sink writes every batch to
-//! the file at once, so a crash of the ground loses at most the last second; a file whose
-//! writer died has no footer but stays readable (the Rerun viewer and [`summarize`] read
-//! it). Streaming writes many small chunks (one per entity per batch, about 100 kB/s per
-//! vehicle); when the flight ends the file is compacted in the background ([`compact`]:
-//! chunks merged, about 43 kB/s of flight) and replaced once the compacted copy is
-//! complete.
+//! The time series are buffered per entity in columns and sent as one chunk per entity
+//! once their oldest sample has waited [`FLUSH_TICK`] (1 s; `columns`); the text lines go through the SDK's
+//! batcher, which also flushes every tick. The file sink writes every chunk at once, so a
+//! crash of the ground loses at most about the last second; a file whose writer died has
+//! no footer but stays readable (the Rerun viewer and [`summarize`] read it). Streaming
+//! writes many small chunks (about 120 kB/s per vehicle), without the footer's manifest
+//! when the file is to be compacted; when the flight ends the file is compacted in the
+//! background ([`compact`]: chunks merged, footer written, about 46 kB/s of flight) and
+//! replaced once the compacted copy is complete. The recorder runs on its own thread
+//! ([`RecorderThread`]) in `ground serve`.
 //!
 //! # Entity layout
 //!
@@ -64,7 +67,7 @@ pub use worker::{RecorderThread, QUEUE as RECORDER_QUEUE};
 
 use blueprint::{activate, flight_blueprint};
 use columns::{Columns, Stamp};
-use file::{check_writable, marker};
+use file::{check_writable, marker, safe_name, utc_stamp};
 
 use crate::station::{
     differences, Observation, RecordingBoard, RecordingState, StationObserver, QUANTITIES,
@@ -378,32 +381,6 @@ impl std::fmt::Debug for Recorder {
     }
 }
 
-/// `YYYYMMDDTHHMMSSZ` of a time.
-fn utc_stamp(t: SystemTime) -> String {
-    let secs = t
-        .duration_since(SystemTime::UNIX_EPOCH)
-        .map(|d| d.as_secs() as i64)
-        .unwrap_or(0);
-    match jiff::Timestamp::from_second(secs) {
-        Ok(ts) => ts.strftime("%Y%m%dT%H%M%SZ").to_string(),
-        Err(_) => format!("{secs}"),
-    }
-}
-
-/// A file name that is safe on every file system for a vehicle id.
-fn safe_name(vehicle: &str) -> String {
-    vehicle
-        .chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
-                c
-            } else {
-                '_'
-            }
-        })
-        .collect()
-}
-
 fn names(rec: &RecordingStream, path: &str, names: &[&str]) {
     let _ = rec.log_static(
         path,
@@ -502,7 +479,8 @@ impl Recorder {
 
     /// The file sink's options: without the footer's chunk manifest when the file is
     /// compacted at the end (compaction writes the footer; building the manifest while
-    /// streaming cost about a fifth of the writer's time and memory all flight long).
+    /// streaming held memory all flight long and cost 135 -> 120 % of a loaded ground's
+    /// CPU at 100 vehicles, session 16).
     fn sink_options(&self) -> rerun::sink::FileSinkOptions {
         rerun::sink::FileSinkOptions {
             write_footer: !self.compact,
