@@ -205,15 +205,28 @@ impl VehiclePattern {
     }
 }
 
-/// `*` matches any run (also empty) of bytes.
+/// `*` matches any run (also empty) of bytes. Greedy with one backtrack point (the last
+/// `*`): linear in practice, at worst the product of the lengths, never exponential.
 fn glob(p: &[u8], s: &[u8]) -> bool {
-    match p.split_first() {
-        None => s.is_empty(),
-        Some((b'*', rest)) => (0..=s.len()).any(|k| glob(rest, &s[k..])),
-        Some((c, rest)) => s
-            .split_first()
-            .is_some_and(|(d, t)| c == d && glob(rest, t)),
+    let (mut i, mut j) = (0, 0);
+    let mut star: Option<(usize, usize)> = None;
+    while j < s.len() {
+        if i < p.len() && p[i] == b'*' {
+            star = Some((i, j));
+            i += 1;
+        } else if i < p.len() && p[i] == s[j] {
+            i += 1;
+            j += 1;
+        } else if let Some((si, sj)) = star {
+            // the last star takes one more byte
+            i = si + 1;
+            j = sj + 1;
+            star = Some((si, sj + 1));
+        } else {
+            return false;
+        }
     }
+    p[i..].iter().all(|&c| c == b'*')
 }
 
 /// A parsed key of this key space.
@@ -320,6 +333,13 @@ mod tests {
         assert!(all.matches("x8-01"));
         let mid: VehiclePattern = "*-survey-*".parse().unwrap();
         assert!(mid.matches("a-survey-1") && !mid.matches("a-surve-1"));
+        assert!(mid.matches("-survey-") && mid.matches("x-survey-survey-y"));
+        let stars: VehiclePattern = "a*b*c".parse().unwrap();
+        assert!(stars.matches("abc") && stars.matches("a-b-b-c") && !stars.matches("a-c-b"));
+        // many stars against a long id that fails at the end: no exponential backtracking
+        let hostile: VehiclePattern = "*a".repeat(31).parse().unwrap();
+        assert!(!hostile.matches(&format!("{}b", "a".repeat(62))));
+        assert!(hostile.matches(&"a".repeat(62)));
         for bad in [
             "",
             "**",

@@ -430,10 +430,14 @@ pub async fn load(args: &[String]) -> anyhow::Result<()> {
         .and_then(|r| usage(r.id()))
         .map_or(0.0, |u| u.0);
     let gen: serde_json::Value = serde_json::from_slice(&output.stdout)?;
-    let mut vehicles = Vec::new();
+    let (mut vehicles, mut dropped) = (Vec::new(), 0);
     for p in &procs {
         let list = super::get(p.api, "/api/vehicles")?;
         vehicles.extend(list["vehicles"].as_array().cloned().unwrap_or_default());
+        // samples the station's full queue dropped (counted there, not per vehicle)
+        dropped += super::get(p.api, "/api/station")?["dropped_events"]
+            .as_u64()
+            .unwrap_or(0);
     }
     let sum = |k: &str| vehicles.iter().filter_map(|v| v[k].as_u64()).sum::<u64>();
     let mut lat = latencies(&gen["samples"], &polls);
@@ -460,6 +464,7 @@ pub async fn load(args: &[String]) -> anyhow::Result<()> {
         "published": gen["published"],
         "received": sum("frames"),
         "missed": sum("missed"),
+        "dropped_events": dropped,
         "followed": vehicles.len(),
         "end_acks": gen["end_acks"],
         "p50_ms": super::percentile(&lat, 0.5),

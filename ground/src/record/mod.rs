@@ -216,8 +216,8 @@ impl Flight {
     }
 
     /// Buffers a raw frame's series.
-    fn frame(&mut self, f: &SensorFrame) {
-        let at = stamp(f.t_s);
+    fn frame(&mut self, f: &SensorFrame, received: SystemTime) {
+        let at = stamp(f.t_s, received);
         let s = &mut self.cols.sensors;
         let (a, g) = (f.acc_body_mps2, f.gyro_body_radps);
         s.accel.push(at, &[a.x, a.y, a.z]);
@@ -245,8 +245,14 @@ impl Flight {
 
     /// Buffers an onboard estimate's series (and its cross-check against the ground's);
     /// names the estimator's series on its first estimate.
-    fn estimate(&mut self, name: &str, e: &Estimate, ground: Option<&Estimate>) {
-        let at = stamp(e.t_s);
+    fn estimate(
+        &mut self,
+        name: &str,
+        e: &Estimate,
+        ground: Option<&Estimate>,
+        received: SystemTime,
+    ) {
+        let at = stamp(e.t_s, received);
         let stall = self.alpha_stall_rad;
         let (s, first) = self.cols.estimator(name);
         if first {
@@ -399,18 +405,18 @@ fn set_wall_time(rec: &RecordingStream, now: SystemTime) {
     rec.set_timestamp_secs_since_epoch("wall_clock", wall_secs(now));
 }
 
-/// Both timelines of a sample of sensor time `t_s` received now.
-fn stamp(t_s: f64) -> Stamp {
+/// Both timelines of a sample of sensor time `t_s` received at `received`.
+fn stamp(t_s: f64, received: SystemTime) -> Stamp {
     Stamp {
         flight_time_s: t_s,
-        wall_clock_s: wall_secs(SystemTime::now()),
+        wall_clock_s: wall_secs(received),
     }
 }
 
 /// Sets both timelines for what follows on this thread.
-fn at(rec: &RecordingStream, t_s: f64) {
+fn at(rec: &RecordingStream, t_s: f64, received: SystemTime) {
     rec.set_duration_secs("flight_time", t_s);
-    set_wall_time(rec, SystemTime::now());
+    set_wall_time(rec, received);
 }
 
 fn with_band(value: f64, sigma: f64) -> [f64; 3] {
@@ -670,6 +676,14 @@ impl StationObserver for Recorder {
     }
 
     fn observe(&mut self, o: &Observation) {
+        self.observe_at(o, SystemTime::now());
+    }
+}
+
+impl Recorder {
+    /// One observation, which the ground received at `received` (the `wall_clock` of what
+    /// it records).
+    pub fn observe_at(&mut self, o: &Observation, received: SystemTime) {
         let vehicle = o.vehicle();
         match o {
             Observation::Forgotten { .. } => {
@@ -683,7 +697,7 @@ impl StationObserver for Recorder {
             Observation::Alive { alive: false, .. } => {
                 if let Some(f) = self.flights.get_mut(vehicle) {
                     f.lost_at.get_or_insert_with(std::time::Instant::now);
-                    set_wall_time(&f.rec, SystemTime::now());
+                    set_wall_time(&f.rec, received);
                     event(&f.rec, format!("{vehicle} lost"), rerun::TextLogLevel::WARN);
                 }
                 return;
@@ -732,7 +746,7 @@ impl StationObserver for Recorder {
             Observation::Aircraft {
                 alpha_stall_rad, ..
             } => flight.aircraft_arrived(*alpha_stall_rad),
-            Observation::Frame { frame, .. } => flight.frame(frame),
+            Observation::Frame { frame, .. } => flight.frame(frame, received),
             Observation::Estimate {
                 name,
                 onboard,
@@ -742,19 +756,19 @@ impl StationObserver for Recorder {
                 flight.hold_until_aircraft(name, onboard);
                 if let Some(s) = onboard.sources {
                     if flight.sources.insert(name.to_string(), s) != Some(s) {
-                        text::log_sources(&flight.rec, name, onboard.t_s, s);
+                        text::log_sources(&flight.rec, name, onboard.t_s, received, s);
                     }
                 }
                 if let Some(p) = onboard.pitot {
                     if flight.pitot.insert(name.to_string(), p) != Some(p) {
-                        text::log_pitot(&flight.rec, name, onboard.t_s, &p);
+                        text::log_pitot(&flight.rec, name, onboard.t_s, received, &p);
                     }
                 }
-                flight.estimate(name, onboard, ground.as_ref());
+                flight.estimate(name, onboard, ground.as_ref(), received);
             }
             Observation::Alarm { alarm } => {
                 let rec = flight.rec.clone();
-                at(&rec, alarm.since_t_s);
+                at(&rec, alarm.since_t_s, received);
                 let _ = rec.log(
                     "/alarms",
                     &rerun::TextLog::new(text::alarm_text(alarm))
@@ -764,7 +778,7 @@ impl StationObserver for Recorder {
             Observation::Gap { missed, t_s, .. } => {
                 let rec = flight.rec.clone();
                 if let Some(t) = t_s {
-                    at(&rec, *t);
+                    at(&rec, *t, received);
                 }
                 event(
                     &rec,
@@ -779,7 +793,7 @@ impl StationObserver for Recorder {
                 ..
             } => {
                 let rec = flight.rec.clone();
-                at(&rec, end.t_s);
+                at(&rec, end.t_s, received);
                 event(
                     &rec,
                     format!(

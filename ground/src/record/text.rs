@@ -5,10 +5,17 @@ use crate::station::{Alarm, AlarmKind};
 use airdata::estimators::recommended::Sources;
 use airdata::health::monitor::{HealthState, PitotVerdict};
 use rerun::RecordingStream;
+use std::time::SystemTime;
 
 /// A change of the sources of an estimate (`recommended`).
-pub(super) fn log_sources(rec: &RecordingStream, name: &str, t_s: f64, s: Sources) {
-    at(rec, t_s);
+pub(super) fn log_sources(
+    rec: &RecordingStream,
+    name: &str,
+    t_s: f64,
+    received: SystemTime,
+    s: Sources,
+) {
+    at(rec, t_s, received);
     let text = format!(
         "alpha: {}, beta: {}, airspeed: {}, wind: {}",
         s.alpha.name(),
@@ -23,8 +30,14 @@ pub(super) fn log_sources(rec: &RecordingStream, name: &str, t_s: f64, s: Source
 }
 
 /// A change of the pitot's health by an estimate's monitor (`recommended`).
-pub(super) fn log_pitot(rec: &RecordingStream, name: &str, t_s: f64, p: &PitotVerdict) {
-    at(rec, t_s);
+pub(super) fn log_pitot(
+    rec: &RecordingStream,
+    name: &str,
+    t_s: f64,
+    received: SystemTime,
+    p: &PitotVerdict,
+) {
+    at(rec, t_s, received);
     let mut text = format!("pitot {}", p.state.name());
     if let Some(r) = p.reason {
         text += &format!(" ({})", r.name());

@@ -8,8 +8,9 @@
 
 use super::Recorder;
 use crate::station::{Observation, StationObserver};
-use std::sync::mpsc::{sync_channel, SyncSender};
+use std::sync::mpsc::{sync_channel, SyncSender, TrySendError};
 use std::thread::JoinHandle;
+use std::time::SystemTime;
 
 /// Observations queued for the recorder thread at most.
 pub const QUEUE: usize = 16_384;
@@ -17,7 +18,7 @@ pub const QUEUE: usize = 16_384;
 // (boxing the observation would allocate once more per sample; a full queue is ~20 MB)
 #[allow(clippy::large_enum_variant)]
 enum Msg {
-    Observe(Observation),
+    Observe(Observation, SystemTime),
     Tick,
 }
 
@@ -33,7 +34,7 @@ pub struct RecorderThread {
 impl std::fmt::Debug for Msg {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            Msg::Observe(o) => write!(f, "Observe({})", o.vehicle()),
+            Msg::Observe(o, _) => write!(f, "Observe({})", o.vehicle()),
             Msg::Tick => write!(f, "Tick"),
         }
     }
@@ -48,7 +49,7 @@ impl RecorderThread {
             .spawn(move || {
                 while let Ok(msg) = rx.recv() {
                     match msg {
-                        Msg::Observe(o) => recorder.observe(&o),
+                        Msg::Observe(o, received) => recorder.observe_at(&o, received),
                         Msg::Tick => recorder.tick(),
                     }
                 }
@@ -66,7 +67,12 @@ impl RecorderThread {
             self.lost += 1;
             return;
         };
-        if tx.send(msg).is_err() {
+        let sent = match tx.try_send(msg) {
+            Ok(()) => Ok(()),
+            Err(TrySendError::Full(msg)) => wait_for_room(tx, msg),
+            Err(TrySendError::Disconnected(_)) => Err(()),
+        };
+        if sent.is_err() {
             self.lost += 1;
             if self.lost == 1 {
                 tracing::error!("the recorder thread has stopped: nothing more is recorded");
@@ -92,9 +98,23 @@ impl RecorderThread {
     }
 }
 
+/// Waits for room in the queue; on a multi-threaded runtime's worker, tells the runtime
+/// first, so that the tasks queued on this worker move to another meanwhile.
+fn wait_for_room(tx: &SyncSender<Msg>, msg: Msg) -> Result<(), ()> {
+    let on_worker = tokio::runtime::Handle::try_current()
+        .is_ok_and(|h| h.runtime_flavor() == tokio::runtime::RuntimeFlavor::MultiThread);
+    let send = || tx.send(msg).map_err(|_| ());
+    if on_worker {
+        tokio::task::block_in_place(send)
+    } else {
+        send()
+    }
+}
+
 impl StationObserver for RecorderThread {
     fn observe(&mut self, observation: &Observation) {
-        self.send(Msg::Observe(observation.clone()));
+        // the time the ground received it, not when the thread gets to it
+        self.send(Msg::Observe(observation.clone(), SystemTime::now()));
     }
 
     fn tick(&mut self) {

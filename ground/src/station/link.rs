@@ -84,7 +84,7 @@ pub async fn run_station_with(
         for action in station.handle(ev, observer) {
             match action {
                 Action::AskConfig(v) => {
-                    routes.declare(session, &v).await;
+                    routes.declare(session, &v, &station).await;
                     spawn_config_query(session, &v, &tx);
                 }
                 Action::AckEnd(v, ack) => spawn_end_ack(session, &v, ack),
@@ -116,10 +116,19 @@ impl RouteKeys {
         }
     }
 
-    /// Declares a vehicle's high-rate keys (a failure only costs speed: logged).
-    async fn declare(&mut self, session: &zenoh::Session, vehicle: &str) {
-        if self.declared.contains_key(vehicle) || self.declared.len() >= self.max_vehicles {
+    /// Declares a vehicle's high-rate keys (a failure only costs speed: logged). At the
+    /// limit, the keys of vehicles no longer followed go first (a vehicle that replaced a
+    /// forgotten one within the tick would otherwise go undeclared for its whole flight).
+    async fn declare(&mut self, session: &zenoh::Session, vehicle: &str, station: &Station) {
+        if self.declared.contains_key(vehicle) {
             return;
+        }
+        if self.declared.len() >= self.max_vehicles {
+            self.retain_followed(session, station).await;
+            if self.declared.len() >= self.max_vehicles {
+                tracing::debug!(vehicle, "key expressions not declared: at the limit");
+                return;
+            }
         }
         let names = airdata::estimators::ESTIMATOR_NAMES.iter();
         let all = std::iter::once(keys::sensors(vehicle))

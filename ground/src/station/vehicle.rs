@@ -359,9 +359,12 @@ impl<T: Copy> ByTime<T> {
     /// Keeps the estimate of the frame at `t_s` (replacing one of the same time), and drops
     /// the oldest beyond [`KEEP_ESTIMATES`].
     pub(super) fn insert(&mut self, t_s: f64, e: T) {
+        // (ordered by `total_cmp`, so that -0.0 and 0.0 are two times, as the bits are)
         match self.items.back() {
-            Some(&(last, _)) if t_s <= last || last.is_nan() => {
-                let k = self.items.partition_point(|(t, _)| *t < t_s);
+            Some(&(last, _)) if t_s.total_cmp(&last).is_le() => {
+                let k = self
+                    .items
+                    .partition_point(|(t, _)| t.total_cmp(&t_s).is_lt());
                 match self.items.get_mut(k) {
                     Some(item) if item.0.to_bits() == t_s.to_bits() => item.1 = e,
                     _ => self.items.insert(k, (t_s, e)),
@@ -376,7 +379,9 @@ impl<T: Copy> ByTime<T> {
 
     /// The estimate of the frame at exactly `t_s`.
     pub(super) fn get(&self, t_s: f64) -> Option<&T> {
-        let k = self.items.partition_point(|(t, _)| *t < t_s);
+        let k = self
+            .items
+            .partition_point(|(t, _)| t.total_cmp(&t_s).is_lt());
         self.items
             .get(k)
             .filter(|(t, _)| t.to_bits() == t_s.to_bits())
@@ -444,5 +449,16 @@ mod by_time_tests {
             "sorted, no duplicates"
         );
         assert_eq!(fast.last(), map.values().last().map(|(_, e)| e));
+    }
+
+    #[test]
+    fn minus_zero_and_zero_are_two_times() {
+        let mut b = ByTime::default();
+        b.insert(-0.0, 1.0);
+        b.insert(0.0, 2.0);
+        b.insert(-0.0, 3.0);
+        assert_eq!(b.get(-0.0), Some(&3.0));
+        assert_eq!(b.get(0.0), Some(&2.0));
+        assert_eq!(b.last(), Some(&2.0));
     }
 }
