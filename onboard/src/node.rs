@@ -264,9 +264,7 @@ impl Publishers {
     ) -> Result<Self, NodeError> {
         let v = &config.vehicle;
         let mut declared = Vec::new();
-        for key in
-            std::iter::once(keys::sensors(v)).chain(names.iter().map(|n| keys::estimate(v, n)))
-        {
+        for key in keys::data_keys(v, names.iter().copied()) {
             declared.push(session.declare_keyexpr(key).await.map_err(z)?);
         }
         let advanced = |key: zenoh::key_expr::KeyExpr<'static>, encoding: &'static str| {

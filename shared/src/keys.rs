@@ -17,21 +17,6 @@
 /// First segment of every key.
 pub const ROOT: &str = "airdata";
 
-/// Liveliness keys of every vehicle.
-pub const ALL_ALIVE: &str = "airdata/*/alive";
-
-/// Raw frames of every vehicle.
-pub const ALL_SENSORS: &str = "airdata/*/sensors";
-
-/// Every estimate of every vehicle.
-pub const ALL_ESTIMATES: &str = "airdata/*/estimate/*";
-
-/// Status of every vehicle.
-pub const ALL_STATUS: &str = "airdata/*/status";
-
-/// End-of-flight messages of every vehicle.
-pub const ALL_END: &str = "airdata/*/end";
-
 /// Why a vehicle id or key was refused.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum KeyError {
@@ -73,6 +58,14 @@ pub fn estimate(vehicle: &str, estimator: &str) -> String {
 /// `airdata/<vehicle>/estimate/*`.
 pub fn estimates(vehicle: &str) -> String {
     format!("{ROOT}/{vehicle}/estimate/*")
+}
+
+/// A vehicle's high-rate keys: its raw frames, then each estimator's estimates in the
+/// order given.
+pub fn data_keys<'a>(vehicle: &str, estimators: impl IntoIterator<Item = &'a str>) -> Vec<String> {
+    std::iter::once(sensors(vehicle))
+        .chain(estimators.into_iter().map(|e| estimate(vehicle, e)))
+        .collect()
 }
 
 /// `airdata/<vehicle>/status`.
@@ -296,12 +289,13 @@ mod tests {
         assert_eq!(parse(&control_ack(v)), Ok(Key::Ack(v)));
         assert!(parse("other/x/sensors").is_err());
         // the wildcards match exactly the keys they name
+        let every = VehiclePattern::all();
         for (all, one) in [
-            (ALL_ALIVE, alive(v)),
-            (ALL_SENSORS, sensors(v)),
-            (ALL_ESTIMATES, estimate(v, "wenz2016")),
-            (ALL_STATUS, status(v)),
-            (ALL_END, end(v)),
+            (every.alive(), alive(v)),
+            (every.sensors(), sensors(v)),
+            (every.estimates(), estimate(v, "wenz2016")),
+            (every.status(), status(v)),
+            (every.end(), end(v)),
         ] {
             let pattern: Vec<&str> = all.split('/').collect();
             let key: Vec<&str> = one.split('/').collect();
@@ -325,11 +319,11 @@ mod tests {
         assert!(p.matches("fleet-a") && p.matches("fleet-a-07"));
         assert!(!p.matches("fleet-b-01") && !p.matches("xfleet-a"));
         let all = VehiclePattern::all();
-        assert_eq!(all.sensors(), ALL_SENSORS);
-        assert_eq!(all.alive(), ALL_ALIVE);
-        assert_eq!(all.estimates(), ALL_ESTIMATES);
-        assert_eq!(all.status(), ALL_STATUS);
-        assert_eq!(all.end(), ALL_END);
+        assert_eq!(all.sensors(), "airdata/*/sensors");
+        assert_eq!(all.alive(), "airdata/*/alive");
+        assert_eq!(all.estimates(), "airdata/*/estimate/*");
+        assert_eq!(all.status(), "airdata/*/status");
+        assert_eq!(all.end(), "airdata/*/end");
         assert!(all.matches("x8-01"));
         let mid: VehiclePattern = "*-survey-*".parse().unwrap();
         assert!(mid.matches("a-survey-1") && !mid.matches("a-surve-1"));

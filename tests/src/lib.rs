@@ -5,6 +5,19 @@
 
 use std::path::PathBuf;
 
+/// A simulated flight of `scenario`, `duration_s` long, with `seed`.
+pub fn sim_source(scenario: &str, duration_s: f64, seed: u64) -> onboard::node::Source {
+    onboard::node::Source::open(&onboard::node::SourceSpec::Sim {
+        scenario: scenario.into(),
+        options: airdata::sim::SimOptions {
+            duration_s: Some(duration_s),
+            seed: Some(seed),
+            ..Default::default()
+        },
+    })
+    .unwrap()
+}
+
 /// The read-only reference material beside the repository (`../shared`).
 pub fn reference_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared")

@@ -6,11 +6,11 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use airdata::sim::SimOptions;
 use airdata_e2e::http::request;
 use airdata_e2e::loopback::{hub, peer};
+use airdata_e2e::sim_source;
 use ground::record::RecordOptions;
-use onboard::node::{run_node, NodeConfig, Source, SourceSpec};
+use onboard::node::{run_node, NodeConfig};
 use std::time::Duration;
 
 /// Flights before the measurement starts.
@@ -44,15 +44,7 @@ async fn fly(ep: &str, ids: &[String]) {
         let (ep, id) = (ep.to_string(), id.clone());
         tasks.push(tokio::spawn(async move {
             let s = peer(&ep).await;
-            let source = Source::open(&SourceSpec::Sim {
-                scenario: "wenz2016".into(),
-                options: SimOptions {
-                    duration_s: Some(8.0),
-                    seed: Some(k as u64 + 1),
-                    ..Default::default()
-                },
-            })
-            .unwrap();
+            let source = sim_source("wenz2016", 8.0, k as u64 + 1);
             let mut cfg = NodeConfig::new(&id);
             cfg.speed = 8.0;
             let r = run_node(&s, source, cfg, std::future::pending()).await;

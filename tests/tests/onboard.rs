@@ -5,9 +5,9 @@
 
 use airdata::estimators::{build_all, Estimate, SensorFrame};
 use airdata::keys;
-use airdata::sim::SimOptions;
 use airdata::wire;
-use onboard::node::{run_node, zenoh_config, NodeConfig, Source, SourceSpec};
+use airdata_e2e::sim_source;
+use onboard::node::{run_node, zenoh_config, NodeConfig, Source};
 use std::collections::BTreeMap;
 use std::time::Duration;
 use zenoh::sample::SampleKind;
@@ -46,18 +46,6 @@ fn taken(p: &Payloads) -> Vec<Vec<u8>> {
     std::mem::take(&mut *p.lock().unwrap())
 }
 
-fn sim_source(scenario: &str, duration_s: f64, seed: u64) -> Source {
-    Source::open(&SourceSpec::Sim {
-        scenario: scenario.into(),
-        options: SimOptions {
-            duration_s: Some(duration_s),
-            seed: Some(seed),
-            ..Default::default()
-        },
-    })
-    .unwrap()
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn node_stream_decodes_has_no_gaps_and_equals_offline_estimates() {
     let (node_s, test_s) = sessions().await;
@@ -85,7 +73,7 @@ async fn node_stream_decodes_has_no_gaps_and_equals_offline_estimates() {
         .unwrap();
     let alive = test_s
         .liveliness()
-        .declare_subscriber(keys::ALL_ALIVE)
+        .declare_subscriber(keys::VehiclePattern::all().alive())
         .await
         .unwrap();
     tokio::time::sleep(Duration::from_millis(300)).await;

@@ -6,10 +6,10 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use airdata::sim::SimOptions;
 use airdata_e2e::http::request;
+use airdata_e2e::sim_source;
 use ground::record::RecordOptions;
-use onboard::node::{run_node, zenoh_config, NodeConfig, Source, SourceSpec};
+use onboard::node::{run_node, zenoh_config, NodeConfig};
 use std::collections::BTreeSet;
 use std::time::Duration;
 
@@ -90,15 +90,7 @@ async fn two_grounds_behind_a_router_each_follow_their_partition_of_the_fleet() 
         let (ep, id) = (ep.clone(), id.to_string());
         flights.push(tokio::spawn(async move {
             let s = client(&ep).await;
-            let source = Source::open(&SourceSpec::Sim {
-                scenario: "wenz2016".into(),
-                options: SimOptions {
-                    duration_s: Some(6.0),
-                    seed: Some(k as u64 + 1),
-                    ..Default::default()
-                },
-            })
-            .unwrap();
+            let source = sim_source("wenz2016", 6.0, k as u64 + 1);
             let mut cfg = NodeConfig::new(&id);
             cfg.speed = 6.0;
             let r = run_node(&s, source, cfg, std::future::pending()).await;

@@ -205,14 +205,15 @@ pub(super) struct Columns {
 }
 
 impl Columns {
-    /// An estimator's series, created on its first estimate (`true` when new).
-    pub fn estimator(&mut self, name: &str) -> (&mut EstimatorSeries, bool) {
+    /// An estimator's series, created on its first estimate (`true` when new; the name is
+    /// copied only then, not at every estimate).
+    pub fn estimator(&mut self, name: &str) -> Option<(&mut EstimatorSeries, bool)> {
         let new = !self.estimators.contains_key(name);
-        let s = self
-            .estimators
-            .entry(name.to_string())
-            .or_insert_with(|| EstimatorSeries::new(name));
-        (s, new)
+        if new {
+            self.estimators
+                .insert(name.to_string(), EstimatorSeries::new(name));
+        }
+        self.estimators.get_mut(name).map(|s| (s, new))
     }
 
     /// Records that a sample was buffered now.

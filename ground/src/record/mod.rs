@@ -202,8 +202,9 @@ impl Flight {
                     flight_time_s: e.t_s,
                     wall_clock_s,
                 };
-                let (series, _) = self.cols.estimator(name);
-                push_stall_margin(series, at, stall, e);
+                if let Some((series, _)) = self.cols.estimator(name) {
+                    push_stall_margin(series, at, stall, e);
+                }
             }
             self.cols.touched();
         }
@@ -254,7 +255,9 @@ impl Flight {
     ) {
         let at = stamp(e.t_s, received);
         let stall = self.alpha_stall_rad;
-        let (s, first) = self.cols.estimator(name);
+        let Some((s, first)) = self.cols.estimator(name) else {
+            return;
+        };
         if first {
             name_estimator(&self.rec, name);
         }

@@ -130,11 +130,8 @@ impl RouteKeys {
                 return;
             }
         }
-        let names = airdata::estimators::ESTIMATOR_NAMES.iter();
-        let all = std::iter::once(keys::sensors(vehicle))
-            .chain(names.map(|n| keys::estimate(vehicle, n)));
         let mut declared = Vec::new();
-        for key in all {
+        for key in keys::data_keys(vehicle, airdata::estimators::ESTIMATOR_NAMES) {
             match session.declare_keyexpr(key).await {
                 Ok(k) => declared.push(k),
                 Err(e) => tracing::debug!(vehicle, "declaring a key expression: {e}"),
