@@ -133,7 +133,7 @@ function update(v) {
     rec.title = [r.path, r.error].filter(Boolean).join(": ");
   }
   showPitot($(".pitot", el), v.pitot);
-  $(".counters", el).textContent = `${v.frames} frames, ${v.missed} missed, ${v.onboard_estimates} onboard estimates, ${v.not_comparable} not comparable`;
+  $(".counters", el).textContent = `${v.frames} frames, ${v.missed} missed, ${v.onboard_estimates} onboard estimates (${v.estimates_missed ?? 0} missed), ${v.not_comparable} not comparable`;
   $(".est-name", el).textContent = estimator();
   const e = v.latest[estimator()];
   if (!e) return;

@@ -356,6 +356,8 @@ fn spawn_control(
                         vehicle = %vehicle,
                         frames = a.frames_received,
                         missed = a.frames_missed,
+                        estimates = a.estimates_received,
+                        estimates_missed = a.estimates_missed,
                         "a ground station holds the flight"
                     );
                     handshake.acks.send_modify(|n| *n += 1);

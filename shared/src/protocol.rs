@@ -299,6 +299,10 @@ pub struct EndAck {
     pub frames_missed: u64,
     /// Estimates it received.
     pub estimates_received: u64,
+    /// Estimates it counted lost for good (absent from messages of stations before it was
+    /// counted: 0).
+    #[serde(default)]
+    pub estimates_missed: u64,
 }
 
 /// A message of this module: its name (for errors) and its version field.

@@ -5,6 +5,17 @@
 
 use std::path::PathBuf;
 
+/// Logs to stderr when `RUST_LOG` is set (e.g. `RUST_LOG=ground=debug,onboard=debug`), to
+/// see why a test failed; silent otherwise. Call it first in a test; later calls do nothing.
+pub fn logs_from_env() {
+    if std::env::var_os("RUST_LOG").is_some() {
+        let _ = tracing_subscriber::fmt()
+            .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+            .with_writer(std::io::stderr)
+            .try_init();
+    }
+}
+
 /// A simulated flight of `scenario`, `duration_s` long, with `seed`.
 pub fn sim_source(scenario: &str, duration_s: f64, seed: u64) -> onboard::node::Source {
     onboard::node::Source::open(&onboard::node::SourceSpec::Sim {

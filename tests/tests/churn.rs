@@ -38,6 +38,16 @@ fn usage() -> (usize, f64, f64) {
     (field("Threads:") as usize, field("VmRSS:") / 1024.0, heap)
 }
 
+/// The names of this process's threads, with how many of each.
+fn thread_names() -> std::collections::BTreeMap<String, usize> {
+    let mut names = std::collections::BTreeMap::new();
+    for t in std::fs::read_dir("/proc/self/task").unwrap().flatten() {
+        let comm = std::fs::read_to_string(t.path().join("comm")).unwrap_or_default();
+        *names.entry(comm.trim().to_string()).or_default() += 1;
+    }
+    names
+}
+
 async fn fly(ep: &str, ids: &[String]) {
     let mut tasks = Vec::new();
     for (k, id) in ids.iter().enumerate() {
@@ -52,9 +62,9 @@ async fn fly(ep: &str, ids: &[String]) {
             r.unwrap()
         }));
     }
-    for t in tasks {
+    for (t, id) in tasks.into_iter().zip(ids) {
         let report = t.await.unwrap();
-        assert_eq!(report.end_acks, 1);
+        assert_eq!(report.end_acks, 1, "{id}: {report:?}");
     }
 }
 
@@ -73,8 +83,22 @@ async fn settle(dir: &std::path::Path) {
     tokio::time::sleep(Duration::from_millis(500)).await;
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn thirty_flights_come_and_go_and_leave_nothing_behind() {
+/// On a runtime of 2 workers whose idle blocking threads (compactions, `block_in_place`)
+/// end after 100 ms, not tokio's default 10 s: the threads counted after the flights are
+/// those that stay, not the ones the last flights' work left idle (under load, up to 7 more).
+#[test]
+fn thirty_flights_come_and_go_and_leave_nothing_behind() {
+    airdata_e2e::logs_from_env();
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .thread_keep_alive(Duration::from_millis(100))
+        .enable_all()
+        .build()
+        .unwrap()
+        .block_on(churn());
+}
+
+async fn churn() {
     let dir = tempfile::tempdir().unwrap();
     let (ground_s, ep) = hub().await;
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
@@ -108,6 +132,7 @@ async fn thirty_flights_come_and_go_and_leave_nothing_behind() {
     }
     settle(dir.path()).await;
     let before = usage();
+    let names_before = thread_names();
     for (k, group) in ids[WARM_UP..].chunks(3).enumerate() {
         fly(&ep, group).await;
         if std::env::var_os("CHURN_N").is_some() {
@@ -118,7 +143,11 @@ async fn thirty_flights_come_and_go_and_leave_nothing_behind() {
     let after = usage();
     eprintln!("threads, RSS MB, heap MB: before {before:?}, after {n} more flights {after:?}");
     // (a few runtime threads start lazily; a recording used to leave two per flight)
-    assert!(after.0 <= before.0 + 8, "threads {before:?} -> {after:?}");
+    assert!(
+        after.0 <= before.0 + 8,
+        "threads {before:?} -> {after:?}: {:?}",
+        (names_before, thread_names())
+    );
     assert!(after.2 <= before.2 + 5.0, "heap {before:?} -> {after:?}");
 
     let station = tokio::task::spawn_blocking(move || request(addr, "GET", "/api/station", None))

@@ -219,6 +219,7 @@ async fn restart_through_the_queryable_resets_the_estimator() {
         flight: airdata::protocol::FlightId::new(1, 1),
         frames_received: 0,
         frames_missed: 0,
+        estimates_missed: 0,
         estimates_received: 0,
     };
     for (payload, says) in [

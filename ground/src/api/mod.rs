@@ -172,6 +172,8 @@ pub struct VehicleSummary {
     pub bad_payloads: u64,
     /// Onboard estimates received.
     pub onboard_estimates: u64,
+    /// Onboard estimates lost and not recovered.
+    pub estimates_missed: u64,
     /// Onboard estimates that could not be cross-checked (ground copy not on the same data).
     pub not_comparable: u64,
     /// Why cross-checking is suspended, if it is.
@@ -219,6 +221,7 @@ fn summary(
         missed: vs.missed,
         bad_payloads: vs.bad_payloads,
         onboard_estimates: vs.onboard_estimates,
+        estimates_missed: vs.estimates_missed,
         not_comparable: vs.not_comparable,
         suspended: vs.suspended.clone(),
         active_alarms: vs.alarms.iter().filter(|a| a.active).count(),

@@ -23,13 +23,13 @@ pub(super) fn apply(
     ev: Event,
     seen: &mut Vec<Observation>,
 ) {
-    if let Event::Miss(v, n) = &ev {
+    if let Event::Miss(v, n) | Event::EstimateMiss(v, n) = &ev {
         if v.is_empty() {
             st.unattributed_missed += u64::from(*n);
             if st.log_limit.unattributed.allow(Instant::now()).is_some() {
                 tracing::warn!(
                     total = st.unattributed_missed,
-                    "{n} raw frames of a publisher not mapped to a vehicle lost"
+                    "{n} samples of a publisher not mapped to a vehicle lost"
                 );
             }
             return;
@@ -92,6 +92,12 @@ pub(super) fn apply(
                 t_s,
             });
         }
+        Event::EstimateMiss(v, n) => {
+            vs.estimates_missed += u64::from(n);
+            if vs.refusal_log.allow(Instant::now()).is_some() {
+                tracing::warn!(vehicle = %v, "{n} onboard estimates lost and not recovered");
+            }
+        }
         Event::Frame(v, frame) => {
             vs.after_end();
             match frame.map(|f| vs.timeline.frame(f, limits)) {
@@ -132,6 +138,15 @@ pub(super) fn apply(
         },
         Event::End(v, end) => match end {
             Ok(end) => {
+                tracing::debug!(
+                    vehicle = %v,
+                    frames = vs.frames,
+                    missed = vs.missed,
+                    frames_published = end.frames_published,
+                    estimates = vs.onboard_estimates,
+                    estimates_published = end.estimates_published,
+                    "end of flight"
+                );
                 seen.push(Observation::End {
                     vehicle: v,
                     end: end.clone(),

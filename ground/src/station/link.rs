@@ -2,6 +2,7 @@
 //! decoded here become events for the core, whose actions (ask a configuration, acknowledge
 //! an end) are carried out here.
 
+use super::reseq::{Released, Resequencer, Step};
 use super::{Action, Event, NoObserver, Station, StationError, StationObserver};
 use airdata::keys;
 use airdata::protocol::{self, EndAck, NodeDescription};
@@ -10,7 +11,8 @@ use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use tokio::sync::mpsc;
 use zenoh::sample::SampleKind;
-use zenoh_ext::{AdvancedSubscriberBuilderExt, HistoryConfig, RecoveryConfig};
+use zenoh::session::EntityGlobalId;
+use zenoh_ext::{AdvancedSubscriber, AdvancedSubscriberBuilderExt, HistoryConfig, RecoveryConfig};
 
 /// The sending end of the station's queue: bounded, a full queue drops the sample and
 /// counts it (the core then suspends the cross-checks, see `core::overloaded`).
@@ -55,7 +57,9 @@ pub async fn run_station(
 /// from its publishers' caches. (Subscribing per vehicle when its liveliness token appears
 /// lost the first frames of a flight, silently, about one run in ten under load: the
 /// advanced subscriber delivers a live sample before the late-publisher history query of
-/// the same publisher answers, then drops the history as old.)
+/// the same publisher answers, then drops the history as old. The same can happen to a
+/// vehicle that starts while the station subscribes, or before its session has learnt of
+/// the station: those first samples are recovered by [`super::reseq`].)
 pub async fn run_station_with(
     session: &zenoh::Session,
     station: Station,
@@ -174,8 +178,9 @@ fn vehicle_of(key: &str) -> Option<String> {
     }
 }
 
-/// At most this many raw-frame publishers are mapped to their vehicle (for naming the
-/// vehicle of a reported miss); beyond it, misses are counted as of an unknown vehicle.
+/// At most this many publishers of each kind are remembered, each with its vehicle (to
+/// name the vehicle of a reported miss, and to recover a publisher's first samples once);
+/// beyond it, the one silent longest is forgotten.
 pub(super) const MAX_SOURCES: usize = 4096;
 
 /// Subscribes to every vehicle's liveliness, raw frames (with recovery and miss
@@ -198,53 +203,13 @@ async fn subscribe_all(
         })
         .await
         .map_err(ze)?;
-    // raw-frame publisher -> vehicle, so that a miss (which names only its publisher) is
-    // charged to the right vehicle
-    let sources: Arc<Mutex<std::collections::HashMap<zenoh::session::EntityGlobalId, String>>> =
-        Arc::default();
-    let (t, src) = (tx.clone(), sources.clone());
-    let frames = session
-        .declare_subscriber(vehicles.sensors())
-        .history(HistoryConfig::default().detect_late_publishers())
-        .recovery(RecoveryConfig::default().heartbeat())
-        .subscriber_detection()
-        .callback(move |s| {
-            let Some(v) = vehicle_of(s.key_expr().as_str()) else {
-                return;
-            };
-            if let (Some(info), Ok(mut map)) = (s.source_info(), src.lock()) {
-                if map.len() < MAX_SOURCES || map.contains_key(info.source_id()) {
-                    map.entry(*info.source_id()).or_insert_with(|| v.clone());
-                }
-            }
-            t.send(Event::frame(v, &s.payload().to_bytes()));
-        })
-        .await
-        .map_err(ze)?;
-    let t = tx.clone();
-    let misses = frames
-        .sample_miss_listener()
-        .callback(move |m| {
-            let v = sources
-                .lock()
-                .ok()
-                .and_then(|map| map.get(&m.source()).cloned());
-            t.send(Event::Miss(v.unwrap_or_default(), m.nb()));
-        })
-        .await
-        .map_err(ze)?;
-    let t = tx.clone();
-    let estimates = session
-        .declare_subscriber(vehicles.estimates())
-        .history(HistoryConfig::default().detect_late_publishers())
-        .recovery(RecoveryConfig::default().heartbeat())
-        .callback(move |s| {
-            if let Some(v) = vehicle_of(s.key_expr().as_str()) {
-                t.send(Event::estimate(v, &s.payload().to_bytes()));
-            }
-        })
-        .await
-        .map_err(ze)?;
+    let rt = tokio::runtime::Handle::current();
+    let (frames, frame_seq) =
+        subscribe_sequenced(session, vehicles.sensors(), Stream::Frames, tx, rt.clone()).await?;
+    let misses = miss_listener(&frames, Stream::Frames, &frame_seq, tx).await?;
+    let (estimates, estimate_seq) =
+        subscribe_sequenced(session, vehicles.estimates(), Stream::Estimates, tx, rt).await?;
+    let estimate_misses = miss_listener(&estimates, Stream::Estimates, &estimate_seq, tx).await?;
     let status = subscribe_plain(session, vehicles.status(), tx, Event::status).await?;
     let end = subscribe_plain(session, vehicles.end(), tx, Event::end).await?;
     Ok(vec![
@@ -252,9 +217,169 @@ async fn subscribe_all(
         Box::new(frames),
         Box::new(misses),
         Box::new(estimates),
+        Box::new(estimate_misses),
         Box::new(status),
         Box::new(end),
     ])
+}
+
+/// The high-rate streams, each from advanced publishers (numbered samples, caches).
+#[derive(Debug, Clone, Copy)]
+enum Stream {
+    Frames,
+    Estimates,
+}
+
+impl Stream {
+    fn event(self, vehicle: String, payload: &[u8]) -> Event {
+        match self {
+            Stream::Frames => Event::frame(vehicle, payload),
+            Stream::Estimates => Event::estimate(vehicle, payload),
+        }
+    }
+
+    fn miss(self, vehicle: String, n: u32) -> Event {
+        match self {
+            Stream::Frames => Event::Miss(vehicle, n),
+            Stream::Estimates => Event::EstimateMiss(vehicle, n),
+        }
+    }
+}
+
+type Sequenced = Arc<Mutex<Resequencer<EntityGlobalId, Event>>>;
+
+/// Subscribes to a stream's advanced publishers, with their history (also of publishers
+/// met late) and the recovery of lost samples; a publisher's first samples that came before
+/// the subscription reached it are recovered from its cache ([`super::reseq`]).
+async fn subscribe_sequenced(
+    session: &zenoh::Session,
+    key: String,
+    stream: Stream,
+    tx: &Tx,
+    rt: tokio::runtime::Handle,
+) -> Result<(AdvancedSubscriber<()>, Sequenced), StationError> {
+    let seq: Sequenced = Arc::new(Mutex::new(Resequencer::new(MAX_SOURCES)));
+    let (t, sq, sc) = (tx.clone(), seq.clone(), session.clone());
+    let sub = session
+        .declare_subscriber(key)
+        .history(HistoryConfig::default().detect_late_publishers())
+        .recovery(RecoveryConfig::default().heartbeat())
+        .subscriber_detection()
+        .callback(move |s| {
+            let Some(v) = vehicle_of(s.key_expr().as_str()) else {
+                return;
+            };
+            let ev = stream.event(v.clone(), &s.payload().to_bytes());
+            let Some(info) = s.source_info() else {
+                return t.send(ev);
+            };
+            let (source, sn) = (*info.source_id(), info.source_sn());
+            let step = lock(&sq).sample(source, sn, &v, ev);
+            match step {
+                Step::Deliver(ev) => t.send(ev),
+                Step::Held => {}
+                Step::Release(r) => release(&t, stream, r),
+                Step::Recover { before_sn } => {
+                    let key = s.key_expr().clone().into_owned();
+                    let first = Recovery {
+                        key,
+                        source,
+                        before_sn,
+                        stream,
+                    };
+                    rt.spawn(recover(sc.clone(), first, sq.clone(), t.clone()));
+                }
+            }
+        })
+        .await
+        .map_err(|e| StationError::Zenoh(e.to_string()))?;
+    Ok((sub, seq))
+}
+
+/// The resequencer's lock (its bookkeeping stays whole if a holder panicked).
+fn lock(seq: &Sequenced) -> std::sync::MutexGuard<'_, Resequencer<EntityGlobalId, Event>> {
+    seq.lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// Counts a stream's samples reported lost by its subscriber, charged to their vehicle.
+async fn miss_listener(
+    sub: &AdvancedSubscriber<()>,
+    stream: Stream,
+    seq: &Sequenced,
+    tx: &Tx,
+) -> Result<zenoh_ext::SampleMissListener<()>, StationError> {
+    let (t, sq) = (tx.clone(), seq.clone());
+    sub.sample_miss_listener()
+        .callback(move |m| {
+            let v = lock(&sq)
+                .vehicle(&m.source())
+                .unwrap_or_default()
+                .to_string();
+            t.send(stream.miss(v, m.nb()));
+        })
+        .await
+        .map_err(|e| StationError::Zenoh(e.to_string()))
+}
+
+/// A publisher's first samples to ask its cache for.
+struct Recovery {
+    key: zenoh::key_expr::KeyExpr<'static>,
+    source: EntityGlobalId,
+    before_sn: u32,
+    stream: Stream,
+}
+
+/// Asks the publisher's cache for its samples numbered below `before_sn` (as the advanced
+/// subscriber asks it for lost samples), then lets everything held go on, in order, with
+/// the samples not recovered counted missed.
+async fn recover(session: zenoh::Session, r: Recovery, seq: Sequenced, tx: Tx) {
+    let selector = format!("{}/@adv/**?_sn=0..{}", r.key, r.before_sn - 1);
+    tracing::debug!(key = %r.key, before_sn = r.before_sn, "recovering a publisher's first samples");
+    let replies = session
+        .get(selector)
+        .consolidation(zenoh::query::ConsolidationMode::None)
+        .accept_replies(zenoh::query::ReplyKeyExpr::Any)
+        .target(zenoh::query::QueryTarget::All)
+        .timeout(Duration::from_secs(3))
+        .await;
+    match replies {
+        Ok(replies) => {
+            while let Ok(reply) = replies.recv_async().await {
+                let Ok(s) = reply.result() else { continue };
+                let Some(info) = s.source_info().filter(|i| *i.source_id() == r.source) else {
+                    continue;
+                };
+                let Some(v) = vehicle_of(s.key_expr().as_str()) else {
+                    continue;
+                };
+                let ev = r.stream.event(v, &s.payload().to_bytes());
+                lock(&seq).recovered(&r.source, info.source_sn(), ev);
+            }
+        }
+        Err(e) => tracing::warn!(key = %r.key, "first samples not asked for: {e}"),
+    }
+    let released = lock(&seq).finish(&r.source);
+    if let Some(out) = released {
+        if out.missed > 0 {
+            tracing::debug!(key = %r.key, missed = out.missed, "first samples not recovered");
+            tx.send_waiting(r.stream.miss(out.vehicle, out.missed))
+                .await;
+        }
+        for ev in out.items {
+            tx.send_waiting(ev).await;
+        }
+    }
+}
+
+/// From a callback: what a recovery held goes on (never blocks).
+fn release(tx: &Tx, stream: Stream, out: Released<Event>) {
+    if out.missed > 0 {
+        tx.send(stream.miss(out.vehicle, out.missed));
+    }
+    for ev in out.items {
+        tx.send(ev);
+    }
 }
 
 /// A plain subscriber on `key` whose samples become `event(vehicle, payload)` on `tx`.
@@ -331,4 +456,106 @@ fn spawn_config_query(session: &zenoh::Session, vehicle: &str, tx: &Tx) {
         };
         tc.send_waiting(Event::Config(vc, Box::new(cfg))).await;
     });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use airdata::estimators::SensorFrame;
+    use zenoh_ext::{AdvancedPublisherBuilderExt, CacheConfig, MissDetectionConfig};
+
+    fn frame(t_s: f64) -> Vec<u8> {
+        airdata::wire::encode_frame(&SensorFrame {
+            t_s,
+            acc_body_mps2: nalgebra::Vector3::new(0.1, 0.0, -9.8),
+            gyro_body_radps: nalgebra::Vector3::zeros(),
+            euler_rad: [0.0; 3],
+            alt_m: 100.0,
+            gnss_vel_ned_mps: Some(nalgebra::Vector3::new(18.0, 0.0, 0.0)),
+            pitot_mps: Some(18.0),
+            controls: None,
+            rho_kgm3: None,
+        })
+    }
+
+    /// A session alone (no scouting, no listener): it queries its own publishers' caches.
+    async fn lone_session() -> zenoh::Session {
+        let mut c = zenoh::Config::default();
+        c.insert_json5("scouting/multicast/enabled", "false")
+            .unwrap();
+        c.insert_json5("listen/endpoints", "[]").unwrap();
+        zenoh::open(c).await.unwrap()
+    }
+
+    /// Publishes frames 0..n (times 0.1 s apart) on an advanced publisher caching `cache`
+    /// of them; the station's resequencer then meets the publisher at its sample `first`
+    /// and recovers what came before. Returns the events the station gets, in order.
+    async fn meet_late(n: u32, cache: usize, first: u32) -> Vec<Event> {
+        let session = lone_session().await;
+        let key = "airdata/uav-r/sensors";
+        let publisher = session
+            .declare_publisher(key)
+            .cache(CacheConfig::default().max_samples(cache))
+            .sample_miss_detection(MissDetectionConfig::default())
+            .await
+            .unwrap();
+        for k in 0..n {
+            publisher.put(frame(f64::from(k) * 0.1)).await.unwrap();
+        }
+        let (sender, mut rx) = mpsc::channel(64);
+        let tx = Tx {
+            sender,
+            dropped: Arc::default(),
+        };
+        let seq: Sequenced = Arc::new(Mutex::new(Resequencer::new(8)));
+        let live = Event::frame("uav-r".into(), &frame(f64::from(first) * 0.1));
+        let source = publisher.id();
+        let step = lock(&seq).sample(source, first, "uav-r", live);
+        assert!(matches!(step, Step::Recover { before_sn } if before_sn == first));
+        let key = zenoh::key_expr::KeyExpr::try_from(key)
+            .unwrap()
+            .into_owned();
+        let r = Recovery {
+            key,
+            source,
+            before_sn: first,
+            stream: Stream::Frames,
+        };
+        recover(session.clone(), r, seq.clone(), tx).await;
+        let mut out = Vec::new();
+        while let Ok(ev) = rx.try_recv() {
+            out.push(ev);
+        }
+        session.close().await.unwrap();
+        out
+    }
+
+    fn times(events: &[Event]) -> Vec<f64> {
+        events
+            .iter()
+            .filter_map(|e| match e {
+                Event::Frame(_, Ok(f)) => Some((f.t_s * 10.0).round()),
+                _ => None,
+            })
+            .collect()
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_publisher_met_late_has_its_first_samples_recovered_in_order() {
+        let out = meet_late(12, 100, 9).await;
+        let expected: Vec<f64> = (0..10).map(f64::from).collect();
+        assert_eq!(times(&out), expected, "{out:?}");
+        assert!(!out.iter().any(|e| matches!(e, Event::Miss(..))), "{out:?}");
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn first_samples_gone_from_the_cache_are_counted_missed() {
+        // the cache holds the last 4 of 12 (8..11): of 0..8, only 8 is there
+        let out = meet_late(12, 4, 9).await;
+        assert!(
+            matches!(&out[0], Event::Miss(v, 8) if v == "uav-r"),
+            "{out:?}"
+        );
+        assert_eq!(times(&out[1..]), vec![8.0, 9.0], "{out:?}");
+    }
 }

@@ -13,6 +13,7 @@
 mod core;
 mod limits;
 mod link;
+mod reseq;
 #[cfg(test)]
 mod tests;
 mod vehicle;
@@ -349,6 +350,7 @@ enum Event {
     Status(String, Result<Status, Refused>),
     End(String, Result<EndOfFlight, Refused>),
     Miss(String, u32),
+    EstimateMiss(String, u32),
     Config(String, Box<Option<(FlightId, AircraftInfo, bool)>>),
 }
 
@@ -391,6 +393,7 @@ impl Event {
             | Event::Status(v, _)
             | Event::End(v, _)
             | Event::Miss(v, _)
+            | Event::EstimateMiss(v, _)
             | Event::Config(v, _) => v,
         }
     }

@@ -96,7 +96,7 @@ fn an_end_is_acknowledged_once_and_only_when_every_frame_is_here() {
         flight: f,
         t_s: 0.16,
         frames_published: 5,
-        estimates_published: 0,
+        estimates_published: 2,
         reason: "source ended".into(),
     };
     let obs = &mut NoObserver;
@@ -104,11 +104,14 @@ fn an_end_is_acknowledged_once_and_only_when_every_frame_is_here() {
         .handle(Event::end(v.into(), &protocol::encode(&end)), obs)
         .is_empty());
     assert!(st.handle(Event::Miss(v.into(), 1), obs).is_empty());
-    // the fourth frame, recovered late, is still this flight's: every frame is here or
-    // counted lost, acknowledged once
+    // the two estimates, lost for good, are counted
+    assert!(st.handle(Event::EstimateMiss(v.into(), 2), obs).is_empty());
+    // the fourth frame, recovered late, is still this flight's: every frame and estimate is
+    // here or counted lost, acknowledged once
     let acks = st.handle(Event::frame(v.into(), &frame(0.12)), obs);
     assert!(
-        matches!(&acks[..], [Action::AckEnd(_, a)] if (a.frames_received, a.frames_missed) == (4, 1)),
+        matches!(&acks[..], [Action::AckEnd(_, a)]
+            if (a.frames_received, a.frames_missed, a.estimates_missed) == (4, 1, 2)),
         "{acks:?}"
     );
     // a forged end that does not parse is refused and counted

@@ -32,6 +32,8 @@ pub struct VehicleState {
     pub bad_payloads: u64,
     /// Onboard estimates received.
     pub onboard_estimates: u64,
+    /// Onboard estimates reported missed (not recovered).
+    pub estimates_missed: u64,
     /// Latest onboard estimate per estimator.
     pub latest_onboard: BTreeMap<String, Estimate>,
     /// Latest ground estimate per estimator.
@@ -123,7 +125,7 @@ impl VehicleState {
     fn end_ack(&mut self) -> Option<EndAck> {
         let end = self.end.as_ref()?;
         let complete = self.frames + self.missed >= end.frames_published
-            && self.onboard_estimates >= end.estimates_published;
+            && self.onboard_estimates + self.estimates_missed >= end.estimates_published;
         if self.end_acked || !complete {
             return None;
         }
@@ -134,6 +136,7 @@ impl VehicleState {
             frames_received: self.frames,
             frames_missed: self.missed,
             estimates_received: self.onboard_estimates,
+            estimates_missed: self.estimates_missed,
         })
     }
 

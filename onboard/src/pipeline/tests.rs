@@ -204,6 +204,7 @@ fn control_requests_are_parsed_and_foreign_or_forged_ones_refused() {
         flight,
         frames_received: 10,
         frames_missed: 0,
+        estimates_missed: 0,
         estimates_received: 3,
     };
     let good = protocol::encode(&ack(flight.clone()));
