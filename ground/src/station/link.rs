@@ -274,16 +274,24 @@ async fn subscribe_sequenced(
                 return t.send(ev);
             };
             let (source, sn) = (*info.source_id(), info.source_sn());
-            let step = lock(&sq).sample(source, sn, &v, ev);
-            match step {
+            // (sent under the lock: a recovery's release cannot pass them, nor they it)
+            let mut seq = lock(&sq);
+            match seq.sample(source, sn, &v, ev) {
                 Step::Deliver(ev) => t.send(ev),
                 Step::Held => {}
                 Step::Release(r) => release(&t, stream, r),
-                Step::Recover { before_sn } => {
+                Step::Recover {
+                    id,
+                    from_sn,
+                    before_sn,
+                } => {
+                    drop(seq);
                     let key = s.key_expr().clone().into_owned();
                     let first = Recovery {
                         key,
                         source,
+                        id,
+                        from_sn,
                         before_sn,
                         stream,
                     };
@@ -312,11 +320,12 @@ async fn miss_listener(
     let (t, sq) = (tx.clone(), seq.clone());
     sub.sample_miss_listener()
         .callback(move |m| {
-            let v = lock(&sq)
-                .vehicle(&m.source())
-                .unwrap_or_default()
-                .to_string();
-            t.send(stream.miss(v, m.nb()));
+            let mut seq = lock(&sq);
+            let v = seq.vehicle(&m.source()).unwrap_or_default().to_string();
+            // (held in its place among the samples of a publisher being recovered)
+            if let Some(ev) = seq.miss(&m.source(), stream.miss(v, m.nb())) {
+                t.send(ev);
+            }
         })
         .await
         .map_err(|e| StationError::Zenoh(e.to_string()))
@@ -324,18 +333,28 @@ async fn miss_listener(
 
 /// A publisher's first samples to ask its cache for.
 struct Recovery {
+    /// The key of its samples.
     key: zenoh::key_expr::KeyExpr<'static>,
     source: EntityGlobalId,
+    id: u64,
+    from_sn: u32,
     before_sn: u32,
     stream: Stream,
 }
 
-/// Asks the publisher's cache for its samples numbered below `before_sn` (as the advanced
-/// subscriber asks it for lost samples), then lets everything held go on, in order, with
-/// the samples not recovered counted missed.
+/// Asks the publisher's cache for its samples `from_sn..before_sn` (as the advanced
+/// subscriber asks it for lost samples: only that publisher's cache), then lets
+/// everything held go on, in order, with the samples not recovered counted missed.
 async fn recover(session: zenoh::Session, r: Recovery, seq: Sequenced, tx: Tx) {
-    let selector = format!("{}/@adv/**?_sn=0..{}", r.key, r.before_sn - 1);
-    tracing::debug!(key = %r.key, before_sn = r.before_sn, "recovering a publisher's first samples");
+    let selector = format!(
+        "{}/@adv/*/{}/{}/**?_sn={}..{}",
+        r.key,
+        r.source.zid().into_keyexpr(),
+        r.source.eid(),
+        r.from_sn,
+        r.before_sn - 1
+    );
+    tracing::debug!(%selector, "recovering a publisher's first samples");
     let replies = session
         .get(selector)
         .consolidation(zenoh::query::ConsolidationMode::None)
@@ -347,28 +366,27 @@ async fn recover(session: zenoh::Session, r: Recovery, seq: Sequenced, tx: Tx) {
         Ok(replies) => {
             while let Ok(reply) = replies.recv_async().await {
                 let Ok(s) = reply.result() else { continue };
+                // (only the publisher's own samples, under their own key)
                 let Some(info) = s.source_info().filter(|i| *i.source_id() == r.source) else {
                     continue;
                 };
-                let Some(v) = vehicle_of(s.key_expr().as_str()) else {
+                let Some(v) = vehicle_of(s.key_expr().as_str()).filter(|_| s.key_expr() == &r.key)
+                else {
                     continue;
                 };
                 let ev = r.stream.event(v, &s.payload().to_bytes());
-                lock(&seq).recovered(&r.source, info.source_sn(), ev);
+                lock(&seq).recovered(&r.source, r.id, info.source_sn(), ev);
             }
         }
         Err(e) => tracing::warn!(key = %r.key, "first samples not asked for: {e}"),
     }
-    let released = lock(&seq).finish(&r.source);
-    if let Some(out) = released {
+    // (sent under the lock, so that the publisher's next samples come after them)
+    let mut seq = lock(&seq);
+    if let Some(out) = seq.finish(&r.source, r.id) {
         if out.missed > 0 {
             tracing::debug!(key = %r.key, missed = out.missed, "first samples not recovered");
-            tx.send_waiting(r.stream.miss(out.vehicle, out.missed))
-                .await;
         }
-        for ev in out.items {
-            tx.send_waiting(ev).await;
-        }
+        release(&tx, r.stream, out);
     }
 }
 
@@ -511,14 +529,24 @@ mod tests {
         let live = Event::frame("uav-r".into(), &frame(f64::from(first) * 0.1));
         let source = publisher.id();
         let step = lock(&seq).sample(source, first, "uav-r", live);
-        assert!(matches!(step, Step::Recover { before_sn } if before_sn == first));
+        let Step::Recover {
+            id,
+            from_sn,
+            before_sn,
+        } = step
+        else {
+            panic!("{step:?}");
+        };
+        assert_eq!((from_sn, before_sn), (0, first));
         let key = zenoh::key_expr::KeyExpr::try_from(key)
             .unwrap()
             .into_owned();
         let r = Recovery {
             key,
             source,
-            before_sn: first,
+            id,
+            from_sn,
+            before_sn,
             stream: Stream::Frames,
         };
         recover(session.clone(), r, seq.clone(), tx).await;
@@ -557,5 +585,53 @@ mod tests {
             "{out:?}"
         );
         assert_eq!(times(&out[1..]), vec![8.0, 9.0], "{out:?}");
+    }
+
+    /// Through the subscriber itself: a publisher's first samples are gone (its cache
+    /// holds its last 3 of 10) when the station subscribes; the subscriber's history brings
+    /// 7, 8 and 9, the station asks for 0 to 6, counts them missed, and everything goes on
+    /// in order, the live samples after.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn the_subscriber_counts_first_samples_it_cannot_recover_and_keeps_the_order() {
+        let session = lone_session().await;
+        let publisher = session
+            .declare_publisher("airdata/uav-s/sensors")
+            .cache(CacheConfig::default().max_samples(3))
+            .sample_miss_detection(MissDetectionConfig::default())
+            .publisher_detection()
+            .await
+            .unwrap();
+        for k in 0..10 {
+            publisher.put(frame(f64::from(k) * 0.1)).await.unwrap();
+        }
+        let (sender, mut rx) = mpsc::channel(64);
+        let tx = Tx {
+            sender,
+            dropped: Arc::default(),
+        };
+        let rt = tokio::runtime::Handle::current();
+        let key = "airdata/*/sensors".to_string();
+        let (sub, _seq) = subscribe_sequenced(&session, key, Stream::Frames, &tx, rt)
+            .await
+            .unwrap();
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        for k in 10..12 {
+            publisher.put(frame(f64::from(k) * 0.1)).await.unwrap();
+        }
+        let mut out = Vec::new();
+        while out.len() < 6 {
+            match tokio::time::timeout(Duration::from_secs(5), rx.recv()).await {
+                Ok(Some(ev)) => out.push(ev),
+                _ => break,
+            }
+        }
+        assert!(
+            matches!(&out[0], Event::Miss(v, 7) if v == "uav-s"),
+            "{out:?}"
+        );
+        let expected: Vec<f64> = (7..12).map(f64::from).collect();
+        assert_eq!(times(&out[1..]), expected, "{out:?}");
+        drop(sub);
+        session.close().await.unwrap();
     }
 }

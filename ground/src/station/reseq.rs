@@ -20,9 +20,14 @@
 use std::collections::{BTreeMap, HashMap};
 use std::hash::Hash;
 
-/// The samples of one publisher held while its first ones are recovered, at most; then
-/// they go on without waiting longer for the recovery (what it did not bring counted missed).
+/// The samples of one publisher held while its first ones are recovered, at most (and at
+/// most this many asked for: those before are counted missed); then they go on without
+/// waiting longer for the recovery (what it did not bring counted missed).
 pub(super) const MAX_HELD: usize = 4096;
+
+/// Publishers recovered at once, at most: a publisher met late beyond them has its first
+/// samples counted missed at once (a peer cannot make the station hold or ask without end).
+pub(super) const MAX_RECOVERING: usize = 64;
 
 /// What to do with a sample.
 #[derive(Debug, PartialEq)]
@@ -32,9 +37,13 @@ pub(super) enum Step<T> {
     /// Held: the publisher's first samples are being recovered.
     Held,
     /// The first sample of a publisher that did not begin with it: held, and its samples
-    /// numbered below `before_sn` are to be asked for from its cache.
-    Recover { before_sn: u32 },
-    /// The recovery took too long (too many samples held): what it brought goes on now.
+    /// numbered `from_sn..=before_sn - 1` are to be asked for from its cache, as recovery `id`.
+    Recover {
+        id: u64,
+        from_sn: u32,
+        before_sn: u32,
+    },
+    /// Pass these on now, in this order (a recovery that took too long, or one not started).
     Release(Released<T>),
 }
 
@@ -61,8 +70,11 @@ struct Source<T> {
 /// A publisher whose first samples are being recovered.
 #[derive(Debug)]
 struct Recovery<T> {
+    /// Tells this recovery's replies from those of an earlier one of the same publisher.
+    id: u64,
     first_sn: u32,
     recovered: BTreeMap<u32, T>,
+    /// Samples and miss reports that came meanwhile, in their order.
     held: Vec<T>,
 }
 
@@ -73,6 +85,7 @@ pub(super) struct Resequencer<K, T> {
     sources: HashMap<K, Source<T>>,
     clock: u64,
     max_sources: usize,
+    recovering: usize,
 }
 
 impl<K: Hash + Eq + Clone, T> Resequencer<K, T> {
@@ -81,6 +94,7 @@ impl<K: Hash + Eq + Clone, T> Resequencer<K, T> {
             sources: HashMap::new(),
             clock: 0,
             max_sources: max_sources.max(1),
+            recovering: 0,
         }
     }
 
@@ -90,52 +104,86 @@ impl<K: Hash + Eq + Clone, T> Resequencer<K, T> {
         let now = self.clock;
         if let Some(s) = self.sources.get_mut(&source) {
             s.last_seen = now;
-            let Some(r) = s.recovery.as_mut() else {
-                return Step::Deliver(item);
+            return match s.recovery.as_mut() {
+                None => Step::Deliver(item),
+                Some(r) => {
+                    r.held.push(item);
+                    let id = r.id;
+                    if r.held.len() < MAX_HELD {
+                        Step::Held
+                    } else {
+                        self.finish(&source, id).map_or(Step::Held, Step::Release)
+                    }
+                }
             };
-            r.held.push(item);
-            if r.held.len() < MAX_HELD {
-                return Step::Held;
-            }
-            return self.finish(&source).map_or(Step::Held, Step::Release);
         }
         self.make_room();
-        let recovery = (sn > 0).then(|| Recovery {
-            first_sn: sn,
-            recovered: BTreeMap::new(),
-            held: Vec::new(),
-        });
-        let recovering = recovery.is_some();
-        self.sources.insert(
-            source.clone(),
-            Source {
+        let mut met = Source {
+            vehicle: vehicle.to_string(),
+            last_seen: now,
+            recovery: None,
+        };
+        let step = if sn == 0 {
+            Step::Deliver(item)
+        } else if self.recovering < MAX_RECOVERING {
+            met.recovery = Some(Recovery {
+                id: now,
+                first_sn: sn,
+                recovered: BTreeMap::new(),
+                held: vec![item],
+            });
+            self.recovering += 1;
+            Step::Recover {
+                id: now,
+                from_sn: sn.saturating_sub(MAX_HELD as u32),
+                before_sn: sn,
+            }
+        } else {
+            // too many recoveries at once: the earlier samples are counted missed
+            Step::Release(Released {
                 vehicle: vehicle.to_string(),
-                last_seen: now,
-                recovery,
-            },
-        );
-        if !recovering {
-            return Step::Deliver(item);
-        }
-        if let Some(r) = self.recovery_mut(&source) {
-            r.held.push(item);
-        }
-        Step::Recover { before_sn: sn }
+                missed: sn,
+                items: vec![item],
+            })
+        };
+        self.sources.insert(source, met);
+        step
     }
 
-    /// A sample recovered from the cache: kept if it is one of those asked for (once).
-    pub(super) fn recovered(&mut self, source: &K, sn: u32, item: T) {
-        if let Some(r) = self.recovery_mut(source) {
+    /// A sample that recovery `id` brought from the cache: kept if it is one of those asked
+    /// for (once).
+    pub(super) fn recovered(&mut self, source: &K, id: u64, sn: u32, item: T) {
+        if let Some(r) = self.recovery_mut(source, id) {
             if sn < r.first_sn && r.recovered.len() < MAX_HELD {
                 r.recovered.entry(sn).or_insert(item);
             }
         }
     }
 
-    /// The recovery's replies are all in (or it timed out): everything held goes on.
-    pub(super) fn finish(&mut self, source: &K) -> Option<Released<T>> {
+    /// A miss report of `source` (a gap after its first live sample): held in order with
+    /// its samples while they are, else given back to pass on now.
+    pub(super) fn miss(&mut self, source: &K, item: T) -> Option<T> {
+        match self
+            .sources
+            .get_mut(source)
+            .and_then(|s| s.recovery.as_mut())
+        {
+            Some(r) if r.held.len() < MAX_HELD => {
+                r.held.push(item);
+                None
+            }
+            _ => Some(item),
+        }
+    }
+
+    /// Recovery `id`'s replies are all in (or it timed out): everything held goes on.
+    pub(super) fn finish(&mut self, source: &K, id: u64) -> Option<Released<T>> {
         let s = self.sources.get_mut(source)?;
+        if s.recovery.as_ref()?.id != id {
+            return None;
+        }
         let r = s.recovery.take()?;
+        self.recovering -= 1;
         let got = u32::try_from(r.recovered.len()).unwrap_or(u32::MAX);
         let mut items: Vec<T> = r.recovered.into_values().collect();
         items.extend(r.held);
@@ -151,8 +199,12 @@ impl<K: Hash + Eq + Clone, T> Resequencer<K, T> {
         self.sources.get(source).map(|s| s.vehicle.as_str())
     }
 
-    fn recovery_mut(&mut self, source: &K) -> Option<&mut Recovery<T>> {
-        self.sources.get_mut(source)?.recovery.as_mut()
+    fn recovery_mut(&mut self, source: &K, id: u64) -> Option<&mut Recovery<T>> {
+        self.sources
+            .get_mut(source)?
+            .recovery
+            .as_mut()
+            .filter(|r| r.id == id)
     }
 
     /// At the limit, forgets the publisher silent longest (one that is recovering only
@@ -164,10 +216,10 @@ impl<K: Hash + Eq + Clone, T> Resequencer<K, T> {
         let oldest = self
             .sources
             .iter()
-            .min_by_key(|(_, s)| (s.recovery.is_none(), s.last_seen))
+            .min_by_key(|(_, s)| (s.recovery.is_some(), s.last_seen))
             .map(|(k, _)| k.clone());
-        if let Some(k) = oldest {
-            self.sources.remove(&k);
+        if let Some(s) = oldest.and_then(|k| self.sources.remove(&k)) {
+            self.recovering -= usize::from(s.recovery.is_some());
         }
     }
 }
@@ -176,39 +228,54 @@ impl<K: Hash + Eq + Clone, T> Resequencer<K, T> {
 mod tests {
     use super::*;
 
+    /// Starts a recovery of `source` met at `sn`; returns its id.
+    fn late(r: &mut Resequencer<u8, usize>, source: u8, sn: u32) -> u64 {
+        match r.sample(source, sn, "a", sn as usize) {
+            Step::Recover { id, before_sn, .. } if before_sn == sn => id,
+            other => panic!("{other:?}"),
+        }
+    }
+
     #[test]
     fn a_publisher_met_at_its_first_sample_goes_straight_through() {
         let mut r = Resequencer::<u8, u32>::new(8);
         assert_eq!(r.sample(1, 0, "a", 0), Step::Deliver(0));
         assert_eq!(r.sample(1, 1, "a", 1), Step::Deliver(1));
         assert_eq!(r.vehicle(&1), Some("a"));
-        assert_eq!(r.finish(&1), None);
+        assert_eq!(r.finish(&1, 1), None);
+        assert_eq!(r.miss(&1, 7), Some(7));
     }
 
     #[test]
     fn a_late_first_sample_waits_for_the_earlier_ones_and_all_go_in_order() {
-        let mut r = Resequencer::<u8, u32>::new(8);
-        assert_eq!(r.sample(1, 3, "a", 3), Step::Recover { before_sn: 3 });
+        let mut r = Resequencer::<u8, usize>::new(8);
+        let id = late(&mut r, 1, 3);
         assert_eq!(r.sample(1, 4, "a", 4), Step::Held);
-        // the cache answers out of order, with a duplicate and one not asked for
-        r.recovered(&1, 2, 2);
-        r.recovered(&1, 0, 0);
-        r.recovered(&1, 2, 99);
-        r.recovered(&1, 5, 55);
-        let out = r.finish(&1).unwrap();
-        assert_eq!(out.items, vec![0, 2, 3, 4]);
+        // a gap reported after 4 waits in its place
+        assert_eq!(r.miss(&1, 100), None);
+        assert_eq!(r.sample(1, 6, "a", 6), Step::Held);
+        // the cache answers out of order, with a duplicate and one not asked for; a reply
+        // of another recovery is not taken
+        r.recovered(&1, id, 2, 2);
+        r.recovered(&1, id, 0, 0);
+        r.recovered(&1, id, 2, 99);
+        r.recovered(&1, id, 5, 55);
+        r.recovered(&1, id + 1, 1, 11);
+        assert_eq!(r.finish(&1, id + 1), None);
+        let out = r.finish(&1, id).unwrap();
+        assert_eq!(out.items, vec![0, 2, 3, 4, 100, 6]);
         assert_eq!(out.missed, 1, "sample 1 was not recovered");
         assert_eq!(out.vehicle, "a");
-        assert_eq!(r.sample(1, 5, "a", 5), Step::Deliver(5));
+        assert_eq!(r.sample(1, 7, "a", 7), Step::Deliver(7));
         // another publisher is not held by this one's recovery
-        assert_eq!(r.sample(2, 0, "b", 7), Step::Deliver(7));
+        assert_eq!(r.sample(2, 0, "b", 8), Step::Deliver(8));
     }
 
     #[test]
     fn a_recovery_that_takes_too_long_lets_the_held_samples_go() {
         let mut r = Resequencer::<u8, usize>::new(8);
-        assert_eq!(r.sample(1, 10, "a", 10), Step::Recover { before_sn: 10 });
-        r.recovered(&1, 9, 9);
+        let id = late(&mut r, 1, 10);
+        r.recovered(&1, id, 9, 9);
         for k in 11..10 + MAX_HELD - 1 {
             assert_eq!(r.sample(1, k as u32, "a", k), Step::Held);
         }
@@ -220,19 +287,61 @@ mod tests {
         assert_eq!(out.items[0], 9);
         assert!(out.items.windows(2).all(|w| w[0] < w[1]));
         // late replies after the release change nothing
-        r.recovered(&1, 3, 3);
-        assert_eq!(r.finish(&1), None);
+        r.recovered(&1, id, 3, 3);
+        assert_eq!(r.finish(&1, id), None);
     }
 
     #[test]
-    fn the_longest_silent_publisher_is_forgotten_at_the_limit() {
-        let mut r = Resequencer::<u8, u8>::new(2);
+    fn a_far_first_sample_asks_for_at_most_the_held_bound() {
+        let mut r = Resequencer::<u8, usize>::new(8);
+        let step = r.sample(1, 1_000_000, "a", 0);
+        let from = 1_000_000 - MAX_HELD as u32;
+        assert!(
+            matches!(step, Step::Recover { from_sn, before_sn: 1_000_000, .. } if from_sn == from),
+            "{step:?}"
+        );
+    }
+
+    #[test]
+    fn beyond_the_recoveries_at_once_the_first_samples_are_counted_missed() {
+        let mut r = Resequencer::<u16, usize>::new(1000);
+        for k in 0..MAX_RECOVERING as u16 {
+            assert!(matches!(r.sample(k, 5, "a", 5), Step::Recover { .. }));
+        }
+        let step = r.sample(999, 5, "b", 5);
+        assert_eq!(
+            step,
+            Step::Release(Released {
+                vehicle: "b".into(),
+                missed: 5,
+                items: vec![5]
+            })
+        );
+        assert_eq!(r.sample(999, 6, "b", 6), Step::Deliver(6));
+    }
+
+    #[test]
+    fn the_longest_silent_publisher_is_forgotten_at_the_limit_a_recovering_one_last() {
+        let mut r = Resequencer::<u8, usize>::new(3);
+        late(&mut r, 9, 4);
         r.sample(1, 0, "a", 0);
         r.sample(2, 0, "b", 0);
         r.sample(1, 1, "a", 1);
+        // full: 2 is the longest silent of those not recovering (9 is older)
         r.sample(3, 0, "c", 0);
         assert_eq!(r.vehicle(&2), None);
-        assert_eq!(r.vehicle(&1), Some("a"));
-        assert_eq!(r.vehicle(&3), Some("c"));
+        assert_eq!(r.vehicle(&9), Some("a"));
+        // a recovering publisher goes only when every one is recovering
+        let mut all = Resequencer::<u8, usize>::new(2);
+        let first = late(&mut all, 1, 4);
+        late(&mut all, 2, 4);
+        assert!(matches!(all.sample(3, 4, "c", 4), Step::Recover { .. }));
+        assert_eq!(all.vehicle(&1), None, "the oldest recovery made room");
+        // its orphaned replies and end change nothing, nor a later recovery of it
+        all.recovered(&1, first, 0, 0);
+        assert_eq!(all.finish(&1, first), None);
+        let again = late(&mut all, 1, 9);
+        assert_eq!(all.finish(&1, first), None);
+        assert_eq!(all.finish(&1, again).unwrap().missed, 9);
     }
 }
