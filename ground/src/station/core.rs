@@ -144,6 +144,7 @@ pub(super) fn apply(
                     missed = vs.missed,
                     frames_published = end.frames_published,
                     estimates = vs.onboard_estimates,
+                    estimates_missed = vs.estimates_missed,
                     estimates_published = end.estimates_published,
                     "end of flight"
                 );

@@ -355,6 +355,7 @@ async fn recover(session: zenoh::Session, r: Recovery, seq: Sequenced, tx: Tx) {
         r.before_sn - 1
     );
     tracing::debug!(%selector, "recovering a publisher's first samples");
+    let vehicle = vehicle_of(r.key.as_str()).unwrap_or_default();
     let replies = session
         .get(selector)
         .consolidation(zenoh::query::ConsolidationMode::None)
@@ -370,11 +371,10 @@ async fn recover(session: zenoh::Session, r: Recovery, seq: Sequenced, tx: Tx) {
                 let Some(info) = s.source_info().filter(|i| *i.source_id() == r.source) else {
                     continue;
                 };
-                let Some(v) = vehicle_of(s.key_expr().as_str()).filter(|_| s.key_expr() == &r.key)
-                else {
+                if s.key_expr() != &r.key {
                     continue;
-                };
-                let ev = r.stream.event(v, &s.payload().to_bytes());
+                }
+                let ev = r.stream.event(vehicle.clone(), &s.payload().to_bytes());
                 lock(&seq).recovered(&r.source, r.id, info.source_sn(), ev);
             }
         }
@@ -478,22 +478,15 @@ fn spawn_config_query(session: &zenoh::Session, vehicle: &str, tx: &Tx) {
 
 #[cfg(test)]
 mod tests {
+    use super::super::tests::frame;
     use super::*;
-    use airdata::estimators::SensorFrame;
     use zenoh_ext::{AdvancedPublisherBuilderExt, CacheConfig, MissDetectionConfig};
 
-    fn frame(t_s: f64) -> Vec<u8> {
-        airdata::wire::encode_frame(&SensorFrame {
-            t_s,
-            acc_body_mps2: nalgebra::Vector3::new(0.1, 0.0, -9.8),
-            gyro_body_radps: nalgebra::Vector3::zeros(),
-            euler_rad: [0.0; 3],
-            alt_m: 100.0,
-            gnss_vel_ned_mps: Some(nalgebra::Vector3::new(18.0, 0.0, 0.0)),
-            pitot_mps: Some(18.0),
-            controls: None,
-            rho_kgm3: None,
-        })
+    /// The station's queue, and its receiving end.
+    fn queue() -> (Tx, mpsc::Receiver<Event>) {
+        let (sender, rx) = mpsc::channel(64);
+        let dropped = Arc::default();
+        (Tx { sender, dropped }, rx)
     }
 
     /// A session alone (no scouting, no listener): it queries its own publishers' caches.
@@ -520,11 +513,7 @@ mod tests {
         for k in 0..n {
             publisher.put(frame(f64::from(k) * 0.1)).await.unwrap();
         }
-        let (sender, mut rx) = mpsc::channel(64);
-        let tx = Tx {
-            sender,
-            dropped: Arc::default(),
-        };
+        let (tx, mut rx) = queue();
         let seq: Sequenced = Arc::new(Mutex::new(Resequencer::new(8)));
         let live = Event::frame("uav-r".into(), &frame(f64::from(first) * 0.1));
         let source = publisher.id();
@@ -604,11 +593,7 @@ mod tests {
         for k in 0..10 {
             publisher.put(frame(f64::from(k) * 0.1)).await.unwrap();
         }
-        let (sender, mut rx) = mpsc::channel(64);
-        let tx = Tx {
-            sender,
-            dropped: Arc::default(),
-        };
+        let (tx, mut rx) = queue();
         let rt = tokio::runtime::Handle::current();
         let key = "airdata/*/sensors".to_string();
         let (sub, _seq) = subscribe_sequenced(&session, key, Stream::Frames, &tx, rt)

@@ -15,7 +15,8 @@ fn info() -> AircraftInfo {
     }
 }
 
-fn frame(t_s: f64) -> Vec<u8> {
+/// A raw frame at `t_s`, encoded (also for the link's tests).
+pub(super) fn frame(t_s: f64) -> Vec<u8> {
     wire::encode_frame(&SensorFrame {
         t_s,
         acc_body_mps2: nalgebra::Vector3::new(0.1, 0.0, -9.8),
