@@ -11,14 +11,45 @@
 //! A series is sent when its oldest sample has waited the flush tick (checked at every
 //! sample and by the station's 1 s tick), when it holds [`MAX_ROWS`] samples, and when the
 //! flight closes, so a crash still loses at most about one flush tick.
+//!
+//! Rerun's cost is per chunk more than per sample (session 18's profile of `fleet load`
+//! with 200 vehicles: the SDK's file writer, encoding each chunk's Arrow schema and
+//! compressing it, took 38 % of the ground's time, the recorder thread another 14 %), and
+//! a flight sends about 60 chunks per tick. So the tick grows with the number of flights
+//! recorded at once ([`flush_tick`]: 1 s up to 50 flights, 4 s at 200, at most
+//! [`MAX_FLUSH_TICK`]), and each flight waits its own share of it ([`phase`]), so that
+//! flights started together do not all flush at the same instant.
 
 use rerun::log::TimeColumn;
 use rerun::{EntityPath, RecordingStream};
 use std::collections::BTreeMap;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 /// Samples buffered per series before it is sent whatever their age.
 pub(super) const MAX_ROWS: usize = 4096;
+
+/// Flights recorded at once per second of flush tick: with more, the tick grows in
+/// proportion.
+pub const FLIGHTS_PER_TICK_S: usize = 50;
+
+/// The longest flush tick however many flights are recorded (what a crash of the ground
+/// can lose of each flight).
+pub const MAX_FLUSH_TICK: Duration = Duration::from_secs(8);
+
+/// The flush tick with `flights` recorded at once: `base` for up to [`FLIGHTS_PER_TICK_S`]
+/// flights, one `base` more per [`FLIGHTS_PER_TICK_S`] more, at most [`MAX_FLUSH_TICK`]
+/// (or `base` when that is longer).
+pub fn flush_tick(base: Duration, flights: usize) -> Duration {
+    let scale = u32::try_from(flights.div_ceil(FLIGHTS_PER_TICK_S).max(1)).unwrap_or(u32::MAX);
+    base.saturating_mul(scale).min(MAX_FLUSH_TICK.max(base))
+}
+
+/// The share of the tick the `k`-th flight opened waits, in [0.75, 1.25): a golden-ratio
+/// sequence, so that any number of flights opened together spread their flushes evenly.
+pub fn phase(k: u64) -> f64 {
+    // (k beyond 2^53 loses precision, not evenness worth having)
+    0.75 + 0.5 * (k as f64 * 0.618_033_988_749_895).fract()
+}
 
 /// The two timelines of every sample: the vehicle's sensor time and the ground's receipt.
 #[derive(Debug, Clone, Copy)]
@@ -200,11 +231,21 @@ pub(super) struct Columns {
     /// Per estimator name (only the names of the wire reach here: bounded).
     estimators: BTreeMap<String, EstimatorSeries>,
     oldest: Option<Instant>,
+    /// This flight's share of the flush tick ([`phase`]; 0 when made by `Default`: 1).
+    phase: f64,
     /// Sends that failed (each also logged).
     pub send_errors: u64,
 }
 
 impl Columns {
+    /// A flight's columns, which wait `phase` of the flush tick ([`phase`]).
+    pub fn with_phase(phase: f64) -> Self {
+        Self {
+            phase,
+            ..Self::default()
+        }
+    }
+
     /// An estimator's series, created on its first estimate (`true` when new; the name is
     /// copied only then, not at every estimate).
     pub fn estimator(&mut self, name: &str) -> Option<(&mut EstimatorSeries, bool)> {
@@ -221,9 +262,17 @@ impl Columns {
         self.oldest.get_or_insert_with(Instant::now);
     }
 
-    /// Whether some series is due: its oldest sample waited `tick`, or it is full.
-    pub fn due(&self, tick: std::time::Duration) -> bool {
-        self.oldest.is_some_and(|t| t.elapsed() >= tick)
+    /// Whether some series is due: its oldest sample waited this flight's share of `tick`,
+    /// or it is full.
+    pub fn due(&self, tick: Duration) -> bool {
+        self.due_at(tick, Instant::now())
+    }
+
+    /// [`Self::due`] at `now`.
+    fn due_at(&self, tick: Duration, now: Instant) -> bool {
+        let phase = if self.phase > 0.0 { self.phase } else { 1.0 };
+        self.oldest
+            .is_some_and(|t| now.saturating_duration_since(t) >= tick.mul_f64(phase))
             || self.sensors.accel.len() >= MAX_ROWS
             || self.estimators.values().any(|e| e.alpha.len() >= MAX_ROWS)
     }
@@ -257,5 +306,59 @@ impl Columns {
             );
         }
         self.oldest = None;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_flush_tick_grows_with_the_flights_recorded_and_is_bounded() {
+        let s = Duration::from_secs;
+        assert_eq!(flush_tick(s(1), 0), s(1));
+        assert_eq!(flush_tick(s(1), 50), s(1));
+        assert_eq!(flush_tick(s(1), 51), s(2));
+        assert_eq!(flush_tick(s(1), 200), s(4));
+        assert_eq!(flush_tick(s(1), 100_000), MAX_FLUSH_TICK);
+        assert_eq!(flush_tick(s(20), 1), s(20), "a longer base is kept");
+        let ms = Duration::from_millis;
+        assert_eq!(flush_tick(ms(50), 120), ms(150));
+    }
+
+    #[test]
+    fn flights_opened_together_spread_their_flushes_over_the_tick() {
+        // 200 flights: every tenth of [0.75, 1.25) holds 20 of them, give or take 3
+        let mut bins = [0usize; 10];
+        for k in 0..200 {
+            let p = phase(k);
+            assert!((0.75..1.25).contains(&p), "{p}");
+            bins[((p - 0.75) * 20.0) as usize] += 1;
+        }
+        assert!(bins.iter().all(|&n| (17..=23).contains(&n)), "{bins:?}");
+    }
+
+    #[test]
+    fn a_flight_is_due_after_its_own_share_of_the_tick() {
+        let mut early = Columns::with_phase(0.75);
+        let mut late = Columns::with_phase(1.25);
+        early.touched();
+        late.oldest = early.oldest;
+        let t0 = early.oldest.expect("touched");
+        let tick = Duration::from_secs(4);
+        let at = |ms| t0 + Duration::from_millis(ms);
+        assert!(!early.due_at(tick, at(2999)));
+        assert!(early.due_at(tick, at(3000)));
+        assert!(!late.due_at(tick, at(4999)));
+        assert!(late.due_at(tick, at(5000)));
+        let mut plain = Columns::default();
+        assert!(!plain.due(tick), "nothing buffered is never due");
+        plain.touched();
+        let t1 = plain.oldest.expect("touched");
+        assert!(!plain.due_at(tick, t1 + Duration::from_millis(3999)));
+        assert!(
+            plain.due_at(tick, t1 + tick),
+            "made by Default: the whole tick"
+        );
     }
 }

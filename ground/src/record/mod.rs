@@ -8,9 +8,10 @@
 //! a directory listing sorts each vehicle's flights by time.
 //!
 //! The time series are buffered per entity in columns and sent as one chunk per entity
-//! once their oldest sample has waited [`FLUSH_TICK`] (1 s; `columns`); the text lines go through the SDK's
-//! batcher, which also flushes every tick. The file sink writes every chunk at once, so a
-//! crash of the ground loses at most about the last second; a file whose writer died has
+//! once their oldest sample has waited the flush tick ([`FLUSH_TICK`], 1 s, up to 50 flights
+//! recorded at once, growing with more up to 8 s; `columns`); the text lines go through the
+//! SDK's batcher, which flushes every [`FLUSH_TICK`]. The file sink writes every chunk at
+//! once, so a crash of the ground loses at most about the last tick; a file whose writer died has
 //! no footer but stays readable (the Rerun viewer and [`summarize`] read it). Streaming
 //! writes many small chunks (about 120 kB/s per vehicle), without the footer's manifest
 //! when the file is to be compacted; when the flight ends the file is compacted in the
@@ -355,6 +356,8 @@ pub struct Recorder {
     board: RecordingBoard,
     /// Vehicles whose recording could not be opened, and when it was last tried.
     failed: BTreeMap<String, std::time::Instant>,
+    /// Flights opened so far (each flight's share of the flush tick, `columns::phase`).
+    opened: u64,
 }
 
 /// How long after a recording failed to open it is tried again.
@@ -473,6 +476,7 @@ impl Recorder {
             files: Vec::new(),
             board: RecordingBoard::default(),
             failed: BTreeMap::new(),
+            opened: 0,
         })
     }
 
@@ -494,6 +498,11 @@ impl Recorder {
         rerun::sink::FileSinkOptions {
             write_footer: !self.compact,
         }
+    }
+
+    /// The flush tick now: it grows with the flights recorded at once (`columns::flush_tick`).
+    fn tick_now(&self) -> Duration {
+        columns::flush_tick(self.flush_tick, self.flights.len())
     }
 
     /// Every file started so far.
@@ -528,7 +537,6 @@ impl Recorder {
                 flush_tick: self.flush_tick,
                 ..Default::default()
             });
-        let rec = builder.buffered().map_err(|e| err(e.to_string()))?;
         let mut sinks: Vec<Box<dyn rerun::sink::LogSink>> = Vec::new();
         if let Some(p) = &path {
             sinks.push(Box::new(
@@ -542,7 +550,10 @@ impl Recorder {
         if let Some(live) = &self.live {
             sinks.push(Box::new(SharedSink(live.clone())));
         }
-        rec.set_sinks(sinks);
+        // (made with its sinks: `set_sinks` on a made stream waits for its batcher thread to
+        // flush, 5 ms per flight on a loaded ground, where opening 200 flights at once
+        // stalled the recorder for a second)
+        let rec = builder.set_sinks(sinks).map_err(|e| err(e.to_string()))?;
         // the SDK's `log_time` would duplicate `wall_clock`
         rec.set_log_time_enabled(false);
         let (msgs, cmd) = flight_blueprint().map_err(err)?;
@@ -569,11 +580,12 @@ impl Recorder {
         );
         tracing::info!(vehicle, path = ?path, "recording started");
         post(&self.board, vehicle, "recording", path.as_ref(), None);
+        self.opened += 1;
         self.flights.insert(
             vehicle.to_string(),
             Flight {
                 rec,
-                cols: Columns::default(),
+                cols: Columns::with_phase(columns::phase(self.opened)),
                 path,
                 alpha_stall_rad: None,
                 aircraft_known: false,
@@ -664,8 +676,9 @@ impl Recorder {
 
 impl StationObserver for Recorder {
     fn tick(&mut self) {
+        let tick = self.tick_now();
         for f in self.flights.values_mut() {
-            f.flush_due(self.flush_tick);
+            f.flush_due(tick);
         }
         let done: Vec<String> = self
             .flights
@@ -741,6 +754,7 @@ impl Recorder {
             return;
         }
         self.failed.remove(vehicle);
+        let tick = self.tick_now();
         let Some(flight) = self.flights.get_mut(vehicle) else {
             return;
         };
@@ -807,7 +821,7 @@ impl Recorder {
                 );
             }
         }
-        flight.flush_due(self.flush_tick);
+        flight.flush_due(tick);
     }
 }
 
