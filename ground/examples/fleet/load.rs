@@ -440,8 +440,22 @@ pub async fn load(args: &[String]) -> anyhow::Result<()> {
             .unwrap_or(0);
     }
     let sum = |k: &str| vehicles.iter().filter_map(|v| v[k].as_u64()).sum::<u64>();
-    let mut lat = latencies(&gen["samples"], &polls);
-    lat.sort_by(f64::total_cmp);
+    let lat_t = latencies(&gen["samples"], &polls);
+    let sorted = |keep: &dyn Fn(f64) -> bool| {
+        let mut l: Vec<f64> = lat_t
+            .iter()
+            .filter(|(t, _)| keep(*t))
+            .map(|x| x.1)
+            .collect();
+        l.sort_by(f64::total_cmp);
+        l
+    };
+    let lat = sorted(&|_| true);
+    let steady = sorted(&|t| t >= STEADY_FROM_S);
+    // (when the worst came: whether they cluster at one moment of the flight)
+    let mut worst: Vec<(f64, f64)> = lat_t.clone();
+    worst.sort_by(|a, b| b.1.total_cmp(&a.1));
+    worst.truncate(8);
     for p in &mut procs {
         drop(p.child.stdin.take());
     }
@@ -470,6 +484,9 @@ pub async fn load(args: &[String]) -> anyhow::Result<()> {
         "p50_ms": super::percentile(&lat, 0.5),
         "p99_ms": super::percentile(&lat, 0.99),
         "latency_samples": lat.len(),
+        "p99_steady_ms": super::percentile(&steady, 0.99),
+        "max_steady_ms": steady.last(),
+        "worst_t_s_ms": worst,
         "ground_cpu_pct": each.iter().sum::<f64>(),
         "ground_cpu_pct_each": each,
         "router_cpu_pct": pct(router_cpu - router_cpu0),
@@ -483,8 +500,14 @@ pub async fn load(args: &[String]) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Poll time minus the publication time of the frame the poll showed as the latest, ms.
-fn latencies(samples: &serde_json::Value, polls: &[Vec<(f64, f64)>]) -> Vec<f64> {
+/// Flight time from which a frame's latency counts as steady (`p99_steady_ms`): the first
+/// seconds of every flight at once hold the fleet's start (configurations asked, ground
+/// copies and recordings opened, buffers growing).
+const STEADY_FROM_S: f64 = 3.0;
+
+/// Per frame the poll showed as the latest: its flight time, and the poll time minus its
+/// publication time, ms.
+fn latencies(samples: &serde_json::Value, polls: &[Vec<(f64, f64)>]) -> Vec<(f64, f64)> {
     let mut out = Vec::new();
     for (k, p) in polls.iter().enumerate() {
         let published: BTreeMap<u64, f64> = samples[k]
@@ -500,7 +523,7 @@ fn latencies(samples: &serde_json::Value, polls: &[Vec<(f64, f64)>]) -> Vec<f64>
         for (t, at) in p {
             if let Some(pub_ms) = published.get(&t.to_bits()) {
                 if seen.insert(t.to_bits()) {
-                    out.push(at - pub_ms);
+                    out.push((*t, at - pub_ms));
                 }
             }
         }

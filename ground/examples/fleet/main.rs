@@ -329,6 +329,19 @@ async fn fleet(duration_s: f64, n: usize) -> anyhow::Result<bool> {
 
 #[tokio::main(flavor = "multi_thread")]
 async fn main() -> anyhow::Result<()> {
+    // (logs only when asked, on stderr: `RUST_LOG=ground=debug`; stdout is the JSON line)
+    if let Ok(filter) = tracing_subscriber::EnvFilter::try_from_default_env() {
+        // (the processes share stderr: each line names its process)
+        let role = std::env::args().nth(1).unwrap_or_default();
+        tracing_subscriber::fmt()
+            .with_writer(move || {
+                let mut w = std::io::stderr();
+                let _ = std::io::Write::write_all(&mut w, format!("[{role}] ").as_bytes());
+                w
+            })
+            .with_env_filter(filter)
+            .init();
+    }
     let args: Vec<String> = std::env::args().skip(1).collect();
     match args.first().map(String::as_str) {
         Some("latency") => {

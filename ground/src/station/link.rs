@@ -79,16 +79,23 @@ pub async fn run_station_with(
         let ev = tokio::select! {
             _ = &mut shutdown => break,
             _ = ticks.tick() => {
+                let t0 = std::time::Instant::now();
                 observer.tick();
+                slow("the recorder's tick", t0);
                 routes.retain_followed(session, &station).await;
+                slow("undeclaring keys", t0);
                 continue;
             }
             ev = rx.recv() => match ev { Some(ev) => ev, None => break },
         };
-        for action in station.handle(ev, observer) {
+        let t0 = std::time::Instant::now();
+        let actions = station.handle(ev, observer);
+        slow("an event", t0);
+        for action in actions {
             match action {
                 Action::AskConfig(v) => {
                     routes.declare(session, &v, &station).await;
+                    slow("declaring a vehicle's keys", t0);
                     spawn_config_query(session, &v, &tx);
                 }
                 Action::AckEnd(v, ack) => spawn_end_ack(session, &v, ack),
@@ -98,6 +105,21 @@ pub async fn run_station_with(
     drop(subscriptions);
     Ok(())
 }
+
+/// A step of the station's loop that held it longer than [`SLOW_STEP`] (debug): the loop is
+/// one task, and every event waits behind such a step.
+pub(super) fn slow(what: &str, since: std::time::Instant) {
+    let took = since.elapsed();
+    if took >= SLOW_STEP {
+        tracing::debug!(
+            took_ms = took.as_secs_f64() * 1e3,
+            "slow station step: {what}"
+        );
+    }
+}
+
+/// A station step longer than this is logged (debug).
+const SLOW_STEP: Duration = Duration::from_millis(20);
 
 /// The followed vehicles' raw-frame and estimate keys, declared on the station's session.
 ///

@@ -385,6 +385,20 @@ impl Event {
         Event::End(vehicle, protocol::decode(payload).map_err(Refused::from))
     }
 
+    /// What kind of event it is (logs).
+    fn kind(&self) -> &'static str {
+        match self {
+            Event::Alive(..) => "liveliness",
+            Event::Frame(..) => "a raw frame",
+            Event::Estimate(..) => "an onboard estimate",
+            Event::Status(..) => "a status",
+            Event::End(..) => "an end of flight",
+            Event::Miss(..) => "frames missed",
+            Event::EstimateMiss(..) => "estimates missed",
+            Event::Config(..) => "a configuration",
+        }
+    }
+
     fn vehicle(&self) -> &str {
         match self {
             Event::Alive(v, _)
@@ -456,7 +470,9 @@ impl Station {
                     st.dropped_events = dropped;
                 }
                 let vehicle = ev.vehicle().to_string();
+                let (kind, t0) = (ev.kind(), std::time::Instant::now());
                 core::apply(&mut st, &self.config, &self.limits, ev, &mut seen);
+                link::slow(kind, t0);
                 st.vehicles
                     .get_mut(&vehicle)
                     .map_or_else(Vec::new, |vs| vs.actions(&vehicle))
@@ -466,9 +482,11 @@ impl Station {
                 Vec::new()
             }
         };
+        let t0 = std::time::Instant::now();
         for o in &seen {
             obs.observe(o);
         }
+        link::slow("the observer (recorder)", t0);
         actions
     }
 }
