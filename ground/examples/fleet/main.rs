@@ -327,18 +327,38 @@ async fn fleet(duration_s: f64, n: usize) -> anyhow::Result<bool> {
     Ok(received == total && missed == 0)
 }
 
+/// One log line, written to stderr whole, after its process's name, when it is dropped (a
+/// line written in pieces could interleave with another process's).
+struct LogLine(Vec<u8>);
+
+impl std::io::Write for LogLine {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.0.extend_from_slice(buf);
+        Ok(buf.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
+impl Drop for LogLine {
+    fn drop(&mut self) {
+        // (a log line that cannot be written has nowhere else to go)
+        let _ = std::io::Write::write_all(&mut std::io::stderr(), &self.0);
+    }
+}
+
 #[tokio::main(flavor = "multi_thread")]
 async fn main() -> anyhow::Result<()> {
     // (logs only when asked, on stderr: `RUST_LOG=ground=debug`; stdout is the JSON line)
     if let Ok(filter) = tracing_subscriber::EnvFilter::try_from_default_env() {
         // (the processes share stderr: each line names its process)
         let role = std::env::args().nth(1).unwrap_or_default();
+        let prefix = format!("[{role} {}] ", std::process::id()).into_bytes();
         tracing_subscriber::fmt()
-            .with_writer(move || {
-                let mut w = std::io::stderr();
-                let _ = std::io::Write::write_all(&mut w, format!("[{role}] ").as_bytes());
-                w
-            })
+            .with_writer(move || LogLine(prefix.clone()))
+            .with_ansi(false)
             .with_env_filter(filter)
             .init();
     }

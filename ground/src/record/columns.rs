@@ -10,7 +10,8 @@
 //!
 //! A series is sent when its oldest sample has waited the flush tick (checked at every
 //! sample and by the station's 1 s tick), when it holds [`MAX_ROWS`] samples, and when the
-//! flight closes, so a crash still loses at most about one flush tick.
+//! flight closes, so a crash still loses at most about one flush tick (times this flight's
+//! share of it, at most 1.25).
 //!
 //! Rerun's cost is per chunk more than per sample (session 18's profile of `fleet load`
 //! with 200 vehicles: the SDK's file writer, encoding each chunk's Arrow schema and
@@ -32,8 +33,8 @@ pub(super) const MAX_ROWS: usize = 4096;
 /// proportion.
 pub const FLIGHTS_PER_TICK_S: usize = 50;
 
-/// The longest flush tick however many flights are recorded (what a crash of the ground
-/// can lose of each flight).
+/// The longest flush tick however many flights are recorded (a flight waits up to 1.25 of
+/// it, [`phase`]: a crash of the ground can lose up to 10 s of each flight).
 pub const MAX_FLUSH_TICK: Duration = Duration::from_secs(8);
 
 /// The flush tick with `flights` recorded at once: `base` for up to [`FLIGHTS_PER_TICK_S`]
@@ -271,8 +272,9 @@ impl Columns {
     /// [`Self::due`] at `now`.
     fn due_at(&self, tick: Duration, now: Instant) -> bool {
         let phase = if self.phase > 0.0 { self.phase } else { 1.0 };
+        let wait = Duration::try_from_secs_f64(tick.as_secs_f64() * phase).unwrap_or(Duration::MAX);
         self.oldest
-            .is_some_and(|t| now.saturating_duration_since(t) >= tick.mul_f64(phase))
+            .is_some_and(|t| now.saturating_duration_since(t) >= wait)
             || self.sensors.accel.len() >= MAX_ROWS
             || self.estimators.values().any(|e| e.alpha.len() >= MAX_ROWS)
     }

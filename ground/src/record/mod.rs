@@ -9,7 +9,7 @@
 //!
 //! The time series are buffered per entity in columns and sent as one chunk per entity
 //! once their oldest sample has waited the flush tick ([`FLUSH_TICK`], 1 s, up to 50 flights
-//! recorded at once, growing with more up to 8 s; `columns`); the text lines go through the
+//! recorded at once, growing with more up to 8 s, each flight waiting 0.75-1.25 of it; `columns`); the text lines go through the
 //! SDK's batcher, which flushes every [`FLUSH_TICK`]. The file sink writes every chunk at
 //! once, so a crash of the ground loses at most about the last tick; a file whose writer died has
 //! no footer but stays readable (the Rerun viewer and [`summarize`] read it). Streaming
@@ -553,7 +553,18 @@ impl Recorder {
         // (made with its sinks: `set_sinks` on a made stream waits for its batcher thread to
         // flush, 5 ms per flight on a loaded ground, where opening 200 flights at once
         // stalled the recorder for a second)
-        let rec = builder.set_sinks(sinks).map_err(|e| err(e.to_string()))?;
+        let rec = builder.set_sinks(sinks).map_err(|e| {
+            // (no stream: the file and its marker made for it go, not left empty)
+            if let Some(p) = &path {
+                self.files.retain(|f| f != p);
+                for f in [marker(p), p.clone()] {
+                    if let Err(e) = std::fs::remove_file(&f) {
+                        tracing::warn!(path = ?f, "removing an unused recording file: {e}");
+                    }
+                }
+            }
+            err(e.to_string())
+        })?;
         // the SDK's `log_time` would duplicate `wall_clock`
         rec.set_log_time_enabled(false);
         let (msgs, cmd) = flight_blueprint().map_err(err)?;

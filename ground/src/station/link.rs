@@ -82,18 +82,18 @@ pub async fn run_station_with(
                 let t0 = std::time::Instant::now();
                 observer.tick();
                 slow("the recorder's tick", t0);
+                let t0 = std::time::Instant::now();
                 routes.retain_followed(session, &station).await;
                 slow("undeclaring keys", t0);
                 continue;
             }
             ev = rx.recv() => match ev { Some(ev) => ev, None => break },
         };
-        let t0 = std::time::Instant::now();
-        let actions = station.handle(ev, observer);
-        slow("an event", t0);
-        for action in actions {
+        // (`handle` logs its own slow steps: the event's, the observer's)
+        for action in station.handle(ev, observer) {
             match action {
                 Action::AskConfig(v) => {
+                    let t0 = std::time::Instant::now();
                     routes.declare(session, &v, &station).await;
                     slow("declaring a vehicle's keys", t0);
                     spawn_config_query(session, &v, &tx);
