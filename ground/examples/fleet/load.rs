@@ -453,7 +453,7 @@ pub async fn load(args: &[String]) -> anyhow::Result<()> {
     let lat = sorted(&|_| true);
     let steady = sorted(&|t| t >= STEADY_FROM_S);
     // (when the worst came: whether they cluster at one moment of the flight)
-    let mut worst: Vec<(f64, f64)> = lat_t.clone();
+    let mut worst = lat_t;
     worst.sort_by(|a, b| b.1.total_cmp(&a.1));
     worst.truncate(8);
     for p in &mut procs {

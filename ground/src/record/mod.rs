@@ -8,11 +8,11 @@
 //! a directory listing sorts each vehicle's flights by time.
 //!
 //! The time series are buffered per entity in columns and sent as one chunk per entity
-//! once their oldest sample has waited the flush tick ([`FLUSH_TICK`], 1 s, up to 50 flights
-//! recorded at once, growing with more up to 8 s, each flight waiting 0.75-1.25 of it; `columns`); the text lines go through the
-//! SDK's batcher, which flushes every [`FLUSH_TICK`]. The file sink writes every chunk at
-//! once, so a crash of the ground loses at most about the last tick; a file whose writer died has
-//! no footer but stays readable (the Rerun viewer and [`summarize`] read it). Streaming
+//! once their oldest sample has waited the flush tick ([`FLUSH_TICK`], 1 s, up to 50
+//! flights recorded at once, growing with more up to 8 s, each flight waiting 0.75-1.25 of
+//! it; `columns`); the text lines go through the SDK's batcher, which flushes every
+//! [`FLUSH_TICK`]. The file sink writes every chunk at once, so a crash of the ground loses
+//! at most about the last tick; a file whose writer died has no footer but stays readable (the Rerun viewer and [`summarize`] read it). Streaming
 //! writes many small chunks (about 120 kB/s per vehicle), without the footer's manifest
 //! when the file is to be compacted; when the flight ends the file is compacted in the
 //! background ([`compact`]: chunks merged, footer written, about 46 kB/s of flight) and
