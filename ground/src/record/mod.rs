@@ -14,9 +14,10 @@
 //! [`FLUSH_TICK`]. The file sink writes every chunk at once, so a crash of the ground loses
 //! at most about the last tick; a file whose writer died has no footer but stays readable
 //! (the Rerun viewer and [`summarize`] read it). Streaming writes many small chunks (about
-//! 120 kB/s per vehicle), without the footer's manifest when the file is to be compacted; when the flight ends the file is compacted in the
-//! background ([`compact`]: chunks merged, footer written, about 46 kB/s of flight) and
-//! replaced once the compacted copy is complete. The recorder runs on its own thread
+//! 120 kB/s per vehicle), without the footer's manifest when the file is to be compacted;
+//! when the flight ends the file is compacted in the background ([`compact`]: chunks
+//! merged, footer written, about 46 kB/s of flight) and replaced once the compacted copy is
+//! complete. The recorder runs on its own thread
 //! ([`RecorderThread`]) in `ground serve`.
 //!
 //! # Entity layout
