@@ -77,6 +77,9 @@ fn main() {
     )
     .unwrap();
     eprintln!("diagnosis {:.1} s", t.elapsed().as_secs_f64());
+    for f in &d.effects {
+        println!("found {} {:.4}", f.id, f.value);
+    }
     for c in &d.candidates {
         println!(
             "r{} {:18} {:>10.4} ±{:<9.4} gain {:>7.4} tot {:>7.4} dBIC {:>9.1} {}",

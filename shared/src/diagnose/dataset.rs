@@ -276,6 +276,19 @@ impl Dataset {
         sum / n as f64
     }
 
+    /// The GNSS channels' residuals of one epoch, the air-data ones NaN.
+    pub(super) fn gnss_residual(&self, k: usize, e: &Effects, prefix: &Prefix) -> [f64; NCH] {
+        let ep = &self.epochs[k];
+        let tau = e.gnss_latency_s;
+        let mut r = [f64::NAN; NCH];
+        let integral = self.cum_at(prefix, ep.t1 - tau) - self.cum_at(prefix, ep.t0 - tau);
+        let dv = ep.v1 - ep.v0 - integral;
+        r[0] = dv.x;
+        r[1] = dv.y;
+        r[2] = dv.z;
+        r
+    }
+
     /// Residuals of one epoch (NaN: not available), and the flight condition there.
     pub(super) fn residual(
         &self,
@@ -287,12 +300,7 @@ impl Dataset {
     ) -> ([f64; NCH], Condition) {
         let ep = &self.epochs[k];
         let tau = e.gnss_latency_s;
-        let mut r = [f64::NAN; NCH];
-        let integral = self.cum_at(prefix, ep.t1 - tau) - self.cum_at(prefix, ep.t0 - tau);
-        let dv = ep.v1 - ep.v0 - integral;
-        r[0] = dv.x;
-        r[1] = dv.y;
-        r[2] = dv.z;
+        let mut r = self.gnss_residual(k, e, prefix);
         // the air-data channels at AERO_SAMPLES instants across the epoch, averaged: each
         // instant is self-consistent (the x force follows the instantaneous controls and
         // airspeed, so averaging the inputs instead would not be), and the accelerometer's
@@ -393,14 +401,16 @@ impl Dataset {
                 }
                 _ => air.airspeed_mps,
             };
-            let force = |alpha: f64, beta: f64| -> Vector3<f64> {
-                let v = airspeed
-                    * Vector3::new(
-                        alpha.cos() * beta.cos(),
-                        beta.sin(),
-                        alpha.sin() * beta.cos(),
-                    );
-                forces_moments(ac, e, self.rho, &v, &omega, &ctrl).force_body_n / m
+            // the propeller's thrust depends on the airspeed and throttle alone: once per
+            // instant (the force is the simulator's, `forces_moments`'s, without its moments)
+            let thrust = e.thrust_scale * propulsion(ac, self.rho, airspeed, ctrl.throttle).0;
+            let force = |alpha_rad: f64, beta_rad: f64| -> Vector3<f64> {
+                let air = AirData {
+                    airspeed_mps: airspeed,
+                    alpha_rad,
+                    beta_rad,
+                };
+                aero_force(ac, e, self.rho, &air, &omega, &ctrl, thrust).force_body_n / m
                     + Vector3::from(e.accel_bias_mps2)
             };
             let (a_kin, b_kin) = (air.alpha_rad, air.beta_rad);

@@ -1,6 +1,7 @@
 //! Fitting candidate effects: the weighted least-squares problem over the residual channels.
 
 use super::*;
+use rayon::prelude::*;
 
 pub(super) fn prefix_key(e: &Effects) -> [u64; 5] {
     [
@@ -50,6 +51,10 @@ impl Fit {
     }
 }
 
+/// The relative decrease of the cost below which a fit has converged: its effect on the
+/// selection (the BIC's log ratio times about a thousand effective samples) is 1e-4.
+const LM_TOL: f64 = 1e-7;
+
 pub(super) struct Problem<'a> {
     pub(super) data: &'a Dataset,
     pub(super) ac: Option<&'a Aircraft>,
@@ -87,72 +92,37 @@ impl Problem<'_> {
         p
     }
 
-    pub(super) fn residual(
+    /// The residuals and flight conditions of the epochs (in their order), each epoch on
+    /// its own and the epochs spread over the machine's cores (the result does not depend
+    /// on their number).
+    pub(super) fn evaluate(
         &self,
-        k: usize,
+        epochs: &[usize],
         e: &Effects,
-        wind: &Vector3<f64>,
-    ) -> ([f64; NCH], Condition) {
+        winds: &[Vector3<f64>],
+    ) -> Vec<([f64; NCH], Condition)> {
         let p = self.prefix(e);
-        self.data.residual(k, e, &p, self.ac, wind)
+        let (data, ac, prefix): (&Dataset, _, &Prefix) = (self.data, self.ac, &p);
+        epochs
+            .par_iter()
+            .map(|&k| data.residual(k, e, prefix, ac, &winds[data.epochs[k].seg]))
+            .collect()
     }
 
     /// RMS per channel (physical units) of the 1-s means of the residuals of the given
-    /// epochs ([`SMOOTH_EPOCHS`] consecutive epochs of one segment): white sensor noise,
-    /// which no model explains, averages out; what a missing effect leaves does not.
+    /// epochs ([`smoothed_rms`]).
     pub(super) fn channel_rms(
         &self,
         e: &Effects,
         winds: &[Vector3<f64>],
         epochs: &[usize],
     ) -> [Option<f64>; NCH] {
-        let mut s = [0.0; NCH];
-        let mut n = [0usize; NCH];
         let res: Vec<(usize, [f64; NCH])> = epochs
             .iter()
-            .map(|&k| {
-                let seg = self.data.epochs[k].seg;
-                (seg, self.residual(k, e, &winds[seg]).0)
-            })
+            .zip(self.evaluate(epochs, e, winds))
+            .map(|(&k, (r, _))| (self.data.epochs[k].seg, r))
             .collect();
-        for chunk in res.chunk_by(|a, b| a.0 == b.0) {
-            for win in chunk.chunks(SMOOTH_EPOCHS) {
-                for c in 0..NCH {
-                    let v: Vec<f64> = win
-                        .iter()
-                        .map(|x| x.1[c])
-                        .filter(|x| x.is_finite())
-                        .collect();
-                    if v.len() * 2 > win.len() {
-                        let m = v.iter().sum::<f64>() / v.len() as f64;
-                        s[c] += m * m;
-                        n[c] += 1;
-                    }
-                }
-            }
-        }
-        std::array::from_fn(|c| (n[c] > 0).then(|| (s[c] / n[c] as f64).sqrt()))
-    }
-
-    /// RMS per channel of the raw residuals (every epoch).
-    pub(super) fn raw_rms(
-        &self,
-        e: &Effects,
-        winds: &[Vector3<f64>],
-        epochs: &[usize],
-    ) -> [Option<f64>; NCH] {
-        let mut s = [0.0; NCH];
-        let mut n = [0usize; NCH];
-        for &k in epochs {
-            let (r, _) = self.residual(k, e, &winds[self.data.epochs[k].seg]);
-            for c in 0..NCH {
-                if r[c].is_finite() {
-                    s[c] += r[c] * r[c];
-                    n[c] += 1;
-                }
-            }
-        }
-        std::array::from_fn(|c| (n[c] > 0).then(|| (s[c] / n[c] as f64).sqrt()))
+        smoothed_rms(&res)
     }
 
     pub(super) fn epochs_of(&self, segs: &[bool]) -> Vec<usize> {
@@ -169,11 +139,21 @@ impl Problem<'_> {
         winds: &[Vector3<f64>],
     ) -> Vec<f64> {
         let mut out = Vec::with_capacity(epochs.len() * NCH);
-        let p = self.prefix(e);
-        for &k in epochs {
-            let (r, _) = self
-                .data
-                .residual(k, e, &p, self.ac, &winds[self.data.epochs[k].seg]);
+        // on the GNSS channels alone, the air-data ones (the model's AoA solved at every
+        // instant: nearly all of the cost) are not evaluated
+        let rows: Vec<[f64; NCH]> = if self.weights[3..].iter().all(|w| *w == 0.0) {
+            let p = self.prefix(e);
+            epochs
+                .iter()
+                .map(|&k| self.data.gnss_residual(k, e, &p))
+                .collect()
+        } else {
+            self.evaluate(epochs, e, winds)
+                .into_iter()
+                .map(|x| x.0)
+                .collect()
+        };
+        for r in rows {
             for c in 0..NCH {
                 out.push(if self.weights[c] == 0.0 {
                     0.0
@@ -256,22 +236,21 @@ impl Problem<'_> {
                     j[(i, c)] = (rp[i] - rm[i]) / (hi - lo).max(1e-12);
                 }
             }
+            // (forward differences: the residuals are smooth in the wind, whose step is a
+            // thousandth of its scatter)
             for axis in 0..3 {
                 let h = 0.01;
                 let mut wp = winds.clone();
-                let mut wm = winds.clone();
                 for &s in &seg_list {
                     wp[s][axis] += h;
-                    wm[s][axis] -= h;
                 }
                 let (rp, _) = cost(&values, &wp);
-                let (rm, _) = cost(&values, &wm);
                 for (row, &k) in epochs.iter().enumerate() {
                     let s = self.data.epochs[k].seg;
                     let col = np + 3 * seg_list.iter().position(|&x| x == s).unwrap_or(0) + axis;
                     for ch in 0..NCH {
                         let i = row * NCH + ch;
-                        j[(i, col)] = (rp[i] - rm[i]) / (2.0 * h);
+                        j[(i, col)] = (rp[i] - r[i]) / h;
                     }
                 }
             }
@@ -288,7 +267,7 @@ impl Problem<'_> {
                 }
             }
             let mut improved = false;
-            for _ in 0..8 {
+            for attempt in 0..8 {
                 let mut a = jtj.clone();
                 for d in 0..np + nw {
                     a[(d, d)] += lambda * (jtj[(d, d)] + 1e-12);
@@ -298,6 +277,13 @@ impl Problem<'_> {
                     continue;
                 };
                 let step = chol.solve(&(-&g));
+                // converged when the linearised model predicts less than a relative
+                // [`LM_TOL`] of decrease at the step the last success allowed (no trial
+                // evaluated: at a minimum, every trial fails)
+                let predicted = -g.dot(&step) - 0.5 * step.dot(&(&jtj * &step));
+                if attempt == 0 && predicted <= LM_TOL * sse {
+                    break;
+                }
                 let mut v2 = values.clone();
                 for c in 0..np {
                     v2[c] = (v2[c] + step[c]).clamp(fit[c].range.0, fit[c].range.1);
@@ -316,7 +302,7 @@ impl Problem<'_> {
                     r = r2;
                     sse = s2;
                     lambda = (lambda / 3.0).max(1e-9);
-                    improved = rel > 1e-9;
+                    improved = rel > LM_TOL;
                     break;
                 }
                 lambda *= 10.0;
@@ -348,6 +334,136 @@ impl Problem<'_> {
             sse,
             sse_ch,
             n,
+        }
+    }
+}
+
+/// RMS per channel (physical units) of the 1-s means of residuals given with their
+/// segments, in epoch order ([`SMOOTH_EPOCHS`] consecutive epochs of one segment): white
+/// sensor noise, which no model explains, averages out; what a missing effect leaves does
+/// not.
+pub(super) fn smoothed_rms(res: &[(usize, [f64; NCH])]) -> [Option<f64>; NCH] {
+    let mut s = [0.0; NCH];
+    let mut n = [0usize; NCH];
+    for chunk in res.chunk_by(|a, b| a.0 == b.0) {
+        for win in chunk.chunks(SMOOTH_EPOCHS) {
+            for c in 0..NCH {
+                let v: Vec<f64> = win
+                    .iter()
+                    .map(|x| x.1[c])
+                    .filter(|x| x.is_finite())
+                    .collect();
+                if v.len() * 2 > win.len() {
+                    let m = v.iter().sum::<f64>() / v.len() as f64;
+                    s[c] += m * m;
+                    n[c] += 1;
+                }
+            }
+        }
+    }
+    std::array::from_fn(|c| (n[c] > 0).then(|| (s[c] / n[c] as f64).sqrt()))
+}
+
+/// RMS per channel of raw residuals (every epoch).
+pub(super) fn raw_rms<'r>(rows: impl IntoIterator<Item = &'r [f64; NCH]>) -> [Option<f64>; NCH] {
+    let mut s = [0.0; NCH];
+    let mut n = [0usize; NCH];
+    for r in rows {
+        for c in 0..NCH {
+            if r[c].is_finite() {
+                s[c] += r[c] * r[c];
+                n[c] += 1;
+            }
+        }
+    }
+    std::array::from_fn(|c| (n[c] > 0).then(|| (s[c] / n[c] as f64).sqrt()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::{Scenario, SimOptions, Simulation};
+
+    /// 90 s of the excitation scenario with its aircraft.
+    fn flight() -> (Dataset, Aircraft) {
+        let sc = Scenario::load("excitation").expect("built-in scenario");
+        let options = SimOptions {
+            seed: Some(5),
+            duration_s: Some(90.0),
+            ..Default::default()
+        };
+        let rows: Vec<Row> = Simulation::new(&sc, &options).expect("sim").collect();
+        let ac = Aircraft::load(&sc.aircraft).expect("aircraft");
+        (Dataset::new(&rows, Some(&ac), 30.0).expect("data set"), ac)
+    }
+
+    fn problem<'a>(data: &'a Dataset, ac: &'a Aircraft, weights: [f64; NCH]) -> Problem<'a> {
+        Problem {
+            data,
+            ac: Some(ac),
+            base: Effects::default(),
+            cache: Default::default(),
+            weights,
+        }
+    }
+
+    #[test]
+    fn the_residuals_do_not_depend_on_the_number_of_threads() {
+        let (data, ac) = flight();
+        let e = Effects {
+            lift_scale: 0.93,
+            accel_bias_mps2: [0.05, 0.0, -0.1],
+            ..Default::default()
+        };
+        let winds = vec![Vector3::new(3.0, -2.0, 0.1); data.segments];
+        let epochs: Vec<usize> = (0..data.epochs.len()).collect();
+        let on = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .expect("pool");
+            // (a problem is not shared between threads: its cache is its own)
+            pool.install(|| problem(&data, &ac, [1.0; NCH]).evaluate(&epochs, &e, &winds))
+        };
+        let bits = |rows: Vec<([f64; NCH], Condition)>| -> Vec<u64> {
+            rows.iter()
+                .flat_map(|(r, c)| r.iter().copied().chain([c.alpha_deg, c.airspeed_mps]))
+                .map(f64::to_bits)
+                .collect()
+        };
+        let one = bits(on(1));
+        assert_eq!(one, bits(on(2)));
+        assert_eq!(one, bits(on(3)));
+        // every channel is available somewhere (the model reproduces the flight)
+        let rows = on(2);
+        for c in 0..NCH {
+            assert!(rows.iter().filter(|(r, _)| r[c].is_finite()).count() * 2 > rows.len());
+        }
+    }
+
+    #[test]
+    fn on_the_gnss_channels_alone_the_residuals_are_the_full_ones_there() {
+        let (data, ac) = flight();
+        let w = [2.0, 3.0, 4.0, 0.0, 0.0, 0.0, 0.0];
+        let (full, gnss) = (problem(&data, &ac, [1.0; NCH]), problem(&data, &ac, w));
+        let e = Effects {
+            gnss_latency_s: 0.04,
+            pitch_bias_rad: 0.01,
+            ..Default::default()
+        };
+        let winds = vec![Vector3::new(1.0, 2.0, 0.0); data.segments];
+        let epochs: Vec<usize> = (0..data.epochs.len()).step_by(3).collect();
+        let a = full.residuals(&epochs, &e, &winds);
+        let g = gnss.residuals(&epochs, &e, &winds);
+        assert_eq!(a.len(), g.len());
+        for (i, (x, y)) in a.iter().zip(&g).enumerate() {
+            let c = i % NCH;
+            assert_eq!(
+                *y,
+                if c < 3 { x * w[c] } else { 0.0 },
+                "row {} channel {c}",
+                i / NCH
+            );
         }
     }
 }

@@ -18,7 +18,7 @@
 //!   (`Dataset::smoothed_velocity`: the wind triangle's angles get a third of the GNSS noise).
 //! - `acc_y`, `acc_z` (deg): the wind-triangle sideslip and AoA (from the relative
 //!   velocity above) minus the sideslip and AoA at which the aircraft model
-//!   (`sim::aero::forces_moments` with the measured rates and controls, divided by the mass,
+//!   (`sim::aero::aero_force`, the simulator's force, with the measured rates and controls, divided by the mass,
 //!   plus the accelerometer bias) produces the measured y and z specific force. GNSS noise
 //!   and turbulence make the wind-triangle angles noisy; as model inputs, that noise would
 //!   bias the fit of every lift and side-force effect (regression dilution: a lift curve
@@ -87,8 +87,8 @@ use crate::aircraft::Aircraft;
 pub use crate::catalog::{Residual, N_RESIDUALS};
 use crate::estimators::SensorFrame;
 use crate::flightlog::Row;
-use crate::frames::{air_data, r_ned_from_body, wrap_pi};
-use crate::sim::aero::{forces_moments, Controls};
+use crate::frames::{air_data, r_ned_from_body, wrap_pi, AirData};
+use crate::sim::aero::{aero_force, propulsion, Controls};
 use crate::sim::effects::Effects;
 use crate::sim::sensors::pitot_reading;
 use nalgebra::{DMatrix, DVector, Vector3};

@@ -142,15 +142,12 @@ fn baseline<'a>(
     };
     let zero_w = vec![Vector3::zeros(); data.segments];
     let base0 = p.fit(&[], &[], &[], &split.every, &zero_w);
+    let rows = p.evaluate(&split.all_epochs, &nominal, &base0.winds);
     let mut weights = [0.0; NCH];
     for (c, w) in weights.iter_mut().enumerate() {
-        let mut v: Vec<f64> = split
-            .all_epochs
+        let mut v: Vec<f64> = rows
             .iter()
-            .filter_map(|&k| {
-                let (r, _) = p.residual(k, &nominal, &base0.winds[data.epochs[k].seg]);
-                r[c].is_finite().then_some(r[c])
-            })
+            .filter_map(|(r, _)| r[c].is_finite().then_some(r[c]))
             .collect();
         if v.len() < 10 {
             continue;
@@ -495,18 +492,26 @@ fn conclude(
     } else {
         sel.current_all.winds.clone()
     };
-    let rms_before = p.channel_rms(&nominal, &base.winds, all_epochs);
-    let rms_after = p.channel_rms(&final_e, &final_w, all_epochs);
+    // every epoch before and after, once: the statistics below are all taken from these
+    let before = p.evaluate(all_epochs, &nominal, &base.winds);
+    let after = p.evaluate(all_epochs, &final_e, &final_w);
+    let with_seg = |rows: &[([f64; NCH], Condition)], seg: Option<usize>| {
+        all_epochs
+            .iter()
+            .zip(rows)
+            .map(|(&k, r)| (data.epochs[k].seg, r.0))
+            .filter(|r| seg.is_none_or(|s| r.0 == s))
+            .collect::<Vec<_>>()
+    };
+    let rms_before = smoothed_rms(&with_seg(&before, None));
+    let rms_after = smoothed_rms(&with_seg(&after, None));
     // where: by segment and by flight condition
     let mut series = ResidualSeries::default();
-    for k in 0..data.epochs.len() {
-        let s = data.epochs[k].seg;
-        let (rb, _) = p.residual(k, &nominal, &base.winds[s]);
-        let (ra, cond) = p.residual(k, &final_e, &final_w[s]);
+    for ((&k, (rb, _)), (ra, cond)) in all_epochs.iter().zip(&before).zip(&after) {
         series.t_s.push(data.epochs[k].t0);
-        series.condition.push(cond);
-        series.before.push(rb);
-        series.after.push(ra);
+        series.condition.push(*cond);
+        series.before.push(*rb);
+        series.after.push(*ra);
     }
     let segments = (0..data.segments)
         .map(|s| {
@@ -521,8 +526,8 @@ fn conclude(
                 t_s: (t0, t1),
                 held_out: split.hold[s],
                 wind_ned_mps: [final_w[s].x, final_w[s].y, final_w[s].z],
-                rms_before: rms_map(&p.channel_rms(&nominal, &base.winds, &ep)),
-                rms_after: rms_map(&p.channel_rms(&final_e, &final_w, &ep)),
+                rms_before: rms_map(&smoothed_rms(&with_seg(&before, Some(s)))),
+                rms_after: rms_map(&smoothed_rms(&with_seg(&after, Some(s)))),
             }
         })
         .collect();
@@ -531,8 +536,8 @@ fn conclude(
         effects: sel.found,
         residual_rms_before: rms_map(&rms_before),
         residual_rms_after: rms_map(&rms_after),
-        raw_rms_before: rms_map(&p.raw_rms(&nominal, &base.winds, all_epochs)),
-        raw_rms_after: rms_map(&p.raw_rms(&final_e, &final_w, all_epochs)),
+        raw_rms_before: rms_map(&raw_rms(before.iter().map(|r| &r.0))),
+        raw_rms_after: rms_map(&raw_rms(after.iter().map(|r| &r.0))),
         candidates: sel.results,
         segments,
         conditions,

@@ -51,17 +51,26 @@ pub fn stall_blend(alpha_rad: f64, m: f64, alpha0_rad: f64) -> f64 {
 
 /// Static lift coefficient C_L(alpha) of seed 000 eq. (48), blended with the flat plate.
 pub fn lift_coefficient(ac: &Aircraft, alpha_rad: f64, alpha0_rad: f64) -> f64 {
+    let s = stall_blend(alpha_rad, ac.aero.stall_m, alpha0_rad);
+    lift_blended(ac, alpha_rad, s, alpha_rad.sin_cos())
+}
+
+/// [`lift_coefficient`] with the stall blend `s` and `(sin, cos)` of the AoA given.
+fn lift_blended(ac: &Aircraft, alpha_rad: f64, s: f64, (sa, ca): (f64, f64)) -> f64 {
     let a = &ac.aero;
-    let s = stall_blend(alpha_rad, a.stall_m, alpha0_rad);
-    let (sa, ca) = alpha_rad.sin_cos();
     (1.0 - s) * (a.c_l_0 + a.c_l_alpha * alpha_rad) + s * 2.0 * alpha_rad.signum() * sa * sa * ca
 }
 
 /// Static drag coefficient C_D(alpha, beta): parasitic and quadratic terms, the induced drag
 /// blended out in stall and the flat-plate drag blended in (seed 000 eq. 50).
 pub fn drag_coefficient(ac: &Aircraft, alpha_rad: f64, beta_rad: f64, alpha0_rad: f64) -> f64 {
+    let s = stall_blend(alpha_rad, ac.aero.stall_m, alpha0_rad);
+    drag_blended(ac, alpha_rad, beta_rad, s, alpha_rad.sin())
+}
+
+/// [`drag_coefficient`] with the stall blend `s` and the sine of the AoA given.
+fn drag_blended(ac: &Aircraft, alpha_rad: f64, beta_rad: f64, s: f64, sa: f64) -> f64 {
     let a = &ac.aero;
-    let s = stall_blend(alpha_rad, a.stall_m, alpha0_rad);
     let mut cd = a.c_d_0
         + a.c_d_alpha1 * alpha_rad
         + a.c_d_alpha2 * alpha_rad * alpha_rad
@@ -71,7 +80,7 @@ pub fn drag_coefficient(ac: &Aircraft, alpha_rad: f64, beta_rad: f64, alpha0_rad
         let cl_lin = a.c_l_0 + a.c_l_alpha * alpha_rad;
         cd += (1.0 - s) * cl_lin * cl_lin / (PI * a.oswald_e * ac.aspect_ratio());
     }
-    cd + s * 2.0 * alpha_rad.sin().abs().powi(3)
+    cd + s * 2.0 * sa.abs().powi(3)
 }
 
 /// Thrust (N), roll torque (N m) and propeller speed (rad/s) at airspeed and throttle.
@@ -135,6 +144,86 @@ pub fn propulsion(ac: &Aircraft, rho: f64, va_mps: f64, throttle: f64) -> (f64, 
     }
 }
 
+/// The aerodynamic and propulsive force alone (body FRD, N) at the air data `air` (AoA and
+/// sideslip given, not derived from a velocity), with the propeller's thrust `thrust_n`
+/// (the effects' scale applied): what [`forces_moments`] computes for its force, for
+/// callers that evaluate the force at many angles of one airspeed (the diagnosis's AoA
+/// solver); the moments are not computed.
+pub fn aero_force(
+    ac: &Aircraft,
+    effects: &Effects,
+    rho: f64,
+    air: &AirData,
+    omega_body_radps: &Vector3<f64>,
+    ctrl: &Controls,
+    thrust_n: f64,
+) -> AeroForce {
+    let va = air.airspeed_mps;
+    if va < 0.1 {
+        return AeroForce {
+            force_body_n: Vector3::new(thrust_n, 0.0, 0.0),
+            lift_n: 0.0,
+            drag_n: 0.0,
+            side_n: 0.0,
+        };
+    }
+    let a = &ac.aero;
+    let g = &ac.geometry;
+    let (alpha, beta) = (air.alpha_rad, air.beta_rad);
+    let (p, q, r) = (omega_body_radps.x, omega_body_radps.y, omega_body_radps.z);
+    let qbar_s = 0.5 * rho * va * va * g.wing_area_m2;
+    let c_half = g.mean_chord_m / (2.0 * va);
+    let b_half = g.wing_span_m / (2.0 * va);
+    let alpha0 = effects.stall_alpha0_rad.unwrap_or(a.stall_alpha0_rad);
+    let de = ctrl.elevator_rad;
+    let s = stall_blend(alpha, a.stall_m, alpha0);
+    let (sa, ca) = alpha.sin_cos();
+    let c_lift = effects.lift_scale
+        * (lift_blended(ac, alpha, s, (sa, ca))
+            + (a.c_l_q + effects.cl_q) * c_half * q
+            + (a.c_l_delta_e + effects.cl_delta_e) * de);
+    let de_drag = match a.elevator_drag {
+        ElevatorDrag::Linear => de,
+        ElevatorDrag::Abs => de.abs(),
+        ElevatorDrag::Square => de * de,
+    };
+    let c_drag = effects.drag_scale
+        * (drag_blended(ac, alpha, beta, s, sa) + a.c_d_q * c_half * q + a.c_d_delta_e * de_drag);
+    let c_side = a.c_y_0
+        + (a.c_y_beta + effects.cy_beta) * beta
+        + a.c_y_p * b_half * p
+        + a.c_y_r * b_half * r
+        + a.c_y_delta_a * ctrl.aileron_rad
+        + a.c_y_delta_r * ctrl.rudder_rad;
+    let lift = qbar_s * c_lift;
+    let drag = qbar_s * c_drag;
+    let side = qbar_s * c_side;
+    // Seed 000 eq. (52): stability-axis lift and drag into body x and z.
+    AeroForce {
+        force_body_n: Vector3::new(
+            -drag * ca + lift * sa + thrust_n,
+            side,
+            -drag * sa - lift * ca,
+        ),
+        lift_n: lift,
+        drag_n: drag,
+        side_n: side,
+    }
+}
+
+/// The force part of [`AeroOutput`] ([`aero_force`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AeroForce {
+    /// Aerodynamic plus propulsive force, body FRD, N.
+    pub force_body_n: Vector3<f64>,
+    /// Lift, N.
+    pub lift_n: f64,
+    /// Drag, N.
+    pub drag_n: f64,
+    /// Side force, N.
+    pub side_n: f64,
+}
+
 /// Forces and moments for a relative velocity (body), body rates and controls.
 pub fn forces_moments(
     ac: &Aircraft,
@@ -168,35 +257,9 @@ pub fn forces_moments(
     let qbar_s = 0.5 * rho * va * va * g.wing_area_m2;
     let c_half = g.mean_chord_m / (2.0 * va);
     let b_half = g.wing_span_m / (2.0 * va);
-    let alpha0 = effects.stall_alpha0_rad.unwrap_or(a.stall_alpha0_rad);
     let de = ctrl.elevator_rad;
-
-    let c_lift = effects.lift_scale
-        * (lift_coefficient(ac, alpha, alpha0)
-            + (a.c_l_q + effects.cl_q) * c_half * q
-            + (a.c_l_delta_e + effects.cl_delta_e) * de);
-    let de_drag = match a.elevator_drag {
-        ElevatorDrag::Linear => de,
-        ElevatorDrag::Abs => de.abs(),
-        ElevatorDrag::Square => de * de,
-    };
-    let c_drag = effects.drag_scale
-        * (drag_coefficient(ac, alpha, beta, alpha0)
-            + a.c_d_q * c_half * q
-            + a.c_d_delta_e * de_drag);
-    let c_side = a.c_y_0
-        + (a.c_y_beta + effects.cy_beta) * beta
-        + a.c_y_p * b_half * p
-        + a.c_y_r * b_half * r
-        + a.c_y_delta_a * ctrl.aileron_rad
-        + a.c_y_delta_r * ctrl.rudder_rad;
-    let lift = qbar_s * c_lift;
-    let drag = qbar_s * c_drag;
-    let side = qbar_s * c_side;
-    let (sa, ca) = alpha.sin_cos();
-    // Seed 000 eq. (52): stability-axis lift and drag into body x and z.
-    let fx = -drag * ca + lift * sa + thrust;
-    let fz = -drag * sa - lift * ca;
+    let f = aero_force(ac, effects, rho, &air, omega_body_radps, ctrl, thrust);
+    let (lift, drag, side) = (f.lift_n, f.drag_n, f.side_n);
 
     let c_ell = a.c_ell_0
         + a.c_ell_beta * beta
@@ -212,7 +275,7 @@ pub fn forces_moments(
         + a.c_n_delta_a * ctrl.aileron_rad
         + a.c_n_delta_r * ctrl.rudder_rad;
     AeroOutput {
-        force_body_n: Vector3::new(fx, side, fz),
+        force_body_n: f.force_body_n,
         moment_body_nm: Vector3::new(
             qbar_s * g.wing_span_m * c_ell + prop_torque,
             qbar_s * g.mean_chord_m * c_m,
@@ -233,6 +296,52 @@ mod tests {
 
     fn ac(name: &str) -> Aircraft {
         Aircraft::load(name).unwrap()
+    }
+
+    #[test]
+    fn the_force_at_given_angles_is_the_force_of_the_velocity() {
+        // the diagnosis evaluates the force at angles it chooses; the simulator from a
+        // velocity: the same force, across AoA (past the stall), sideslip and controls
+        let effects = Effects {
+            lift_scale: 0.9,
+            thrust_scale: 1.1,
+            cl_q: -3.0,
+            ..Default::default()
+        };
+        for name in crate::aircraft::BUILTIN_AIRCRAFT {
+            let ac = ac(name);
+            let rho = ac.environment.rho_kgm3;
+            for k in 0..40 {
+                let (alpha, beta, va) = (-0.2 + 0.02 * k as f64, 0.15 - 0.008 * k as f64, 19.0);
+                let v = va
+                    * Vector3::new(
+                        alpha.cos() * beta.cos(),
+                        beta.sin(),
+                        alpha.sin() * beta.cos(),
+                    );
+                let omega = Vector3::new(0.1, -0.2 + 0.01 * k as f64, 0.05);
+                let ctrl = Controls {
+                    aileron_rad: 0.02,
+                    elevator_rad: -0.05 + 0.003 * k as f64,
+                    rudder_rad: -0.01,
+                    throttle: 0.3 + 0.01 * k as f64,
+                };
+                let whole = forces_moments(&ac, &effects, rho, &v, &omega, &ctrl);
+                let air = AirData {
+                    airspeed_mps: va,
+                    alpha_rad: alpha,
+                    beta_rad: beta,
+                };
+                let thrust = effects.thrust_scale * propulsion(&ac, rho, va, ctrl.throttle).0;
+                let f = aero_force(&ac, &effects, rho, &air, &omega, &ctrl, thrust);
+                let d = (f.force_body_n - whole.force_body_n).norm();
+                assert!(
+                    d < 1e-9 * whole.force_body_n.norm().max(1.0),
+                    "{name} {k}: {d}"
+                );
+                assert!((f.lift_n - whole.lift_n).abs() < 1e-9 * whole.lift_n.abs().max(1.0));
+            }
+        }
     }
 
     #[test]
