@@ -3,7 +3,7 @@
 //! plots, the JSON result and a Rerun recording (`diagnosis.rrd`) into `--out`.
 
 use airdata::aircraft::Aircraft;
-use airdata::diagnose::{diagnose, DiagnoseOptions, Diagnosis, CHANNELS};
+use airdata::diagnose::{diagnose_with_progress, DiagnoseOptions, Diagnosis, CHANNELS};
 use airdata::flightlog::{AnyLog, ReaderOptions};
 use anyhow::Context;
 use serde::Serialize;
@@ -149,17 +149,28 @@ pub fn run_diagnose(args: &DiagnoseArgs) -> anyhow::Result<Report> {
     for row in reader.by_ref() {
         rows.push(row?);
     }
-    bar.set_message(format!(
-        "fitting the candidate effects on {} rows (a minute on a long log)",
-        rows.len()
-    ));
+    bar.set_message(format!("preparing {} rows", rows.len()));
     bar.enable_steady_tick(std::time::Duration::from_millis(200));
     let options = DiagnoseOptions {
         segment_s: args.segment_s,
         max_effects: args.max_effects,
         only: (!args.only.is_empty()).then(|| args.only.clone()),
     };
-    let d = diagnose(&rows, aircraft.as_ref(), &options)?;
+    // a bar per round of candidates (on stderr, drawn only on a terminal)
+    let style = indicatif::ProgressStyle::with_template(
+        "{spinner} round {prefix}: [{bar:16}] {pos}/{len} candidates fitted, {msg}",
+    )
+    .unwrap_or_else(|_| indicatif::ProgressStyle::default_spinner());
+    let d = diagnose_with_progress(&rows, aircraft.as_ref(), &options, &|p| {
+        if p.candidate == 0 {
+            bar.set_style(style.clone());
+            bar.set_prefix((p.round + 1).to_string());
+            bar.set_length(p.candidates as u64);
+        }
+        bar.set_position(p.candidate as u64);
+        bar.set_message(p.id);
+    })?;
+    bar.set_style(indicatif::ProgressStyle::default_spinner());
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let model_out = match (&aircraft, d.effects.is_empty()) {

@@ -279,7 +279,11 @@ impl Problem<'_> {
                 let step = chol.solve(&(-&g));
                 // converged when the linearised model predicts less than a relative
                 // [`LM_TOL`] of decrease at the step the last success allowed (no trial
-                // evaluated: at a minimum, every trial fails)
+                // evaluated: at a minimum, every trial fails). (`g` and `jtj` are half the
+                // cost's gradient and curvature, so `predicted` is half the model's
+                // decrease: the tolerance is 2e-7 of the cost in effect; and at a large
+                // damping the step is short: both found by a review, the fix not in, as it
+                // moved the deep-stall fit, see BENCHMARKS.md)
                 let predicted = -g.dot(&step) - 0.5 * step.dot(&(&jtj * &step));
                 if attempt == 0 && predicted <= LM_TOL * sse {
                     break;

@@ -48,11 +48,34 @@ impl Split {
     }
 }
 
+/// Where a diagnosis is: the candidate about to be fitted in a round.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Progress {
+    /// The round, from 0 (one effect is selected per round).
+    pub round: usize,
+    /// The candidate's place among the round's, from 0.
+    pub candidate: usize,
+    /// The round's candidates (those not selected yet).
+    pub candidates: usize,
+    /// The candidate's catalog ID.
+    pub id: &'static str,
+}
+
 /// Runs the diagnosis of a flight against a model.
 pub fn diagnose(
     rows: &[Row],
     aircraft: Option<&Aircraft>,
     options: &DiagnoseOptions,
+) -> Result<Diagnosis, DiagnoseError> {
+    diagnose_with_progress(rows, aircraft, options, &|_| {})
+}
+
+/// [`diagnose`], telling `progress` before each candidate's fit (a progress bar's input).
+pub fn diagnose_with_progress(
+    rows: &[Row],
+    aircraft: Option<&Aircraft>,
+    options: &DiagnoseOptions,
+    progress: &dyn Fn(Progress),
 ) -> Result<Diagnosis, DiagnoseError> {
     let data = Dataset::new(rows, aircraft, options.segment_s)?;
     let mut notes = data.notes.clone();
@@ -91,6 +114,7 @@ pub fn diagnose(
         results: Vec::new(),
         found: Vec::new(),
         current_all: base.clone(),
+        progress,
     };
     for round in 0..options.max_effects {
         if !sel.round(round) {
@@ -183,6 +207,7 @@ struct Selection<'a, 'p> {
     found: Vec<FoundEffect>,
     /// The fit of the selected model on all the data.
     current_all: Fit,
+    progress: &'p dyn Fn(Progress),
 }
 
 /// One candidate tried in a round: its result, whether it passes, its held-out gain on all
@@ -240,11 +265,18 @@ impl Selection<'_, '_> {
             .any(|c| c.gnss_only && !selected.iter().any(|s| s.0.id == c.id))
             .then(|| self.current(self.pg, false));
         let mut best: Option<(usize, f64, Fit)> = None;
-        for cand in self
+        let open: Vec<&Candidate> = self
             .cands
             .iter()
             .filter(|c| !selected.iter().any(|s| s.0.id == c.id))
-        {
+            .collect();
+        for (i, cand) in open.iter().copied().enumerate() {
+            (self.progress)(Progress {
+                round,
+                candidate: i,
+                candidates: open.len(),
+                id: cand.id,
+            });
             let (q, current) = match (&cur_g, cand.gnss_only) {
                 (Some(g), true) => (self.pg, g),
                 _ => (self.p, &cur),
@@ -543,5 +575,42 @@ fn conclude(
         conditions,
         notes,
         series,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::{Scenario, SimOptions, Simulation};
+    use std::cell::RefCell;
+
+    #[test]
+    fn progress_is_told_before_every_candidate_of_every_round() {
+        let sc = Scenario::load("excitation").expect("built-in scenario");
+        let options = SimOptions {
+            seed: Some(9),
+            duration_s: Some(120.0),
+            ..Default::default()
+        };
+        let rows: Vec<Row> = Simulation::new(&sc, &options).expect("sim").collect();
+        let ac = Aircraft::load(&sc.aircraft).expect("aircraft");
+        let only = vec!["pitot_scale".to_string(), "accel_bias_x".to_string()];
+        let options = DiagnoseOptions {
+            only: Some(only.clone()),
+            ..Default::default()
+        };
+        let seen = RefCell::new(Vec::new());
+        let d = diagnose_with_progress(&rows, Some(&ac), &options, &|p| seen.borrow_mut().push(p))
+            .expect("diagnosis");
+        let seen = seen.into_inner();
+        // one call per candidate tried, in the order of the results, each round counted
+        assert_eq!(seen.len(), d.candidates.len());
+        for (p, c) in seen.iter().zip(&d.candidates) {
+            assert_eq!((p.round, p.id), (c.round, c.id.as_str()));
+            let round: Vec<_> = seen.iter().filter(|q| q.round == p.round).collect();
+            assert_eq!(p.candidates, round.len());
+            assert_eq!(round[p.candidate], p);
+        }
+        assert_eq!(seen[0].candidates, only.len());
     }
 }

@@ -271,9 +271,18 @@ mod tests {
         let reference = scanned_root(&f, 0.2, 0.3);
         assert!((a - reference).abs() < 1e-8, "{a} against {reference}");
         // the same force from a wind-triangle AoA below the peak: the attached root
+        let attached = scanned_root(&f, -0.3, 0.2);
         let (a, stalled) = solve_attached(0.12, 0.12, &f).expect("an attached root");
         assert!(!stalled);
-        assert!((a - scanned_root(&f, -0.3, 0.2)).abs() < 1e-8);
+        assert!((a - attached).abs() < 1e-8);
+        // the branch is the deciding AoA's, not the instant's own
+        let (a, stalled) = solve_attached(0.12, 0.27, &f).expect("a post-stall root");
+        assert!(stalled && (a - reference).abs() < 1e-8, "{a}");
+        let (a, stalled) = solve_attached(0.27, 0.12, &f).expect("an attached root");
+        assert!(!stalled && (a - attached).abs() < 1e-8, "{a}");
+        // within the margin past the peak: still the attached branch
+        let (a, stalled) = solve_attached(0.22, 0.22, &f).expect("an attached root");
+        assert!(!stalled && (a - attached).abs() < 1e-8, "{a}");
     }
 
     #[test]

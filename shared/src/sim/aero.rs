@@ -340,6 +340,43 @@ mod tests {
                     "{name} {k}: {d}"
                 );
                 assert!((f.lift_n - whole.lift_n).abs() < 1e-9 * whole.lift_n.abs().max(1.0));
+                // and both are the seed's equations, written out here from the public
+                // coefficients (an independent composition)
+                let (a, g) = (&ac.aero, &ac.geometry);
+                let qs = 0.5 * rho * va * va * g.wing_area_m2;
+                let (c_half, b_half) = (g.mean_chord_m / (2.0 * va), g.wing_span_m / (2.0 * va));
+                let a0 = a.stall_alpha0_rad;
+                let lift = qs
+                    * 0.9
+                    * (lift_coefficient(&ac, alpha, a0)
+                        + (a.c_l_q - 3.0) * c_half * omega.y
+                        + a.c_l_delta_e * ctrl.elevator_rad);
+                let de = ctrl.elevator_rad;
+                let de_drag = match a.elevator_drag {
+                    ElevatorDrag::Linear => de,
+                    ElevatorDrag::Abs => de.abs(),
+                    ElevatorDrag::Square => de * de,
+                };
+                let drag = qs
+                    * (drag_coefficient(&ac, alpha, beta, a0)
+                        + a.c_d_q * c_half * omega.y
+                        + a.c_d_delta_e * de_drag);
+                let side = qs
+                    * (a.c_y_0
+                        + a.c_y_beta * beta
+                        + (a.c_y_p * omega.x + a.c_y_r * omega.z) * b_half
+                        + a.c_y_delta_a * ctrl.aileron_rad
+                        + a.c_y_delta_r * ctrl.rudder_rad);
+                let expected = Vector3::new(
+                    -drag * alpha.cos() + lift * alpha.sin() + thrust,
+                    side,
+                    -drag * alpha.sin() - lift * alpha.cos(),
+                );
+                let d = (f.force_body_n - expected).norm();
+                assert!(d < 1e-9 * expected.norm().max(1.0), "{name} {k}: {d}");
+                // below 0.1 m/s only the propeller acts
+                let still = forces_moments(&ac, &effects, rho, &(v * 1e-3), &omega, &ctrl);
+                assert_eq!((still.force_body_n.y, still.force_body_n.z), (0.0, 0.0));
             }
         }
     }
