@@ -168,12 +168,9 @@ pub fn aero_force(
         };
     }
     let a = &ac.aero;
-    let g = &ac.geometry;
     let (alpha, beta) = (air.alpha_rad, air.beta_rad);
     let (p, q, r) = (omega_body_radps.x, omega_body_radps.y, omega_body_radps.z);
-    let qbar_s = 0.5 * rho * va * va * g.wing_area_m2;
-    let c_half = g.mean_chord_m / (2.0 * va);
-    let b_half = g.wing_span_m / (2.0 * va);
+    let (qbar_s, c_half, b_half) = scales(ac, rho, va);
     let alpha0 = effects.stall_alpha0_rad.unwrap_or(a.stall_alpha0_rad);
     let de = ctrl.elevator_rad;
     let s = stall_blend(alpha, a.stall_m, alpha0);
@@ -209,6 +206,17 @@ pub fn aero_force(
         drag_n: drag,
         side_n: side,
     }
+}
+
+/// The dynamic pressure times the wing area (N) and the rate scales `c / 2V` and `b / 2V`
+/// (s) at airspeed `va`.
+fn scales(ac: &Aircraft, rho: f64, va: f64) -> (f64, f64, f64) {
+    let g = &ac.geometry;
+    (
+        0.5 * rho * va * va * g.wing_area_m2,
+        g.mean_chord_m / (2.0 * va),
+        g.wing_span_m / (2.0 * va),
+    )
 }
 
 /// The force part of [`AeroOutput`] ([`aero_force`]).
@@ -254,9 +262,7 @@ pub fn forces_moments(
     let g = &ac.geometry;
     let (alpha, beta) = (air.alpha_rad, air.beta_rad);
     let (p, q, r) = (omega_body_radps.x, omega_body_radps.y, omega_body_radps.z);
-    let qbar_s = 0.5 * rho * va * va * g.wing_area_m2;
-    let c_half = g.mean_chord_m / (2.0 * va);
-    let b_half = g.wing_span_m / (2.0 * va);
+    let (qbar_s, c_half, b_half) = scales(ac, rho, va);
     let de = ctrl.elevator_rad;
     let f = aero_force(ac, effects, rho, &air, omega_body_radps, ctrl, thrust);
     let (lift, drag, side) = (f.lift_n, f.drag_n, f.side_n);
