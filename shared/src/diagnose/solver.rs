@@ -74,11 +74,11 @@ pub(super) fn solve_attached(
     let g_turned = if turned > lo { g(turned) } else { f64::NAN };
     if g_turned >= 0.0 {
         let peak = bracketed_root((lo, g(lo)), (turned, g_turned), &g);
-        if f(peak) <= 0.0 {
+        let f_peak = f(peak);
+        if f_peak <= 0.0 {
             // up from the peak to where the model's lift falls below the measured one; none
             // once the lift grows again (the flat plate's, beyond the post-stall dip)
-            let mut hi = peak;
-            let mut f_hi = f(hi);
+            let (mut hi, mut f_hi) = (peak, f_peak);
             while f_hi <= 0.0 && hi - x0 <= 0.35 {
                 let before = f_hi;
                 hi += 0.02;
@@ -88,7 +88,7 @@ pub(super) fn solve_attached(
                 }
             }
             if f_hi > 0.0 {
-                return Some((bracketed_root((peak, f(peak)), (hi, f_hi), &f), true));
+                return Some((bracketed_root((peak, f_peak), (hi, f_hi), &f), true));
             }
         }
     }
@@ -147,7 +147,7 @@ pub(super) fn solve_attached(
         return Some((bracketed_root((lo, f_lo), (peak, f_peak), &f), false));
     }
     let s_ref = slope(peak - 0.1);
-    (s_ref < -1e-3).then(|| (peak + f(peak) / -s_ref, false))
+    (s_ref < -1e-3).then(|| (peak + f_peak / -s_ref, false))
 }
 
 /// The root of `f` between `a` and `b`, given with their values of opposite signs (or one
