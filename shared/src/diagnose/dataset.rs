@@ -391,22 +391,25 @@ impl Dataset {
             let m = ac.mass.mass_kg * e.mass_scale;
             // the airspeed that makes the forces: the pitot's (it sees the gusts along the
             // body x axis, which the wind triangle with a segment's wind does not), through
-            // the model's pitot corrections; the wind triangle's where there is no reading
-            let airspeed = match row.pitot {
-                Some(p) => {
-                    let u = ((p / e.pitot_scale).powi(2) - 2.0 * e.pitot_bias_pa / self.rho)
-                        .max(0.0)
-                        .sqrt();
-                    u / (air.alpha_rad.cos() * air.beta_rad.cos()).max(0.5)
-                }
-                _ => air.airspeed_mps,
-            };
-            // the propeller's thrust depends on the airspeed and throttle alone: once per
-            // instant (the force is the simulator's, `forces_moments`'s, without its moments)
-            let thrust = e.thrust_scale * propulsion(ac, self.rho, airspeed, ctrl.throttle).0;
+            // the model's pitot corrections, over the cosines of the angles the force is
+            // taken at (the model's solved angles carry the gusts' angles, the wind
+            // triangle's do not: with those, clean borup2016 flights in moderate turbulence
+            // came out 22-27 % low in drag); the wind triangle's where there is no reading
+            let u_pitot = row.pitot.map(|p| {
+                ((p / e.pitot_scale).powi(2) - 2.0 * e.pitot_bias_pa / self.rho)
+                    .max(0.0)
+                    .sqrt()
+            });
             let force = |alpha_rad: f64, beta_rad: f64| -> Vector3<f64> {
+                let airspeed_mps = u_pitot.map_or(air.airspeed_mps, |u| {
+                    u / (alpha_rad.cos() * beta_rad.cos()).max(0.5)
+                });
+                // the propeller's thrust depends on the airspeed and throttle alone (the
+                // force is the simulator's, `forces_moments`'s, without its moments)
+                let thrust =
+                    e.thrust_scale * propulsion(ac, self.rho, airspeed_mps, ctrl.throttle).0;
                 let air = AirData {
-                    airspeed_mps: airspeed,
+                    airspeed_mps,
                     alpha_rad,
                     beta_rad,
                 };
@@ -422,8 +425,10 @@ impl Dataset {
             if let Some(b) = b_model {
                 r[2] = (b_kin - b).to_degrees();
             }
+            // the AoA at the model's sideslip (which makes the airspeed with it)
+            let b_force = b_model.unwrap_or(b_kin);
             let a_model = solve_attached(a_kin, alpha_branch_rad.unwrap_or(a_kin), |a| {
-                force(a, b_kin).z - acc[2]
+                force(a, b_force).z - acc[2]
             });
             if let Some((a, post_stall)) = a_model {
                 stalled = post_stall;
@@ -431,7 +436,7 @@ impl Dataset {
                 // x: the axial force the model makes at that AoA (the x force's slope with
                 // the AoA is about the weight, so the wind triangle's AoA noise would
                 // dominate this channel and reward any effect that flattens it)
-                r[1] = acc[0] - force(a, b_model.unwrap_or(b_kin)).x;
+                r[1] = acc[0] - force(a, b_force).x;
             }
         }
         (r, cond, stalled)

@@ -33,7 +33,12 @@
 //! The model's forces use the airspeed of the pitot (through the model's pitot
 //! corrections): it sees the gusts along the body x axis, which the wind triangle with a
 //! segment's wind does not; with the wind triangle's airspeed, slow longitudinal gusts
-//! mimic a lift or drag scale of several percent on clean flights.
+//! mimic a lift or drag scale of several percent on clean flights. The pitot reads the
+//! body-x airspeed, so the airspeed is the reading over `cos(AoA) cos(sideslip)` at the
+//! angles the force is taken at (the AoA the solver tries, the model's sideslip): the wind
+//! triangle's angles lack the gusts' (the aircraft weathervanes into a gust, the segment's
+//! wind does not), and with them the airspeed's error made clean `borup2016` flights in
+//! moderate turbulence look 22-27 % low in drag.
 //!
 //! The air-data channels (`pitot`, `acc_x`, `acc_y`, `acc_z`) are evaluated at
 //! [`AERO_SAMPLES`] instants across each epoch (the velocity carried there by the
