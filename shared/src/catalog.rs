@@ -295,7 +295,7 @@ pub const CATALOG: [EffectSpec; 22] = [
         ..factor(
             "pitot_scale",
             EffectChannel::Pitot,
-            &[Pitot],
+            &[Pitot, AccX, AccY, AccZ],
             0.01,
             (0.3, 3.0),
         )
@@ -304,7 +304,7 @@ pub const CATALOG: [EffectSpec; 22] = [
         "pitot_bias_pa",
         "Pa",
         EffectChannel::Pitot,
-        &[Pitot],
+        &[Pitot, AccX, AccY, AccZ],
         3.0,
         0.05,
         (-500.0, 500.0),

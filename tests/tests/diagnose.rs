@@ -451,6 +451,30 @@ fn clean_flights_in_moderate_turbulence_name_nothing() {
     }
 }
 
+/// A pitot scale and a pitch bias at once on `borup2016` (one airspeed but for 30 s, one
+/// course change: the pitot channel alone cannot tell the scale from a bias or from the
+/// segments' winds): both named with their values, the scale first. Seed 37 named a 15 Pa
+/// pitot bias first, the scale third; after the airspeed fix, a 55 Pa bias alone, until the
+/// pitot effects were judged on the air-data channels they change through the airspeed.
+#[test]
+fn a_pitot_scale_and_a_pitch_bias_are_told_from_a_pitot_bias() {
+    let mut sc = Scenario::load("borup2016").unwrap();
+    sc.effects.clear();
+    let hidden = [("pitot_scale", 1.06), ("pitch_bias_rad", 0.026)];
+    for seed in [37, 38] {
+        let d = run(&fly_in(&sc, seed, &hidden, 210.0), "aerosonde");
+        let named = named(&d);
+        eprintln!("borup2016 seed {seed}: named {named:?}");
+        assert_eq!(
+            named.iter().map(|n| n.0).collect::<Vec<_>>(),
+            ["pitot_scale", "pitch_bias_rad"],
+            "seed {seed}"
+        );
+        assert!((named[0].1 - 1.06).abs() < 0.2 * 0.06, "{named:?}");
+        assert!((named[1].1 - 0.026).abs() < 0.2 * 0.026, "{named:?}");
+    }
+}
+
 #[test]
 #[cfg_attr(
     not(feature = "long"),
