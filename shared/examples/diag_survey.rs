@@ -2,7 +2,10 @@
 //! it names an effect anyway, a false alarm. Flights of every built-in flight card with
 //! both of our airframes (the X8: `excitation`, `sysid`, `slow_flight`, `wenz2016`; the
 //! Aerosonde: `borup2016`, its own pitot-scale step removed), in the scenario's turbulence
-//! and, for two of them, in still air, on seeds no test uses (from 300).
+//! and, for two of them, in still air, on seeds no test uses (from 300); then every flight
+//! of the cross-simulator test bed (`tests/testbed/flights`: JSBSim's Rascal and Talon, no
+//! aircraft file, so only the sensor effects are candidates): the clean ones count in the
+//! false alarms, those with a pitot scale error print what was named against the scale.
 //!
 //! `cargo run --release -p airdata --example diag_survey -- [SEEDS_PER_CASE] [FIRST_SEED]`
 //! (15 and 300 by default: 105 flights). One JSON line per flight on stdout, then a summary.
@@ -10,6 +13,7 @@
 
 use airdata::aircraft::Aircraft;
 use airdata::diagnose::{diagnose, DiagnoseOptions};
+use airdata::flightlog::FlightLogReader;
 use airdata::sim::wind::Turbulence;
 use airdata::sim::{Scenario, SimOptions, Simulation};
 use serde_json::json;
@@ -75,6 +79,33 @@ fn main() {
             );
         }
     }
+    for (name, rows, scale) in testbed_flights() {
+        let t = Instant::now();
+        let d = diagnose(&rows, None, &DiagnoseOptions::default()).unwrap();
+        let s = t.elapsed().as_secs_f64();
+        seconds.push(s);
+        let named: Vec<(String, f64)> = d.effects.iter().map(|f| (f.id.clone(), f.value)).collect();
+        let hidden = (scale != 1.0).then_some(("pitot_scale", scale));
+        if hidden.is_none() {
+            flights += 1;
+            let entry = by_case
+                .entry("testbed (no aircraft file)".into())
+                .or_default();
+            entry.0 += 1;
+            if !named.is_empty() {
+                alarms += 1;
+                entry.1 += 1;
+                for (id, _) in &named {
+                    *by_effect.entry(id.clone()).or_default() += 1;
+                }
+            }
+        }
+        println!(
+            "{}",
+            json!({"case": "testbed", "flight": name, "hidden": hidden, "named": named,
+                   "diagnosis_s": s})
+        );
+    }
     seconds.sort_by(f64::total_cmp);
     let cases: BTreeMap<String, String> = by_case
         .iter()
@@ -88,4 +119,35 @@ fn main() {
                "diagnosis_s_median": seconds.get(seconds.len() / 2),
                "diagnosis_s_max": seconds.last()})
     );
+}
+
+/// The test bed's flights: name, rows, and the pitot scale the generator applied (its
+/// metadata's `truth_pitot_scale`, read here only; 1 on a clean flight).
+fn testbed_flights() -> Vec<(String, Vec<airdata::flightlog::Row>, f64)> {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/testbed/flights");
+    let mut paths: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.to_string_lossy().ends_with(".csv.gz"))
+        .collect();
+    paths.sort();
+    paths
+        .into_iter()
+        .map(|p| {
+            let reader = FlightLogReader::open(&p).unwrap();
+            let scale: f64 = reader
+                .metadata()
+                .other
+                .iter()
+                .find(|(k, _)| k == "truth_pitot_scale")
+                .map_or(1.0, |(_, v)| v.parse().unwrap());
+            let rows: Vec<_> = reader.map(|r| r.unwrap()).collect();
+            let name = p
+                .file_name()
+                .unwrap()
+                .to_string_lossy()
+                .replace(".csv.gz", "");
+            (name, rows, scale)
+        })
+        .collect()
 }
