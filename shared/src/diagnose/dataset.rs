@@ -373,8 +373,18 @@ impl Dataset {
         );
         let v_rel = rm.transpose() * (v_ned - wind);
         let air = air_data(&v_rel);
-        if let Some(p) = row.pitot {
-            r[0] = p - pitot_reading(v_rel.x, self.rho, e.pitot_scale, e.pitot_bias_pa, 0.0);
+        // the body-x airspeed the model reads from the pitot (its scale and bias undone)
+        let u_pitot = row.pitot.map(|p| {
+            ((p / e.pitot_scale).powi(2) - 2.0 * e.pitot_bias_pa / self.rho)
+                .max(0.0)
+                .sqrt()
+        });
+        // against the wind triangle's: its gusts (the segment's wind has none) are noise in
+        // the compared quantity, not in the model's input (compared as the model's reading
+        // of the wind triangle's airspeed, they flattened the fitted reading: a scale of
+        // 0.54 for 0.92, and biases of 130 Pa on clean straight flights of the test bed)
+        if let Some(u) = u_pitot {
+            r[0] = u - v_rel.x;
         }
         let mut cond = Condition {
             alpha_deg: air.alpha_rad.to_degrees(),
@@ -395,11 +405,6 @@ impl Dataset {
             // taken at (the model's solved angles carry the gusts' angles, the wind
             // triangle's do not: with those, clean borup2016 flights in moderate turbulence
             // came out 22-27 % low in drag); the wind triangle's where there is no reading
-            let u_pitot = row.pitot.map(|p| {
-                ((p / e.pitot_scale).powi(2) - 2.0 * e.pitot_bias_pa / self.rho)
-                    .max(0.0)
-                    .sqrt()
-            });
             let force = |alpha_rad: f64, beta_rad: f64| -> Vector3<f64> {
                 let airspeed_mps = u_pitot.map_or(air.airspeed_mps, |u| {
                     u / (alpha_rad.cos() * beta_rad.cos()).max(0.5)

@@ -12,10 +12,13 @@
 //!   integral of `R(attitude - attitude bias) (accel - accel bias) + g` over
 //!   `[t_k - latency, t_{k+1} - latency]` (trapezoids on the IMU rows). Sees GNSS latency,
 //!   accelerometer biases, attitude biases; needs no aircraft model and no wind.
-//! - `pitot` (m/s): the pitot reading at `t_k - latency` minus the model's reading
-//!   (`pitot_scale`, `pitot_bias_pa`) of the body-x relative velocity `R^T (v_k - wind)`,
-//!   where `v_k` is the GNSS velocity smoothed with the IMU over +-[`VEL_SMOOTH_S`]
-//!   (`Dataset::smoothed_velocity`: the wind triangle's angles get a third of the GNSS noise).
+//! - `pitot` (m/s): the body-x airspeed the model reads from the pitot at `t_k - latency`
+//!   (`pitot_scale`, `pitot_bias_pa` undone) minus the body-x relative velocity
+//!   `R^T (v_k - wind)`, where `v_k` is the GNSS velocity smoothed with the IMU over
+//!   +-[`VEL_SMOOTH_S`] (`Dataset::smoothed_velocity`: the wind triangle's angles get a third
+//!   of the GNSS noise). The wind triangle's side carries the gusts, so it is the compared
+//!   quantity, not the model's input (as the input, the gusts flattened the fitted reading:
+//!   regression dilution, as for the angles below).
 //! - `acc_y`, `acc_z` (deg): the wind-triangle sideslip and AoA (from the relative
 //!   velocity above) minus the sideslip and AoA at which the aircraft model
 //!   (`sim::aero::aero_force`, the simulator's force, with the measured rates and controls, divided by the mass,
@@ -95,7 +98,6 @@ use crate::flightlog::Row;
 use crate::frames::{air_data, r_ned_from_body, wrap_pi, AirData};
 use crate::sim::aero::{aero_force, propulsion, Controls};
 use crate::sim::effects::Effects;
-use crate::sim::sensors::pitot_reading;
 use nalgebra::{DMatrix, DVector, Vector3};
 use serde::Serialize;
 use std::collections::BTreeMap;
