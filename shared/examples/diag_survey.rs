@@ -37,9 +37,7 @@ fn main() {
         .next()
         .map_or(15, |a| a.parse().expect("seeds per case"));
     let first: u64 = args.next().map_or(300, |a| a.parse().expect("first seed"));
-    let (mut flights, mut alarms) = (0usize, 0usize);
-    let mut by_case: BTreeMap<String, (usize, usize)> = BTreeMap::new();
-    let mut by_effect: BTreeMap<String, usize> = BTreeMap::new();
+    let mut tally = Tally::default();
     let mut seconds = Vec::new();
     for (scenario, duration_s, still) in CASES {
         let case = format!("{scenario}{}", if still { " still" } else { "" });
@@ -62,16 +60,7 @@ fn main() {
             seconds.push(s);
             let named: Vec<(String, f64)> =
                 d.effects.iter().map(|f| (f.id.clone(), f.value)).collect();
-            flights += 1;
-            let entry = by_case.entry(case.clone()).or_default();
-            entry.0 += 1;
-            if !named.is_empty() {
-                alarms += 1;
-                entry.1 += 1;
-                for (id, _) in &named {
-                    *by_effect.entry(id.clone()).or_default() += 1;
-                }
-            }
+            tally.clean_flight(&case, &named);
             println!(
                 "{}",
                 json!({"case": case, "aircraft": sc.aircraft, "seed": seed,
@@ -87,18 +76,7 @@ fn main() {
         let named: Vec<(String, f64)> = d.effects.iter().map(|f| (f.id.clone(), f.value)).collect();
         let hidden = (scale != 1.0).then_some(("pitot_scale", scale));
         if hidden.is_none() {
-            flights += 1;
-            let entry = by_case
-                .entry("testbed (no aircraft file)".into())
-                .or_default();
-            entry.0 += 1;
-            if !named.is_empty() {
-                alarms += 1;
-                entry.1 += 1;
-                for (id, _) in &named {
-                    *by_effect.entry(id.clone()).or_default() += 1;
-                }
-            }
+            tally.clean_flight("testbed (no aircraft file)", &named);
         }
         println!(
             "{}",
@@ -107,6 +85,12 @@ fn main() {
         );
     }
     seconds.sort_by(f64::total_cmp);
+    let Tally {
+        flights,
+        alarms,
+        by_case,
+        by_effect,
+    } = tally;
     let cases: BTreeMap<String, String> = by_case
         .iter()
         .map(|(k, (n, a))| (k.clone(), format!("{a} of {n}")))
@@ -119,6 +103,31 @@ fn main() {
                "diagnosis_s_median": seconds.get(seconds.len() / 2),
                "diagnosis_s_max": seconds.last()})
     );
+}
+
+/// The false alarms counted: clean flights, those that named something, per case (flights,
+/// alarms) and per effect named.
+#[derive(Default)]
+struct Tally {
+    flights: usize,
+    alarms: usize,
+    by_case: BTreeMap<String, (usize, usize)>,
+    by_effect: BTreeMap<String, usize>,
+}
+
+impl Tally {
+    fn clean_flight(&mut self, case: &str, named: &[(String, f64)]) {
+        self.flights += 1;
+        let entry = self.by_case.entry(case.to_string()).or_default();
+        entry.0 += 1;
+        if !named.is_empty() {
+            self.alarms += 1;
+            entry.1 += 1;
+            for (id, _) in named {
+                *self.by_effect.entry(id.clone()).or_default() += 1;
+            }
+        }
+    }
 }
 
 /// The test bed's flights: name, rows, and the pitot scale the generator applied (its
