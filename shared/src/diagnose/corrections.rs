@@ -19,9 +19,7 @@ pub fn correct_rows(rows: &[Row], e: &Effects, rho_kgm3: f64) -> Vec<Row> {
         r.euler_rad[1] -= e.pitch_bias_rad;
         if let Some(p) = r.pitot_mps.as_mut() {
             let rho = r.rho_kgm3.unwrap_or(rho_kgm3);
-            *p = ((*p / e.pitot_scale).powi(2) - 2.0 * e.pitot_bias_pa / rho)
-                .max(0.0)
-                .sqrt();
+            *p = pitot_airspeed(*p, rho, e.pitot_scale, e.pitot_bias_pa);
         }
     }
     if e.gnss_latency_s > 0.0 {

@@ -374,11 +374,9 @@ impl Dataset {
         let v_rel = rm.transpose() * (v_ned - wind);
         let air = air_data(&v_rel);
         // the body-x airspeed the model reads from the pitot (its scale and bias undone)
-        let u_pitot = row.pitot.map(|p| {
-            ((p / e.pitot_scale).powi(2) - 2.0 * e.pitot_bias_pa / self.rho)
-                .max(0.0)
-                .sqrt()
-        });
+        let u_pitot = row
+            .pitot
+            .map(|p| pitot_airspeed(p, self.rho, e.pitot_scale, e.pitot_bias_pa));
         // against the wind triangle's: its gusts (the segment's wind has none) are noise in
         // the compared quantity, not in the model's input (compared as the model's reading
         // of the wind triangle's airspeed, they flattened the fitted reading: a scale of

@@ -98,6 +98,7 @@ use crate::flightlog::Row;
 use crate::frames::{air_data, r_ned_from_body, wrap_pi, AirData};
 use crate::sim::aero::{aero_force, propulsion, Controls};
 use crate::sim::effects::Effects;
+use crate::sim::sensors::pitot_airspeed;
 use nalgebra::{DMatrix, DVector, Vector3};
 use serde::Serialize;
 use std::collections::BTreeMap;

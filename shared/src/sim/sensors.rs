@@ -141,6 +141,15 @@ pub fn pitot_reading(u_r_mps: f64, rho: f64, scale: f64, bias_pa: f64, dp_noise_
     scale * (2.0 * dp / rho).max(0.0).sqrt()
 }
 
+/// The body-x relative speed a noise-free [`pitot_reading`] with this scale and offset
+/// came from: `sqrt(max(0, (reading / k)^2 - 2 bias / rho))` (zero where the offset is
+/// larger than the reading's dynamic pressure).
+pub fn pitot_airspeed(reading_mps: f64, rho: f64, scale: f64, bias_pa: f64) -> f64 {
+    ((reading_mps / scale).powi(2) - 2.0 * bias_pa / rho)
+        .max(0.0)
+        .sqrt()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -149,6 +158,24 @@ mod tests {
     fn pitot_without_noise_or_effect_is_exact() {
         assert!((pitot_reading(20.0, 1.2, 1.0, 0.0, 0.0) - 20.0).abs() < 1e-12);
         assert!((pitot_reading(20.0, 1.2, 0.9, 0.0, 0.0) - 18.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn pitot_airspeed_inverts_the_reading() {
+        for (u, k, b) in [
+            (20.0, 1.0, 0.0),
+            (20.0, 0.92, 0.0),
+            (14.0, 1.06, 30.0),
+            (9.0, 1.1, -25.0),
+        ] {
+            let reading = pitot_reading(u, 1.2, k, b, 0.0);
+            assert!(
+                (pitot_airspeed(reading, 1.2, k, b) - u).abs() < 1e-12,
+                "{u} {k} {b}"
+            );
+        }
+        // an offset larger than the reading's dynamic pressure: zero, not NaN
+        assert_eq!(pitot_airspeed(1.0, 1.2, 1.0, 30.0), 0.0);
     }
 
     #[test]
