@@ -161,7 +161,7 @@ pub fn run_diagnose(args: &DiagnoseArgs) -> anyhow::Result<Report> {
         "{spinner} round {prefix}: [{bar:16}] {pos}/{len} candidates fitted, {msg}",
     )
     .unwrap_or_else(|_| indicatif::ProgressStyle::default_spinner());
-    let d = diagnose_with_progress(&rows, aircraft.as_ref(), &options, &|p| {
+    let mut d = diagnose_with_progress(&rows, aircraft.as_ref(), &options, &|p| {
         if p.candidate == 0 {
             bar.set_style(style.clone());
             bar.set_prefix((p.round + 1).to_string());
@@ -173,10 +173,25 @@ pub fn run_diagnose(args: &DiagnoseArgs) -> anyhow::Result<Report> {
     bar.set_style(indicatif::ProgressStyle::default_spinner());
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
-    let model_out = match (&aircraft, d.effects.is_empty()) {
+    // an effect that starts during the flight is not a property of the aircraft: the
+    // corrected file takes the others, and reproduces the fit only without onsets
+    let starting: Vec<String> = d
+        .effects
+        .iter()
+        .filter(|f| f.onset_s.is_some())
+        .map(|f| f.id.clone())
+        .collect();
+    for id in &starting {
+        d.notes.push(format!(
+            "{id} starts during the flight: it is not written into the corrected aircraft file"
+        ));
+    }
+    let onsets = !starting.is_empty();
+    let constant: Vec<_> = d.effects.iter().filter(|f| f.onset_s.is_none()).collect();
+    let model_out = match (&aircraft, constant.is_empty()) {
         (Some(ac), false) => {
             let mut corrected = ac.clone();
-            for f in &d.effects {
+            for f in &constant {
                 let old = corrected.corrections.get(&f.id).copied();
                 let v = compose_value(&f.id, old, f.value);
                 corrected.corrections.insert(f.id.clone(), v);
@@ -192,7 +207,7 @@ pub fn run_diagnose(args: &DiagnoseArgs) -> anyhow::Result<Report> {
             // re-run: the written file must give the residuals the fit reported
             let again = Aircraft::load(&p.to_string_lossy())?;
             let check = airdata::diagnose::residual_rms(&rows, &again, &options)?;
-            for (ch, rms) in &d.residual_rms_after {
+            for (ch, rms) in d.residual_rms_after.iter().filter(|_| !onsets) {
                 if let Some(r) = check.get(ch) {
                     if (r - rms).abs() > 0.05 * rms.max(1e-6) + 1e-9 {
                         tracing::warn!(
@@ -269,6 +284,15 @@ fn compose_value(id: &str, old: Option<f64>, new: f64) -> f64 {
     }
 }
 
+/// " from T s (A-B s)" for an effect that starts during the flight, else "".
+fn onset_text(f: &airdata::diagnose::FoundEffect) -> String {
+    match (f.onset_s, f.onset_range_s) {
+        (Some(t), Some((a, b))) => format!(" from {t:.1} s ({a:.1}-{b:.1} s)"),
+        (Some(t), None) => format!(" from {t:.1} s"),
+        _ => String::new(),
+    }
+}
+
 fn fmt_map(m: &std::collections::BTreeMap<String, f64>) -> String {
     m.iter()
         .map(|(k, v)| format!("{k} {v:.4}"))
@@ -293,11 +317,12 @@ pub fn format_table(r: &Report) -> String {
     for (k, f) in d.effects.iter().enumerate() {
         let _ = writeln!(
             s,
-            "{}. {} = {:.5} +- {:.5}  (channels {}; RMS {} -> {})",
+            "{}. {} = {:.5} +- {:.5}{}  (channels {}; RMS {} -> {})",
             k + 1,
             f.id,
             f.value,
             f.sigma,
+            onset_text(f),
             f.channels.join(" "),
             fmt_map(&f.rms_before),
             fmt_map(&f.rms_after)
@@ -358,15 +383,17 @@ fn markdown(r: &Report, log: &Path) -> String {
             "None: no candidate explains a significant part of the residual.\n"
         );
     } else {
-        let _ = writeln!(s, "| # | effect | value | sigma | channels | RMS before | RMS after |\n|---|---|---|---|---|---|---|");
+        let _ = writeln!(s, "| # | effect | value | sigma | from | channels | RMS before | RMS after |\n|---|---|---|---|---|---|---|---|");
         for (k, f) in d.effects.iter().enumerate() {
             let _ = writeln!(
                 s,
-                "| {} | `{}` | {:.5} | {:.5} | {} | {} | {} |",
+                "| {} | `{}` | {:.5} | {:.5} | {} | {} | {} | {} |",
                 k + 1,
                 f.id,
                 f.value,
                 f.sigma,
+                f.onset_s
+                    .map_or("start".to_string(), |t| format!("{t:.1} s")),
                 f.channels.join(", "),
                 fmt_map(&f.rms_before),
                 fmt_map(&f.rms_after)

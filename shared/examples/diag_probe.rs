@@ -10,16 +10,10 @@ fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let scenario = &args[0];
     let seed: u64 = args[1].parse().unwrap();
+    // ID=VALUE or ID=VALUE@ONSET_S
     let effects = args[2..]
         .iter()
-        .map(|a| {
-            let (id, v) = a.split_once('=').unwrap();
-            EffectSetting {
-                id: id.into(),
-                value: v.parse().unwrap(),
-                from_t_s: 0.0,
-            }
-        })
+        .map(|a| EffectSetting::parse(a).unwrap())
         .collect();
     let options = SimOptions {
         seed: Some(seed),
@@ -77,8 +71,15 @@ fn main() {
     )
     .unwrap();
     eprintln!("diagnosis {:.1} s", t.elapsed().as_secs_f64());
+    print_series(&d);
     for f in &d.effects {
-        println!("found {} {:.4}", f.id, f.value);
+        match (f.onset_s, f.onset_range_s) {
+            (Some(t), Some((a, b))) => println!(
+                "found {} {:.4} from {t:.1} s ({a:.1}..{b:.1})",
+                f.id, f.value
+            ),
+            _ => println!("found {} {:.4}", f.id, f.value),
+        }
     }
     for c in &d.candidates {
         println!(
@@ -231,4 +232,32 @@ fn decompose(rows: &[airdata::flightlog::Row], d: &airdata::diagnose::Diagnosis)
         rms1(&sensor),
         raw(&sensor)
     );
+}
+
+/// SERIES=from,to: the residuals after, per epoch, between two times (s).
+#[allow(dead_code)]
+fn print_series(d: &airdata::diagnose::Diagnosis) {
+    let Ok(range) = std::env::var("SERIES") else {
+        return;
+    };
+    let (a, b) = range.split_once(',').unwrap();
+    let (a, b): (f64, f64) = (a.parse().unwrap(), b.parse().unwrap());
+    let s = &d.series;
+    for (k, t) in s
+        .t_s
+        .iter()
+        .enumerate()
+        .filter(|(_, t)| **t >= a && **t <= b)
+    {
+        let r = s.after[k];
+        println!(
+            "t {t:7.1} alpha {:6.2} va {:5.1} | {}",
+            s.condition[k].alpha_deg,
+            s.condition[k].airspeed_mps,
+            r.iter()
+                .map(|x| format!("{x:8.3}"))
+                .collect::<Vec<_>>()
+                .join(" ")
+        );
+    }
 }

@@ -472,7 +472,86 @@ fn a_pitot_scale_and_a_pitch_bias_are_told_from_a_pitot_bias() {
         );
         assert!((named[0].1 - 1.06).abs() < 0.2 * 0.06, "{named:?}");
         assert!((named[1].1 - 0.026).abs() < 0.2 * 0.026, "{named:?}");
+        // effects present from the start have no onset
+        assert!(d.effects.iter().all(|f| f.onset_s.is_none()), "seed {seed}");
     }
+}
+
+/// The `borup2016` scenario's own pitot-scale step (gamma 1.0 -> 1.1 at 100 s: the
+/// catalog's `pitot_scale` 1/1.1 from then on) is named with its onset within 5 s and its
+/// value after the onset within 20 % of the step; before onsets, it was named as a constant
+/// `pitot_scale` of about 0.95. Seed 1 is the scenario's; 44 and 45 were never looked at
+/// before this test ran.
+#[test]
+fn a_pitot_scale_step_is_named_with_its_onset() {
+    let sc = Scenario::load("borup2016").unwrap();
+    let k = 1.0 / 1.1;
+    for seed in [1, 44, 45] {
+        let d = run(&fly_in(&sc, seed, &[], 210.0), "aerosonde");
+        let found: Vec<_> = d
+            .effects
+            .iter()
+            .map(|f| (f.id.as_str(), f.value, f.onset_s))
+            .collect();
+        eprintln!("borup2016 seed {seed}: {found:?}");
+        let f = &d.effects[0];
+        assert_eq!(f.id, "pitot_scale", "seed {seed}: {found:?}");
+        let onset = f.onset_s.expect("an onset");
+        assert!((onset - 100.0).abs() <= 5.0, "seed {seed}: onset {onset}");
+        assert!(
+            (f.value - k).abs() < 0.2 * (1.0 - k),
+            "seed {seed}: {}",
+            f.value
+        );
+        let (a, b) = f.onset_range_s.expect("a range");
+        assert!(
+            a <= onset && onset <= b && b - a < 20.0,
+            "seed {seed}: {a}..{b}"
+        );
+    }
+}
+
+/// A step on another flight, at another time and of another size: the `excitation`
+/// scenario's pitot scale 0.93 from 170 s (seeds and onset chosen after the scan was
+/// written, never tuned on); and a constant effect gets no onset.
+#[test]
+fn a_step_on_another_flight_is_named_with_its_onset_and_a_constant_gets_none() {
+    let sc = Scenario::load("excitation").unwrap();
+    let step = EffectSetting::parse("pitot_scale=0.93@170").unwrap();
+    for seed in [46, 47] {
+        let options = SimOptions {
+            seed: Some(seed),
+            duration_s: Some(300.0),
+            effects: vec![step.clone()],
+            ..Default::default()
+        };
+        let rows: Vec<Row> = Simulation::new(&sc, &options).unwrap().collect();
+        let d = run(&rows, &sc.aircraft);
+        let f = &d.effects[0];
+        eprintln!(
+            "excitation seed {seed}: {} {} {:?}",
+            f.id, f.value, f.onset_s
+        );
+        assert_eq!(f.id, "pitot_scale", "seed {seed}");
+        let onset = f.onset_s.expect("an onset");
+        assert!((onset - 170.0).abs() <= 5.0, "seed {seed}: onset {onset}");
+        assert!(
+            (f.value - 0.93).abs() < 0.2 * 0.07,
+            "seed {seed}: {}",
+            f.value
+        );
+    }
+    let d = run(
+        &fly("excitation", 48, &[("pitot_scale", 0.93)], 300.0),
+        &sc.aircraft,
+    );
+    let f = &d.effects[0];
+    assert_eq!(
+        (f.id.as_str(), f.onset_s),
+        ("pitot_scale", None),
+        "{}",
+        f.value
+    );
 }
 
 #[test]

@@ -62,8 +62,12 @@ pub(super) struct Problem<'a> {
     pub(super) base: Effects,
     /// The last few prefixes computed, by their sensor corrections.
     pub(super) cache: std::cell::RefCell<Vec<([u64; 5], std::rc::Rc<Prefix>)>>,
-    /// Channel weights, 1/sigma (0: channel unused).
-    pub(super) weights: [f64; NCH],
+    /// Channel weights, 1/sigma (0: channel unused); re-estimated from the model's
+    /// residuals as effects are selected ([`robust_weights`]).
+    pub(super) weights: std::cell::Cell<[f64; NCH]>,
+    /// Effects that start during the flight, in time order: before its onset an effect
+    /// has its value in `base`.
+    pub(super) onsets: std::cell::RefCell<Vec<Onset>>,
 }
 
 /// The model's effects: the aircraft file's corrections with the candidates on top.
@@ -92,6 +96,25 @@ impl Problem<'_> {
         p
     }
 
+    /// The model `e` in time: after each onset one more of the onsets' effects has its
+    /// value in `e` (before, in `base`). Returns the onset times and, for each interval
+    /// between them, the effects and their prefix.
+    fn schedule(&self, e: &Effects) -> (Vec<f64>, Vec<(Effects, std::rc::Rc<Prefix>)>) {
+        let onsets = self.onsets.borrow();
+        let times = onsets.iter().map(|o| o.t_s).collect();
+        let models = (0..=onsets.len())
+            .map(|j| {
+                let mut q = *e;
+                for o in &onsets[j..] {
+                    q.copy_from(&self.base, o.id);
+                }
+                let p = self.prefix(&q);
+                (q, p)
+            })
+            .collect();
+        (times, models)
+    }
+
     /// The residuals and flight conditions of the epochs (in their order), each epoch on
     /// its own and the epochs spread over the machine's cores (the result does not depend
     /// on their number).
@@ -101,11 +124,15 @@ impl Problem<'_> {
         e: &Effects,
         winds: &[Vector3<f64>],
     ) -> Vec<([f64; NCH], Condition)> {
-        let p = self.prefix(e);
-        let (data, ac, prefix): (&Dataset, _, &Prefix) = (self.data, self.ac, &p);
+        let (times, models) = self.schedule(e);
+        let models: Vec<(&Effects, &Prefix)> = models.iter().map(|(q, p)| (q, &**p)).collect();
+        let (data, ac) = (self.data, self.ac);
         epochs
             .par_iter()
-            .map(|&k| data.residual(k, e, prefix, ac, &winds[data.epochs[k].seg]))
+            .map(|&k| {
+                let (q, prefix) = models[times.partition_point(|t| *t <= data.epochs[k].t0)];
+                data.residual(k, q, prefix, ac, &winds[data.epochs[k].seg])
+            })
             .collect()
     }
 
@@ -141,11 +168,16 @@ impl Problem<'_> {
         let mut out = Vec::with_capacity(epochs.len() * NCH);
         // on the GNSS channels alone, the air-data ones (the model's AoA solved at every
         // instant: nearly all of the cost) are not evaluated
-        let rows: Vec<[f64; NCH]> = if self.weights[3..].iter().all(|w| *w == 0.0) {
-            let p = self.prefix(e);
+        let weights = self.weights.get();
+        let rows: Vec<[f64; NCH]> = if weights[3..].iter().all(|w| *w == 0.0) {
+            let (times, models) = self.schedule(e);
             epochs
                 .iter()
-                .map(|&k| self.data.gnss_residual(k, e, &p))
+                .map(|&k| {
+                    let t = self.data.epochs[k].t0;
+                    let (q, p) = &models[times.partition_point(|x| *x <= t)];
+                    self.data.gnss_residual(k, q, p)
+                })
                 .collect()
         } else {
             self.evaluate(epochs, e, winds)
@@ -155,10 +187,10 @@ impl Problem<'_> {
         };
         for r in rows {
             for c in 0..NCH {
-                out.push(if self.weights[c] == 0.0 {
+                out.push(if weights[c] == 0.0 {
                     0.0
                 } else {
-                    r[c] * self.weights[c] // NaN where not available
+                    r[c] * weights[c] // NaN where not available
                 });
             }
         }
@@ -383,6 +415,60 @@ pub(super) fn raw_rms<'r>(rows: impl IntoIterator<Item = &'r [f64; NCH]>) -> [Op
     std::array::from_fn(|c| (n[c] > 0).then(|| (s[c] / n[c] as f64).sqrt()))
 }
 
+/// Effective sample count of weighted residuals laid out epoch-major (lag-1
+/// autocorrelation per channel).
+pub(super) fn effective_n(r: &[f64]) -> f64 {
+    let r: Vec<f64> = r
+        .iter()
+        .map(|x| if x.is_finite() { *x } else { 0.0 })
+        .collect();
+    let mut total = 0.0;
+    for c in 0..NCH {
+        let x: Vec<f64> = r.iter().skip(c).step_by(NCH).copied().collect();
+        let n = x.iter().filter(|v| **v != 0.0).count() as f64;
+        if n < 3.0 {
+            continue;
+        }
+        let var: f64 = x.iter().map(|v| v * v).sum::<f64>();
+        let cov: f64 = x.windows(2).map(|w| w[0] * w[1]).sum::<f64>();
+        let rho = if var > 0.0 {
+            (cov / var).clamp(0.0, 0.99)
+        } else {
+            0.0
+        };
+        total += n * (1.0 - rho) / (1.0 + rho);
+    }
+    total.max(1.0)
+}
+
+/// Channel weights from residuals: 1 / (1.4826 MAD) per channel (0 with fewer than 10
+/// values).
+pub(super) fn robust_weights(rows: &[([f64; NCH], Condition)]) -> [f64; NCH] {
+    let mut weights = [0.0; NCH];
+    for (c, w) in weights.iter_mut().enumerate() {
+        let mut v: Vec<f64> = rows
+            .iter()
+            .filter_map(|(r, _)| r[c].is_finite().then_some(r[c]))
+            .collect();
+        if v.len() < 10 {
+            continue;
+        }
+        let med = median(&mut v);
+        let mut dev: Vec<f64> = v.iter().map(|x| (x - med).abs()).collect();
+        let mad = median(&mut dev) * 1.4826;
+        *w = 1.0 / mad.max(1e-6);
+    }
+    weights
+}
+
+/// The weights of the GNSS channels alone (the air-data channels' zeroed).
+pub(super) fn gnss_only(mut weights: [f64; NCH]) -> [f64; NCH] {
+    for w in weights.iter_mut().skip(3) {
+        *w = 0.0;
+    }
+    weights
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -407,7 +493,8 @@ mod tests {
             ac: Some(ac),
             base: Effects::default(),
             cache: Default::default(),
-            weights,
+            weights: weights.into(),
+            onsets: Default::default(),
         }
     }
 

@@ -71,6 +71,22 @@
 //! channels): the best single channel's, provided the effect's channels together gain; among the accepted candidates the largest held-out gain on all channels wins
 //! the round; rounds repeat up to `max_effects` while something is accepted.
 //!
+//! The residuals are weighted by the robust scatter (1.4826 MAD) of each channel, first the
+//! nominal model's, then, after each round, the selected model's: the nominal model's
+//! scatter holds the model error the first effect removes (a 9 % pitot error makes the
+//! `acc_x` scatter ten times its floor), and with its weights a later candidate could
+//! trade a large `acc_x` misfit for a small `acc_z` gain.
+//!
+//! # Onsets
+//!
+//! An effect can start during the flight (a sensor that fails, a pitot that ices): the
+//! round's winner and the candidates with at least half its held-out gain are scanned for
+//! an onset (`onset`'s linearised change-point scan over every epoch). A candidate whose
+//! step has a lower BIC than the winner's step (or than its constant effect, by
+//! [`MIN_BIC_DROP`]) wins the round; a winner whose step beats its constant effect by
+//! the BIC is refitted with the onset in the model (nominal before it) and reported with
+//! it and the onsets about as likely.
+//!
 //! A GNSS latency is fitted and judged on the three GNSS channels alone (they need no model
 //! and no wind); in turbulence the air-data channels' time alignment is confounded with the
 //! gusts' dynamics and shows an apparent latency of 15-50 ms on clean flights. Its cost is
@@ -85,6 +101,7 @@
 //! | `solver` | scalar root finding for the angle of attack, attached and past the stall |
 //! | `fit` | the weighted least-squares fit of candidate values, the conditions binned |
 //! | `select` | [`diagnose`]: which effects the flight supports, round by round |
+//! | `onset` | whether an effect starts during the flight: the change-point scan |
 //! | `report` | what it reports ([`Diagnosis`], [`FoundEffect`], [`CandidateResult`], segments, bins) |
 //! | `corrections` | [`correct_rows`]: a flight log with the found sensor effects undone |
 
@@ -183,6 +200,7 @@ mod candidates;
 mod corrections;
 mod dataset;
 mod fit;
+mod onset;
 mod report;
 mod select;
 mod solver;
@@ -191,6 +209,7 @@ pub use candidates::*;
 pub use corrections::*;
 pub use dataset::*;
 pub use fit::*;
+use onset::*;
 pub use report::*;
 pub use select::*;
 use solver::*;

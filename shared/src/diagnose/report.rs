@@ -25,6 +25,12 @@ pub struct FoundEffect {
     pub rms_before: BTreeMap<String, f64>,
     /// Residual RMS on those channels after.
     pub rms_after: BTreeMap<String, f64>,
+    /// When the effect starts during the flight: its onset, s (`value` is its value from
+    /// then on; before, it is nominal). `None`: present throughout.
+    pub onset_s: Option<f64>,
+    /// The onsets about as likely as `onset_s` (a likelihood ratio within 4: about 2
+    /// sigma), s.
+    pub onset_range_s: Option<(f64, f64)>,
 }
 
 /// One candidate's result in one round.

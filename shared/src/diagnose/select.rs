@@ -2,32 +2,6 @@
 
 use super::*;
 
-/// Effective sample count of weighted residuals laid out epoch-major (lag-1
-/// autocorrelation per channel).
-pub(super) fn effective_n(r: &[f64]) -> f64 {
-    let r: Vec<f64> = r
-        .iter()
-        .map(|x| if x.is_finite() { *x } else { 0.0 })
-        .collect();
-    let mut total = 0.0;
-    for c in 0..NCH {
-        let x: Vec<f64> = r.iter().skip(c).step_by(NCH).copied().collect();
-        let n = x.iter().filter(|v| **v != 0.0).count() as f64;
-        if n < 3.0 {
-            continue;
-        }
-        let var: f64 = x.iter().map(|v| v * v).sum::<f64>();
-        let cov: f64 = x.windows(2).map(|w| w[0] * w[1]).sum::<f64>();
-        let rho = if var > 0.0 {
-            (cov / var).clamp(0.0, 0.99)
-        } else {
-            0.0
-        };
-        total += n * (1.0 - rho) / (1.0 + rho);
-    }
-    total.max(1.0)
-}
-
 /// The flight's segments split for selection: even ones train, odd ones are held out.
 struct Split {
     train: Vec<bool>,
@@ -92,16 +66,14 @@ pub fn diagnose_with_progress(
     let (p, base) = baseline(&data, aircraft, nominal, &split);
     // A candidate judged on the GNSS channels alone (`Candidate::gnss_only`) is held at its
     // value once selected.
-    let mut gnss_weights = p.weights;
-    for w in gnss_weights.iter_mut().skip(3) {
-        *w = 0.0;
-    }
+    let gnss_weights = gnss_only(p.weights.get());
     let pg = Problem {
         data: &data,
         ac: aircraft,
         base: nominal,
         cache: Default::default(),
-        weights: gnss_weights,
+        weights: gnss_weights.into(),
+        onsets: Default::default(),
     };
     let mut sel = Selection {
         p: &p,
@@ -157,31 +129,18 @@ fn baseline<'a>(
     nominal: Effects,
     split: &Split,
 ) -> (Problem<'a>, Fit) {
-    let mut p = Problem {
+    let p = Problem {
         data,
         ac: aircraft,
         base: nominal,
         cache: Default::default(),
-        weights: [1.0; NCH],
+        weights: [1.0; NCH].into(),
+        onsets: Default::default(),
     };
     let zero_w = vec![Vector3::zeros(); data.segments];
     let base0 = p.fit(&[], &[], &[], &split.every, &zero_w);
     let rows = p.evaluate(&split.all_epochs, &nominal, &base0.winds);
-    let mut weights = [0.0; NCH];
-    for (c, w) in weights.iter_mut().enumerate() {
-        let mut v: Vec<f64> = rows
-            .iter()
-            .filter_map(|(r, _)| r[c].is_finite().then_some(r[c]))
-            .collect();
-        if v.len() < 10 {
-            continue;
-        }
-        let med = median(&mut v);
-        let mut dev: Vec<f64> = v.iter().map(|x| (x - med).abs()).collect();
-        let mad = median(&mut dev) * 1.4826;
-        *w = 1.0 / mad.max(1e-6);
-    }
-    p.weights = weights;
+    p.weights.set(robust_weights(&rows));
     let base = p.fit(&[], &[], &[], &split.every, &base0.winds);
     (p, base)
 }
@@ -264,7 +223,7 @@ impl Selection<'_, '_> {
             .iter()
             .any(|c| c.gnss_only && !selected.iter().any(|s| s.0.id == c.id))
             .then(|| self.current(self.pg, false));
-        let mut best: Option<(usize, f64, Fit)> = None;
+        let mut passing: Vec<(usize, f64, Fit, Candidate)> = Vec::new();
         let open: Vec<&Candidate> = self
             .cands
             .iter()
@@ -283,21 +242,89 @@ impl Selection<'_, '_> {
             };
             let trial = self.try_candidate(q, current, cand, round);
             self.results.push(trial.result);
-            // the round's winner: the most held-out evidence on all its problem's channels
-            if trial.ok && best.as_ref().is_none_or(|b| trial.total_gain > b.1) {
-                best = Some((self.results.len() - 1, trial.total_gain, trial.fit));
+            if trial.ok {
+                let idx = self.results.len() - 1;
+                passing.push((idx, trial.total_gain, trial.fit, *cand));
             }
         }
-        let Some((idx, _, ft)) = best else {
+        // the round's winner: the most held-out evidence on all its problem's channels
+        passing.sort_by(|a, b| b.1.total_cmp(&a.1));
+        let Some((idx, onset)) = self.winner(&passing, &selected) else {
             return false;
         };
-        self.results[idx].accepted = true;
-        let id = self.results[idx].id.clone();
-        let Some(cand) = self.cands.iter().find(|c| c.id == id).copied() else {
-            return false;
-        };
-        self.accept(cand, &ft, &selected);
+        let (_, _, ft, cand) = &passing[idx];
+        self.results[passing[idx].0].accepted = true;
+        self.accept(*cand, ft, &selected);
+        if let Some(scan) = onset {
+            self.apply_onset(self.found.len() - 1, &scan);
+        }
+        self.reweight();
         true
+    }
+
+    /// The channel weights from the selected model's residuals: the baseline's scatter
+    /// holds the model error an effect removes (a 9 % pitot error makes the `acc_x`
+    /// scatter ten times its floor), and with its weights a later candidate could trade
+    /// a large `acc_x` misfit for a small `acc_z` gain (an Aerosonde stall angle of 0.12
+    /// rad in turbulence on `borup2016`).
+    fn reweight(&self) {
+        let (c, v): (Vec<Candidate>, Vec<f64>) = self.selected().into_iter().unzip();
+        let e = effects_of(&self.p.base, &c, &v);
+        let rows = self
+            .p
+            .evaluate(&self.split.all_epochs, &e, &self.current_all.winds);
+        let w = robust_weights(&rows);
+        self.p.weights.set(w);
+        self.pg.weights.set(gnss_only(w));
+    }
+
+    /// The round's winner among the passing candidates (by held-out gain, best first),
+    /// with its onset if it starts during the flight ([`scan_onset`]). An effect that
+    /// starts during the flight is judged as such: a candidate of the winner's problem
+    /// whose held-out gain is at least half of the winner's wins instead when its step
+    /// has a lower BIC than the winner's step, or than the winner's constant effect by
+    /// more than [`MIN_BIC_DROP`] (a pitot scale that steps is taken for a constant pitot
+    /// bias by a hair: both fit the steady legs alike; as steps, the scale's BIC is 6-14
+    /// lower on `borup2016`).
+    fn winner(
+        &self,
+        passing: &[(usize, f64, Fit, Candidate)],
+        selected: &[(Candidate, f64)],
+    ) -> Option<(usize, Option<OnsetScan>)> {
+        let (_, top_gain, _, top) = passing.first()?;
+        let q = if top.gnss_only { self.pg } else { self.p };
+        let (c0, v0): (Vec<Candidate>, Vec<f64>) = selected.iter().copied().unzip();
+        let without = effects_of(&q.base, &c0, &v0);
+        let winds = &self.current_all.winds;
+        let scan = |fit: &Fit, cand: &Candidate| {
+            let value = fit.values.last().copied().unwrap_or(cand.nominal);
+            let with = effects_of(&without, &[*cand], &[value]);
+            scan_onset(q, &self.split.all_epochs, &without, &with, winds)
+        };
+        let Some(top_scan) = scan(&passing[0].2, top) else {
+            return Some((0, None));
+        };
+        let (top_cost, top_starts) = top_scan.best_cost();
+        let n_eff = top_scan.n_eff;
+        let challenger = passing
+            .iter()
+            .enumerate()
+            .take(4)
+            .skip(1)
+            .filter(|(_, t)| t.3.gnss_only == top.gnss_only && t.1 >= 0.5 * top_gain)
+            .filter_map(|(k, t)| scan(&t.2, &t.3).filter(|s| s.starts()).map(|s| (k, s)))
+            .map(|(k, s)| {
+                let extra = if top_starts { 0.0 } else { n_eff.ln() };
+                (k, n_eff * (s.cost / top_cost.max(1e-300)).ln() + extra, s)
+            })
+            // against the winner's step, a step of the same size is better when it costs
+            // less; against its constant, by the BIC's margin
+            .filter(|c| c.1 < if top_starts { 0.0 } else { -MIN_BIC_DROP })
+            .min_by(|a, b| a.1.total_cmp(&b.1));
+        Some(match challenger {
+            Some((k, _, s)) => (k, Some(s)),
+            None => (0, top_starts.then_some(top_scan)),
+        })
     }
 
     /// Fits one candidate on the training segments with the current model and judges it
@@ -448,8 +475,112 @@ impl Selection<'_, '_> {
                 .collect(),
             rms_before: pick(&before_rms),
             rms_after: pick(&after_rms),
+            onset_s: None,
+            onset_range_s: None,
         });
         self.current_all = all_fit;
+    }
+
+    /// Found effect `i` (the last selected) starts during the flight at `scan`'s onset:
+    /// the onset goes into the model and the effects are refitted with it (the effect's
+    /// value becomes its value after the onset), unless the refit is no better than the
+    /// constant effect by the BIC.
+    fn apply_onset(&mut self, i: usize, scan: &OnsetScan) {
+        let Some(cand) = self
+            .cands
+            .iter()
+            .find(|c| c.id == self.found[i].id)
+            .copied()
+        else {
+            return;
+        };
+        let (q, split) = (if cand.gnss_only { self.pg } else { self.p }, self.split);
+        let selected = self.selected();
+        let winds = self.current_all.winds.clone();
+        let constant = q.fit(&[], &[], &selected, &split.every, &winds);
+        let saved = (
+            self.free.clone(),
+            self.held.clone(),
+            self.current_all.clone(),
+        );
+        let onset = Onset {
+            id: cand.id,
+            t_s: scan.t_s,
+        };
+        for pr in [self.p, self.pg] {
+            let mut o = pr.onsets.borrow_mut();
+            o.push(onset);
+            o.sort_by(|a, b| a.t_s.total_cmp(&b.t_s));
+        }
+        let value0 = selected
+            .iter()
+            .find(|s| s.0.id == cand.id)
+            .map_or(cand.nominal, |s| s.1);
+        let start = (cand.nominal + scan.amplitude * (value0 - cand.nominal))
+            .clamp(cand.range.0, cand.range.1);
+        let (value, sigma, ratio, step_sse) = if cand.gnss_only {
+            self.held.retain(|s| s.0.id != cand.id);
+            let rest = self.selected();
+            let ft = Fit {
+                values: vec![start],
+                ..constant.clone()
+            };
+            let (value, sigma, ratio, all_fit) = self.refit_held(cand, &ft, &rest);
+            let (c, v): (Vec<Candidate>, Vec<f64>) = self.selected().into_iter().unzip();
+            let r = q.residuals(&split.all_epochs, &effects_of(&q.base, &c, &v), &winds);
+            self.current_all = all_fit;
+            let sse = r.iter().filter(|x| x.is_finite()).map(|x| x * x).sum();
+            (value, sigma, ratio, sse)
+        } else {
+            for s in self.free.iter_mut().filter(|s| s.0.id == cand.id) {
+                s.1 = start;
+            }
+            let (fc, fv) = (self.free_c(), self.free_v());
+            let fit = self.p.fit(&fc, &fv, &self.held, &split.every, &winds);
+            self.free = fc.iter().copied().zip(fit.values.iter().copied()).collect();
+            let (c, v): (Vec<Candidate>, Vec<f64>) = self.selected().into_iter().unzip();
+            let e = effects_of(&q.base, &c, &v);
+            let ratio = fit.n as f64 / effective_n(&q.residuals(&split.all_epochs, &e, &fit.winds));
+            let k = fc.iter().position(|c| c.id == cand.id).unwrap_or(0);
+            let out = (fit.values[k], fit.sigmas[k], ratio, fit.sse);
+            self.current_all = fit;
+            out
+        };
+        let n_eff = constant.n as f64 / ratio.max(1.0);
+        let bic = n_eff * (step_sse / constant.sse.max(1e-300)).ln() + n_eff.ln();
+        if bic.is_nan() || bic >= -MIN_BIC_DROP {
+            // no better than the constant effect once refitted: back to it
+            for pr in [self.p, self.pg] {
+                pr.onsets.borrow_mut().retain(|o| *o != onset);
+            }
+            (self.free, self.held, self.current_all) = saved;
+            return;
+        }
+        self.report_onset(i, value, sigma * ratio.max(1.0).sqrt(), scan);
+    }
+
+    /// Found effect `i` with its onset: its value after the onset, the others' refitted
+    /// values and the residual RMS after on its channels with the onset in the model.
+    fn report_onset(&mut self, i: usize, value: f64, sigma: f64, scan: &OnsetScan) {
+        for f in self.found.iter_mut() {
+            if let Some((_, v)) = self.free.iter().find(|(c, _)| c.id == f.id) {
+                f.value = *v;
+            }
+        }
+        let (c, v): (Vec<Candidate>, Vec<f64>) = self.selected().into_iter().unzip();
+        let e = effects_of(&self.p.base, &c, &v);
+        let rms = self
+            .p
+            .channel_rms(&e, &self.current_all.winds, &self.split.all_epochs);
+        let f = &mut self.found[i];
+        (f.value, f.sigma) = (value, sigma);
+        f.onset_s = Some(scan.t_s);
+        f.onset_range_s = Some(scan.range_s);
+        for (ch, x) in f.rms_after.iter_mut() {
+            if let Some(k) = CHANNELS.iter().position(|c| c == ch) {
+                *x = rms[k].unwrap_or(*x);
+            }
+        }
     }
 
     /// A GNSS-only winner: fitted on the GNSS channels on all the data, then held; the

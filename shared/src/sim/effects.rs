@@ -109,6 +109,16 @@ impl Effects {
         Ok(())
     }
 
+    /// Gives effect `id` the value it has in `other` (the others unchanged): the model
+    /// before an effect's onset is the model with that effect as in `other`, the nominal.
+    pub fn copy_from(&mut self, other: &Effects, id: &str) {
+        let mut o = *other;
+        match (self.slot(id), o.slot(id)) {
+            (Some(v), Some(w)) => *v = *w,
+            _ => self.stall_alpha0_rad = other.stall_alpha0_rad,
+        }
+    }
+
     /// The field of an effect's value (`None`: the stall angle, optional, or unknown).
     fn slot(&mut self, id: &str) -> Option<&mut f64> {
         Some(match id {
@@ -308,6 +318,37 @@ mod tests {
             EffectSetting::parse("pitot_stuck=0.5@10"),
             Err(EffectError::BadValue { .. })
         ));
+    }
+
+    #[test]
+    fn copy_from_takes_one_effect_and_leaves_the_others() {
+        let mut all = Effects::default();
+        let mut values = Vec::new();
+        for id in EFFECT_IDS {
+            // a value every effect accepts that is not its nominal
+            let v = [0.93, 1.07, 0.02, 1.0, 0.15]
+                .into_iter()
+                .find(|v| {
+                    let mut e = Effects::default();
+                    e.set(id, *v).is_ok() && e != Effects::default()
+                })
+                .unwrap_or_else(|| panic!("no test value for {id}"));
+            all.set(id, v).expect("accepted");
+            values.push(v);
+        }
+        for (id, v) in EFFECT_IDS.iter().zip(&values) {
+            let mut e = Effects::default();
+            e.copy_from(&all, id);
+            let mut want = Effects::default();
+            want.set(id, *v).expect("accepted");
+            assert_eq!(e, want, "{id}");
+            // and back: the nominal of that one effect, the others kept
+            let mut back = all;
+            back.copy_from(&Effects::default(), id);
+            assert_ne!(back, all, "{id}");
+            back.set(id, *v).expect("accepted");
+            assert_eq!(back, all, "{id}");
+        }
     }
 
     #[test]
