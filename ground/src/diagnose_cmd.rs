@@ -284,6 +284,31 @@ fn compose_value(id: &str, old: Option<f64>, new: f64) -> f64 {
     }
 }
 
+/// One line per rival of a found effect: it explains the flight about as well, what tells
+/// them apart and the range of that condition on this flight.
+fn rival_lines(f: &airdata::diagnose::FoundEffect) -> Vec<String> {
+    f.rivals
+        .iter()
+        .map(|r| {
+            let range = r.condition_range.as_ref().map_or(String::new(), |(c, a, b)| {
+                format!(
+                    "; here {c} spans {a:.1} to {b:.1}: a flight over a wider range of it separates them"
+                )
+            });
+            format!(
+                "hard to tell from {} = {:.5} +- {:.5} on this flight (signatures correlated {:.3}; held-out gain {:.0} % of it, BIC {:+.1}); {}{range}",
+                r.id,
+                r.value,
+                r.sigma,
+                r.correlation,
+                100.0 * r.holdout_gain_ratio,
+                r.delta_bic_vs_named,
+                r.separated_by
+            )
+        })
+        .collect()
+}
+
 /// " from T s (A-B s)" for an effect that starts during the flight, else "".
 fn onset_text(f: &airdata::diagnose::FoundEffect) -> String {
     match (f.onset_s, f.onset_range_s) {
@@ -327,6 +352,9 @@ pub fn format_table(r: &Report) -> String {
             fmt_map(&f.rms_before),
             fmt_map(&f.rms_after)
         );
+        for line in rival_lines(f) {
+            let _ = writeln!(s, "   {line}");
+        }
     }
     for n in &d.notes {
         let _ = writeln!(s, "note: {n}");
@@ -398,6 +426,12 @@ fn markdown(r: &Report, log: &Path) -> String {
                 fmt_map(&f.rms_before),
                 fmt_map(&f.rms_after)
             );
+        }
+        let _ = writeln!(s);
+        for f in &d.effects {
+            for line in rival_lines(f) {
+                let _ = writeln!(s, "- `{}`: {line}", f.id);
+            }
         }
         let _ = writeln!(s);
     }

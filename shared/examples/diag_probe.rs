@@ -80,6 +80,12 @@ fn main() {
             ),
             _ => println!("found {} {:.4}", f.id, f.value),
         }
+        for r in &f.rivals {
+            println!(
+                "  rival {} {:.4} corr {:.3} gain ratio {:.2} dBIC {:+.1}",
+                r.id, r.value, r.correlation, r.holdout_gain_ratio, r.delta_bic_vs_named
+            );
+        }
     }
     for c in &d.candidates {
         println!(

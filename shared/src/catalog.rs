@@ -192,6 +192,28 @@ pub struct EffectSpec {
     pub start_grid: Option<(f64, f64, f64)>,
     /// Fitted and judged on the GNSS channels alone, then held at that value.
     pub gnss_only: bool,
+    /// What in a flight tells its signature from others' (empty: not catalogued).
+    pub telltale: Telltale,
+}
+
+/// What makes an effect's signature its own: the flight condition along which it changes,
+/// and how (the diagnosis names it when two effects explain a flight alike).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Telltale {
+    /// The flight condition, a field of `diagnose::Condition` (`airspeed_mps`, `alpha_deg`,
+    /// `bank_deg`, `pitch_rate_dps`, `elevator_deg`, `throttle`).
+    pub condition: Option<&'static str>,
+    /// How the signature changes with it (said to the user).
+    pub how: &'static str,
+}
+
+/// `spec` with its telltale.
+const fn telltale(mut spec: EffectSpec, condition: &'static str, how: &'static str) -> EffectSpec {
+    spec.telltale = Telltale {
+        condition: Some(condition),
+        how,
+    };
+    spec
 }
 
 use Residual::{AccX, AccY, AccZ, GnssD, GnssE, GnssN, Pitot};
@@ -223,6 +245,10 @@ const fn offset(
         aerodynamic: false,
         start_grid: None,
         gnss_only: false,
+        telltale: Telltale {
+            condition: None,
+            how: "",
+        },
     }
 }
 
@@ -290,24 +316,32 @@ pub const PITOT_FAILURE_IDS: [&str; 5] = [
 /// tried them in), then the project's additions, then the spec's pitot failures.
 pub const CATALOG: [EffectSpec; 22] = [
     // a factor on a sensor, not on the model
-    EffectSpec {
-        aerodynamic: false,
-        ..factor(
-            "pitot_scale",
+    telltale(
+        EffectSpec {
+            aerodynamic: false,
+            ..factor(
+                "pitot_scale",
+                EffectChannel::Pitot,
+                &[Pitot, AccX, AccY, AccZ],
+                0.01,
+                (0.3, 3.0),
+            )
+        },
+        "airspeed_mps",
+        "the airspeed error grows in proportion to the airspeed",
+    ),
+    telltale(
+        offset(
+            "pitot_bias_pa",
+            "Pa",
             EffectChannel::Pitot,
             &[Pitot, AccX, AccY, AccZ],
-            0.01,
-            (0.3, 3.0),
-        )
-    },
-    offset(
-        "pitot_bias_pa",
-        "Pa",
-        EffectChannel::Pitot,
-        &[Pitot, AccX, AccY, AccZ],
-        3.0,
-        0.05,
-        (-500.0, 500.0),
+            3.0,
+            0.05,
+            (-500.0, 500.0),
+        ),
+        "airspeed_mps",
+        "the airspeed error falls as 1 / airspeed",
     ),
     // a latency's cost is not convex (it slides the IMU record past the GNSS epochs); in
     // turbulence the air-data channels' time alignment is confounded with the gusts'
@@ -329,60 +363,88 @@ pub const CATALOG: [EffectSpec; 22] = [
             (0.0, 1.0),
         )
     },
-    offset(
-        "accel_bias_x",
-        "m/s^2",
-        EffectChannel::Accel(0),
-        &[GnssN, GnssE, GnssD, AccX],
-        0.05,
-        1e-3,
-        (-5.0, 5.0),
+    telltale(
+        offset(
+            "accel_bias_x",
+            "m/s^2",
+            EffectChannel::Accel(0),
+            &[GnssN, GnssE, GnssD, AccX],
+            0.05,
+            1e-3,
+            (-5.0, 5.0),
+        ),
+        "bank_deg",
+        "constant, where an attitude bias grows with the load factor (steep turns)",
     ),
-    offset(
-        "accel_bias_y",
-        "m/s^2",
-        EffectChannel::Accel(1),
-        &[GnssN, GnssE, GnssD, AccY],
-        0.05,
-        1e-3,
-        (-5.0, 5.0),
+    telltale(
+        offset(
+            "accel_bias_y",
+            "m/s^2",
+            EffectChannel::Accel(1),
+            &[GnssN, GnssE, GnssD, AccY],
+            0.05,
+            1e-3,
+            (-5.0, 5.0),
+        ),
+        "bank_deg",
+        "constant, where an attitude bias grows with the load factor (steep turns)",
     ),
-    offset(
-        "accel_bias_z",
-        "m/s^2",
-        EffectChannel::Accel(2),
-        &[GnssN, GnssE, GnssD, AccZ],
-        0.05,
-        1e-3,
-        (-5.0, 5.0),
+    telltale(
+        offset(
+            "accel_bias_z",
+            "m/s^2",
+            EffectChannel::Accel(2),
+            &[GnssN, GnssE, GnssD, AccZ],
+            0.05,
+            1e-3,
+            (-5.0, 5.0),
+        ),
+        "bank_deg",
+        "constant, where an attitude bias grows with the load factor (steep turns)",
     ),
-    offset(
-        "roll_bias_rad",
-        "rad",
-        EffectChannel::Attitude(0),
-        &[GnssN, GnssE, GnssD, AccY, AccZ],
-        0.005,
-        1e-4,
-        (-0.5, 0.5),
+    telltale(
+        offset(
+            "roll_bias_rad",
+            "rad",
+            EffectChannel::Attitude(0),
+            &[GnssN, GnssE, GnssD, AccY, AccZ],
+            0.005,
+            1e-4,
+            (-0.5, 0.5),
+        ),
+        "bank_deg",
+        "grows with the load factor (steep turns), where an accelerometer bias is constant",
     ),
-    offset(
-        "pitch_bias_rad",
-        "rad",
-        EffectChannel::Attitude(1),
-        &[GnssN, GnssE, GnssD, Pitot, AccX, AccZ],
-        0.005,
-        1e-4,
-        (-0.5, 0.5),
+    telltale(
+        offset(
+            "pitch_bias_rad",
+            "rad",
+            EffectChannel::Attitude(1),
+            &[GnssN, GnssE, GnssD, Pitot, AccX, AccZ],
+            0.005,
+            1e-4,
+            (-0.5, 0.5),
+        ),
+        "bank_deg",
+        "grows with the load factor (steep turns), where an accelerometer bias is constant",
     ),
-    coefficient(
-        "cl_delta_e",
-        EffectChannel::Lift,
-        AERO,
-        0.05,
-        1e-3,
-        (-5.0, 5.0),
+    telltale(
+        coefficient(
+            "cl_delta_e",
+            EffectChannel::Lift,
+            AERO,
+            0.05,
+            1e-3,
+            (-5.0, 5.0),
+        ),
+        "elevator_deg",
+        "in proportion to the elevator",
     ),
-    coefficient("cl_q", EffectChannel::Lift, AERO, 1.0, 1e-2, (-50.0, 50.0)),
+    telltale(
+        coefficient("cl_q", EffectChannel::Lift, AERO, 1.0, 1e-2, (-50.0, 50.0)),
+        "pitch_rate_dps",
+        "in proportion to the pitch rate",
+    ),
     // nor is a stall angle's (the branch of the lift curve an AoA is on changes with it)
     EffectSpec {
         unit: "rad",
@@ -400,14 +462,26 @@ pub const CATALOG: [EffectSpec; 22] = [
             (0.05, 1.0),
         )
     },
-    factor("lift_scale", EffectChannel::Lift, AERO, 0.02, (0.3, 3.0)),
-    factor("drag_scale", EffectChannel::Drag, AERO, 0.05, (0.2, 5.0)),
-    factor(
-        "thrust_scale",
-        EffectChannel::Thrust,
-        &[AccX],
-        0.03,
-        (0.2, 5.0),
+    telltale(
+        factor("lift_scale", EffectChannel::Lift, AERO, 0.02, (0.3, 3.0)),
+        "alpha_deg",
+        "in proportion to the lift coefficient",
+    ),
+    telltale(
+        factor("drag_scale", EffectChannel::Drag, AERO, 0.05, (0.2, 5.0)),
+        "alpha_deg",
+        "in proportion to the drag coefficient, which grows with the AoA squared",
+    ),
+    telltale(
+        factor(
+            "thrust_scale",
+            EffectChannel::Thrust,
+            &[AccX],
+            0.03,
+            (0.2, 5.0),
+        ),
+        "throttle",
+        "in proportion to the thrust",
     ),
     factor(
         "mass_scale",

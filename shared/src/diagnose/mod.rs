@@ -87,6 +87,13 @@
 //! the BIC is refitted with the onset in the model (nominal before it) and reported with
 //! it and the onsets about as likely.
 //!
+//! Each named effect carries its rivals: the round's other candidates, clear on their own,
+//! whose signature on this flight correlates with its own by at least
+//! [`RIVAL_CORRELATION`] once the segments' winds are profiled out (`confound`), and whose
+//! BIC its own leads by less than [`RIVAL_BIC_LEAD`]. The
+//! flight can hardly tell them apart, so the report gives both, the evidence (held-out
+//! gain, BIC), the catalog's telltales and the range of the telling condition here.
+//!
 //! A GNSS latency is fitted and judged on the three GNSS channels alone (they need no model
 //! and no wind); in turbulence the air-data channels' time alignment is confounded with the
 //! gusts' dynamics and shows an apparent latency of 15-50 ms on clean flights. Its cost is
@@ -102,6 +109,7 @@
 //! | `fit` | the weighted least-squares fit of candidate values, the conditions binned |
 //! | `select` | [`diagnose`]: which effects the flight supports, round by round |
 //! | `onset` | whether an effect starts during the flight: the change-point scan |
+//! | `confound` | how alike two effects' signatures are on a flight (rivals) |
 //! | `report` | what it reports ([`Diagnosis`], [`FoundEffect`], [`CandidateResult`], segments, bins) |
 //! | `corrections` | [`correct_rows`]: a flight log with the found sensor effects undone |
 
@@ -197,6 +205,7 @@ impl Default for DiagnoseOptions {
 }
 
 mod candidates;
+mod confound;
 mod corrections;
 mod dataset;
 mod fit;
@@ -206,6 +215,7 @@ mod select;
 mod solver;
 
 pub use candidates::*;
+pub use confound::*;
 pub use corrections::*;
 pub use dataset::*;
 pub use fit::*;

@@ -7,6 +7,7 @@
 //! the fit's wind priors) leaves a cost quadratic in `a` for every onset, and the cost of
 //! every onset at an epoch boundary is computed in one backward pass (suffix sums). The
 //! constant effect is the onset at the first epoch, so the step's cost is never above it.
+//! Onsets are looked for after the first segment and before the last.
 //! The step is kept when it lowers the BIC (sample count deflated for the residuals'
 //! autocorrelation, as in the selection) by more than [`MIN_BIC_DROP`] for its one more
 //! parameter, the onset.
@@ -59,9 +60,6 @@ impl OnsetScan {
         }
     }
 }
-
-/// An onset this close to the first epoch is the constant effect, s.
-pub const MIN_ONSET_AFTER_START_S: f64 = 5.0;
 
 /// One epoch's linear terms: the residual's square `rr`, its products with the effect's
 /// column `rj` and `jj`, and with the wind columns.
@@ -162,10 +160,12 @@ pub(super) fn scan_onset(
     let segs: Vec<usize> = epochs.iter().map(|&k| data.epochs[k].seg).collect();
     let (cost, amp) = step_costs(&terms, &segs, winds)?;
     let t_of = |row: usize| data.epochs[epochs[row]].t0;
-    let t_first = t_of(0);
     let constant = cost[0];
+    // a whole segment on each side: within the first, a start-up transient (a take-off on
+    // `wenz2016`) made a constant accelerometer bias start at 6.2 s
+    let (first, last) = (segs[0], segs[segs.len() - 1]);
     let best = (0..epochs.len())
-        .filter(|&row| t_of(row) >= t_first + MIN_ONSET_AFTER_START_S)
+        .filter(|&row| segs[row] != first && segs[row] != last)
         .min_by(|&a, &b| cost[a].total_cmp(&cost[b]))?;
     let r1 = q.residuals(epochs, with, winds);
     let n_eff = effective_n(&r1);

@@ -31,6 +31,33 @@ pub struct FoundEffect {
     /// The onsets about as likely as `onset_s` (a likelihood ratio within 4: about 2
     /// sigma), s.
     pub onset_range_s: Option<(f64, f64)>,
+    /// Effects that explain this flight about as well (confounded with this one here).
+    pub rivals: Vec<Rival>,
+}
+
+/// An effect the flight can hardly tell from the one named: a candidate of the same round,
+/// clear on its own, whose signature correlates with the named one's by at least
+/// [`RIVAL_CORRELATION`] (the segments' winds profiled out), whose BIC the named one's
+/// leads by less than [`RIVAL_BIC_LEAD`], and not named in a later round.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Rival {
+    /// Catalog ID.
+    pub id: String,
+    /// Its value fitted in place of the named effect.
+    pub value: f64,
+    /// Its standard deviation.
+    pub sigma: f64,
+    /// The correlation of its signature with the named effect's on this flight.
+    pub correlation: f64,
+    /// Its held-out gain on all channels over the named effect's (1: as good).
+    pub holdout_gain_ratio: f64,
+    /// Its training BIC minus the named effect's (positive: the named one is preferred).
+    pub delta_bic_vs_named: f64,
+    /// What in a flight tells the two apart (the catalog's telltales of both).
+    pub separated_by: String,
+    /// The flight condition that tells them apart and its range on this flight (5 % and
+    /// 95 % quantiles of the epochs): a flight over a wider range separates them.
+    pub condition_range: Option<(String, f64, f64)>,
 }
 
 /// One candidate's result in one round.
@@ -131,18 +158,60 @@ pub(super) fn median(v: &mut [f64]) -> f64 {
     v[v.len() / 2]
 }
 
+type Getter = fn(&Condition) -> f64;
+
+/// The flight conditions by name (the names of [`Condition`]'s fields).
+const CONDITIONS: [(&str, Getter); 6] = [
+    ("alpha_deg", |c| c.alpha_deg),
+    ("airspeed_mps", |c| c.airspeed_mps),
+    ("bank_deg", |c| c.bank_deg),
+    ("pitch_rate_dps", |c| c.pitch_rate_dps),
+    ("elevator_deg", |c| c.elevator_deg),
+    ("throttle", |c| c.throttle),
+];
+
+/// What tells two effects apart: the catalog's telltales of both.
+pub(super) fn separated_by(named: &str, rival: &str) -> String {
+    let how = |id| {
+        crate::catalog::effect(id)
+            .map(|e| e.telltale.how)
+            .filter(|h| !h.is_empty())
+    };
+    match (how(named), how(rival)) {
+        (Some(a), Some(b)) => format!("{named}: {a}; {rival}: {b}"),
+        (Some(a), None) => format!("{named}: {a}"),
+        (None, Some(b)) => format!("{rival}: {b}"),
+        (None, None) => "no telltale catalogued for either".into(),
+    }
+}
+
+/// The condition that tells two effects apart (the named one's telltale's, else the
+/// rival's) and its 5 % and 95 % quantiles on the flight.
+pub(super) fn condition_range(
+    named: &str,
+    rival: &str,
+    s: &ResidualSeries,
+) -> Option<(String, f64, f64)> {
+    let cond = |id| crate::catalog::effect(id).and_then(|e| e.telltale.condition);
+    let name = cond(named).or_else(|| cond(rival))?;
+    let get = CONDITIONS.iter().find(|c| c.0 == name)?.1;
+    let mut v: Vec<f64> = s
+        .condition
+        .iter()
+        .map(get)
+        .filter(|x| x.is_finite())
+        .collect();
+    if v.len() < 20 {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    let q = |f: f64| v[((v.len() - 1) as f64 * f) as usize];
+    Some((name.to_string(), q(0.05), q(0.95)))
+}
+
 pub(super) fn condition_bins(s: &ResidualSeries) -> Vec<ConditionBin> {
-    type Getter = fn(&Condition) -> f64;
-    let getters: [(&str, Getter); 6] = [
-        ("alpha_deg", |c| c.alpha_deg),
-        ("airspeed_mps", |c| c.airspeed_mps),
-        ("bank_deg", |c| c.bank_deg),
-        ("pitch_rate_dps", |c| c.pitch_rate_dps),
-        ("elevator_deg", |c| c.elevator_deg),
-        ("throttle", |c| c.throttle),
-    ];
     let mut out = Vec::new();
-    for (name, get) in getters {
+    for (name, get) in CONDITIONS {
         let mut vals: Vec<f64> = s
             .condition
             .iter()

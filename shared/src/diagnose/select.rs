@@ -254,12 +254,67 @@ impl Selection<'_, '_> {
         };
         let (_, _, ft, cand) = &passing[idx];
         self.results[passing[idx].0].accepted = true;
+        // a rival named now explains more than the same residual
+        for f in self.found.iter_mut() {
+            f.rivals.retain(|r| r.id != cand.id);
+        }
         self.accept(*cand, ft, &selected);
         if let Some(scan) = onset {
             self.apply_onset(self.found.len() - 1, &scan);
         }
+        let rivals = self.rivals(round, cand, &selected);
+        if let Some(f) = self.found.last_mut() {
+            f.rivals = rivals;
+        }
         self.reweight();
         true
+    }
+
+    /// The round's other candidates of the winner's problem that are clear on their own
+    /// (the BIC and sigma tests of a passing candidate), whose BIC the winner's leads by
+    /// less than [`RIVAL_BIC_LEAD`] and whose signature on this flight correlates with the
+    /// winner's by at least [`RIVAL_CORRELATION`] in magnitude ([`signature_correlation`],
+    /// from the model before the round, `selected`).
+    fn rivals(
+        &self,
+        round: usize,
+        winner: &Candidate,
+        selected: &[(Candidate, f64)],
+    ) -> Vec<Rival> {
+        let q = if winner.gnss_only { self.pg } else { self.p };
+        let (c0, v0): (Vec<Candidate>, Vec<f64>) = selected.iter().copied().unzip();
+        let without = effects_of(&q.base, &c0, &v0);
+        let this = |id: &str| self.results.iter().find(|r| r.round == round && r.id == id);
+        let Some(w) = this(winner.id) else {
+            return Vec::new();
+        };
+        let with_w = effects_of(&without, &[*winner], &[w.value]);
+        let (epochs, winds) = (&self.split.all_epochs, &self.current_all.winds);
+        self.cands
+            .iter()
+            .filter(|c| c.id != winner.id && c.gnss_only == winner.gnss_only)
+            .filter_map(|c| this(c.id).map(|r| (c, r)))
+            .filter(|(c, r)| {
+                r.delta_bic < -MIN_BIC_DROP
+                    && r.delta_bic - w.delta_bic < RIVAL_BIC_LEAD
+                    && (r.value - c.nominal).abs() >= MIN_Z * r.sigma
+                    && (r.value - c.nominal).abs() >= c.min_effect
+            })
+            .filter_map(|(c, r)| {
+                let with_r = effects_of(&without, &[*c], &[r.value]);
+                let corr = signature_correlation(q, epochs, &without, &with_w, &with_r, winds)?;
+                (corr.abs() >= RIVAL_CORRELATION).then(|| Rival {
+                    id: r.id.clone(),
+                    value: r.value,
+                    sigma: r.sigma,
+                    correlation: corr,
+                    holdout_gain_ratio: r.holdout_gain_total / w.holdout_gain_total.max(1e-300),
+                    delta_bic_vs_named: r.delta_bic - w.delta_bic,
+                    separated_by: separated_by(winner.id, c.id),
+                    condition_range: None,
+                })
+            })
+            .collect()
     }
 
     /// The channel weights from the selected model's residuals: the baseline's scatter
@@ -477,6 +532,7 @@ impl Selection<'_, '_> {
             rms_after: pick(&after_rms),
             onset_s: None,
             onset_range_s: None,
+            rivals: Vec::new(),
         });
         self.current_all = all_fit;
     }
@@ -695,8 +751,14 @@ fn conclude(
         })
         .collect();
     let conditions = condition_bins(&series);
+    let mut effects = sel.found;
+    for f in effects.iter_mut() {
+        for r in f.rivals.iter_mut() {
+            r.condition_range = condition_range(&f.id, &r.id, &series);
+        }
+    }
     Diagnosis {
-        effects: sel.found,
+        effects,
         residual_rms_before: rms_map(&rms_before),
         residual_rms_after: rms_map(&rms_after),
         raw_rms_before: rms_map(&raw_rms(before.iter().map(|r| &r.0))),
