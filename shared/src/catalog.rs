@@ -207,6 +207,14 @@ pub struct Telltale {
     pub how: &'static str,
 }
 
+/// An accelerometer bias's telltale: an attitude bias tilts the specific force, whose size
+/// is the load factor times g.
+const ACCEL_BIAS_TELLTALE: &str =
+    "constant, where an attitude bias grows with the load factor (steep turns)";
+/// An attitude bias's telltale (see [`ACCEL_BIAS_TELLTALE`]).
+const ATTITUDE_BIAS_TELLTALE: &str =
+    "grows with the load factor (steep turns), where an accelerometer bias is constant";
+
 /// `spec` with its telltale.
 const fn telltale(mut spec: EffectSpec, condition: &'static str, how: &'static str) -> EffectSpec {
     spec.telltale = Telltale {
@@ -374,7 +382,7 @@ pub const CATALOG: [EffectSpec; 22] = [
             (-5.0, 5.0),
         ),
         "bank_deg",
-        "constant, where an attitude bias grows with the load factor (steep turns)",
+        ACCEL_BIAS_TELLTALE,
     ),
     telltale(
         offset(
@@ -387,7 +395,7 @@ pub const CATALOG: [EffectSpec; 22] = [
             (-5.0, 5.0),
         ),
         "bank_deg",
-        "constant, where an attitude bias grows with the load factor (steep turns)",
+        ACCEL_BIAS_TELLTALE,
     ),
     telltale(
         offset(
@@ -400,7 +408,7 @@ pub const CATALOG: [EffectSpec; 22] = [
             (-5.0, 5.0),
         ),
         "bank_deg",
-        "constant, where an attitude bias grows with the load factor (steep turns)",
+        ACCEL_BIAS_TELLTALE,
     ),
     telltale(
         offset(
@@ -413,7 +421,7 @@ pub const CATALOG: [EffectSpec; 22] = [
             (-0.5, 0.5),
         ),
         "bank_deg",
-        "grows with the load factor (steep turns), where an accelerometer bias is constant",
+        ATTITUDE_BIAS_TELLTALE,
     ),
     telltale(
         offset(
@@ -426,7 +434,7 @@ pub const CATALOG: [EffectSpec; 22] = [
             (-0.5, 0.5),
         ),
         "bank_deg",
-        "grows with the load factor (steep turns), where an accelerometer bias is constant",
+        ATTITUDE_BIAS_TELLTALE,
     ),
     telltale(
         coefficient(

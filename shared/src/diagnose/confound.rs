@@ -21,72 +21,75 @@ pub const RIVAL_CORRELATION: f64 = 0.9;
 /// are 237 to 10 000. Set from the test bed's four pitot flights: not held out.
 pub const RIVAL_BIC_LEAD: f64 = 50.0;
 
-/// Per segment: the products of two signatures `a` and `b` and of the wind columns.
-#[derive(Debug, Clone, Copy, Default)]
-struct Products {
-    ab: f64,
-    aa: f64,
-    bb: f64,
-    wa: Vector3<f64>,
-    wb: Vector3<f64>,
-    ww: Matrix3<f64>,
+/// The named effect's signature and the wind columns, from the model without it: computed
+/// once, then compared with each candidate's signature.
+pub(super) struct Signature<'a> {
+    q: &'a Problem<'a>,
+    epochs: &'a [usize],
+    winds: &'a [Vector3<f64>],
+    /// Weighted residuals without the effect.
+    r0: Vec<f64>,
+    /// The named effect's change of them.
+    a: Vec<f64>,
+    /// Their wind columns.
+    w: Vec<Vector3<f64>>,
 }
 
-/// The correlation of the signatures of the effects that make `with_a` and `with_b` from
-/// `without`, over the epochs `epochs`, with the segment winds `winds` profiled out.
-/// `None`: a signature is zero or a wind cannot be profiled.
-pub(super) fn signature_correlation(
-    q: &Problem,
-    epochs: &[usize],
-    without: &Effects,
-    with_a: &Effects,
-    with_b: &Effects,
-    winds: &[Vector3<f64>],
-) -> Option<f64> {
-    const H: f64 = 0.01;
-    let r0 = q.residuals(epochs, without, winds);
-    let ra = q.residuals(epochs, with_a, winds);
-    let rb = q.residuals(epochs, with_b, winds);
-    let rw: Vec<Vec<f64>> = (0..3)
-        .map(|axis| {
-            let mut w = winds.to_vec();
-            for x in w.iter_mut() {
-                x[axis] += H;
-            }
-            q.residuals(epochs, without, &w)
-        })
-        .collect();
-    let mut seg = vec![Products::default(); winds.len()];
-    for (row, &k) in epochs.iter().enumerate() {
-        let p = &mut seg[q.data.epochs[k].seg];
-        for c in 0..NCH {
-            let i = row * NCH + c;
-            let (a, b) = (ra[i] - r0[i], rb[i] - r0[i]);
-            let w = Vector3::new(rw[0][i] - r0[i], rw[1][i] - r0[i], rw[2][i] - r0[i]) / H;
-            if !(a.is_finite() && b.is_finite() && w.iter().all(|x| x.is_finite())) {
-                continue;
-            }
-            p.ab += a * b;
-            p.aa += a * a;
-            p.bb += b * b;
-            p.wa += w * a;
-            p.wb += w * b;
-            p.ww += w * w.transpose();
+impl<'a> Signature<'a> {
+    /// The signature of the effect that makes `with` from `without`, over the epochs
+    /// `epochs` at the segment winds `winds`.
+    pub(super) fn new(
+        q: &'a Problem<'a>,
+        epochs: &'a [usize],
+        without: &Effects,
+        with: &Effects,
+        winds: &'a [Vector3<f64>],
+    ) -> Self {
+        let r0 = q.residuals(epochs, without, winds);
+        let a = q
+            .residuals(epochs, with, winds)
+            .iter()
+            .zip(&r0)
+            .map(|(x, y)| x - y)
+            .collect();
+        let w = q.wind_columns(epochs, without, winds, &r0);
+        Self {
+            q,
+            epochs,
+            winds,
+            r0,
+            a,
+            w,
         }
     }
-    profiled_correlation(&seg)
+
+    /// The correlation of this signature with that of the effect that makes `with` from the
+    /// same model without it, the segment winds profiled out. `None`: a signature is zero or
+    /// a wind cannot be profiled.
+    pub(super) fn correlation(&self, with: &Effects) -> Option<f64> {
+        let rb = self.q.residuals(self.epochs, with, self.winds);
+        let mut seg = vec![Terms::default(); self.winds.len()];
+        for (row, &k) in self.epochs.iter().enumerate() {
+            let t = &mut seg[self.q.data.epochs[k].seg];
+            for i in row * NCH..(row + 1) * NCH {
+                t.add(self.a[i], rb[i] - self.r0[i], &self.w[i]);
+            }
+        }
+        profiled_correlation(&seg)
+    }
 }
 
-/// The correlation of two signatures from their per-segment products, each segment's wind
-/// profiled out (with the fit's priors).
-fn profiled_correlation(seg: &[Products]) -> Option<f64> {
-    let lambda = Matrix3::from_diagonal(&Vector3::new(1.0 / 400.0, 1.0 / 400.0, 1.0 / 4.0));
+/// The correlation of two signatures (`r` and `j` of the terms) from their per-segment
+/// terms, each segment's wind profiled out (with the fit's priors, centred on no change).
+fn profiled_correlation(seg: &[Terms]) -> Option<f64> {
+    let lambda = Matrix3::from_diagonal(&wind_prior_precision());
     let (mut ab, mut aa, mut bb) = (0.0, 0.0, 0.0);
-    for p in seg {
-        let a_inv = (p.ww + lambda).try_inverse()?;
-        ab += p.ab - p.wa.dot(&(a_inv * p.wb));
-        aa += p.aa - p.wa.dot(&(a_inv * p.wa));
-        bb += p.bb - p.wb.dot(&(a_inv * p.wb));
+    for t in seg {
+        let a_inv = (t.ww + lambda).try_inverse()?;
+        let (s_aa, s_ab, s_bb) = profiled(t, t, &a_inv);
+        aa += s_aa;
+        ab += s_ab;
+        bb += s_bb;
     }
     (aa > 0.0 && bb > 0.0).then(|| ab / (aa * bb).sqrt())
 }
@@ -108,8 +111,8 @@ mod tests {
             ((seed >> 11) as f64 / (1u64 << 53) as f64) - 0.5
         };
         let (nseg, per) = (3, 15);
-        let lambda: [f64; 3] = [1.0 / 400.0, 1.0 / 400.0, 1.0 / 4.0];
-        let mut seg = vec![Products::default(); nseg];
+        let lambda = wind_prior_precision();
+        let mut seg = vec![Terms::default(); nseg];
         // (segment, a, b, wind columns) per observation
         let mut obs = Vec::new();
         for s in 0..nseg {
@@ -117,13 +120,7 @@ mod tests {
                 let w = Vector3::new(rnd(), rnd(), rnd());
                 let a = rnd() + 0.5 * w.x;
                 let b = 0.7 * a + 0.3 * rnd() - 0.4 * w.y;
-                let p = &mut seg[s];
-                p.ab += a * b;
-                p.aa += a * a;
-                p.bb += b * b;
-                p.wa += w * a;
-                p.wb += w * b;
-                p.ww += w * w.transpose();
+                seg[s].add(a, b, &w);
                 obs.push((s, a, b, w));
             }
         }

@@ -51,6 +51,15 @@ impl Fit {
     }
 }
 
+/// The standard deviations of the weak priors on a segment's wind (north, east, down),
+/// m/s: they keep the winds bounded where a segment cannot tell them apart.
+pub(super) const WIND_PRIOR_SD: [f64; 3] = [20.0, 20.0, 2.0];
+
+/// The wind priors' precision, `1 / WIND_PRIOR_SD^2` per axis.
+pub(super) fn wind_prior_precision() -> Vector3<f64> {
+    Vector3::from(WIND_PRIOR_SD.map(|sd| 1.0 / (sd * sd)))
+}
+
 /// The relative decrease of the cost below which a fit has converged: its effect on the
 /// selection (the BIC's log ratio times about a thousand effective samples) is 1e-4.
 const LM_TOL: f64 = 1e-7;
@@ -197,6 +206,32 @@ impl Problem<'_> {
         out
     }
 
+    /// The derivatives of the weighted residuals `r0` (of the epochs with the effects `e`
+    /// at the winds `winds`) with respect to the wind of their epoch's segment, per epoch
+    /// and channel, by forward differences (every segment's wind moved at once: an epoch
+    /// depends on its own segment's alone).
+    pub(super) fn wind_columns(
+        &self,
+        epochs: &[usize],
+        e: &Effects,
+        winds: &[Vector3<f64>],
+        r0: &[f64],
+    ) -> Vec<Vector3<f64>> {
+        const H: f64 = 0.01;
+        let rw: Vec<Vec<f64>> = (0..3)
+            .map(|axis| {
+                let mut w = winds.to_vec();
+                for x in w.iter_mut() {
+                    x[axis] += H;
+                }
+                self.residuals(epochs, e, &w)
+            })
+            .collect();
+        (0..r0.len())
+            .map(|i| Vector3::new(rw[0][i] - r0[i], rw[1][i] - r0[i], rw[2][i] - r0[i]) / H)
+            .collect()
+    }
+
     /// Levenberg-Marquardt on the effect values (`fit_ids`, starting at `start`; `fixed`
     /// effects held) and the winds of the segments in `segs`.
     pub(super) fn fit(
@@ -227,7 +262,8 @@ impl Problem<'_> {
             seg_list
                 .iter()
                 .map(|&s| {
-                    (w[s].x / 20.0).powi(2) + (w[s].y / 20.0).powi(2) + (w[s].z / 2.0).powi(2)
+                    let sd = WIND_PRIOR_SD;
+                    (w[s].x / sd[0]).powi(2) + (w[s].y / sd[1]).powi(2) + (w[s].z / sd[2]).powi(2)
                 })
                 .sum()
         };
@@ -292,7 +328,7 @@ impl Problem<'_> {
             // priors' gradient and curvature
             for (q, &s) in seg_list.iter().enumerate() {
                 for axis in 0..3 {
-                    let sd = if axis == 2 { 2.0 } else { 20.0 };
+                    let sd = WIND_PRIOR_SD[axis];
                     let col = np + 3 * q + axis;
                     jtj[(col, col)] += 1.0 / (sd * sd);
                     g[col] += winds[s][axis] / (sd * sd);

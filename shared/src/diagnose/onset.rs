@@ -61,16 +61,17 @@ impl OnsetScan {
     }
 }
 
-/// One epoch's linear terms: the residual's square `rr`, its products with the effect's
-/// column `rj` and `jj`, and with the wind columns.
+/// One epoch's (or a segment's) linear terms: the residual's square `rr`, its products
+/// with the effect's column `rj` and `jj`, and with the wind columns (also the products of
+/// two signatures, `r` and `j`, in `confound`).
 #[derive(Debug, Clone, Copy, Default)]
-struct Terms {
+pub(super) struct Terms {
     rr: f64,
     rj: f64,
     jj: f64,
     wr: Vector3<f64>,
     wj: Vector3<f64>,
-    ww: nalgebra::Matrix3<f64>,
+    pub(super) ww: nalgebra::Matrix3<f64>,
 }
 
 impl std::ops::AddAssign for Terms {
@@ -93,26 +94,14 @@ fn epoch_terms(
     with: &Effects,
     winds: &[Vector3<f64>],
 ) -> Vec<Terms> {
-    const H: f64 = 0.01;
     let r0 = q.residuals(epochs, without, winds);
     let r1 = q.residuals(epochs, with, winds);
-    let rw: Vec<Vec<f64>> = (0..3)
-        .map(|axis| {
-            let mut w = winds.to_vec();
-            for x in w.iter_mut() {
-                x[axis] += H;
-            }
-            q.residuals(epochs, without, &w)
-        })
-        .collect();
+    let w = q.wind_columns(epochs, without, winds, &r0);
     (0..epochs.len())
         .map(|row| {
             let mut t = Terms::default();
-            for c in 0..NCH {
-                let i = row * NCH + c;
-                let r = r0[i];
-                let w = Vector3::new(rw[0][i] - r, rw[1][i] - r, rw[2][i] - r) / H;
-                t.add(r, r1[i] - r, &w);
+            for i in row * NCH..(row + 1) * NCH {
+                t.add(r0[i], r1[i] - r0[i], &w[i]);
             }
             t
         })
@@ -122,7 +111,7 @@ fn epoch_terms(
 impl Terms {
     /// Adds one channel's residual `r`, effect column `j` and wind columns `w` (skipped
     /// where any is not available).
-    fn add(&mut self, r: f64, j: f64, w: &Vector3<f64>) {
+    pub(super) fn add(&mut self, r: f64, j: f64, w: &Vector3<f64>) {
         if !(r.is_finite() && j.is_finite() && w.iter().all(|x| x.is_finite())) {
             return;
         }
@@ -138,7 +127,7 @@ impl Terms {
 /// A segment's wind profiled out: its contributions to the cost's constant, linear and
 /// quadratic terms in the amplitude, given the masked sums `m` and the segment's full
 /// sums `full` (the wind terms that do not depend on the mask).
-fn profiled(full: &Terms, m: &Terms, a_inv: &nalgebra::Matrix3<f64>) -> (f64, f64, f64) {
+pub(super) fn profiled(full: &Terms, m: &Terms, a_inv: &nalgebra::Matrix3<f64>) -> (f64, f64, f64) {
     let s0 = full.rr - full.wr.dot(&(a_inv * full.wr));
     let n = m.rj - full.wr.dot(&(a_inv * m.wj));
     let d = m.jj - m.wj.dot(&(a_inv * m.wj));
@@ -208,7 +197,7 @@ fn step_costs(
     }
     let mut a_inv = vec![nalgebra::Matrix3::zeros(); nseg];
     for (s, f) in full.iter_mut().enumerate() {
-        let lambda = Vector3::new(1.0 / 400.0, 1.0 / 400.0, 1.0 / 4.0);
+        let lambda = wind_prior_precision();
         f.rr += winds[s].component_mul(&lambda).dot(&winds[s]);
         f.wr += winds[s].component_mul(&lambda);
         f.ww += nalgebra::Matrix3::from_diagonal(&lambda);
@@ -293,7 +282,7 @@ mod tests {
             })
             .collect();
         let (cost, amp) = step_costs(&terms, &segs, &winds).expect("profiled");
-        let lambda: [f64; 3] = [1.0 / 400.0, 1.0 / 400.0, 1.0 / 4.0];
+        let lambda = wind_prior_precision();
         for onset in 0..nseg * per {
             // unknowns: the amplitude, then 3 wind increments per segment
             let nx = 1 + 3 * nseg;

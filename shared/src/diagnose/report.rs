@@ -195,6 +195,13 @@ pub(super) fn condition_range(
     let cond = |id| crate::catalog::effect(id).and_then(|e| e.telltale.condition);
     let name = cond(named).or_else(|| cond(rival))?;
     let get = CONDITIONS.iter().find(|c| c.0 == name)?.1;
+    let q = quantiles(s, get)?;
+    Some((name.to_string(), q(0.05), q(0.95)))
+}
+
+/// The quantiles of a flight condition over the epochs where it is available (`None`:
+/// fewer than 20).
+fn quantiles(s: &ResidualSeries, get: Getter) -> Option<impl Fn(f64) -> f64> {
     let mut v: Vec<f64> = s
         .condition
         .iter()
@@ -205,25 +212,16 @@ pub(super) fn condition_range(
         return None;
     }
     v.sort_by(f64::total_cmp);
-    let q = |f: f64| v[((v.len() - 1) as f64 * f) as usize];
-    Some((name.to_string(), q(0.05), q(0.95)))
+    Some(move |f: f64| v[((v.len() - 1) as f64 * f) as usize])
 }
 
 pub(super) fn condition_bins(s: &ResidualSeries) -> Vec<ConditionBin> {
     let mut out = Vec::new();
     for (name, get) in CONDITIONS {
-        let mut vals: Vec<f64> = s
-            .condition
-            .iter()
-            .map(get)
-            .filter(|v| v.is_finite())
-            .collect();
-        if vals.len() < 20 {
+        let Some(q) = quantiles(s, get) else {
             continue;
-        }
-        vals.sort_by(f64::total_cmp);
+        };
         // quartile bins
-        let q = |f: f64| vals[((vals.len() - 1) as f64 * f) as usize];
         let edges = [q(0.0), q(0.25), q(0.5), q(0.75), q(1.0)];
         for b in 0..4 {
             let (lo, hi) = (edges[b], edges[b + 1]);

@@ -273,7 +273,7 @@ impl Selection<'_, '_> {
     /// The round's other candidates of the winner's problem that are clear on their own
     /// (the BIC and sigma tests of a passing candidate), whose BIC the winner's leads by
     /// less than [`RIVAL_BIC_LEAD`] and whose signature on this flight correlates with the
-    /// winner's by at least [`RIVAL_CORRELATION`] in magnitude ([`signature_correlation`],
+    /// winner's by at least [`RIVAL_CORRELATION`] in magnitude ([`Signature::correlation`],
     /// from the model before the round, `selected`).
     fn rivals(
         &self,
@@ -288,9 +288,8 @@ impl Selection<'_, '_> {
         let Some(w) = this(winner.id) else {
             return Vec::new();
         };
-        let with_w = effects_of(&without, &[*winner], &[w.value]);
-        let (epochs, winds) = (&self.split.all_epochs, &self.current_all.winds);
-        self.cands
+        let clear: Vec<_> = self
+            .cands
             .iter()
             .filter(|c| c.id != winner.id && c.gnss_only == winner.gnss_only)
             .filter_map(|c| this(c.id).map(|r| (c, r)))
@@ -300,9 +299,18 @@ impl Selection<'_, '_> {
                     && (r.value - c.nominal).abs() >= MIN_Z * r.sigma
                     && (r.value - c.nominal).abs() >= c.min_effect
             })
+            .collect();
+        if clear.is_empty() {
+            return Vec::new();
+        }
+        let with_w = effects_of(&without, &[*winner], &[w.value]);
+        let (epochs, winds) = (&self.split.all_epochs, &self.current_all.winds);
+        let named = Signature::new(q, epochs, &without, &with_w, winds);
+        clear
+            .into_iter()
             .filter_map(|(c, r)| {
                 let with_r = effects_of(&without, &[*c], &[r.value]);
-                let corr = signature_correlation(q, epochs, &without, &with_w, &with_r, winds)?;
+                let corr = named.correlation(&with_r)?;
                 (corr.abs() >= RIVAL_CORRELATION).then(|| Rival {
                     id: r.id.clone(),
                     value: r.value,
