@@ -17,8 +17,13 @@ pub struct DiagnoseArgs {
     #[arg(long)]
     pub log: PathBuf,
     /// Aircraft model: built-in name or file (default: the log's `aircraft` metadata).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "reference_log")]
     pub aircraft: Option<String>,
+    /// A reference flight of the same airframe (ideally manoeuvres in calm air): a model of
+    /// its forces is identified from it (`ground identify`), written into `--out` and used
+    /// as the aircraft model.
+    #[arg(long)]
+    pub reference_log: Option<PathBuf>,
     /// Output folder: corrected model, report, plots, JSON.
     #[arg(long, default_value = "diagnosis")]
     pub out: PathBuf,
@@ -51,6 +56,8 @@ pub struct Report {
     pub model_out: Option<PathBuf>,
     /// Aircraft the model started from.
     pub aircraft: Option<String>,
+    /// The model identified from `--reference-log` (None: not given).
+    pub reference: Option<crate::identify_cmd::IdentifyReport>,
     /// The estimators' accuracy against the log's truth with the nominal and with the
     /// corrected model (None: no truth in the log, no aircraft model or nothing found).
     pub accuracy: Option<AccuracyReport>,
@@ -135,14 +142,35 @@ pub fn run_diagnose(args: &DiagnoseArgs) -> anyhow::Result<Report> {
     let meta = reader.metadata().clone();
     // a file needs --aircraft: the log's metadata may name a built-in aircraft only (a
     // log must not make the tool read a file of its choosing)
-    let aircraft = match (&args.aircraft, &meta.aircraft) {
-        (Some(n), _) => Some(Aircraft::load(n).with_context(|| format!("aircraft '{n}'"))?),
-        (None, Some(n)) => Some(Aircraft::builtin(n).with_context(|| {
-            format!("the log's aircraft '{n}' is not a built-in one: give its file with --aircraft")
-        })?),
-        (None, None) => None,
+    let (aircraft, reference) = match (&args.aircraft, &args.reference_log, &meta.aircraft) {
+        (Some(n), _, _) => (
+            Some(Aircraft::load(n).with_context(|| format!("aircraft '{n}'"))?),
+            None,
+        ),
+        (None, Some(r), _) => {
+            let file = args.out.join("identified.toml");
+            let (report, ac) = crate::identify_cmd::identify_to_file(
+                r,
+                &file,
+                args.segment_s,
+                args.surface_throws,
+            )?;
+            (Some(ac), Some(report))
+        }
+        (None, None, Some(n)) => (
+            Some(Aircraft::builtin(n).with_context(|| {
+                format!(
+                    "the log's aircraft '{n}' is not a built-in one: give its file with --aircraft"
+                )
+            })?),
+            None,
+        ),
+        (None, None, None) => (None, None),
     };
-    let name = args.aircraft.clone().or_else(|| meta.aircraft.clone());
+    let name = match &reference {
+        Some(r) => Some(r.model_out.display().to_string()),
+        None => args.aircraft.clone().or_else(|| meta.aircraft.clone()),
+    };
     let bar = indicatif::ProgressBar::new_spinner();
     bar.set_message(format!("reading {}", args.log.display()));
     let mut rows = Vec::new();
@@ -240,6 +268,7 @@ pub fn run_diagnose(args: &DiagnoseArgs) -> anyhow::Result<Report> {
         diagnosis: d,
         model_out: model_out.map(|m| m.0),
         aircraft: name,
+        reference,
         accuracy,
     };
     std::fs::write(
@@ -329,6 +358,14 @@ fn fmt_map(m: &std::collections::BTreeMap<String, f64>) -> String {
 pub fn format_table(r: &Report) -> String {
     let d = &r.diagnosis;
     let mut s = String::new();
+    if let Some(id) = &r.reference {
+        let _ = writeln!(
+            s,
+            "model identified from the reference flight {}: {}",
+            id.log.display(),
+            id.model_out.display()
+        );
+    }
     let _ = writeln!(s, "residual RMS per channel (before -> after):");
     for ch in CHANNELS {
         if let Some(b) = d.residual_rms_before.get(ch) {
@@ -404,6 +441,13 @@ fn markdown(r: &Report, log: &Path) -> String {
         "Model: {}. Winds fitted per segment; effects fitted on the even segments and judged on the odd (held-out) ones.\n",
         r.aircraft.as_deref().unwrap_or("none (sensor effects only)")
     );
+    if let Some(id) = &r.reference {
+        let _ = writeln!(
+            s,
+            "The model's forces were identified from the reference flight `{}` (`ground identify`); the diagnosis names what differs between the two flights.\n",
+            id.log.display()
+        );
+    }
     let _ = writeln!(s, "## Effects found\n");
     if d.effects.is_empty() {
         let _ = writeln!(

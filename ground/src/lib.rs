@@ -11,6 +11,7 @@ pub use onboard::node::zenoh_config;
 
 pub mod diagnose_cmd;
 pub mod eval_cmd;
+pub mod identify_cmd;
 pub mod plot;
 pub mod record;
 pub mod secure;

@@ -38,6 +38,9 @@ enum Command {
     /// Find where the model and a measured flight disagree, name the missing effect, write
     /// the corrected model.
     Diagnose(ground::diagnose_cmd::DiagnoseArgs),
+    /// Identify a baseline aircraft model (its forces) from a reference flight and write it
+    /// as an aircraft file, against which later flights are diagnosed.
+    Identify(ground::identify_cmd::IdentifyArgs),
     /// Run the cross-checking ground station and its HTTP/JSON API.
     Serve(ground::ServeArgs),
     /// One process, no external server: simulated vehicles, onboard pipelines, the station
@@ -128,6 +131,15 @@ fn main() -> anyhow::Result<()> {
                 ground::eval_cmd::Format::Table => {
                     print!("{}", ground::diagnose_cmd::format_table(&r));
                     println!("report: {}", args.out.join("report.md").display());
+                }
+                ground::eval_cmd::Format::Json => println!("{}", serde_json::to_string_pretty(&r)?),
+            }
+        }
+        Command::Identify(args) => {
+            let r = ground::identify_cmd::run_identify(&args)?;
+            match args.format {
+                ground::eval_cmd::Format::Table => {
+                    print!("{}", ground::identify_cmd::format_table(&r))
                 }
                 ground::eval_cmd::Format::Json => println!("{}", serde_json::to_string_pretty(&r)?),
             }

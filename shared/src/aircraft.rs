@@ -217,6 +217,17 @@ pub enum Propulsion {
         #[allow(missing_docs)]
         c_t0: f64,
     },
+    /// A thrust fitted to a flight (`ground identify`): `T = dt (t_1 + t_2 dt + t_v Va)`,
+    /// zero at zero throttle, linear in its coefficients; no torque (the flight's forces
+    /// alone cannot tell it).
+    ThrottlePolynomial {
+        /// Thrust per unit throttle, N.
+        t_throttle_n: f64,
+        /// Thrust per unit throttle squared, N.
+        t_throttle2_n: f64,
+        /// Thrust per unit throttle and m/s of airspeed, N s/m.
+        t_throttle_airspeed_ns_per_m: f64,
+    },
 }
 
 /// Control surface limits, rad.

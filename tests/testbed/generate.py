@@ -91,6 +91,15 @@ FLIGHTS = {
                            bank=-29),
     "heldout_manoeuvres": dict(kind="manoeuvres", dur=DUR, wind=(6.5, 300), turb=10, scale=1.0,
                                k=7),
+    # an identification flight: the manoeuvres in calm air (where a flight-test engineer flies
+    # one), the reference of `ground identify` and `ground diagnose --reference-log`
+    # (`--set sysid`, written to flights_sysid/: the 16 flights above are issue 13's set)
+    "sysid_calm": dict(kind="manoeuvres", dur=DUR, wind=(4.0, 250), turb=0, scale=1.0, k=8,
+                       set="sysid"),
+    # a hidden mass change: the Rascal's 1.5 lb tank emptied (-10.3 % of the mass), the log's
+    # metadata still giving the mass with it full (`truth_mass_kg` has the flown one)
+    "light": dict(kind="manoeuvres", dur=DUR, wind=(5.5, 60), turb=8, scale=1.0, k=9,
+                  tank_lbs=0.0, airframes=("rascal",), set="sysid"),
 }
 
 
@@ -147,6 +156,9 @@ def fly(aircraft_dir, af, flight, seed):
     psi0 = wrap(math.radians(from_deg + af["wind_offset"] + 90))  # start crosswind
     h0 = 120.0
     plane.start(seed, h0, af["cruise"], psi0, af["alpha0"])
+    nominal_mass_kg = plane.geometry()["mass_kg"]
+    if "tank_lbs" in flight:
+        plane.set("propulsion/tank/contents-lbs", flight["tank_lbs"])
     ap = Autopilot(af.get("gains", GAINS), dict(elevator=af.get("trim_elevator", -0.27),
                                                 theta=af["alpha0"],
                                                 throttle=af.get("trim_throttle", 0.2)))
@@ -165,7 +177,10 @@ def fly(aircraft_dir, af, flight, seed):
     truth = {key: np.array([r[key] for r in rows]) for key in rows[0]}
     truth["t"] = np.arange(n_log) * dt
     truth["alt"] = truth.pop("alt_agl")
-    return truth, plane.geometry(), check.result()
+    geom = plane.geometry()
+    truth["mass_kg"] = geom["mass_kg"]
+    geom["mass_kg"] = nominal_mass_kg  # what the log's metadata says
+    return truth, geom, check.result()
 
 
 class SimRateCheck:
@@ -201,6 +216,8 @@ def metadata(af, name, flight, seed, geom, truth, biases):
         SENSORS["acc_white"], SENSORS["gyro_white"], SENSORS["gnss_hz"], SENSORS["pitot_hz"],
         SENSORS["pitot_dp_white"])
     m["truth_pitot_scale"] = f"{flight['scale']}"
+    if "tank_lbs" in flight:
+        m["truth_mass_kg"] = f"{truth['mass_kg']:.6g}"
     speed, from_deg = flight["wind"]
     m["truth_wind_steady"] = f"{speed} m/s from {(from_deg + af['wind_offset']) % 360:.0f} deg"
     m["truth_acc_bias_mps2"] = " ".join(f"{b:.4f}" for b in biases["acc_bias"])
@@ -236,13 +253,16 @@ def main():
     ap.add_argument("--aircraft-dir", required=True)
     ap.add_argument("--out", required=True)
     ap.add_argument("--only", help="comma-separated flight names (e.g. rascal_calm)")
+    ap.add_argument("--set", default="testbed", choices=("testbed", "sysid"),
+                    help="testbed: the 16 flights of flights/; sysid: those of flights_sysid/")
     args = ap.parse_args()
     os.makedirs(args.out, exist_ok=True)
     only = set(args.only.split(",")) if args.only else None
     for ac, af in AIRFRAMES.items():
         for fname, flight in FLIGHTS.items():
             name = f"{ac}_{fname}"
-            if only and name not in only:
+            if (only and name not in only) or ac not in flight.get("airframes", (ac,)) \
+                    or flight.get("set", "testbed") != args.set:
                 continue
             seed = af["seed"] + 17 * flight["k"]
             truth, geom, check = fly(args.aircraft_dir, af, flight, seed)

@@ -733,6 +733,7 @@ fn ground_diagnose_writes_the_corrected_model_and_the_estimators_improve() {
     let args = ground::diagnose_cmd::DiagnoseArgs {
         log: log.clone(),
         aircraft: None,
+        reference_log: None,
         out: out.clone(),
         format: ground::eval_cmd::Format::Json,
         max_effects: 3,

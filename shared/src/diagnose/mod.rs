@@ -108,6 +108,7 @@
 //! | `solver` | scalar root finding for the angle of attack, attached and past the stall |
 //! | `fit` | the weighted least-squares fit of candidate values, the conditions binned |
 //! | `select` | [`diagnose`]: which effects the flight supports, round by round |
+//! | `identify` | a baseline aircraft model identified from a reference flight ([`identify`]) |
 //! | `onset` | whether an effect starts during the flight: the change-point scan |
 //! | `confound` | how alike two effects' signatures are on a flight (rivals) |
 //! | `report` | what it reports ([`Diagnosis`], [`FoundEffect`], [`CandidateResult`], segments, bins) |
@@ -178,6 +179,12 @@ pub enum DiagnoseError {
         /// What is missing.
         what: String,
     },
+    /// A value that cannot be right.
+    #[error("the log's {what}")]
+    Invalid {
+        /// What is wrong.
+        what: String,
+    },
     /// A candidate that does not exist.
     #[error("unknown candidate effect '{0}'")]
     UnknownCandidate(String),
@@ -209,6 +216,7 @@ mod confound;
 mod corrections;
 mod dataset;
 mod fit;
+mod identify;
 mod onset;
 mod report;
 mod select;
@@ -219,6 +227,7 @@ pub use confound::*;
 pub use corrections::*;
 pub use dataset::*;
 pub use fit::*;
+pub use identify::*;
 use onset::*;
 pub use report::*;
 pub use select::*;

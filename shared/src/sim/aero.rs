@@ -141,6 +141,15 @@ pub fn propulsion(ac: &Aircraft, rho: f64, va_mps: f64, throttle: f64) -> (f64, 
             // McLain 2012 sign; some ports add +Q).
             (t, -q, Some(omega))
         }
+        Propulsion::ThrottlePolynomial {
+            t_throttle_n,
+            t_throttle2_n,
+            t_throttle_airspeed_ns_per_m,
+        } => {
+            let t = throttle
+                * (t_throttle_n + t_throttle2_n * throttle + t_throttle_airspeed_ns_per_m * va_mps);
+            (t, 0.0, None)
+        }
     }
 }
 

@@ -1,0 +1,187 @@
+//! The Levenberg-Marquardt fit of the coefficients and the segments' winds.
+
+use super::*;
+
+/// The fit of the coefficients and the segments' winds.
+pub(super) struct Lm<'a> {
+    pub(super) data: &'a Dataset,
+    pub(super) tpl: &'a Aircraft,
+    pub(super) epochs: Vec<usize>,
+    pub(super) weights: [f64; NCH],
+    pub(super) prior: Vec<(f64, f64)>,
+}
+
+impl Lm<'_> {
+    pub(super) fn evaluate(
+        &self,
+        th: &[f64],
+        winds: &[Vector3<f64>],
+    ) -> Vec<([f64; NCH], Condition)> {
+        let ac = with_params(self.tpl, th);
+        problem(self.data, Some(&ac), self.weights).evaluate(
+            &self.epochs,
+            &Effects::default(),
+            winds,
+        )
+    }
+
+    pub(super) fn rms(&self, th: &[f64], winds: &[Vector3<f64>]) -> [Option<f64>; NCH] {
+        let res: Vec<(usize, [f64; NCH])> = self
+            .epochs
+            .iter()
+            .zip(self.evaluate(th, winds))
+            .map(|(&k, (r, _))| (self.data.epochs[k].seg, r))
+            .collect();
+        smoothed_rms(&res)
+    }
+
+    /// Weighted residuals, then the priors' (coefficients, winds).
+    fn residuals(&self, th: &[f64], winds: &[Vector3<f64>]) -> Vec<f64> {
+        let ac = with_params(self.tpl, th);
+        let mut r = problem(self.data, Some(&ac), self.weights).residuals(
+            &self.epochs,
+            &Effects::default(),
+            winds,
+        );
+        r.extend(
+            th.iter()
+                .zip(&self.prior)
+                .map(|(t, (mu, sd))| (t - mu) / sd),
+        );
+        for w in winds {
+            r.extend((0..3).map(|a| w[a] / ID_WIND_PRIOR_SD[a]));
+        }
+        r
+    }
+
+    /// Levenberg-Marquardt from `th0`, `w0`: the coefficients, the winds and the
+    /// coefficients' formal standard deviations.
+    pub(super) fn fit(
+        &self,
+        th0: &[f64],
+        w0: &[Vector3<f64>],
+    ) -> (Vec<f64>, Vec<Vector3<f64>>, Vec<f64>) {
+        let nw = 3 * w0.len();
+        let r_start = self.residuals(th0, w0);
+        // a residual the model could not produce at the start is left out; one it cannot
+        // produce later keeps its start value (the fit cannot win by losing data)
+        let cost = |th: &[f64], w: &[Vector3<f64>]| -> (Vec<f64>, f64) {
+            let mut r = self.residuals(th, w);
+            for (x, x0) in r.iter_mut().zip(&r_start) {
+                if !x0.is_finite() {
+                    *x = 0.0;
+                } else if !x.is_finite() {
+                    *x = *x0;
+                }
+            }
+            let s = r.iter().map(|x| x * x).sum();
+            (r, s)
+        };
+        let (mut th, mut w) = (th0.to_vec(), w0.to_vec());
+        let (mut r, mut sse) = cost(&th, &w);
+        let mut lambda = 1e-3;
+        let mut jtj = DMatrix::<f64>::zeros(NP + nw, NP + nw);
+        for _ in 0..40 {
+            let mut cols: Vec<Vec<f64>> = Vec::with_capacity(NP + 3);
+            for (i, p) in PARAMS.iter().enumerate() {
+                // forward differences, backward at the upper bound
+                let h = if th[i] + p.step > p.range.1 {
+                    -p.step
+                } else {
+                    p.step
+                };
+                let mut t = th.clone();
+                t[i] += h;
+                let (rp, _) = cost(&t, &w);
+                cols.push(rp.iter().zip(&r).map(|(a, b)| (a - b) / h).collect());
+            }
+            // every segment's wind moved at once: an epoch depends on its own segment's
+            let h = 0.01;
+            let wind_cols: Vec<Vec<f64>> = (0..3)
+                .map(|axis| {
+                    let mut wp = w.clone();
+                    wp.iter_mut().for_each(|x| x[axis] += h);
+                    let (rp, _) = cost(&th, &wp);
+                    rp.iter().zip(&r).map(|(a, b)| (a - b) / h).collect()
+                })
+                .collect();
+            let j = self.jacobian(&cols, &wind_cols, w.len(), r.len());
+            jtj = j.transpose() * &j;
+            let g = j.transpose() * DVector::from_vec(r.clone());
+            let mut improved = false;
+            for _attempt in 0..8 {
+                let mut a = jtj.clone();
+                for d in 0..NP + nw {
+                    a[(d, d)] += lambda * (jtj[(d, d)] + 1e-12);
+                }
+                let Some(chol) = a.cholesky() else {
+                    lambda *= 10.0;
+                    continue;
+                };
+                let step = chol.solve(&(-&g));
+                let t2: Vec<f64> = (0..NP)
+                    .map(|i| (th[i] + step[i]).clamp(PARAMS[i].range.0, PARAMS[i].range.1))
+                    .collect();
+                let mut w2 = w.clone();
+                for (s, x) in w2.iter_mut().enumerate() {
+                    for axis in 0..3 {
+                        x[axis] += step[NP + 3 * s + axis];
+                    }
+                }
+                let (r2, s2) = cost(&t2, &w2);
+                if s2 < sse {
+                    improved = (sse - s2) / sse.max(1e-300) > 1e-7;
+                    (th, w, r, sse) = (t2, w2, r2, s2);
+                    lambda = (lambda / 3.0).max(1e-9);
+                    break;
+                }
+                lambda *= 10.0;
+            }
+            if !improved {
+                break;
+            }
+        }
+        let n = r_start
+            .iter()
+            .filter(|x| x.is_finite() && **x != 0.0)
+            .count();
+        let scale = sse / (n as f64 - (NP + nw) as f64).max(1.0);
+        let sigmas = match jtj.try_inverse() {
+            Some(inv) => (0..NP)
+                .map(|c| (inv[(c, c)].max(0.0) * scale).sqrt())
+                .collect(),
+            None => vec![f64::INFINITY; NP],
+        };
+        (th, w, sigmas)
+    }
+
+    /// The Jacobian from the coefficients' columns and the wind columns (all segments'
+    /// winds moved at once: each row goes to its epoch's segment).
+    fn jacobian(
+        &self,
+        cols: &[Vec<f64>],
+        wind_cols: &[Vec<f64>],
+        nseg: usize,
+        n: usize,
+    ) -> DMatrix<f64> {
+        let mut j = DMatrix::<f64>::zeros(n, NP + 3 * nseg);
+        for (c, col) in cols.iter().enumerate() {
+            for (i, x) in col.iter().enumerate() {
+                j[(i, c)] = *x;
+            }
+        }
+        let n_data = self.epochs.len() * NCH;
+        for (axis, col) in wind_cols.iter().enumerate() {
+            for (i, x) in col.iter().enumerate().take(n_data) {
+                let seg = self.data.epochs[self.epochs[i / NCH]].seg;
+                j[(i, NP + 3 * seg + axis)] = *x;
+            }
+            // the wind priors' rows: one per segment and axis
+            for s in 0..nseg {
+                let i = n_data + NP + 3 * s + axis;
+                j[(i, NP + 3 * s + axis)] = 1.0 / ID_WIND_PRIOR_SD[axis];
+            }
+        }
+        j
+    }
+}
