@@ -148,13 +148,25 @@ pub fn run_diagnose(args: &DiagnoseArgs) -> anyhow::Result<Report> {
             None,
         ),
         (None, Some(r), _) => {
+            // (replacing an earlier run's)
             let file = args.out.join("identified.toml");
-            let (report, ac) = crate::identify_cmd::identify_to_file(
+            let (mut report, ac) = crate::identify_cmd::identify_to_file(
                 r,
                 &file,
                 args.segment_s,
                 args.surface_throws,
             )?;
+            // the model keeps the reference's mass: a different one in this log's metadata
+            // is said (a real difference shows as a mass scale)
+            if let Some(m) = meta
+                .mass_kg
+                .filter(|m| (m / ac.mass.mass_kg - 1.0).abs() > 0.005)
+            {
+                report.notes.push(format!(
+                    "this log's metadata gives {m} kg, the reference's {} kg: the model keeps the reference's",
+                    ac.mass.mass_kg
+                ));
+            }
             (Some(ac), Some(report))
         }
         (None, None, Some(n)) => (

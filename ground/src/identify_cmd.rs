@@ -88,13 +88,15 @@ pub fn identify_to_file(
     let source = format!("identified by ground identify from {}", log.display());
     let id: Identified = identify(&rows, &airframe, segment_s, &source)
         .with_context(|| format!("identifying a model from {}", log.display()))?;
+    // the file as a later diagnosis reads it, checked before it is written (read back by
+    // its text: a path is never taken for a built-in name)
+    let text = id.aircraft.to_toml();
+    let again = Aircraft::from_toml(&text, &out.display().to_string())
+        .with_context(|| format!("the model identified from {}", log.display()))?;
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
-    std::fs::write(out, id.aircraft.to_toml())
-        .with_context(|| format!("writing {}", out.display()))?;
-    // read back: the file written is the model a later diagnosis loads
-    let again = Aircraft::load(&out.to_string_lossy())?;
+    std::fs::write(out, &text).with_context(|| format!("writing {}", out.display()))?;
     let rms = |r: &[Option<f64>]| {
         CHANNELS
             .iter()

@@ -364,6 +364,12 @@ impl Aircraft {
         }
         self.correction_effects()
             .map_err(|e| format!("corrections: {e}"))?;
+        // every number finite (TOML has nan and inf; a file a tool wrote from a failed fit
+        // could carry them)
+        let value = toml::Value::try_from(self).map_err(|e| e.to_string())?;
+        if let Some(key) = non_finite(&value, "") {
+            return Err(format!("{key} must be a finite number"));
+        }
         let m = &self.mass;
         let g = &self.geometry;
         let positive = [
@@ -407,6 +413,26 @@ impl Aircraft {
     /// K = rho S / (2 m) of seed 000 eq. (12), 1/m.
     pub fn lift_k_per_m(&self) -> f64 {
         self.environment.rho_kgm3 * self.geometry.wing_area_m2 / (2.0 * self.mass.mass_kg)
+    }
+}
+
+/// The first key (dotted) under `v` whose number is not finite.
+fn non_finite(v: &toml::Value, at: &str) -> Option<String> {
+    match v {
+        toml::Value::Float(x) if !x.is_finite() => Some(at.to_string()),
+        toml::Value::Table(t) => t.iter().find_map(|(k, x)| {
+            let key = if at.is_empty() {
+                k.clone()
+            } else {
+                format!("{at}.{k}")
+            };
+            non_finite(x, &key)
+        }),
+        toml::Value::Array(a) => a
+            .iter()
+            .enumerate()
+            .find_map(|(i, x)| non_finite(x, &format!("{at}[{i}]"))),
+        _ => None,
     }
 }
 
@@ -462,6 +488,17 @@ mod tests {
             .replace("jxz_kgm2 = 0.01", "jxz_kgm2 = 0.9343");
         let err = Aircraft::from_toml(&bad, "x8-published").unwrap_err();
         assert!(err.to_string().contains("triangle"), "{err}");
+    }
+
+    #[test]
+    fn a_coefficient_that_is_not_a_finite_number_is_refused_by_name() {
+        for bad in ["nan", "inf", "-inf"] {
+            let text = builtin_text("aerosonde")
+                .unwrap_or_default()
+                .replace("c_l_q = 7.95", &format!("c_l_q = {bad}"));
+            let err = Aircraft::from_toml(&text, "t").unwrap_err();
+            assert!(err.to_string().contains("aero.c_l_q"), "{bad}: {err}");
+        }
     }
 
     #[test]

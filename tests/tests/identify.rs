@@ -152,11 +152,12 @@ fn a_hidden_mass_change_is_named_against_a_model_identified_from_another_flight(
         .unwrap();
     let truth = truth_mass / meta.mass_kg.unwrap();
     let named = diagnose_against("rascal_sysid_calm", log);
-    assert_eq!(named[0].0, "mass_scale", "{named:?}");
+    let first = named.first().expect("an effect named");
+    assert_eq!(first.0, "mass_scale", "{named:?}");
     assert!(
-        (named[0].1 - truth).abs() < 0.2 * (1.0 - truth),
+        (first.1 - truth).abs() < 0.2 * (1.0 - truth),
         "{} for {truth}",
-        named[0].1
+        first.1
     );
 }
 
@@ -164,12 +165,41 @@ fn a_hidden_mass_change_is_named_against_a_model_identified_from_another_flight(
 fn a_pitot_scale_is_named_first_against_the_identified_models_of_both_airframes() {
     // without a model both are named a pitot bias first (the scale a rival)
     let rascal = diagnose_against("rascal_sysid_calm", testbed_flight("rascal_pitot_high6"));
-    assert_eq!(rascal[0].0, "pitot_scale", "{rascal:?}");
-    assert!((rascal[0].1 - 1.06).abs() < 0.2 * 0.06, "{rascal:?}");
+    let first = rascal.first().expect("an effect named on the Rascal");
+    assert_eq!(first.0, "pitot_scale", "{rascal:?}");
+    assert!((first.1 - 1.06).abs() < 0.2 * 0.06, "{rascal:?}");
     let talon = diagnose_against("talon_sysid_calm", testbed_flight("talon_pitot_high6"));
-    assert_eq!(talon[0].0, "pitot_scale", "{talon:?}");
+    let first = talon.first().expect("an effect named on the Talon");
+    assert_eq!(first.0, "pitot_scale", "{talon:?}");
     // 1.044 for 1.06: 27 % short of the error, outside the 20 % (README)
-    assert!((talon[0].1 - 1.06).abs() < 0.3 * 0.06, "{talon:?}");
+    assert!((first.1 - 1.06).abs() < 0.3 * 0.06, "{talon:?}");
+}
+
+#[test]
+fn a_flight_without_controls_or_with_a_bad_density_identifies_nothing_and_says_why() {
+    let rows = FlightLogReader::open(sysid_flight("rascal_sysid_calm"))
+        .unwrap()
+        .collect::<Result<Vec<_>, _>>()
+        .unwrap();
+    let meta = FlightLogReader::open(sysid_flight("rascal_sysid_calm"))
+        .unwrap()
+        .metadata()
+        .clone();
+    let af = Airframe::from_metadata(&meta, None).unwrap();
+    let mut no_controls = rows.clone();
+    for r in &mut no_controls {
+        r.throttle = None;
+    }
+    let e = identify(&no_controls, &af, 30.0, "t").unwrap_err();
+    assert!(e.to_string().contains("control inputs"), "{e}");
+    let mut bad_rho = rows.clone();
+    for r in &mut bad_rho {
+        r.rho_kgm3 = Some(f64::NAN);
+    }
+    let e = identify(&bad_rho, &af, 30.0, "t").unwrap_err();
+    assert!(e.to_string().contains("air density"), "{e}");
+    let e = identify(&rows, &af, 0.0, "t").unwrap_err();
+    assert!(e.to_string().contains("wind segment"), "{e}");
 }
 
 #[test]
@@ -197,4 +227,12 @@ fn an_airframe_without_its_mass_or_with_an_impossible_one_is_refused_by_name() {
             "{bad}: {e}"
         );
     }
+    // a span and area no wing has
+    let m = Metadata {
+        mass_kg: Some(3.0),
+        wing_span_m: Some(0.2),
+        ..meta.clone()
+    };
+    let e = Airframe::from_metadata(&m, None).unwrap_err();
+    assert!(e.to_string().contains("aspect ratio"), "{e}");
 }

@@ -46,6 +46,11 @@ impl Dataset {
         segment_s: f64,
     ) -> Result<Self, DiagnoseError> {
         let mut notes = Vec::new();
+        if !(segment_s.is_finite() && segment_s >= 5.0) {
+            return Err(DiagnoseError::Invalid {
+                what: format!("a wind segment of {segment_s} s: at least 5 s are needed"),
+            });
+        }
         let imu: Vec<ImuRow> = rows
             .iter()
             .map(|r| {
@@ -126,6 +131,11 @@ impl Dataset {
             .find_map(|r| r.rho_kgm3)
             .or_else(|| aircraft.map(|a| a.environment.rho_kgm3))
             .unwrap_or(1.225);
+        if !(rho.is_finite() && (0.3..=1.5).contains(&rho)) {
+            return Err(DiagnoseError::Invalid {
+                what: format!("the log's air density {rho} kg/m^3 is outside 0.3..1.5"),
+            });
+        }
         let gravity = aircraft.map_or(9.80665, |a| a.environment.gravity_mps2);
         Ok(Self {
             rows: imu,

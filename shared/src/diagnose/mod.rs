@@ -180,9 +180,15 @@ pub enum DiagnoseError {
         what: String,
     },
     /// A value that cannot be right.
-    #[error("the log's {what}")]
+    #[error("{what}")]
     Invalid {
-        /// What is wrong.
+        /// What is wrong, and where it came from.
+        what: String,
+    },
+    /// The flight does not give a model (`identify`).
+    #[error("no model can be identified from the log: {what}")]
+    NotIdentified {
+        /// Why.
         what: String,
     },
     /// A candidate that does not exist.

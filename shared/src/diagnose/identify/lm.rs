@@ -65,20 +65,35 @@ impl Lm<'_> {
         let r_start = self.residuals(th0, w0);
         // a residual the model could not produce at the start is left out; one it cannot
         // produce later keeps its start value (the fit cannot win by losing data)
-        let cost = |th: &[f64], w: &[Vector3<f64>]| -> (Vec<f64>, f64) {
+        let cost = |th: &[f64], w: &[Vector3<f64>]| -> (Vec<f64>, f64, Vec<bool>) {
             let mut r = self.residuals(th, w);
-            for (x, x0) in r.iter_mut().zip(&r_start) {
+            let mut finite = vec![true; r.len()];
+            for ((x, x0), ok) in r.iter_mut().zip(&r_start).zip(finite.iter_mut()) {
                 if !x0.is_finite() {
                     *x = 0.0;
+                    *ok = false;
                 } else if !x.is_finite() {
                     *x = *x0;
+                    *ok = false;
                 }
             }
             let s = r.iter().map(|x| x * x).sum();
-            (r, s)
+            (r, s, finite)
+        };
+        // a derivative where either side is not the model's own residual is none
+        let diff = |rp: &[f64], okp: &[bool], r: &[f64], ok: &[bool], h: f64| -> Vec<f64> {
+            (0..r.len())
+                .map(|i| {
+                    if okp[i] && ok[i] {
+                        (rp[i] - r[i]) / h
+                    } else {
+                        0.0
+                    }
+                })
+                .collect()
         };
         let (mut th, mut w) = (th0.to_vec(), w0.to_vec());
-        let (mut r, mut sse) = cost(&th, &w);
+        let (mut r, mut sse, mut ok) = cost(&th, &w);
         let mut lambda = 1e-3;
         let mut jtj = DMatrix::<f64>::zeros(NP + nw, NP + nw);
         for _ in 0..40 {
@@ -92,8 +107,8 @@ impl Lm<'_> {
                 };
                 let mut t = th.clone();
                 t[i] += h;
-                let (rp, _) = cost(&t, &w);
-                cols.push(rp.iter().zip(&r).map(|(a, b)| (a - b) / h).collect());
+                let (rp, _, okp) = cost(&t, &w);
+                cols.push(diff(&rp, &okp, &r, &ok, h));
             }
             // every segment's wind moved at once: an epoch depends on its own segment's
             let h = 0.01;
@@ -101,8 +116,8 @@ impl Lm<'_> {
                 .map(|axis| {
                     let mut wp = w.clone();
                     wp.iter_mut().for_each(|x| x[axis] += h);
-                    let (rp, _) = cost(&th, &wp);
-                    rp.iter().zip(&r).map(|(a, b)| (a - b) / h).collect()
+                    let (rp, _, okp) = cost(&th, &wp);
+                    diff(&rp, &okp, &r, &ok, h)
                 })
                 .collect();
             let j = self.jacobian(&cols, &wind_cols, w.len(), r.len());
@@ -128,10 +143,10 @@ impl Lm<'_> {
                         x[axis] += step[NP + 3 * s + axis];
                     }
                 }
-                let (r2, s2) = cost(&t2, &w2);
+                let (r2, s2, ok2) = cost(&t2, &w2);
                 if s2 < sse {
                     improved = (sse - s2) / sse.max(1e-300) > 1e-7;
-                    (th, w, r, sse) = (t2, w2, r2, s2);
+                    (th, w, r, sse, ok) = (t2, w2, r2, s2, ok2);
                     lambda = (lambda / 3.0).max(1e-9);
                     break;
                 }
@@ -145,7 +160,10 @@ impl Lm<'_> {
             .iter()
             .filter(|x| x.is_finite() && **x != 0.0)
             .count();
-        let scale = sse / (n as f64 - (NP + nw) as f64).max(1.0);
+        // the residuals' own scatter, never below the weights' (1 / robust scatter): a
+        // scale under 1 would shrink the priors' part of the covariance too, and a
+        // coefficient held by its prior would pass for one the flight told
+        let scale = (sse / (n as f64 - (NP + nw) as f64).max(1.0)).max(1.0);
         let sigmas = match jtj.try_inverse() {
             Some(inv) => (0..NP)
                 .map(|c| (inv[(c, c)].max(0.0) * scale).sqrt())
@@ -183,5 +201,79 @@ impl Lm<'_> {
             }
         }
         j
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::{Scenario, SimOptions, Simulation};
+
+    #[test]
+    fn the_jacobians_wind_columns_are_each_segments_own_derivatives() {
+        // 100 s of the X8's sysid card: three 30 s segments (the last one longer)
+        let sc = Scenario::load("sysid").unwrap_or_else(|e| panic!("{e}"));
+        let options = SimOptions {
+            seed: Some(3),
+            duration_s: Some(100.0),
+            ..Default::default()
+        };
+        let rows: Vec<Row> = Simulation::new(&sc, &options)
+            .unwrap_or_else(|e| panic!("{e}"))
+            .collect();
+        let x8 = Aircraft::load("x8").unwrap_or_else(|e| panic!("{e}"));
+        let af = Airframe::from_metadata(&Metadata::default(), Some(&x8))
+            .unwrap_or_else(|e| panic!("{e}"));
+        let tpl = template(&af, "t").unwrap_or_else(|e| panic!("{e}"));
+        let data = Dataset::new(&rows, Some(&tpl), 30.0).unwrap_or_else(|e| panic!("{e}"));
+        let lm = Lm {
+            data: &data,
+            tpl: &tpl,
+            epochs: (0..data.epochs.len()).step_by(2).collect(),
+            weights: [1.0; NCH],
+            prior: vec![(0.0, 1.0); NP],
+        };
+        let th = [
+            0.09, 4.0, 3.9, 0.28, 0.02, 0.08, 1.05, 0.0, -0.22, 0.04, 0.0, 30.0, 0.0, -0.5,
+        ];
+        let winds: Vec<Vector3<f64>> = (0..data.segments)
+            .map(|s| Vector3::new(3.0 + s as f64, -1.0, 0.1))
+            .collect();
+        let r = lm.residuals(&th, &winds);
+        let h = 0.01;
+        let fd = |w: &[Vector3<f64>]| -> Vec<f64> {
+            let rp = lm.residuals(&th, w);
+            rp.iter().zip(&r).map(|(a, b)| (a - b) / h).collect()
+        };
+        // the fit's way: every segment's wind moved at once, each row to its segment
+        let wind_cols: Vec<Vec<f64>> = (0..3)
+            .map(|axis| {
+                let mut w = winds.clone();
+                w.iter_mut().for_each(|x| x[axis] += h);
+                fd(&w)
+            })
+            .collect();
+        let j = lm.jacobian(
+            &vec![vec![0.0; r.len()]; NP],
+            &wind_cols,
+            winds.len(),
+            r.len(),
+        );
+        let mut compared = 0;
+        for s in 0..winds.len() {
+            for axis in 0..3 {
+                let mut w = winds.clone();
+                w[s][axis] += h;
+                for (i, d) in fd(&w).iter().enumerate().filter(|(_, d)| d.is_finite()) {
+                    let jc = j[(i, NP + 3 * s + axis)];
+                    assert!(
+                        (jc - d).abs() <= 1e-6 * (1.0 + d.abs()),
+                        "row {i} seg {s} axis {axis}: {jc} vs {d}"
+                    );
+                    compared += 1;
+                }
+            }
+        }
+        assert!(compared > 1000, "{compared}");
     }
 }

@@ -56,6 +56,8 @@ pub struct Airframe {
     pub rho_kgm3: f64,
     /// Angle of attack of maximum lift, rad (where the model's lift blends to a flat plate).
     pub alpha_stall_rad: f64,
+    /// The values not in the log's metadata, and where they came from.
+    pub notes: Vec<String>,
 }
 
 impl Airframe {
@@ -65,60 +67,86 @@ impl Airframe {
         meta: &Metadata,
         fallback: Option<&Aircraft>,
     ) -> Result<Self, DiagnoseError> {
-        let pick = |key: &str, v: Option<f64>, f: Option<f64>, lo: f64, hi: f64| {
-            let x = v.or(f).ok_or_else(|| DiagnoseError::Missing {
-                what: format!("'{key}' in its metadata (needed to identify a model)"),
-            })?;
+        let mut notes = Vec::new();
+        let mut pick = |key: &str, v: Option<f64>, f: Option<f64>, (lo, hi): (f64, f64)| {
+            let (x, from) = match (v, f) {
+                (Some(x), _) => (x, "the log's metadata"),
+                (None, Some(x)) => (x, "the aircraft the log names"),
+                (None, None) => {
+                    return Err(DiagnoseError::Missing {
+                        what: format!("'{key}' in its metadata (needed to identify a model)"),
+                    })
+                }
+            };
             if !(x.is_finite() && (lo..=hi).contains(&x)) {
                 return Err(DiagnoseError::Invalid {
-                    what: format!("metadata '{key}' = {x}: outside {lo}..{hi}"),
+                    what: format!("'{key}' = {x} in {from} is outside {lo}..{hi}"),
                 });
+            }
+            if v.is_none() {
+                notes.push(format!("{key} = {x} from {from}"));
             }
             Ok(x)
         };
         let fb = |get: fn(&Aircraft) -> f64| fallback.map(get);
+        let mass_kg = pick(
+            "mass_kg",
+            meta.mass_kg,
+            fb(|a| a.mass.mass_kg),
+            (0.05, 500.0),
+        )?;
+        let wing_area_m2 = pick(
+            "wing_area_m2",
+            meta.wing_area_m2,
+            fb(|a| a.geometry.wing_area_m2),
+            (0.005, 50.0),
+        )?;
+        let wing_span_m = pick(
+            "wing_span_m",
+            meta.wing_span_m,
+            fb(|a| a.geometry.wing_span_m),
+            (0.1, 30.0),
+        )?;
+        let mean_chord_m = pick(
+            "mean_chord_m",
+            meta.mean_chord_m,
+            fb(|a| a.geometry.mean_chord_m),
+            (0.01, 5.0),
+        )?;
+        let rho_kgm3 = pick(
+            "rho_kgm3",
+            meta.rho_kgm3,
+            fb(|a| a.environment.rho_kgm3),
+            (0.3, 1.5),
+        )?;
+        // the stall only bounds where the linear lift holds: a typical one if none is given
+        let alpha_stall_rad = pick(
+            "alpha_stall_rad",
+            meta.alpha_stall_rad,
+            fb(|a| a.alpha_stall_rad).or(Some(0.26)),
+            (0.05, 0.8),
+        )?;
+        let ar = wing_span_m * wing_span_m / wing_area_m2;
+        if !(1.0..=40.0).contains(&ar) {
+            return Err(DiagnoseError::Invalid {
+                what: format!(
+                    "the aspect ratio span^2 / area = {ar:.2} of 'wing_span_m' and 'wing_area_m2' is outside 1..40"
+                ),
+            });
+        }
         Ok(Self {
             name: meta
                 .vehicle
                 .clone()
                 .or_else(|| meta.aircraft.clone())
                 .unwrap_or_else(|| "identified".into()),
-            mass_kg: pick("mass_kg", meta.mass_kg, fb(|a| a.mass.mass_kg), 0.05, 500.0)?,
-            wing_area_m2: pick(
-                "wing_area_m2",
-                meta.wing_area_m2,
-                fb(|a| a.geometry.wing_area_m2),
-                0.005,
-                50.0,
-            )?,
-            wing_span_m: pick(
-                "wing_span_m",
-                meta.wing_span_m,
-                fb(|a| a.geometry.wing_span_m),
-                0.1,
-                30.0,
-            )?,
-            mean_chord_m: pick(
-                "mean_chord_m",
-                meta.mean_chord_m,
-                fb(|a| a.geometry.mean_chord_m),
-                0.01,
-                5.0,
-            )?,
-            rho_kgm3: pick(
-                "rho_kgm3",
-                meta.rho_kgm3,
-                fb(|a| a.environment.rho_kgm3),
-                0.3,
-                1.5,
-            )?,
-            alpha_stall_rad: pick(
-                "alpha_stall_rad",
-                meta.alpha_stall_rad,
-                fb(|a| a.alpha_stall_rad).or(Some(0.26)),
-                0.05,
-                0.8,
-            )?,
+            mass_kg,
+            wing_area_m2,
+            wing_span_m,
+            mean_chord_m,
+            rho_kgm3,
+            alpha_stall_rad,
+            notes,
         })
     }
 }
@@ -153,7 +181,7 @@ pub struct Identified {
     pub channel_rms: [Option<f64>; NCH],
     /// The same with the starting model (the linear regressions).
     pub start_rms: [Option<f64>; NCH],
-    /// Epochs fitted.
+    /// GNSS epochs fitted.
     pub epochs: usize,
     /// What could not be used.
     pub notes: Vec<String>,
@@ -270,6 +298,11 @@ const PARAMS: [Param; 14] = [
 ];
 const NP: usize = PARAMS.len();
 
+/// Fewer usable GNSS epochs than this (10 s at 5 Hz) identify nothing.
+const MIN_EPOCHS: usize = 50;
+/// At most this many epochs are fitted (an hour at about 1 Hz; 13 minutes at 5 Hz).
+const MAX_EPOCHS: usize = 4000;
+
 /// The priors of a segment's wind (north, east, down), m/s: the horizontal ones the
 /// diagnosis's, the vertical one tighter (see [`identify`]).
 const ID_WIND_PRIOR_SD: [f64; 3] = [WIND_PRIOR_SD[0], WIND_PRIOR_SD[1], 1.0];
@@ -348,8 +381,8 @@ fn template(af: &Airframe, source: &str) -> Result<Aircraft, DiagnoseError> {
         stall_alpha0_rad: af.alpha_stall_rad,
     };
     // a built-in set gives the sections nobody identifies (limits, autopilot tuning)
-    let mut ac = Aircraft::builtin("aerosonde").ok_or_else(|| DiagnoseError::Missing {
-        what: "the built-in template file (aerosonde)".into(),
+    let mut ac = Aircraft::builtin("aerosonde").ok_or_else(|| DiagnoseError::NotIdentified {
+        what: "the built-in file the placeholders come from (aerosonde) does not parse".into(),
     })?;
     ac.name = format!("{}-identified", af.name);
     ac.description = format!(
@@ -391,6 +424,13 @@ pub fn identify(
             what: "control inputs in most rows (aileron, elevator, rudder and throttle: a model's forces need them)".into(),
         });
     }
+    if samples(&data, &tpl, &vec![Vector3::zeros(); data.segments]).len() < MIN_EPOCHS {
+        return Err(DiagnoseError::NotIdentified {
+            what: format!(
+                "fewer than {MIN_EPOCHS} GNSS epochs with a pitot reading, the control inputs and finite values"
+            ),
+        });
+    }
     let every = vec![true; data.segments];
     // the segments' winds from the GNSS and pitot channels alone (no model yet)
     let kinematic = problem(&data, None, [1.0; NCH]);
@@ -417,18 +457,39 @@ pub fn identify(
         .zip(&PARAMS)
         .map(|(x, p)| x.clamp(p.range.0, p.range.1))
         .collect();
+    // at most MAX_EPOCHS, evenly spread (the Jacobian is dense: about 100 MB at the cap)
+    let stride = data.epochs.len().div_ceil(MAX_EPOCHS).max(1);
     let mut lm = Lm {
         data: &data,
         tpl: &tpl,
-        epochs: (0..data.epochs.len()).collect(),
+        epochs: (0..data.epochs.len()).step_by(stride).collect(),
         weights: [1.0; NCH],
         prior: PARAMS.iter().map(|p| (p.prior)(&scale)).collect(),
     };
     lm.weights = robust_weights(&lm.evaluate(&th0, &w0));
+    if lm.weights[4..].iter().all(|w| *w == 0.0) {
+        return Err(DiagnoseError::NotIdentified {
+            what: "the starting model reproduces the measured force at no epoch".into(),
+        });
+    }
     let start_rms = lm.rms(&th0, &w0);
     let (th1, w1, _) = lm.fit(&th0, &w0);
     lm.weights = robust_weights(&lm.evaluate(&th1, &w1));
     let (th, winds, sigmas) = lm.fit(&th1, &w1);
+    if let Some(p) = PARAMS.iter().zip(&th).find(|(_, v)| !v.is_finite()) {
+        return Err(DiagnoseError::NotIdentified {
+            what: format!("the fit gave {} = {}", p.0.name, p.1),
+        });
+    }
+    let mut notes = af.notes.clone();
+    notes.extend(data.notes.iter().cloned());
+    if stride > 1 {
+        notes.push(format!(
+            "{} of the {} GNSS epochs used (every {stride}th)",
+            lm.epochs.len(),
+            data.epochs.len()
+        ));
+    }
     let parameters = PARAMS
         .iter()
         .zip(th.iter().zip(&sigmas))
@@ -450,8 +511,8 @@ pub fn identify(
         parameters,
         channel_rms: lm.rms(&th, &winds),
         start_rms,
-        epochs: data.epochs.len(),
-        notes: data.notes.clone(),
+        epochs: lm.epochs.len(),
+        notes,
     })
 }
 
@@ -494,7 +555,18 @@ fn samples(data: &Dataset, ac: &Aircraft, winds: &[Vector3<f64>]) -> Vec<Sample>
             let air = air_data(&(rm.transpose() * (v - winds[ep.seg])));
             let u = pitot_airspeed(row.pitot?, data.rho, 1.0, 0.0);
             let airspeed = u / (air.alpha_rad.cos() * air.beta_rad.cos()).max(0.5);
-            (airspeed > 3.0).then_some(Sample {
+            let c = [
+                ctrl.aileron_rad,
+                ctrl.elevator_rad,
+                ctrl.rudder_rad,
+                ctrl.throttle,
+            ];
+            let finite = [air.alpha_rad, air.beta_rad, airspeed]
+                .iter()
+                .chain(&row.acc)
+                .chain(&c)
+                .all(|x| x.is_finite());
+            (finite && airspeed > 3.0).then_some(Sample {
                 alpha: air.alpha_rad,
                 beta: air.beta_rad,
                 airspeed,
@@ -529,9 +601,10 @@ fn ridge(x: &[Vec<f64>], y: &[f64], sigma_y: f64, prior: &[(f64, f64)]) -> Vec<f
     }
 }
 
-/// The starting coefficients: lift and side force regressed on the wind triangle's angles
-/// (flattened by their noise: the fit then corrects it), an induced drag of a wing of
-/// Oswald factor 0.8 and the thrust that balances it.
+/// The starting coefficients: the wing's lift slope and the `C_L0` of the mean lift; the
+/// side force regressed on the wind triangle's angles, its slope the prior's; an induced
+/// drag of a wing of Oswald factor 0.8 and the thrust regressed to balance it. Needs at
+/// least one finite sample (the caller checks).
 fn start(data: &Dataset, ac: &Aircraft, winds: &[Vector3<f64>], s: &Scale) -> Vec<f64> {
     let prior: Vec<(f64, f64)> = PARAMS.iter().map(|p| (p.prior)(s)).collect();
     let samples = samples(data, ac, winds);
@@ -599,6 +672,7 @@ mod tests {
             mean_chord_m: 0.3,
             rho_kgm3: 1.2,
             alpha_stall_rad: 0.25,
+            notes: Vec::new(),
         }
     }
 
