@@ -4,7 +4,6 @@
 
 use airdata::aircraft::Aircraft;
 use airdata::diagnose::{diagnose_with_progress, DiagnoseOptions, Diagnosis, CHANNELS};
-use airdata::flightlog::{AnyLog, ReaderOptions};
 use anyhow::Context;
 use serde::Serialize;
 use std::fmt::Write as _;
@@ -134,12 +133,9 @@ fn accuracy(
 
 /// Runs the diagnosis and writes its outputs.
 pub fn run_diagnose(args: &DiagnoseArgs) -> anyhow::Result<Report> {
-    let options = ReaderOptions {
-        surface_throws: args.surface_throws,
-        ..Default::default()
-    };
-    let mut reader = AnyLog::open(&args.log, options)?;
-    let meta = reader.metadata().clone();
+    let bar = indicatif::ProgressBar::new_spinner();
+    bar.set_message(format!("reading {}", args.log.display()));
+    let (rows, meta) = crate::identify_cmd::read_log(&args.log, args.surface_throws)?;
     // a file needs --aircraft: the log's metadata may name a built-in aircraft only (a
     // log must not make the tool read a file of its choosing)
     let (aircraft, reference) = match (&args.aircraft, &args.reference_log, &meta.aircraft) {
@@ -183,12 +179,6 @@ pub fn run_diagnose(args: &DiagnoseArgs) -> anyhow::Result<Report> {
         Some(r) => Some(r.model_out.display().to_string()),
         None => args.aircraft.clone().or_else(|| meta.aircraft.clone()),
     };
-    let bar = indicatif::ProgressBar::new_spinner();
-    bar.set_message(format!("reading {}", args.log.display()));
-    let mut rows = Vec::new();
-    for row in reader.by_ref() {
-        rows.push(row?);
-    }
     bar.set_message(format!("preparing {} rows", rows.len()));
     bar.enable_steady_tick(std::time::Duration::from_millis(200));
     let options = DiagnoseOptions {

@@ -54,7 +54,7 @@ pub struct IdentifyReport {
 }
 
 /// Reads a whole log: its rows and metadata.
-fn read_log(
+pub(crate) fn read_log(
     path: &Path,
     surface_throws: Option<airdata::aplog::SurfaceThrows>,
 ) -> anyhow::Result<(Vec<Row>, airdata::flightlog::Metadata)> {

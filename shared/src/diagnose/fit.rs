@@ -273,13 +273,7 @@ impl Problem<'_> {
         let r_start = self.residuals(&epochs, &effects_of(&self.base, &all, &values), &winds);
         let cost = |vals: &[f64], w: &[Vector3<f64>]| -> (Vec<f64>, f64) {
             let mut r = self.residuals(&epochs, &effects_of(&self.base, &all, vals), w);
-            for (x, x0) in r.iter_mut().zip(&r_start) {
-                if !x0.is_finite() {
-                    *x = 0.0;
-                } else if !x.is_finite() {
-                    *x = *x0;
-                }
-            }
+            hold_to_start(&mut r, &r_start);
             let s = r.iter().map(|x| x * x).sum::<f64>() + prior(w);
             (r, s)
         };
@@ -383,18 +377,9 @@ impl Problem<'_> {
                 break;
             }
         }
-        let n = r_start
-            .iter()
-            .filter(|x| x.is_finite() && **x != 0.0)
-            .count();
+        let n = fitted_count(&r_start);
         let dof = (n as f64 - (np + nw) as f64).max(1.0);
-        let scale = sse / dof;
-        let sigmas = match jtj.clone().try_inverse() {
-            Some(inv) => (0..np)
-                .map(|c| (inv[(c, c)].max(0.0) * scale).sqrt())
-                .collect(),
-            None => vec![f64::INFINITY; np],
-        };
+        let sigmas = formal_sigmas(jtj, np, sse / dof);
         let mut sse_ch = [0.0; NCH];
         for (i, x) in r.iter().enumerate() {
             sse_ch[i % NCH] += x * x;
@@ -407,6 +392,48 @@ impl Problem<'_> {
             sse_ch,
             n,
         }
+    }
+}
+
+/// The fit's rule for residuals the model cannot produce (not finite): one not available at
+/// the start (`r_start`) is left out (0); one that becomes unavailable keeps its start
+/// value, so that a fit cannot win by losing data. Returns which entries are the model's
+/// own residuals.
+pub(super) fn hold_to_start(r: &mut [f64], r_start: &[f64]) -> Vec<bool> {
+    r.iter_mut()
+        .zip(r_start)
+        .map(|(x, x0)| {
+            if !x0.is_finite() {
+                *x = 0.0;
+                false
+            } else if !x.is_finite() {
+                *x = *x0;
+                false
+            } else {
+                true
+            }
+        })
+        .collect()
+}
+
+/// The residuals a fit uses: those available at its start and not zero (a channel whose
+/// weight is zero).
+pub(super) fn fitted_count(r_start: &[f64]) -> usize {
+    r_start
+        .iter()
+        .filter(|x| x.is_finite() && **x != 0.0)
+        .count()
+}
+
+/// The formal standard deviations of the first `np` parameters: the inverse of the
+/// Gauss-Newton curvature `jtj` times the residuals' variance `scale` (infinite when it is
+/// singular).
+pub(super) fn formal_sigmas(jtj: DMatrix<f64>, np: usize, scale: f64) -> Vec<f64> {
+    match jtj.try_inverse() {
+        Some(inv) => (0..np)
+            .map(|c| (inv[(c, c)].max(0.0) * scale).sqrt())
+            .collect(),
+        None => vec![f64::INFINITY; np],
     }
 }
 

@@ -9,20 +9,45 @@ pub(super) struct Lm<'a> {
     pub(super) epochs: Vec<usize>,
     pub(super) weights: [f64; NCH],
     pub(super) prior: Vec<(f64, f64)>,
+    /// The integrated accelerometer of the nominal sensors: the same for every model, so
+    /// computed once ([`Lm::new`]).
+    prefix: std::rc::Rc<Prefix>,
 }
 
-impl Lm<'_> {
+impl<'a> Lm<'a> {
+    pub(super) fn new(
+        data: &'a Dataset,
+        tpl: &'a Aircraft,
+        epochs: Vec<usize>,
+        prior: Vec<(f64, f64)>,
+    ) -> Self {
+        Self {
+            data,
+            tpl,
+            epochs,
+            weights: [1.0; NCH],
+            prior,
+            prefix: std::rc::Rc::new(data.prefix(&Effects::default())),
+        }
+    }
+
+    /// The diagnosis's problem for the model `ac`, its prefix cache holding [`Lm::prefix`].
+    fn problem<'b>(&'b self, ac: &'b Aircraft) -> Problem<'b> {
+        let p = problem(self.data, Some(ac), self.weights);
+        p.cache
+            .borrow_mut()
+            .push((prefix_key(&Effects::default()), self.prefix.clone()));
+        p
+    }
+
     pub(super) fn evaluate(
         &self,
         th: &[f64],
         winds: &[Vector3<f64>],
     ) -> Vec<([f64; NCH], Condition)> {
         let ac = with_params(self.tpl, th);
-        problem(self.data, Some(&ac), self.weights).evaluate(
-            &self.epochs,
-            &Effects::default(),
-            winds,
-        )
+        self.problem(&ac)
+            .evaluate(&self.epochs, &Effects::default(), winds)
     }
 
     pub(super) fn rms(&self, th: &[f64], winds: &[Vector3<f64>]) -> [Option<f64>; NCH] {
@@ -38,11 +63,9 @@ impl Lm<'_> {
     /// Weighted residuals, then the priors' (coefficients, winds).
     fn residuals(&self, th: &[f64], winds: &[Vector3<f64>]) -> Vec<f64> {
         let ac = with_params(self.tpl, th);
-        let mut r = problem(self.data, Some(&ac), self.weights).residuals(
-            &self.epochs,
-            &Effects::default(),
-            winds,
-        );
+        let mut r = self
+            .problem(&ac)
+            .residuals(&self.epochs, &Effects::default(), winds);
         r.extend(
             th.iter()
                 .zip(&self.prior)
@@ -67,18 +90,9 @@ impl Lm<'_> {
         // produce later keeps its start value (the fit cannot win by losing data)
         let cost = |th: &[f64], w: &[Vector3<f64>]| -> (Vec<f64>, f64, Vec<bool>) {
             let mut r = self.residuals(th, w);
-            let mut finite = vec![true; r.len()];
-            for ((x, x0), ok) in r.iter_mut().zip(&r_start).zip(finite.iter_mut()) {
-                if !x0.is_finite() {
-                    *x = 0.0;
-                    *ok = false;
-                } else if !x.is_finite() {
-                    *x = *x0;
-                    *ok = false;
-                }
-            }
+            let own = hold_to_start(&mut r, &r_start);
             let s = r.iter().map(|x| x * x).sum();
-            (r, s, finite)
+            (r, s, own)
         };
         // a derivative where either side is not the model's own residual is none
         let diff = |rp: &[f64], okp: &[bool], r: &[f64], ok: &[bool], h: f64| -> Vec<f64> {
@@ -156,21 +170,12 @@ impl Lm<'_> {
                 break;
             }
         }
-        let n = r_start
-            .iter()
-            .filter(|x| x.is_finite() && **x != 0.0)
-            .count();
+        let n = fitted_count(&r_start);
         // the residuals' own scatter, never below the weights' (1 / robust scatter): a
         // scale under 1 would shrink the priors' part of the covariance too, and a
         // coefficient held by its prior would pass for one the flight told
         let scale = (sse / (n as f64 - (NP + nw) as f64).max(1.0)).max(1.0);
-        let sigmas = match jtj.try_inverse() {
-            Some(inv) => (0..NP)
-                .map(|c| (inv[(c, c)].max(0.0) * scale).sqrt())
-                .collect(),
-            None => vec![f64::INFINITY; NP],
-        };
-        (th, w, sigmas)
+        (th, w, formal_sigmas(jtj, NP, scale))
     }
 
     /// The Jacobian from the coefficients' columns and the wind columns (all segments'
@@ -226,13 +231,12 @@ mod tests {
             .unwrap_or_else(|e| panic!("{e}"));
         let tpl = template(&af, "t").unwrap_or_else(|e| panic!("{e}"));
         let data = Dataset::new(&rows, Some(&tpl), 30.0).unwrap_or_else(|e| panic!("{e}"));
-        let lm = Lm {
-            data: &data,
-            tpl: &tpl,
-            epochs: (0..data.epochs.len()).step_by(2).collect(),
-            weights: [1.0; NCH],
-            prior: vec![(0.0, 1.0); NP],
-        };
+        let lm = Lm::new(
+            &data,
+            &tpl,
+            (0..data.epochs.len()).step_by(2).collect(),
+            vec![(0.0, 1.0); NP],
+        );
         let th = [
             0.09, 4.0, 3.9, 0.28, 0.02, 0.08, 1.05, 0.0, -0.22, 0.04, 0.0, 30.0, 0.0, -0.5,
         ];

@@ -424,13 +424,6 @@ pub fn identify(
             what: "control inputs in most rows (aileron, elevator, rudder and throttle: a model's forces need them)".into(),
         });
     }
-    if samples(&data, &tpl, &vec![Vector3::zeros(); data.segments]).len() < MIN_EPOCHS {
-        return Err(DiagnoseError::NotIdentified {
-            what: format!(
-                "fewer than {MIN_EPOCHS} GNSS epochs with a pitot reading, the control inputs and finite values"
-            ),
-        });
-    }
     let every = vec![true; data.segments];
     // the segments' winds from the GNSS and pitot channels alone (no model yet)
     let kinematic = problem(&data, None, [1.0; NCH]);
@@ -448,24 +441,28 @@ pub fn identify(
     // within 0.3 m/s of zero on a 6-minute flight); the segments' own vertical gusts (their
     // means of about 0.5 m/s in moderate turbulence are 2 deg of AoA) stay free
     w0.iter_mut().for_each(|w| w.z = 0.0);
+    let samples = samples(&data, &tpl, &w0);
+    if samples.len() < MIN_EPOCHS {
+        return Err(DiagnoseError::NotIdentified {
+            what: format!(
+                "fewer than {MIN_EPOCHS} GNSS epochs with a pitot reading, the control inputs and finite values"
+            ),
+        });
+    }
     let scale = Scale {
         c_l_alpha: helmbold(tpl.aspect_ratio()),
         weight_n: af.mass_kg * 9.80665,
     };
-    let th0: Vec<f64> = start(&data, &tpl, &w0, &scale)
+    let prior: Vec<(f64, f64)> = PARAMS.iter().map(|p| (p.prior)(&scale)).collect();
+    let th0: Vec<f64> = start(&samples, &tpl, &scale, &prior)
         .iter()
         .zip(&PARAMS)
         .map(|(x, p)| x.clamp(p.range.0, p.range.1))
         .collect();
     // at most MAX_EPOCHS, evenly spread (the Jacobian is dense: about 100 MB at the cap)
     let stride = data.epochs.len().div_ceil(MAX_EPOCHS).max(1);
-    let mut lm = Lm {
-        data: &data,
-        tpl: &tpl,
-        epochs: (0..data.epochs.len()).step_by(stride).collect(),
-        weights: [1.0; NCH],
-        prior: PARAMS.iter().map(|p| (p.prior)(&scale)).collect(),
-    };
+    let epochs = (0..data.epochs.len()).step_by(stride).collect();
+    let mut lm = Lm::new(&data, &tpl, epochs, prior);
     lm.weights = robust_weights(&lm.evaluate(&th0, &w0));
     if lm.weights[4..].iter().all(|w| *w == 0.0) {
         return Err(DiagnoseError::NotIdentified {
@@ -605,9 +602,7 @@ fn ridge(x: &[Vec<f64>], y: &[f64], sigma_y: f64, prior: &[(f64, f64)]) -> Vec<f
 /// side force regressed on the wind triangle's angles, its slope the prior's; an induced
 /// drag of a wing of Oswald factor 0.8 and the thrust regressed to balance it. Needs at
 /// least one finite sample (the caller checks).
-fn start(data: &Dataset, ac: &Aircraft, winds: &[Vector3<f64>], s: &Scale) -> Vec<f64> {
-    let prior: Vec<(f64, f64)> = PARAMS.iter().map(|p| (p.prior)(s)).collect();
-    let samples = samples(data, ac, winds);
+fn start(samples: &[Sample], ac: &Aircraft, s: &Scale, prior: &[(f64, f64)]) -> Vec<f64> {
     let m = ac.mass.mass_kg;
     let lift: Vec<f64> = samples
         .iter()
