@@ -84,5 +84,38 @@ fn simulator(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, per_step, replay, simulator);
+/// All seven estimators of `vehicles` vehicles stepped frame by frame in turn, as a ground
+/// station re-runs a fleet: each vehicle's state is cold in the cache by its next frame.
+/// Throughput: vehicle-frames (one frame through one vehicle's seven estimators).
+fn fleet_interleaved(c: &mut Criterion) {
+    let (rows, info) = flight(20.0);
+    let frames: Vec<SensorFrame> = rows.iter().map(SensorFrame::from).step_by(2).collect();
+    let mut group = c.benchmark_group("fleet_interleaved");
+    group.sample_size(10);
+    for vehicles in [1usize, 200] {
+        group.throughput(Throughput::Elements((frames.len() * vehicles) as u64));
+        group.bench_function(format!("{vehicles}_vehicles"), |b| {
+            b.iter_batched(
+                || {
+                    (0..vehicles)
+                        .map(|_| build_all(&info, true).0)
+                        .collect::<Vec<_>>()
+                },
+                |mut fleet| {
+                    for f in &frames {
+                        for ests in &mut fleet {
+                            for e in ests.iter_mut() {
+                                black_box(e.step(f));
+                            }
+                        }
+                    }
+                },
+                BatchSize::LargeInput,
+            )
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, per_step, replay, simulator, fleet_interleaved);
 criterion_main!(benches);

@@ -399,8 +399,10 @@ pub async fn load(args: &[String]) -> anyhow::Result<()> {
     let t0 = Instant::now();
     let gen_out = tokio::task::spawn_blocking(move || gen.wait_with_output());
     tokio::pin!(gen_out);
-    let mut polls: Vec<Vec<(f64, f64)>> = vec![Vec::new(); SAMPLES.min(n)];
+    let mut polls: Vec<Vec<(f64, f64, f64)>> = vec![Vec::new(); SAMPLES.min(n)];
     let mut last_list = Instant::now();
+    // (each ground's station loop, about once a second)
+    let mut loads: Vec<serde_json::Value> = Vec::new();
     let output = loop {
         tokio::select! {
             o = &mut gen_out => break o??,
@@ -408,15 +410,19 @@ pub async fn load(args: &[String]) -> anyhow::Result<()> {
         }
         for (k, p) in polls.iter_mut().enumerate() {
             let (api, id) = (procs[k % grounds].api, vehicle_id(k, grounds));
+            let asked = unix_ms();
             if let Ok(v) = super::get(api, &format!("/api/vehicles/{id}")) {
                 if let Some(t) = v["last_frame_t_s"].as_f64() {
-                    p.push((t, unix_ms()));
+                    p.push((t, unix_ms(), unix_ms() - asked));
                 }
             }
         }
         if last_list.elapsed() > Duration::from_secs(1) {
             for p in &procs {
                 let _ = super::get(p.api, "/api/vehicles");
+                if let Ok(st) = super::get(p.api, "/api/station") {
+                    loads.push(st["load"].clone());
+                }
             }
             last_list = Instant::now();
             // (the generator's, while it runs: it is gone when it has ended)
@@ -444,7 +450,7 @@ pub async fn load(args: &[String]) -> anyhow::Result<()> {
     let sorted = |keep: &dyn Fn(f64) -> bool| {
         let mut l: Vec<f64> = lat_t
             .iter()
-            .filter(|(t, _)| keep(*t))
+            .filter(|(t, _, _)| keep(*t))
             .map(|x| x.1)
             .collect();
         l.sort_by(f64::total_cmp);
@@ -452,7 +458,8 @@ pub async fn load(args: &[String]) -> anyhow::Result<()> {
     };
     let lat = sorted(&|_| true);
     let steady = sorted(&|t| t >= STEADY_FROM_S);
-    // (when the worst came: whether they cluster at one moment of the flight)
+    // (when the worst came, whether they cluster at one moment of the flight, and how much
+    // of each was the API's reply)
     let mut worst = lat_t;
     worst.sort_by(|a, b| b.1.total_cmp(&a.1));
     worst.truncate(8);
@@ -487,6 +494,7 @@ pub async fn load(args: &[String]) -> anyhow::Result<()> {
         "p99_steady_ms": super::percentile(&steady, 0.99),
         "max_steady_ms": steady.last(),
         "worst_t_s_ms": worst,
+        "station_loop": station_loop(&loads),
         "ground_cpu_pct": each.iter().sum::<f64>(),
         "ground_cpu_pct_each": each,
         "router_cpu_pct": pct(router_cpu - router_cpu0),
@@ -500,14 +508,57 @@ pub async fn load(args: &[String]) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The grounds' station loops over the run, from their seconds polled: the busy share
+/// (mean, max), the longest queue, and per kind of work its mean time per event, µs.
+fn station_loop(loads: &[serde_json::Value]) -> serde_json::Value {
+    let secs: Vec<&serde_json::Value> = loads.iter().filter(|l| l.is_object()).collect();
+    let busy: Vec<f64> = secs
+        .iter()
+        .filter_map(|l| l["busy_fraction"].as_f64())
+        .collect();
+    let mut per: BTreeMap<String, (f64, f64)> = BTreeMap::new();
+    for w in secs.iter().filter_map(|l| l["work"].as_array()).flatten() {
+        if let (Some(what), Some(n), Some(ms)) = (
+            w["what"].as_str(),
+            w["count"].as_f64(),
+            w["busy_ms"].as_f64(),
+        ) {
+            let e = per.entry(what.to_string()).or_default();
+            e.0 += n;
+            e.1 += ms;
+        }
+    }
+    let mean_us: BTreeMap<String, f64> = per
+        .into_iter()
+        .map(|(k, (n, ms))| (k, 1e3 * ms / n.max(1.0)))
+        .collect();
+    serde_json::json!({
+        "seconds": secs.len(),
+        "busy_mean": busy.iter().sum::<f64>() / busy.len().max(1) as f64,
+        "busy_max": busy.iter().copied().fold(0.0, f64::max),
+        "queue_peak_max": secs.iter().filter_map(|l| l["queue_peak"].as_u64()).max(),
+        "mean_us": mean_us,
+        // (the fleet's start: what held the loop most in its first seconds)
+        "first_seconds": secs.iter().take(4).map(|l| serde_json::json!({
+            "busy": l["busy_fraction"],
+            "events": l["events"],
+            "queue_peak": l["queue_peak"],
+            "top": l["work"].as_array().map(|w| w.iter().take(3).map(|x| {
+                format!("{} x{} {:.0} ms", x["what"].as_str().unwrap_or(""),
+                    x["count"], x["busy_ms"].as_f64().unwrap_or(0.0))
+            }).collect::<Vec<_>>()),
+        })).collect::<Vec<_>>(),
+    })
+}
+
 /// Flight time from which a frame's latency counts as steady (`p99_steady_ms`): the first
 /// seconds of every flight at once hold the fleet's start (configurations asked, ground
 /// copies and recordings opened, buffers growing).
 const STEADY_FROM_S: f64 = 3.0;
 
 /// Per frame the poll showed as the latest: its flight time, and the poll time minus its
-/// publication time, ms.
-fn latencies(samples: &serde_json::Value, polls: &[Vec<(f64, f64)>]) -> Vec<(f64, f64)> {
+/// publication time, ms, and how long the poll took (ms: the API's own share).
+fn latencies(samples: &serde_json::Value, polls: &[Vec<(f64, f64, f64)>]) -> Vec<(f64, f64, f64)> {
     let mut out = Vec::new();
     for (k, p) in polls.iter().enumerate() {
         let published: BTreeMap<u64, f64> = samples[k]
@@ -520,10 +571,10 @@ fn latencies(samples: &serde_json::Value, polls: &[Vec<(f64, f64)>]) -> Vec<(f64
             .unwrap_or_default();
         // (each frame once: its first poll)
         let mut seen = std::collections::BTreeSet::new();
-        for (t, at) in p {
+        for (t, at, get_ms) in p {
             if let Some(pub_ms) = published.get(&t.to_bits()) {
                 if seen.insert(t.to_bits()) {
-                    out.push((*t, at - pub_ms));
+                    out.push((*t, at - pub_ms, *get_ms));
                 }
             }
         }

@@ -303,7 +303,7 @@ async fn estimates(
     Ok(Json(json!({
         "vehicle": id,
         "onboard": vs.latest_onboard,
-        "ground": vs.latest_ground,
+        "ground": vs.latest_ground(),
     })))
 }
 
@@ -332,6 +332,9 @@ pub struct StationSummary {
     pub forgotten_vehicles: u64,
     /// Payloads that did not decode, of every vehicle id.
     pub malformed_payloads: u64,
+    /// The station loop's last complete second: events, busy share, the queue's longest,
+    /// the time per kind of work (none before the first second).
+    pub load: Option<crate::station::LoadSecond>,
 }
 
 #[utoipa::path(get, path = "/api/station", tag = "vehicles",
@@ -349,6 +352,7 @@ async fn station(State(s): State<AppState>) -> Result<Json<StationSummary>, ApiE
         throttled_token_checks: s.throttle.refused(),
         forgotten_vehicles: st.forgotten_vehicles,
         malformed_payloads: st.malformed_payloads,
+        load: st.load.clone(),
     }))
 }
 
@@ -449,15 +453,15 @@ impl From<&crate::station::HistoryPoint> for HistorySample {
             beta_sigma_deg: d(e.beta_rad.sigma),
             airspeed_mps: e.airspeed_mps.value,
             airspeed_sigma_mps: e.airspeed_mps.sigma,
-            wind_steady_ned_mps: e.wind_steady_ned_mps.map(|u| u.value),
-            wind_turb_ned_mps: e.wind_turb_ned_mps.map(|u| u.value),
+            wind_steady_ned_mps: e.wind_steady_ned_mps,
+            wind_turb_ned_mps: e.wind_turb_ned_mps,
             sources: e.sources,
             pitot: e.pitot,
             ground: p.ground.map(|g| GroundSample {
-                alpha_deg: d(g.alpha_rad.value),
-                beta_deg: d(g.beta_rad.value),
-                airspeed_mps: g.airspeed_mps.value,
-                wind_ned_mps: g.wind_ned_mps(),
+                alpha_deg: d(g.alpha_rad),
+                beta_deg: d(g.beta_rad),
+                airspeed_mps: g.airspeed_mps,
+                wind_ned_mps: g.wind_ned_mps,
             }),
         }
     }
@@ -537,7 +541,7 @@ async fn history(
 #[openapi(
     info(title = "airdata ground station API", description = "Vehicles, onboard and ground estimates, cross-check alarms, history, a live stream and remote estimator restarts. Angles in the history and stream are in degrees; estimates are in SI units and radians."),
     paths(vehicles, vehicle, estimates, history, alarms, station, stream, restart, openapi),
-    components(schemas(ErrorBody, VehicleSummary, VehicleList, AlarmList, StationSummary, crate::station::StationLimits, crate::station::Alarm, History, HistorySample, GroundSample)),
+    components(schemas(ErrorBody, VehicleSummary, VehicleList, AlarmList, StationSummary, crate::station::StationLimits, crate::station::LoadSecond, crate::station::WorkLoad, crate::station::Alarm, History, HistorySample, GroundSample)),
     modifiers(&BearerScheme),
 )]
 pub struct ApiDoc;

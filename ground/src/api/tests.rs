@@ -158,7 +158,7 @@ async fn history_returns_the_window_thinned() {
             let mut e = airdata::estimators::Estimate::empty(k as f64 * 0.1, 0);
             e.alpha_rad.value = 0.01 * k as f64;
             h.push_back(crate::station::HistoryPoint {
-                onboard: e,
+                onboard: (&e).into(),
                 ground: None,
             });
         }
@@ -331,7 +331,7 @@ async fn the_recommended_sources_are_in_every_view_of_an_estimate() {
         );
         let h = vs.history.entry("recommended".into()).or_default();
         h.push_back(crate::station::HistoryPoint {
-            onboard: e,
+            onboard: (&e).into(),
             ground: None,
         });
     }

@@ -11,7 +11,8 @@
 //! once their oldest sample has waited the flush tick ([`FLUSH_TICK`], 1 s, up to 50
 //! flights recorded at once, growing with more up to 8 s, each flight waiting 0.75-1.25 of
 //! it; `columns`); the text lines go through the SDK's batcher, which flushes every
-//! [`FLUSH_TICK`]. The file sink writes every chunk at once, so a crash of the ground loses
+//! [`FLUSH_TICK`]. The file sink (`sink`: encoded on the stream's own thread, no writer
+//! thread per file) writes every chunk at once, so a crash of the ground loses
 //! at most about the last tick; a file whose writer died has no footer but stays readable
 //! (the Rerun viewer and [`summarize`] read it). Streaming writes many small chunks (about
 //! 120 kB/s per vehicle), without the footer's manifest when the file is to be compacted;
@@ -56,6 +57,7 @@
 mod blueprint;
 mod columns;
 mod file;
+mod sink;
 #[cfg(test)]
 mod tests;
 mod text;
@@ -70,9 +72,10 @@ pub use worker::{RecorderThread, QUEUE as RECORDER_QUEUE};
 use blueprint::{activate, flight_blueprint};
 use columns::{Columns, Stamp};
 use file::{check_writable, marker, safe_name, utc_stamp};
+use sink::InlineFileSink;
 
 use crate::station::{
-    differences, Observation, RecordingBoard, RecordingState, StationObserver, QUANTITIES,
+    differences, Compared, Observation, RecordingBoard, RecordingState, StationObserver, QUANTITIES,
 };
 use airdata::estimators::recommended::Sources;
 use airdata::estimators::{stall_margin, Estimate, SensorFrame};
@@ -161,6 +164,8 @@ struct Flight {
     /// The time series not sent yet.
     cols: Columns,
     path: Option<PathBuf>,
+    /// The file's first write error, when writing it failed.
+    write_error: sink::WriteError,
     alpha_stall_rad: Option<f64>,
     /// Whether the vehicle's configuration (its aircraft) has arrived.
     aircraft_known: bool,
@@ -252,7 +257,7 @@ impl Flight {
         &mut self,
         name: &str,
         e: &Estimate,
-        ground: Option<&Estimate>,
+        ground: Option<&Compared>,
         received: SystemTime,
     ) {
         let at = stamp(e.t_s, received);
@@ -284,7 +289,7 @@ impl Flight {
         s.arrow_turbulent
             .push(at, &[turb[0], turb[1], turb[2], n, e_, d]);
         if let Some(g) = ground {
-            s.crosscheck.push(at, &differences(e, g));
+            s.crosscheck.push(at, &differences(&Compared::of(e), g));
         }
         self.cols.touched();
     }
@@ -491,16 +496,6 @@ impl Recorder {
         self.live.as_ref().map(|s| s.uri().to_string())
     }
 
-    /// The file sink's options: without the footer's chunk manifest when the file is
-    /// compacted at the end (compaction writes the footer; building the manifest while
-    /// streaming held memory all flight long and cost 135 -> 120 % of a loaded ground's
-    /// CPU at 100 vehicles, session 16).
-    fn sink_options(&self) -> rerun::sink::FileSinkOptions {
-        rerun::sink::FileSinkOptions {
-            write_footer: !self.compact,
-        }
-    }
-
     /// The flush tick now: it grows with the flights recorded at once (`columns::flush_tick`).
     fn tick_now(&self) -> Duration {
         columns::flush_tick(self.flush_tick, self.flights.len())
@@ -539,11 +534,14 @@ impl Recorder {
                 ..Default::default()
             });
         let mut sinks: Vec<Box<dyn rerun::sink::LogSink>> = Vec::new();
+        let mut write_error = sink::WriteError::default();
         if let Some(p) = &path {
-            sinks.push(Box::new(
-                rerun::sink::FileSink::with_options(p, self.sink_options())
-                    .map_err(|e| err(e.to_string()))?,
-            ));
+            // (without the footer's chunk manifest when the file is compacted at the end:
+            // compaction writes it, and building it while streaming held memory all flight
+            // long and cost 135 -> 120 % of a loaded ground's CPU at 100 vehicles, session 16)
+            let file = InlineFileSink::create(p, !self.compact).map_err(err)?;
+            write_error = file.error();
+            sinks.push(Box::new(file));
             // "being written": a recording found with its marker after a crash is repaired
             std::fs::File::create(marker(p)).map_err(|e| err(format!("marker: {e}")))?;
             self.files.push(p.clone());
@@ -599,6 +597,7 @@ impl Recorder {
                 rec,
                 cols: Columns::with_phase(columns::phase(self.opened)),
                 path,
+                write_error,
                 alpha_stall_rad: None,
                 aircraft_known: false,
                 before_config: Vec::new(),
@@ -626,17 +625,24 @@ impl Recorder {
             }
             // dropping the stream finalizes the file (footer)
             drop(f.rec);
+            let write_error = f.write_error.lock().ok().and_then(|e| e.clone());
             if let Some(p) = &f.path {
-                match std::fs::File::open(p).and_then(|file| file.sync_all()) {
-                    Ok(()) => {
+                let problem = match write_error {
+                    Some(e) => Some(format!("written incompletely: {e}")),
+                    None => std::fs::File::open(p)
+                        .and_then(|file| file.sync_all())
+                        .err()
+                        .map(|e| format!("not synced to the disk: {e}")),
+                };
+                match problem {
+                    None => {
                         if let Err(e) = std::fs::remove_file(marker(p)) {
                             tracing::warn!(?p, "removing the recording's marker: {e}");
                         }
                         post(&self.board, vehicle, "closed", Some(p), None);
                     }
-                    Err(e) => {
+                    Some(e) => {
                         tracing::error!(?p, "the recording may be incomplete: {e}");
-                        let e = format!("not synced to the disk: {e}");
                         post(&self.board, vehicle, "failed", Some(p), Some(e));
                     }
                 }

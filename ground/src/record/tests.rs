@@ -79,7 +79,7 @@ fn a_flight_is_one_file_with_every_sample_and_a_blueprint() {
                 vehicle: v.into(),
                 name: "wenz2016".into(),
                 onboard: e,
-                ground: (k > 0).then_some(e),
+                ground: (k > 0).then_some(crate::station::Compared::of(&e)),
             });
         }
     }

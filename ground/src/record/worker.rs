@@ -2,23 +2,33 @@
 //! event loop with the ground re-run (session 16's profile of `fleet load`: the recorder
 //! was a quarter of that loop's time, and the loop one saturated core at 200 vehicles).
 //!
-//! The station hands each observation over a bounded channel ([`QUEUE`]); when the
-//! recorder falls that far behind, the station waits for it (its own bounded queue then
-//! fills and counts what it drops), so a recording is never silently incomplete.
+//! The station hands the observations over a bounded channel in batches of up to
+//! [`BATCH`] ([`QUEUE`] batches); when the recorder falls that far behind, the station
+//! waits for it (its own bounded queue then fills and counts what it drops), so a
+//! recording is never silently incomplete. A batch goes when full, when its first
+//! observation has waited [`BATCH_WAIT`], and at every tick. (One observation per message
+//! cost the station loop about 5 µs each, the recorder thread's wake-up mostly: a fifth of
+//! the loop's time at 200 vehicles, session 23.)
 
 use super::Recorder;
 use crate::station::{Observation, StationObserver};
 use std::sync::mpsc::{sync_channel, SyncSender, TrySendError};
 use std::thread::JoinHandle;
-use std::time::SystemTime;
+use std::time::{Duration, Instant, SystemTime};
 
-/// Observations queued for the recorder thread at most.
-pub const QUEUE: usize = 16_384;
+/// Observations handed over at once, at most.
+pub const BATCH: usize = 128;
 
-// (boxing the observation would allocate once more per sample; a full queue is ~20 MB)
-#[allow(clippy::large_enum_variant)]
+/// The longest an observation waits for its batch to fill.
+pub const BATCH_WAIT: Duration = Duration::from_millis(100);
+
+/// Batches queued for the recorder thread at most (65 536 observations, at most about
+/// 50 MB: room for the 2-3 s a fleet's start takes the recorder, opening its files, at
+/// 200 vehicles).
+pub const QUEUE: usize = 512;
+
 enum Msg {
-    Observe(Observation, SystemTime),
+    Observe(Vec<(Observation, SystemTime)>),
     Tick,
 }
 
@@ -26,6 +36,9 @@ enum Msg {
 #[derive(Debug)]
 pub struct RecorderThread {
     tx: Option<SyncSender<Msg>>,
+    /// The batch being filled, and when its first observation came.
+    batch: Vec<(Observation, SystemTime)>,
+    batch_since: Option<Instant>,
     handle: Option<JoinHandle<()>>,
     /// Observations not handed over because the thread had stopped (it panicked).
     pub lost: u64,
@@ -34,7 +47,7 @@ pub struct RecorderThread {
 impl std::fmt::Debug for Msg {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            Msg::Observe(o, _) => write!(f, "Observe({})", o.vehicle()),
+            Msg::Observe(b) => write!(f, "Observe({} observations)", b.len()),
             Msg::Tick => write!(f, "Tick"),
         }
     }
@@ -49,7 +62,11 @@ impl RecorderThread {
             .spawn(move || {
                 while let Ok(msg) = rx.recv() {
                     match msg {
-                        Msg::Observe(o, received) => recorder.observe_at(&o, received),
+                        Msg::Observe(batch) => {
+                            for (o, received) in &batch {
+                                recorder.observe_at(o, *received);
+                            }
+                        }
                         Msg::Tick => recorder.tick(),
                     }
                 }
@@ -57,15 +74,31 @@ impl RecorderThread {
             })?;
         Ok(Self {
             tx: Some(tx),
+            batch: Vec::with_capacity(BATCH),
+            batch_since: None,
             handle: Some(handle),
             lost: 0,
         })
     }
 
-    fn send(&mut self, msg: Msg) {
+    /// Hands the batch over (when it holds any).
+    fn send_batch(&mut self) {
+        self.batch_since = None;
+        if self.batch.is_empty() {
+            return;
+        }
+        let batch = std::mem::replace(&mut self.batch, Vec::with_capacity(BATCH));
+        let n = batch.len() as u64;
+        if !self.send(Msg::Observe(batch)) {
+            self.lost += n - 1;
+        }
+    }
+
+    /// Sends a message (false, counted lost, when the thread has stopped).
+    fn send(&mut self, msg: Msg) -> bool {
         let Some(tx) = &self.tx else {
             self.lost += 1;
-            return;
+            return false;
         };
         let sent = match tx.try_send(msg) {
             Ok(()) => Ok(()),
@@ -78,11 +111,13 @@ impl RecorderThread {
                 tracing::error!("the recorder thread has stopped: nothing more is recorded");
             }
         }
+        sent.is_ok()
     }
 
     /// Ends every flight, waits for the files to be closed and compacted, and stops the
     /// thread.
     pub fn close_all(&mut self) {
+        self.send_batch();
         self.tx = None;
         if let Some(h) = self.handle.take() {
             if h.join().is_err() {
@@ -114,10 +149,15 @@ fn wait_for_room(tx: &SyncSender<Msg>, msg: Msg) -> Result<(), ()> {
 impl StationObserver for RecorderThread {
     fn observe(&mut self, observation: &Observation) {
         // the time the ground received it, not when the thread gets to it
-        self.send(Msg::Observe(observation.clone(), SystemTime::now()));
+        self.batch.push((observation.clone(), SystemTime::now()));
+        let since = *self.batch_since.get_or_insert_with(Instant::now);
+        if self.batch.len() >= BATCH || since.elapsed() >= BATCH_WAIT {
+            self.send_batch();
+        }
     }
 
     fn tick(&mut self) {
+        self.send_batch();
         self.send(Msg::Tick);
     }
 }

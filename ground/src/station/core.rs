@@ -4,7 +4,7 @@
 use super::limits::FrameTime;
 use super::vehicle::{GroundCopy, MAX_ALARMS};
 use super::{
-    differences, Alarm, AlarmKind, CrossCheckConfig, Event, HistoryPoint, Observation,
+    differences, Alarm, AlarmKind, Compared, CrossCheckConfig, Event, HistoryPoint, Observation,
     StationLimits, StationState, VehicleState, QUANTITIES,
 };
 use airdata::estimators::{AircraftInfo, Estimate, SensorFrame};
@@ -210,17 +210,6 @@ fn frame_in(vs: &mut VehicleState, f: SensorFrame) {
     }
     if let Some(g) = vs.ground.as_mut() {
         g.step(f);
-        for e in &g.estimators {
-            let Some(last) = g.by_t.get(e.name()).and_then(|m| m.last()) else {
-                continue;
-            };
-            match vs.latest_ground.get_mut(e.name()) {
-                Some(l) => *l = *last,
-                None => {
-                    vs.latest_ground.insert(e.name().to_string(), *last);
-                }
-            }
-        }
     }
 }
 
@@ -243,7 +232,10 @@ fn estimate_in(
     let ground = compare(cfg, limits, &v, vs, &name, &e, seen);
     pitot_alarm(vs, &v, &name, &e, seen);
     let h = vs.history.entry(name.clone()).or_default();
-    h.push_back(HistoryPoint { onboard: e, ground });
+    h.push_back(HistoryPoint {
+        onboard: (&e).into(),
+        ground,
+    });
     while h.len() > limits.max_history_points.max(1)
         || h.front()
             .is_some_and(|p| e.t_s - p.onboard.t_s > cfg.history_s)
@@ -269,7 +261,7 @@ fn compare(
     name: &str,
     e: &Estimate,
     seen: &mut Vec<Observation>,
-) -> Option<Estimate> {
+) -> Option<Compared> {
     let g = vs.ground.as_mut()?;
     // the ground copy must run on the same frames as onboard: from the epoch's first frame
     // on, including onboard restarts
@@ -292,9 +284,9 @@ fn compare(
         vs.not_comparable += 1;
         return None;
     }
-    let ge = *g.by_t.get(name).and_then(|m| m.get(e.t_s))?;
+    let ge = *g.estimates_of(name).and_then(|m| m.get(e.t_s))?;
     let thresholds = cfg.thresholds();
-    for (k, d) in differences(e, &ge).into_iter().enumerate() {
+    for (k, d) in differences(&Compared::of(e), &ge).into_iter().enumerate() {
         check(
             vs,
             cfg,

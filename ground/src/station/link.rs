@@ -2,6 +2,7 @@
 //! decoded here become events for the core, whose actions (ask a configuration, acknowledge
 //! an end) are carried out here.
 
+use super::load::{LoadMeter, Work};
 use super::reseq::{Released, Resequencer, Step};
 use super::{Action, Event, NoObserver, Station, StationError, StationObserver};
 use airdata::keys;
@@ -72,38 +73,64 @@ pub async fn run_station_with(
         dropped: station.dropped.clone(),
     };
     let subscriptions = subscribe_all(session, &tx, &station.vehicles).await?;
-    let mut routes = RouteKeys::new(station.limits.max_vehicles);
+    let (routes, routes_rx) = mpsc::channel::<RouteCmd>(ROUTE_QUEUE);
+    let route_keys = RouteKeys::new(station.limits.max_vehicles);
+    let keeper = tokio::spawn(route_keys.keep(session.clone(), station.clone(), routes_rx));
     tokio::pin!(shutdown);
     let mut ticks = tokio::time::interval(Duration::from_secs(1));
+    let mut meter = LoadMeter::new(std::time::Instant::now());
     loop {
         let ev = tokio::select! {
             _ = &mut shutdown => break,
             _ = ticks.tick() => {
+                station.publish_load(meter.second(std::time::Instant::now()));
                 let t0 = std::time::Instant::now();
                 observer.tick();
                 slow("the recorder's tick", t0);
-                let t0 = std::time::Instant::now();
-                routes.retain_followed(session, &station).await;
-                slow("undeclaring keys", t0);
+                // (full: the keeper is behind, and catches up at a later tick)
+                let _ = routes.try_send(RouteCmd::Retain);
                 continue;
             }
             ev = rx.recv() => match ev { Some(ev) => ev, None => break },
         };
-        // (`handle` logs its own slow steps: the event's, the observer's)
-        for action in station.handle(ev, observer) {
+        meter.taken(rx.len());
+        // (`handle` logs its own slow steps and times them: the event's, the observer's)
+        let actions = station.handle_metered(ev, observer, &mut meter);
+        let t_actions = std::time::Instant::now();
+        let any = !actions.is_empty();
+        for action in actions {
             match action {
                 Action::AskConfig(v) => {
-                    let t0 = std::time::Instant::now();
-                    routes.declare(session, &v, &station).await;
-                    slow("declaring a vehicle's keys", t0);
                     spawn_config_query(session, &v, &tx);
+                    if routes.try_send(RouteCmd::Declare(v)).is_err() {
+                        tracing::debug!("a vehicle's keys not declared: the keeper is behind");
+                    }
                 }
                 Action::AckEnd(v, ack) => spawn_end_ack(session, &v, ack),
             }
         }
+        if any {
+            meter.held(Work::Actions, t_actions.elapsed());
+        }
     }
     drop(subscriptions);
+    drop(routes);
+    if keeper.await.is_err() {
+        tracing::error!("the route keys' task panicked");
+    }
     Ok(())
+}
+
+/// Key declarations asked of the [`RouteKeys`] keeper, at most.
+const ROUTE_QUEUE: usize = 1024;
+
+/// What the station loop asks of the [`RouteKeys`] keeper.
+#[derive(Debug)]
+enum RouteCmd {
+    /// Declare a vehicle's keys.
+    Declare(String),
+    /// Undeclare those of vehicles no longer followed.
+    Retain,
 }
 
 /// A step of the station's loop that held it longer than [`SLOW_STEP`] (debug): the loop is
@@ -139,6 +166,23 @@ impl RouteKeys {
         Self {
             declared: Default::default(),
             max_vehicles,
+        }
+    }
+
+    /// Carries out the loop's requests until it stops: on a task of its own, so that the
+    /// loop does not wait on Zenoh's declarations (eight per vehicle: about 0.5 ms of the
+    /// loop per vehicle, 100 ms when a fleet of 200 starts at once, session 23).
+    async fn keep(
+        mut self,
+        session: zenoh::Session,
+        station: Station,
+        mut requests: mpsc::Receiver<RouteCmd>,
+    ) {
+        while let Some(cmd) = requests.recv().await {
+            match cmd {
+                RouteCmd::Declare(v) => self.declare(&session, &v, &station).await,
+                RouteCmd::Retain => self.retain_followed(&session, &station).await,
+            }
         }
     }
 

@@ -13,6 +13,7 @@
 mod core;
 mod limits;
 mod link;
+mod load;
 mod reseq;
 #[cfg(test)]
 mod tests;
@@ -20,9 +21,12 @@ mod vehicle;
 
 pub use limits::StationLimits;
 pub use link::{run_station, run_station_with};
+pub use load::{LoadSecond, WorkLoad};
 pub use vehicle::VehicleState;
 
-use airdata::estimators::{AircraftInfo, Estimate, SensorFrame};
+use airdata::estimators::recommended::Sources;
+use airdata::estimators::{AircraftInfo, Estimate, SensorFrame, Uncertain};
+use airdata::health::monitor::PitotVerdict;
 use airdata::protocol::{self, EndAck, EndOfFlight, FlightId, Status};
 use airdata::{keys, wire};
 use serde::Serialize;
@@ -90,15 +94,42 @@ impl CrossCheckConfig {
 /// The quantities compared.
 pub const QUANTITIES: [&str; 6] = ["alpha", "beta", "airspeed", "wind_n", "wind_e", "wind_d"];
 
+/// An estimate as far as the cross-check compares it: what the ground copy keeps of each
+/// frame's estimates (a whole [`Estimate`] is about 650 bytes, and every frame adds one per
+/// estimator: at 200 vehicles the ground's largest copies and most of its memory).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Compared {
+    /// AoA, rad.
+    pub alpha_rad: f64,
+    /// Sideslip, rad.
+    pub beta_rad: f64,
+    /// Airspeed, m/s.
+    pub airspeed_mps: f64,
+    /// Wind (steady + turbulent), NED, m/s.
+    pub wind_ned_mps: [f64; 3],
+}
+
+impl Compared {
+    /// The compared quantities of an estimate.
+    pub fn of(e: &Estimate) -> Self {
+        Self {
+            alpha_rad: e.alpha_rad.value,
+            beta_rad: e.beta_rad.value,
+            airspeed_mps: e.airspeed_mps.value,
+            wind_ned_mps: e.wind_ned_mps(),
+        }
+    }
+}
+
 /// Onboard minus ground, per quantity of [`QUANTITIES`], in the thresholds' units (deg for
 /// the angles, m/s): the one definition of a cross-check difference, used by the station's
 /// alarms, the API and the recordings.
-pub fn differences(onboard: &Estimate, ground: &Estimate) -> [f64; 6] {
-    let (wa, wb) = (onboard.wind_ned_mps(), ground.wind_ned_mps());
+pub fn differences(onboard: &Compared, ground: &Compared) -> [f64; 6] {
+    let (wa, wb) = (onboard.wind_ned_mps, ground.wind_ned_mps);
     [
-        (onboard.alpha_rad.value - ground.alpha_rad.value).to_degrees(),
-        (onboard.beta_rad.value - ground.beta_rad.value).to_degrees(),
-        onboard.airspeed_mps.value - ground.airspeed_mps.value,
+        (onboard.alpha_rad - ground.alpha_rad).to_degrees(),
+        (onboard.beta_rad - ground.beta_rad).to_degrees(),
+        onboard.airspeed_mps - ground.airspeed_mps,
         wa[0] - wb[0],
         wa[1] - wb[1],
         wa[2] - wb[2],
@@ -186,7 +217,7 @@ pub enum Observation {
         /// Onboard estimate.
         onboard: Estimate,
         /// Ground estimate of the same frame, same data.
-        ground: Option<Estimate>,
+        ground: Option<Compared>,
     },
     /// A new alarm.
     Alarm {
@@ -257,9 +288,50 @@ impl StationObserver for NoObserver {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct HistoryPoint {
     /// Onboard estimate.
-    pub onboard: Estimate,
+    pub onboard: EstimatePoint,
     /// Ground estimate of the same frame.
-    pub ground: Option<Estimate>,
+    pub ground: Option<Compared>,
+}
+
+/// An onboard estimate as the history keeps it: what the API's history and the dashboard
+/// show. (The whole [`Estimate`] kept 300 s of seven estimators' history in 27 MB per
+/// vehicle; this in about a third of that.)
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct EstimatePoint {
+    /// Flight time of its frame, s.
+    pub t_s: f64,
+    /// The estimator's epoch.
+    pub epoch: u32,
+    /// AoA, rad.
+    pub alpha_rad: Uncertain,
+    /// Sideslip, rad.
+    pub beta_rad: Uncertain,
+    /// Airspeed, m/s.
+    pub airspeed_mps: Uncertain,
+    /// Steady wind, NED, m/s.
+    pub wind_steady_ned_mps: [f64; 3],
+    /// Turbulent wind, NED, m/s.
+    pub wind_turb_ned_mps: [f64; 3],
+    /// The recommended estimate's source per quantity.
+    pub sources: Option<Sources>,
+    /// The airspeed monitor's verdict.
+    pub pitot: Option<PitotVerdict>,
+}
+
+impl From<&Estimate> for EstimatePoint {
+    fn from(e: &Estimate) -> Self {
+        Self {
+            t_s: e.t_s,
+            epoch: e.epoch,
+            alpha_rad: e.alpha_rad,
+            beta_rad: e.beta_rad,
+            airspeed_mps: e.airspeed_mps,
+            wind_steady_ned_mps: e.wind_steady_ned_mps.map(|u| u.value),
+            wind_turb_ned_mps: e.wind_turb_ned_mps.map(|u| u.value),
+            sources: e.sources,
+            pitot: e.pitot,
+        }
+    }
 }
 
 /// The station's shared state.
@@ -285,6 +357,8 @@ pub struct StationState {
     pub malformed_payloads: u64,
     /// Events applied (orders the vehicles by their latest).
     pub(crate) events: u64,
+    /// The station loop's last complete second (none before the first).
+    pub load: Option<LoadSecond>,
 }
 
 /// The station-wide conditions that outside input can repeat, each logged at most once per
@@ -386,16 +460,17 @@ impl Event {
     }
 
     /// What kind of event it is (logs).
-    fn kind(&self) -> &'static str {
+    /// Its place in [`load::KINDS`].
+    fn kind_index(&self) -> usize {
         match self {
-            Event::Alive(..) => "liveliness",
-            Event::Frame(..) => "a raw frame",
-            Event::Estimate(..) => "an onboard estimate",
-            Event::Status(..) => "a status",
-            Event::End(..) => "an end of flight",
-            Event::Miss(..) => "frames missed",
-            Event::EstimateMiss(..) => "estimates missed",
-            Event::Config(..) => "a configuration",
+            Event::Alive(..) => 0,
+            Event::Frame(..) => 1,
+            Event::Estimate(..) => 2,
+            Event::Status(..) => 3,
+            Event::End(..) => 4,
+            Event::Miss(..) => 5,
+            Event::EstimateMiss(..) => 6,
+            Event::Config(..) => 7,
         }
     }
 
@@ -458,8 +533,13 @@ impl Station {
 
     /// Handles one event: updates the state, then (the state unlocked) shows the observer
     /// what it saw; returns what the Zenoh link is to do (ask a configuration, acknowledge
-    /// an end).
-    fn handle(&self, ev: Event, obs: &mut dyn StationObserver) -> Vec<Action> {
+    /// an end). The event's and the observer's time go to `meter`.
+    fn handle_metered(
+        &self,
+        ev: Event,
+        obs: &mut dyn StationObserver,
+        meter: &mut load::LoadMeter,
+    ) -> Vec<Action> {
         let mut seen = Vec::new();
         let actions = match self.state.lock() {
             Ok(mut st) => {
@@ -470,9 +550,10 @@ impl Station {
                     st.dropped_events = dropped;
                 }
                 let vehicle = ev.vehicle().to_string();
-                let (kind, t0) = (ev.kind(), std::time::Instant::now());
+                let (kind, t0) = (ev.kind_index(), std::time::Instant::now());
                 core::apply(&mut st, &self.config, &self.limits, ev, &mut seen);
-                link::slow(kind, t0);
+                meter.held(load::Work::Event(kind), t0.elapsed());
+                link::slow(load::KINDS[kind], t0);
                 st.vehicles
                     .get_mut(&vehicle)
                     .map_or_else(Vec::new, |vs| vs.actions(&vehicle))
@@ -486,7 +567,25 @@ impl Station {
         for o in &seen {
             obs.observe(o);
         }
+        meter.held(load::Work::Observer, t0.elapsed());
         link::slow("the observer (recorder)", t0);
         actions
+    }
+
+    /// [`Self::handle_metered`] without the meter.
+    #[cfg(test)]
+    fn handle(&self, ev: Event, obs: &mut dyn StationObserver) -> Vec<Action> {
+        self.handle_metered(
+            ev,
+            obs,
+            &mut load::LoadMeter::new(std::time::Instant::now()),
+        )
+    }
+
+    /// Keeps the loop's last complete second for the API.
+    fn publish_load(&self, second: LoadSecond) {
+        if let Ok(mut st) = self.state.lock() {
+            st.load = Some(second);
+        }
     }
 }

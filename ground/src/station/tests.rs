@@ -2,6 +2,7 @@
 
 use super::vehicle::MAX_ALARMS;
 use super::*;
+use airdata::estimators::build_all;
 use airdata::protocol::PROTOCOL_VERSION;
 use std::collections::BTreeMap;
 
@@ -144,12 +145,7 @@ fn a_disagreement_that_lasts_raises_one_alarm_which_clears_when_it_ends() {
     let st = Station::default(); // alpha 0.5 deg for 2 s
     let (v, f) = ("uav-3", FlightId::new(1, 4));
     fly(&st, v, &f, 0, 250); // 10 s at 25 Hz
-    let (name, ground) = {
-        let s = st.state.lock().unwrap();
-        let g = s.vehicles[v].ground.as_ref().unwrap();
-        let (name, by_t) = g.by_t.iter().next().unwrap();
-        (name.clone(), by_t.to_map())
-    };
+    let (name, ground) = reference_estimates(250);
     let mut seen = Seen::default();
     for k in 0..250u32 {
         let t = f64::from(k) * 0.04;
@@ -313,11 +309,17 @@ fn a_failed_pitot_raises_one_alarm_cleared_when_it_recovers_and_alarms_stay_boun
     assert_eq!(vs.alarms_dropped as usize, raised - 1 + others - MAX_ALARMS);
 }
 
-fn ground_estimates(st: &Station, v: &str) -> (String, BTreeMap<u64, Estimate>) {
-    let s = st.state.lock().unwrap();
-    let g = s.vehicles[v].ground.as_ref().unwrap();
-    let (name, by_t) = g.by_t.iter().next().unwrap();
-    (name.clone(), by_t.to_map())
+/// The first estimator's estimates of the first `n` frames of [`fly`], computed apart from
+/// the station (a fresh estimator, the decoded frames), as onboard would send them.
+fn reference_estimates(n: u32) -> (String, BTreeMap<u64, Estimate>) {
+    let mut e = build_all(&info(), false).0.remove(0);
+    let estimates = (0..n)
+        .map(|k| {
+            let f = wire::decode_frame(&frame(f64::from(k) * 0.04)).unwrap();
+            (f.t_s.to_bits(), wire::wire_view(&e.step(&f)))
+        })
+        .collect();
+    (e.name().to_string(), estimates)
 }
 
 fn estimate_bytes(name: &str, mut e: Estimate, epoch: u32, start_t_s: f64) -> Vec<u8> {
@@ -337,7 +339,7 @@ fn a_forged_frame_or_estimate_far_ahead_is_refused_and_the_flight_goes_on() {
     for k in 100..250 {
         st.handle(Event::frame(v.into(), &frame(f64::from(k) * 0.04)), obs);
     }
-    let (name, ground) = ground_estimates(&st, v);
+    let (name, ground) = reference_estimates(250);
     let mut e = ground[&0f64.to_bits()];
     e.t_s = 1e9;
     st.handle(
@@ -438,7 +440,7 @@ fn alternating_epochs_replay_at_most_once_a_second_and_history_is_bounded() {
     let st = Station::with_limits(CrossCheckConfig::default(), limits);
     let (v, f) = ("uav-6", FlightId::new(1, 7));
     fly(&st, v, &f, 0, 250);
-    let (name, ground) = ground_estimates(&st, v);
+    let (name, ground) = reference_estimates(250);
     // 10 s of estimates whose epoch alternates (0 from t = 0, 1 from t = 2 s)
     for k in 0..250u32 {
         let t = f64::from(k) * 0.04;
@@ -477,4 +479,23 @@ fn a_huge_junk_payload_is_refused_in_the_callback_and_not_held() {
     st.handle(ev, &mut NoObserver);
     let s = st.state.lock().unwrap();
     assert_eq!(s.vehicles["uav-7"].bad_payloads, 1);
+}
+
+#[test]
+fn the_ground_copy_keeps_what_a_fresh_estimator_computes_of_the_same_frames() {
+    let st = Station::default();
+    let (v, f) = ("uav-9", FlightId::new(1, 9));
+    fly(&st, v, &f, 0, 250);
+    let (name, reference) = reference_estimates(250);
+    let s = st.state.lock().unwrap();
+    let g = s.vehicles[v].ground.as_ref().unwrap();
+    assert_eq!(g.estimators[0].name(), name);
+    let kept = g.by_t[0].to_map();
+    assert_eq!(kept.len(), 250);
+    for (t, e) in &reference {
+        assert_eq!(kept[t], Compared::of(e), "t = {}", f64::from_bits(*t));
+    }
+    // the API's latest is the whole estimate of the last frame
+    let latest = s.vehicles[v].latest_ground();
+    assert_eq!(latest[&name], *reference.values().last().unwrap());
 }

@@ -1,7 +1,7 @@
 //! What the station knows of one vehicle, and the ground copy of its estimators.
 
 use super::limits::Timeline;
-use super::{Action, Alarm, CrossState, HistoryPoint, StationError};
+use super::{Action, Alarm, Compared, CrossState, HistoryPoint, StationError};
 use airdata::estimators::{build_all, AircraftInfo, Estimate, Estimator, SensorFrame};
 use airdata::protocol::{EndAck, EndOfFlight, FlightId, Status, PROTOCOL_VERSION};
 use airdata::wire;
@@ -36,8 +36,6 @@ pub struct VehicleState {
     pub estimates_missed: u64,
     /// Latest onboard estimate per estimator.
     pub latest_onboard: BTreeMap<String, Estimate>,
-    /// Latest ground estimate per estimator.
-    pub latest_ground: BTreeMap<String, Estimate>,
     /// Latest status message.
     pub status: Option<Status>,
     /// The end-of-flight message, once it came.
@@ -204,6 +202,14 @@ impl VehicleState {
         self.last_refused = Some(why);
     }
 
+    /// The ground copy's latest estimate per estimator (none without a ground copy).
+    pub fn latest_ground(&self) -> BTreeMap<String, Estimate> {
+        self.ground
+            .as_ref()
+            .map(GroundCopy::latest)
+            .unwrap_or_default()
+    }
+
     /// One line on the ground copy (for diagnostics).
     pub fn debug_ground(&self) -> String {
         match &self.ground {
@@ -227,8 +233,12 @@ pub(super) struct GroundCopy {
     pub(super) epoch_start: BTreeMap<String, (u32, f64)>,
     /// Recent frames (for replay after a restart).
     pub(super) frames: VecDeque<SensorFrame>,
-    /// Ground estimates by time, per estimator, recent ones.
-    pub(super) by_t: BTreeMap<String, ByTime>,
+    /// Ground estimates by time, recent ones, as far as they are compared: per estimator,
+    /// in the order of `estimators` (an index, not a map by name: each frame adds one to
+    /// every estimator's).
+    pub(super) by_t: Vec<ByTime>,
+    /// The latest ground estimate, whole, per estimator in the same order (the API's).
+    latest: Vec<Option<Estimate>>,
     /// Flight time of the latest replay, per estimator (replays are rate-limited).
     last_replay_t_s: BTreeMap<String, f64>,
     /// Replays done.
@@ -249,13 +259,16 @@ const KEEP_ESTIMATES: usize = 600;
 impl GroundCopy {
     pub(super) fn new(info: AircraftInfo, has_controls: bool) -> Self {
         let (estimators, _) = build_all(&info, has_controls);
+        let by_t = estimators.iter().map(|_| ByTime::default()).collect();
+        let latest = vec![None; estimators.len()];
         Self {
+            latest,
             info,
             has_controls,
             estimators,
             epoch_start: BTreeMap::new(),
             frames: VecDeque::new(),
-            by_t: BTreeMap::new(),
+            by_t,
             last_replay_t_s: BTreeMap::new(),
             replays: 0,
         }
@@ -266,15 +279,26 @@ impl GroundCopy {
         if self.frames.len() > KEEP_FRAMES {
             self.frames.pop_front();
         }
-        for e in self.estimators.iter_mut() {
-            let est = wire::wire_view(&e.step(&f));
-            if !self.by_t.contains_key(e.name()) {
-                self.by_t.insert(e.name().to_string(), ByTime::default());
-            }
-            if let Some(m) = self.by_t.get_mut(e.name()) {
-                m.insert(f.t_s, est);
-            }
+        let each = self.estimators.iter_mut().zip(&mut self.by_t);
+        for ((e, m), last) in each.zip(&mut self.latest) {
+            let est = last.insert(wire::wire_view(&e.step(&f)));
+            m.insert(f.t_s, Compared::of(est));
         }
+    }
+
+    /// The ground estimates of the estimator `name`.
+    pub(super) fn estimates_of(&self, name: &str) -> Option<&ByTime> {
+        let k = self.estimators.iter().position(|e| e.name() == name)?;
+        self.by_t.get(k)
+    }
+
+    /// The latest ground estimate per estimator.
+    pub(super) fn latest(&self) -> BTreeMap<String, Estimate> {
+        self.estimators
+            .iter()
+            .zip(&self.latest)
+            .filter_map(|(e, l)| Some((e.name().to_string(), (*l)?)))
+            .collect()
     }
 
     /// Brings the ground copy of `name` to the onboard epoch that started at `start_t_s`:
@@ -323,14 +347,19 @@ impl GroundCopy {
         let Some(mut est) = fresh.into_iter().nth(k).filter(|e| e.name() == name) else {
             return false;
         };
-        let m = self.by_t.entry(name.to_string()).or_default();
+        let Some(m) = self.by_t.get_mut(k) else {
+            return false;
+        };
         m.clear();
+        let mut last = None;
         for f in self.frames.iter().filter(|f| f.t_s >= start_t_s) {
             let mut e = wire::wire_view(&est.step(f));
             e.epoch = epoch;
             e.epoch_start_t_s = start_t_s;
-            m.insert(f.t_s, e);
+            m.insert(f.t_s, Compared::of(&e));
+            last = Some(e);
         }
+        self.latest[k] = last;
         self.estimators[k] = est;
         self.epoch_start
             .insert(name.to_string(), (epoch, start_t_s));
@@ -346,7 +375,7 @@ impl GroundCopy {
 /// estimates, a few hundred bytes each, cost a fifth of the station's time in shifting
 /// them within its nodes: session 16's profile.)
 #[derive(Debug, Clone)]
-pub(super) struct ByTime<T = Estimate> {
+pub(super) struct ByTime<T = Compared> {
     items: VecDeque<(f64, T)>,
 }
 
@@ -391,7 +420,8 @@ impl<T: Copy> ByTime<T> {
             .map(|(_, e)| e)
     }
 
-    /// The estimate of the latest frame.
+    /// The estimate of the latest frame (tests).
+    #[cfg(test)]
     pub(super) fn last(&self) -> Option<&T> {
         self.items.back().map(|(_, e)| e)
     }

@@ -1,0 +1,194 @@
+//! The station loop's own load, second by second: how many events of each kind came, how
+//! long they held the loop, and how long its queue grew.
+//!
+//! The loop is one task: every event waits behind the ones before it, so the share of a
+//! second it is busy says how close the station is to falling behind (session 23's
+//! `fleet load` at 200 vehicles: 24 000 events a second, busy 50-60 % of each, and a queue
+//! of up to 11 000 events in the fleet's first seconds). `GET /api/station` shows the last
+//! complete second ([`LoadSecond`]); `fleet load` prints it.
+
+use serde::Serialize;
+use std::time::{Duration, Instant};
+
+/// What holds the loop, in the order reported.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Work {
+    /// An event applied to the state (its kind, [`super::Event::kind`]).
+    Event(usize),
+    /// The observer (the recorder) shown what the events saw.
+    Observer,
+    /// What the link does for the core: declaring a vehicle's keys, asking its
+    /// configuration, acknowledging its end.
+    Actions,
+}
+
+/// The kinds of event ([`super::Event::kind`]'s names, in its order).
+pub(super) const KINDS: [&str; 8] = [
+    "liveliness",
+    "a raw frame",
+    "an onboard estimate",
+    "a status",
+    "an end of flight",
+    "frames missed",
+    "estimates missed",
+    "a configuration",
+];
+
+/// One kind of work in one second.
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct WorkLoad {
+    /// The kind of event, `observer (recorder)` or `actions (keys, queries)`.
+    pub what: &'static str,
+    /// How many times it held the loop.
+    pub count: u64,
+    /// How long in all, ms (wall time, preemption included).
+    pub busy_ms: f64,
+    /// Per time, µs.
+    pub mean_us: f64,
+}
+
+/// The station loop's last complete second.
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct LoadSecond {
+    /// The second's length, s (the loop's 1 s tick, late when the loop was held).
+    pub duration_s: f64,
+    /// Events taken from the queue.
+    pub events: u64,
+    /// Share of the second the loop was busy (0-1).
+    pub busy_fraction: f64,
+    /// The most events waiting in the queue when one was taken.
+    pub queue_peak: usize,
+    /// Per kind of work, the busiest first (kinds that did not occur left out).
+    pub work: Vec<WorkLoad>,
+}
+
+/// Counts the loop's work of the current second.
+#[derive(Debug)]
+pub(super) struct LoadMeter {
+    since: Instant,
+    events: u64,
+    queue_peak: usize,
+    counts: [u64; KINDS.len() + 2],
+    busy: [Duration; KINDS.len() + 2],
+}
+
+impl LoadMeter {
+    pub(super) fn new(now: Instant) -> Self {
+        Self {
+            since: now,
+            events: 0,
+            queue_peak: 0,
+            counts: [0; KINDS.len() + 2],
+            busy: [Duration::ZERO; KINDS.len() + 2],
+        }
+    }
+
+    /// An event was taken from the queue, `waiting` others behind it.
+    pub(super) fn taken(&mut self, waiting: usize) {
+        self.events += 1;
+        self.queue_peak = self.queue_peak.max(waiting);
+    }
+
+    /// `work` held the loop for `took`.
+    pub(super) fn held(&mut self, work: Work, took: Duration) {
+        let k = match work {
+            Work::Event(k) => k.min(KINDS.len() - 1),
+            Work::Observer => KINDS.len(),
+            Work::Actions => KINDS.len() + 1,
+        };
+        self.counts[k] += 1;
+        self.busy[k] += took;
+    }
+
+    /// Ends the second at `now`: its figures, and a new second begins.
+    pub(super) fn second(&mut self, now: Instant) -> LoadSecond {
+        let duration = now.saturating_duration_since(self.since);
+        let names = KINDS
+            .iter()
+            .copied()
+            .chain(["observer (recorder)", "actions (keys, queries)"]);
+        let mut work: Vec<WorkLoad> = names
+            .zip(self.counts.iter().zip(&self.busy))
+            .filter(|(_, (&n, _))| n > 0)
+            .map(|(what, (&count, busy))| WorkLoad {
+                what,
+                count,
+                busy_ms: busy.as_secs_f64() * 1e3,
+                mean_us: busy.as_secs_f64() * 1e6 / count as f64,
+            })
+            .collect();
+        work.sort_by(|a, b| b.busy_ms.total_cmp(&a.busy_ms));
+        let busy: Duration = self.busy.iter().sum();
+        let out = LoadSecond {
+            duration_s: duration.as_secs_f64(),
+            events: self.events,
+            busy_fraction: if duration.is_zero() {
+                0.0
+            } else {
+                (busy.as_secs_f64() / duration.as_secs_f64()).min(1.0)
+            },
+            queue_peak: self.queue_peak,
+            work,
+        };
+        *self = Self::new(now);
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_second_adds_up_its_work_by_kind_and_starts_anew() {
+        let t0 = Instant::now();
+        let mut m = LoadMeter::new(t0);
+        let ms = Duration::from_millis;
+        for waiting in [3, 9, 1] {
+            m.taken(waiting);
+        }
+        m.held(Work::Event(1), ms(100));
+        m.held(Work::Event(1), ms(200));
+        m.held(Work::Event(2), ms(50));
+        m.held(Work::Observer, ms(150));
+        let s = m.second(t0 + ms(1000));
+        assert_eq!(s.events, 3);
+        assert_eq!(s.queue_peak, 9);
+        assert!((s.busy_fraction - 0.5).abs() < 1e-9, "{s:?}");
+        let names: Vec<_> = s.work.iter().map(|w| w.what).collect();
+        assert_eq!(
+            names,
+            ["a raw frame", "observer (recorder)", "an onboard estimate"]
+        );
+        assert_eq!(s.work[0].count, 2);
+        assert!((s.work[0].mean_us - 150_000.0).abs() < 1e-6);
+        let next = m.second(t0 + ms(2000));
+        assert_eq!((next.events, next.queue_peak), (0, 0));
+        assert!(next.work.is_empty() && next.busy_fraction == 0.0);
+    }
+
+    fn ev_name(ev: &super::super::Event) -> &'static str {
+        use super::super::Event;
+        match ev {
+            Event::Alive(..) => "liveliness",
+            Event::Miss(..) => "frames missed",
+            Event::EstimateMiss(..) => "estimates missed",
+            Event::Config(..) => "a configuration",
+            _ => "",
+        }
+    }
+
+    #[test]
+    fn the_kinds_are_the_events_own_names() {
+        use super::super::Event;
+        let evs = [
+            Event::Alive(String::new(), true),
+            Event::Miss(String::new(), 1),
+            Event::EstimateMiss(String::new(), 1),
+            Event::Config(String::new(), Box::new(None)),
+        ];
+        for ev in evs {
+            assert_eq!(KINDS[ev.kind_index()], ev_name(&ev));
+        }
+    }
+}
