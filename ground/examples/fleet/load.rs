@@ -487,6 +487,8 @@ pub async fn load(args: &[String]) -> anyhow::Result<()> {
         "missed": sum("missed"),
         "dropped_events": dropped,
         "followed": vehicles.len(),
+        // (vehicles the grounds re-ran: the others' configuration never came)
+        "ground_copies": vehicles.iter().filter(|v| v["ground_copy"] == true).count(),
         "end_acks": gen["end_acks"],
         "p50_ms": super::percentile(&lat, 0.5),
         "p99_ms": super::percentile(&lat, 0.99),

@@ -176,6 +176,9 @@ pub struct VehicleSummary {
     pub estimates_missed: u64,
     /// Onboard estimates that could not be cross-checked (ground copy not on the same data).
     pub not_comparable: u64,
+    /// Whether the ground re-runs the vehicle's estimators (its configuration has arrived;
+    /// until then its frames are held, and its estimates are not cross-checked).
+    pub ground_copy: bool,
     /// Why cross-checking is suspended, if it is.
     pub suspended: Option<String>,
     /// Alarms now active.
@@ -223,6 +226,7 @@ fn summary(
         onboard_estimates: vs.onboard_estimates,
         estimates_missed: vs.estimates_missed,
         not_comparable: vs.not_comparable,
+        ground_copy: vs.has_ground_copy(),
         suspended: vs.suspended.clone(),
         active_alarms: vs.alarms.iter().filter(|a| a.active).count(),
         alarms_dropped: vs.alarms_dropped,

@@ -5,8 +5,9 @@
 use super::load::{LoadMeter, Work};
 use super::reseq::{Released, Resequencer, Step};
 use super::{Action, Event, NoObserver, Station, StationError, StationObserver};
+use airdata::estimators::AircraftInfo;
 use airdata::keys;
-use airdata::protocol::{self, EndAck, NodeDescription};
+use airdata::protocol::{self, EndAck, FlightId, NodeDescription};
 use std::future::Future;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -517,29 +518,77 @@ fn spawn_end_ack(session: &zenoh::Session, vehicle: &str, ack: EndAck) {
 fn spawn_config_query(session: &zenoh::Session, vehicle: &str, tx: &Tx) {
     let (tc, vc, sc) = (tx.clone(), vehicle.to_string(), session.clone());
     tokio::spawn(async move {
-        let cfg = match sc
-            .get(keys::control_config(&vc))
-            .timeout(Duration::from_secs(3))
-            .await
-        {
-            Ok(replies) => match replies.recv_async().await {
-                Ok(r) => match r.result() {
-                    Ok(s) => match protocol::decode::<NodeDescription>(&s.payload().to_bytes()) {
-                        // the ground copy runs on exactly the model the vehicle flies
-                        Ok(d) => Some((d.flight, d.aircraft, d.has_controls)),
-                        Err(e) => {
-                            tracing::warn!(vehicle = %vc, "configuration refused: {e}");
-                            None
-                        }
-                    },
-                    Err(_) => None,
-                },
-                Err(_) => None,
-            },
-            Err(_) => None,
+        let mut pause = CONFIG_RETRY_PAUSE;
+        let mut attempt = 1;
+        let cfg = loop {
+            match ask_config(&sc, &vc).await {
+                Ok(cfg) => break Some(cfg),
+                Err(Asked::Refused(why)) => {
+                    tracing::warn!(vehicle = %vc, "configuration refused: {why}");
+                    break None;
+                }
+                Err(Asked::NoAnswer(why)) if attempt >= CONFIG_ATTEMPTS => {
+                    tracing::warn!(
+                        vehicle = %vc,
+                        "no configuration after {attempt} attempts ({why}): no ground copy"
+                    );
+                    break None;
+                }
+                Err(Asked::NoAnswer(why)) => {
+                    tracing::debug!(vehicle = %vc, attempt, "configuration not answered: {why}");
+                    tokio::time::sleep(pause).await;
+                    pause *= 2;
+                    attempt += 1;
+                }
+            }
         };
         tc.send_waiting(Event::Config(vc, Box::new(cfg))).await;
     });
+}
+
+/// Times a vehicle's configuration is asked for before its flight goes without a ground
+/// copy; between them a pause from [`CONFIG_RETRY_PAUSE`], doubling (in all, with the
+/// [`CONFIG_TIMEOUT`]s, about 23 s; its frames are held meanwhile). Asked once, a fleet of
+/// 400 starting at once behind a router left 303 vehicles without a ground copy (session 23).
+const CONFIG_ATTEMPTS: u32 = 5;
+
+/// How long one question waits for its answer.
+const CONFIG_TIMEOUT: Duration = Duration::from_secs(3);
+
+/// The first pause between two questions.
+const CONFIG_RETRY_PAUSE: Duration = Duration::from_millis(500);
+
+/// Why a vehicle's configuration did not come.
+#[derive(Debug)]
+enum Asked {
+    /// No answer, or an error answer: worth asking again.
+    NoAnswer(String),
+    /// An answer that is not a configuration: the vehicle's, final.
+    Refused(String),
+}
+
+/// Asks a vehicle for its configuration once: its flight, its model, whether it has
+/// control surfaces.
+async fn ask_config(
+    session: &zenoh::Session,
+    vehicle: &str,
+) -> Result<(FlightId, AircraftInfo, bool), Asked> {
+    let replies = session
+        .get(keys::control_config(vehicle))
+        .timeout(CONFIG_TIMEOUT)
+        .await
+        .map_err(|e| Asked::NoAnswer(format!("the query failed: {e}")))?;
+    let reply = replies
+        .recv_async()
+        .await
+        .map_err(|_| Asked::NoAnswer(format!("no reply within {CONFIG_TIMEOUT:?}")))?;
+    let sample = reply
+        .result()
+        .map_err(|e| Asked::NoAnswer(format!("an error reply ({} bytes)", e.payload().len())))?;
+    let d = protocol::decode::<NodeDescription>(&sample.payload().to_bytes())
+        .map_err(|e| Asked::Refused(e.to_string()))?;
+    // the ground copy runs on exactly the model the vehicle flies
+    Ok((d.flight, d.aircraft, d.has_controls))
 }
 
 #[cfg(test)]

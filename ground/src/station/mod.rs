@@ -95,7 +95,7 @@ impl CrossCheckConfig {
 pub const QUANTITIES: [&str; 6] = ["alpha", "beta", "airspeed", "wind_n", "wind_e", "wind_d"];
 
 /// An estimate as far as the cross-check compares it: what the ground copy keeps of each
-/// frame's estimates (a whole [`Estimate`] is about 650 bytes, and every frame adds one per
+/// frame's estimates (a whole [`Estimate`] is 576 bytes, and every frame adds one per
 /// estimator: at 200 vehicles the ground's largest copies and most of its memory).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Compared {
@@ -294,8 +294,8 @@ pub struct HistoryPoint {
 }
 
 /// An onboard estimate as the history keeps it: what the API's history and the dashboard
-/// show. (The whole [`Estimate`] kept 300 s of seven estimators' history in 27 MB per
-/// vehicle; this in about a third of that.)
+/// show. (A point of two whole [`Estimate`]s, 1.2 kB, kept 300 s of seven estimators'
+/// history in 24 MB per vehicle; this one, 192 bytes with the ground's, in 4 MB.)
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct EstimatePoint {
     /// Flight time of its frame, s.

@@ -499,3 +499,16 @@ fn the_ground_copy_keeps_what_a_fresh_estimator_computes_of_the_same_frames() {
     let latest = s.vehicles[v].latest_ground();
     assert_eq!(latest[&name], *reference.values().last().unwrap());
 }
+
+#[test]
+fn what_is_kept_per_frame_and_per_history_point_stays_small() {
+    // (the ground copy keeps one per frame and estimator, the history one per estimate for
+    // 300 s: a whole Estimate (576 bytes) in both was 24 MB of history per vehicle by 300 s)
+    let (kept, point) = (
+        std::mem::size_of::<Compared>(),
+        std::mem::size_of::<HistoryPoint>(),
+    );
+    let whole = std::mem::size_of::<Estimate>();
+    eprintln!("Compared {kept} B, HistoryPoint {point} B, Estimate {whole} B");
+    assert!(kept <= 64 && point <= whole / 2, "{kept} {point} {whole}");
+}

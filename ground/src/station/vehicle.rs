@@ -202,6 +202,11 @@ impl VehicleState {
         self.last_refused = Some(why);
     }
 
+    /// Whether the ground copy runs (the configuration has arrived).
+    pub fn has_ground_copy(&self) -> bool {
+        self.ground.is_some()
+    }
+
     /// The ground copy's latest estimate per estimator (none without a ground copy).
     pub fn latest_ground(&self) -> BTreeMap<String, Estimate> {
         self.ground
