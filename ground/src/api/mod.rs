@@ -177,7 +177,8 @@ pub struct VehicleSummary {
     /// Onboard estimates that could not be cross-checked (ground copy not on the same data).
     pub not_comparable: u64,
     /// Whether the ground re-runs the vehicle's estimators (its configuration has arrived;
-    /// until then its frames are held, and its estimates are not cross-checked).
+    /// until then its frames are held, at most 10 000, and its estimates are not
+    /// cross-checked).
     pub ground_copy: bool,
     /// Why cross-checking is suspended, if it is.
     pub suspended: Option<String>,

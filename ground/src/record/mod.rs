@@ -625,7 +625,14 @@ impl Recorder {
             }
             // dropping the stream finalizes the file (footer)
             drop(f.rec);
-            let write_error = f.write_error.lock().ok().and_then(|e| e.clone());
+            let write_error = f
+                .write_error
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner)
+                .clone();
+            // (a file that failed keeps its marker for `ground repair`, and is not compacted:
+            // a compaction's own failure would then report it closed)
+            let mut failed = false;
             if let Some(p) = &f.path {
                 let problem = match write_error {
                     Some(e) => Some(format!("written incompletely: {e}")),
@@ -644,6 +651,7 @@ impl Recorder {
                     Some(e) => {
                         tracing::error!(?p, "the recording may be incomplete: {e}");
                         post(&self.board, vehicle, "failed", Some(p), Some(e));
+                        failed = true;
                     }
                 }
             } else {
@@ -660,7 +668,7 @@ impl Recorder {
                     tracing::error!("a compaction thread panicked");
                 }
             }
-            if let (true, Some(path)) = (self.compact, f.path) {
+            if let (true, false, Some(path)) = (self.compact, failed, f.path) {
                 let (board, v) = (self.board.clone(), vehicle.to_string());
                 self.compactions
                     .push(std::thread::spawn(move || match compact(&path) {

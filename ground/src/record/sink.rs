@@ -17,7 +17,8 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
-/// What went wrong writing a recording (the first error; nothing is written after it).
+/// What went wrong writing a recording (the first error; the file is left as it was then,
+/// without its end: `ground repair` rewrites what of it decodes).
 pub(super) type WriteError = Arc<Mutex<Option<String>>>;
 
 /// A Rerun sink that encodes into a file on the sending thread.
@@ -25,6 +26,8 @@ pub(super) struct InlineFileSink {
     encoder: Mutex<Option<Encoder<File>>>,
     path: PathBuf,
     error: WriteError,
+    /// Whether the chunk manifest is kept for the footer.
+    footer: bool,
 }
 
 impl InlineFileSink {
@@ -42,6 +45,7 @@ impl InlineFileSink {
             encoder: Mutex::new(Some(encoder)),
             path: path.to_path_buf(),
             error: WriteError::default(),
+            footer,
         })
     }
 
@@ -56,10 +60,12 @@ impl InlineFileSink {
             .unwrap_or_else(std::sync::PoisonError::into_inner)
     }
 
-    /// Keeps the first error and stops writing (a file cut at a message boundary is what
-    /// `ground repair` reads back).
+    /// Keeps the first error and stops writing: the encoder is let go without its end (a
+    /// message may have been written in part: no end-of-stream or footer after it).
     fn fail(&self, encoder: &mut Option<Encoder<File>>, what: &str, e: &EncodeError) {
-        *encoder = None;
+        if let Some(Err(e)) = encoder.take().map(Encoder::into_inner) {
+            tracing::warn!("letting go of the recording's encoder: {e}");
+        }
         let message = format!("{what} {}: {e}", self.path.display());
         tracing::error!("{message}");
         let mut error = self.error.lock().unwrap_or_else(|p| p.into_inner());
@@ -77,6 +83,11 @@ impl rerun::sink::LogSink for InlineFileSink {
         }
     }
 
+    /// As Rerun's `FileSink`: with the footer, the chunk manifest is held until the end.
+    fn defers_finalization_to_shutdown(&self) -> bool {
+        self.footer
+    }
+
     fn flush_blocking(&self, _timeout: Duration) -> Result<(), rerun::sink::SinkFlushError> {
         let mut encoder = self.encoder();
         if let Some(e) = encoder.as_mut() {
@@ -84,9 +95,10 @@ impl rerun::sink::LogSink for InlineFileSink {
                 self.fail(&mut encoder, "flushing the recording", &err);
             }
         }
-        match self.error.lock().map(|e| e.clone()) {
-            Ok(Some(message)) => Err(rerun::sink::SinkFlushError::failed(message)),
-            _ => Ok(()),
+        let error = self.error.lock().unwrap_or_else(|p| p.into_inner()).clone();
+        match error {
+            Some(message) => Err(rerun::sink::SinkFlushError::failed(message)),
+            None => Ok(()),
         }
     }
 }

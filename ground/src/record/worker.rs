@@ -5,8 +5,9 @@
 //! The station hands the observations over a bounded channel in batches of up to
 //! [`BATCH`] ([`QUEUE`] batches); when the recorder falls that far behind, the station
 //! waits for it (its own bounded queue then fills and counts what it drops), so a
-//! recording is never silently incomplete. A batch goes when full, when its first
-//! observation has waited [`BATCH_WAIT`], and at every tick. (One observation per message
+//! recording is never silently incomplete. A batch goes when full, with the first
+//! observation that comes after its first has waited [`BATCH_WAIT`], and at every tick
+//! (the station's, once a second). (One observation per message
 //! cost the station loop about 5 µs each, the recorder thread's wake-up mostly: a fifth of
 //! the loop's time at 200 vehicles, session 23.)
 

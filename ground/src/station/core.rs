@@ -12,6 +12,9 @@ use airdata::health::monitor::HealthState;
 use airdata::protocol::FlightId;
 use std::time::Instant;
 
+/// Why a vehicle is not cross-checked when its configuration never came.
+const NO_CONFIGURATION: &str = "the vehicle did not report its configuration";
+
 /// Raw frames held per vehicle until its configuration arrives (about 200 s at 50 Hz).
 const MAX_PENDING: usize = 10_000;
 
@@ -78,7 +81,7 @@ pub(super) fn apply(
             } else if vs.ground.is_none() {
                 // (a copy that runs already goes on: the question was a dropout's)
                 vs.pending.clear();
-                vs.suspended = Some("the vehicle did not report its configuration".into());
+                vs.suspended = Some(NO_CONFIGURATION.into());
             }
         }
         Event::Miss(v, n) => {
@@ -187,6 +190,10 @@ fn configured(
         vehicle: v,
         alpha_stall_rad: vs.alpha_stall_rad,
     });
+    // (an earlier question's "no configuration" may have come first: a dropout asked again)
+    if vs.suspended.as_deref() == Some(NO_CONFIGURATION) {
+        vs.suspended = None;
+    }
     let mut g = GroundCopy::new(info, has_controls);
     for f in vs.pending.drain(..) {
         g.step(f);

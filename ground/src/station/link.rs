@@ -78,7 +78,11 @@ pub async fn run_station_with(
     let route_keys = RouteKeys::new(station.limits.max_vehicles);
     let keeper = tokio::spawn(route_keys.keep(session.clone(), station.clone(), routes_rx));
     tokio::pin!(shutdown);
-    let mut ticks = tokio::time::interval(Duration::from_secs(1));
+    // (the first second a whole one; after a held loop, the next second a whole one too,
+    // not a burst of short ones that would hide the long second at once)
+    let second = Duration::from_secs(1);
+    let mut ticks = tokio::time::interval_at(tokio::time::Instant::now() + second, second);
+    ticks.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut meter = LoadMeter::new(std::time::Instant::now());
     loop {
         let ev = tokio::select! {
@@ -87,6 +91,7 @@ pub async fn run_station_with(
                 station.publish_load(meter.second(std::time::Instant::now()));
                 let t0 = std::time::Instant::now();
                 observer.tick();
+                meter.held(Work::Tick, t0.elapsed());
                 slow("the recorder's tick", t0);
                 // (full: the keeper is behind, and catches up at a later tick)
                 let _ = routes.try_send(RouteCmd::Retain);
@@ -581,10 +586,13 @@ async fn ask_config(
     let reply = replies
         .recv_async()
         .await
-        .map_err(|_| Asked::NoAnswer(format!("no reply within {CONFIG_TIMEOUT:?}")))?;
-    let sample = reply
-        .result()
-        .map_err(|e| Asked::NoAnswer(format!("an error reply ({} bytes)", e.payload().len())))?;
+        .map_err(|_| Asked::NoAnswer("the query ended without a reply".into()))?;
+    let sample = reply.result().map_err(|e| {
+        // (Zenoh answers a query that timed out with the error "Timeout")
+        let text = e.payload().try_to_string().unwrap_or_default().into_owned();
+        let text: String = text.chars().take(200).collect();
+        Asked::NoAnswer(format!("an error reply: '{text}'"))
+    })?;
     let d = protocol::decode::<NodeDescription>(&sample.payload().to_bytes())
         .map_err(|e| Asked::Refused(e.to_string()))?;
     // the ground copy runs on exactly the model the vehicle flies

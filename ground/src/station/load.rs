@@ -13,16 +13,18 @@ use std::time::{Duration, Instant};
 /// What holds the loop, in the order reported.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(super) enum Work {
-    /// An event applied to the state (its kind, [`super::Event::kind`]).
+    /// An event applied to the state (its kind, [`super::Event::kind_index`]).
     Event(usize),
     /// The observer (the recorder) shown what the events saw.
     Observer,
+    /// The observer's (the recorder's) tick, once a second.
+    Tick,
     /// What the link does for the core: declaring a vehicle's keys, asking its
     /// configuration, acknowledging its end.
     Actions,
 }
 
-/// The kinds of event ([`super::Event::kind`]'s names, in its order).
+/// The kinds of event, in the order of [`super::Event::kind_index`].
 pub(super) const KINDS: [&str; 8] = [
     "liveliness",
     "a raw frame",
@@ -37,7 +39,8 @@ pub(super) const KINDS: [&str; 8] = [
 /// One kind of work in one second.
 #[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
 pub struct WorkLoad {
-    /// The kind of event, `observer (recorder)` or `actions (keys, queries)`.
+    /// The kind of event, `observer (recorder)`, `actions (keys, queries)` or `the
+    /// recorder's tick`.
     pub what: &'static str,
     /// How many times it held the loop.
     pub count: u64,
@@ -68,8 +71,8 @@ pub(super) struct LoadMeter {
     since: Instant,
     events: u64,
     queue_peak: usize,
-    counts: [u64; KINDS.len() + 2],
-    busy: [Duration; KINDS.len() + 2],
+    counts: [u64; KINDS.len() + 3],
+    busy: [Duration; KINDS.len() + 3],
 }
 
 impl LoadMeter {
@@ -78,8 +81,8 @@ impl LoadMeter {
             since: now,
             events: 0,
             queue_peak: 0,
-            counts: [0; KINDS.len() + 2],
-            busy: [Duration::ZERO; KINDS.len() + 2],
+            counts: [0; KINDS.len() + 3],
+            busy: [Duration::ZERO; KINDS.len() + 3],
         }
     }
 
@@ -95,6 +98,7 @@ impl LoadMeter {
             Work::Event(k) => k.min(KINDS.len() - 1),
             Work::Observer => KINDS.len(),
             Work::Actions => KINDS.len() + 1,
+            Work::Tick => KINDS.len() + 2,
         };
         self.counts[k] += 1;
         self.busy[k] += took;
@@ -103,10 +107,11 @@ impl LoadMeter {
     /// Ends the second at `now`: its figures, and a new second begins.
     pub(super) fn second(&mut self, now: Instant) -> LoadSecond {
         let duration = now.saturating_duration_since(self.since);
-        let names = KINDS
-            .iter()
-            .copied()
-            .chain(["observer (recorder)", "actions (keys, queries)"]);
+        let names = KINDS.iter().copied().chain([
+            "observer (recorder)",
+            "actions (keys, queries)",
+            "the recorder's tick",
+        ]);
         let mut work: Vec<WorkLoad> = names
             .zip(self.counts.iter().zip(&self.busy))
             .filter(|(_, (&n, _))| n > 0)
@@ -167,28 +172,24 @@ mod tests {
         assert!(next.work.is_empty() && next.busy_fraction == 0.0);
     }
 
-    fn ev_name(ev: &super::super::Event) -> &'static str {
-        use super::super::Event;
-        match ev {
-            Event::Alive(..) => "liveliness",
-            Event::Miss(..) => "frames missed",
-            Event::EstimateMiss(..) => "estimates missed",
-            Event::Config(..) => "a configuration",
-            _ => "",
-        }
-    }
-
     #[test]
-    fn the_kinds_are_the_events_own_names() {
+    fn every_kind_of_event_has_its_own_name() {
         use super::super::Event;
+        let v = String::new;
         let evs = [
-            Event::Alive(String::new(), true),
-            Event::Miss(String::new(), 1),
-            Event::EstimateMiss(String::new(), 1),
-            Event::Config(String::new(), Box::new(None)),
+            Event::Alive(v(), true),
+            Event::frame(v(), b""),
+            Event::estimate(v(), b""),
+            Event::status(v(), b""),
+            Event::end(v(), b""),
+            Event::Miss(v(), 1),
+            Event::EstimateMiss(v(), 1),
+            Event::Config(v(), Box::new(None)),
         ];
-        for ev in evs {
-            assert_eq!(KINDS[ev.kind_index()], ev_name(&ev));
-        }
+        let seen: Vec<usize> = evs.iter().map(Event::kind_index).collect();
+        // (the eight variants in their order, each its own name)
+        assert_eq!(seen, (0..KINDS.len()).collect::<Vec<_>>());
+        assert_eq!(KINDS[1], "a raw frame");
+        assert_eq!(KINDS[2], "an onboard estimate");
     }
 }

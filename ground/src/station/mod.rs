@@ -459,8 +459,7 @@ impl Event {
         Event::End(vehicle, protocol::decode(payload).map_err(Refused::from))
     }
 
-    /// What kind of event it is (logs).
-    /// Its place in [`load::KINDS`].
+    /// What kind of event it is: its place in [`load::KINDS`].
     fn kind_index(&self) -> usize {
         match self {
             Event::Alive(..) => 0,

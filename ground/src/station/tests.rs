@@ -512,3 +512,49 @@ fn what_is_kept_per_frame_and_per_history_point_stays_small() {
     eprintln!("Compared {kept} B, HistoryPoint {point} B, Estimate {whole} B");
     assert!(kept <= 64 && point <= whole / 2, "{kept} {point} {whole}");
 }
+
+#[test]
+fn a_late_no_configuration_answer_does_not_keep_a_configured_flight_suspended() {
+    // (a dropout asked again: the first question's "none" came before the second's answer)
+    let st = Station::default();
+    let (v, f) = ("uav-10", FlightId::new(1, 10));
+    let obs = &mut NoObserver;
+    st.handle(Event::Alive(v.into(), true), obs);
+    st.handle(Event::Config(v.into(), Box::new(None)), obs);
+    let cfg = Some((f.clone(), info(), false));
+    st.handle(Event::Config(v.into(), Box::new(cfg)), obs);
+    for k in 0..50 {
+        st.handle(Event::frame(v.into(), &frame(f64::from(k) * 0.04)), obs);
+    }
+    let (name, reference) = reference_estimates(50);
+    let e = reference[&(49.0f64 * 0.04).to_bits()];
+    let mut seen = Seen::default();
+    st.handle(
+        Event::estimate(v.into(), &estimate_bytes(&name, e, 0, 0.0)),
+        &mut seen,
+    );
+    let s = st.state.lock().unwrap();
+    assert_eq!(s.vehicles[v].suspended, None);
+    assert!(
+        seen.0.iter().any(|o| matches!(
+            o,
+            Observation::Estimate {
+                ground: Some(_),
+                ..
+            }
+        )),
+        "not cross-checked"
+    );
+}
+
+#[test]
+fn a_frame_recovered_late_does_not_take_the_latest_ground_estimate_back() {
+    let st = Station::default();
+    let (v, f) = ("uav-11", FlightId::new(1, 11));
+    fly(&st, v, &f, 0, 100);
+    // frame 10 again, late (a recovered one): kept in its place, not the latest
+    st.handle(Event::frame(v.into(), &frame(0.4)), &mut NoObserver);
+    let s = st.state.lock().unwrap();
+    let latest = s.vehicles[v].latest_ground();
+    assert!(latest.values().all(|e| e.t_s == 99.0 * 0.04), "{latest:?}");
+}

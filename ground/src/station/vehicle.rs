@@ -286,8 +286,9 @@ impl GroundCopy {
         }
         let each = self.estimators.iter_mut().zip(&mut self.by_t);
         for ((e, m), last) in each.zip(&mut self.latest) {
-            let est = last.insert(wire::wire_view(&e.step(&f)));
-            m.insert(f.t_s, Compared::of(est));
+            let est = wire::wire_view(&e.step(&f));
+            m.insert(f.t_s, Compared::of(&est));
+            keep_latest(last, est);
         }
     }
 
@@ -362,13 +363,21 @@ impl GroundCopy {
             e.epoch = epoch;
             e.epoch_start_t_s = start_t_s;
             m.insert(f.t_s, Compared::of(&e));
-            last = Some(e);
+            keep_latest(&mut last, e);
         }
         self.latest[k] = last;
         self.estimators[k] = est;
         self.epoch_start
             .insert(name.to_string(), (epoch, start_t_s));
         true
+    }
+}
+
+/// Keeps `e` as the latest unless the one kept is of a later frame (a frame recovered late
+/// does not take the latest back in time, as onboard's latest does not).
+fn keep_latest(latest: &mut Option<Estimate>, e: Estimate) {
+    if latest.is_none_or(|l| e.t_s >= l.t_s) {
+        *latest = Some(e);
     }
 }
 
