@@ -645,6 +645,7 @@ async fn restart(
         })?;
         let replies = session
             .get(keys::control_restart(&id, &name))
+            .priority(crate::station::CONTROL_PRIORITY)
             .timeout(s.query_timeout)
             .await
             .map_err(|e| {

@@ -502,6 +502,7 @@ fn spawn_end_ack(session: &zenoh::Session, vehicle: &str, ack: EndAck) {
         let sent = sc
             .get(key)
             .payload(protocol::encode(&ack))
+            .priority(CONTROL_PRIORITY)
             .timeout(Duration::from_secs(3))
             .await;
         match sent {
@@ -557,6 +558,14 @@ fn spawn_config_query(session: &zenoh::Session, vehicle: &str, tx: &Tx) {
 /// 400 starting at once behind a router left 303 vehicles without a ground copy (session 23).
 const CONFIG_ATTEMPTS: u32 = 5;
 
+/// The priority of the station's questions to a vehicle (its configuration, the end's
+/// acknowledgement), and so of their answers: above the raw frames and estimates (Zenoh's
+/// default, `Data`), so that they do not wait behind them in a loaded queue. (Behind a
+/// router, asked at `Data`, 200 of 300 and 303 of 400 vehicles had no answer within 3 s,
+/// five times in a row; at this priority 300 of 300 were answered in one run, but 37 of
+/// 400 in another: not the whole cause, session 23.)
+pub(crate) const CONTROL_PRIORITY: zenoh::qos::Priority = zenoh::qos::Priority::InteractiveHigh;
+
 /// How long one question waits for its answer.
 const CONFIG_TIMEOUT: Duration = Duration::from_secs(3);
 
@@ -580,6 +589,7 @@ async fn ask_config(
 ) -> Result<(FlightId, AircraftInfo, bool), Asked> {
     let replies = session
         .get(keys::control_config(vehicle))
+        .priority(CONTROL_PRIORITY)
         .timeout(CONFIG_TIMEOUT)
         .await
         .map_err(|e| Asked::NoAnswer(format!("the query failed: {e}")))?;

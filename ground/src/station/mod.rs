@@ -20,6 +20,7 @@ mod tests;
 mod vehicle;
 
 pub use limits::StationLimits;
+pub(crate) use link::CONTROL_PRIORITY;
 pub use link::{run_station, run_station_with};
 pub use load::{LoadSecond, WorkLoad};
 pub use vehicle::VehicleState;
