@@ -106,10 +106,14 @@ impl rerun::sink::LogSink for InlineFileSink {
 impl Drop for InlineFileSink {
     fn drop(&mut self) {
         let mut encoder = self.encoder();
-        if let Some(mut e) = encoder.take() {
-            if let Err(err) = e.finish() {
-                self.fail(&mut encoder, "ending the recording", &err);
-            }
+        let Some(e) = encoder.as_mut() else {
+            return;
+        };
+        match e.finish() {
+            // (dropped finished: the encoder's own drop adds nothing)
+            Ok(()) => *encoder = None,
+            // (let go without another attempt at its end)
+            Err(err) => self.fail(&mut encoder, "ending the recording", &err),
         }
     }
 }

@@ -92,7 +92,6 @@ pub async fn run_station_with(
                 let t0 = std::time::Instant::now();
                 observer.tick();
                 meter.held(Work::Tick, t0.elapsed());
-                slow("the recorder's tick", t0);
                 // (full: the keeper is behind, and catches up at a later tick)
                 let _ = routes.try_send(RouteCmd::Retain);
                 continue;
@@ -100,7 +99,7 @@ pub async fn run_station_with(
             ev = rx.recv() => match ev { Some(ev) => ev, None => break },
         };
         meter.taken(rx.len());
-        // (`handle` logs its own slow steps and times them: the event's, the observer's)
+        // (`handle` times the event and the observer on the meter, which logs slow steps)
         let actions = station.handle_metered(ev, observer, &mut meter);
         let t_actions = std::time::Instant::now();
         let any = !actions.is_empty();
@@ -138,21 +137,6 @@ enum RouteCmd {
     /// Undeclare those of vehicles no longer followed.
     Retain,
 }
-
-/// A step of the station's loop that held it longer than [`SLOW_STEP`] (debug): the loop is
-/// one task, and every event waits behind such a step.
-pub(super) fn slow(what: &str, since: std::time::Instant) {
-    let took = since.elapsed();
-    if took >= SLOW_STEP {
-        tracing::debug!(
-            took_ms = took.as_secs_f64() * 1e3,
-            "slow station step: {what}"
-        );
-    }
-}
-
-/// A station step longer than this is logged (debug).
-const SLOW_STEP: Duration = Duration::from_millis(20);
 
 /// The followed vehicles' raw-frame and estimate keys, declared on the station's session.
 ///

@@ -10,7 +10,7 @@
 use serde::Serialize;
 use std::time::{Duration, Instant};
 
-/// What holds the loop, in the order reported.
+/// What holds the loop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub(super) enum Work {
     /// An event applied to the state (its kind, [`super::Event::kind_index`]).
@@ -19,8 +19,8 @@ pub(super) enum Work {
     Observer,
     /// The observer's (the recorder's) tick, once a second.
     Tick,
-    /// What the link does for the core: declaring a vehicle's keys, asking its
-    /// configuration, acknowledging its end.
+    /// What the link does for the core: handing a vehicle's configuration question and
+    /// its keys' declaration to tasks of their own, acknowledging its end.
     Actions,
 }
 
@@ -35,6 +35,37 @@ pub(super) const KINDS: [&str; 8] = [
     "estimates missed",
     "a configuration",
 ];
+
+/// The other work that holds the loop, after [`KINDS`] in the meter's slots.
+const OTHERS: [&str; 3] = [
+    "observer (recorder)",
+    "actions (keys, queries)",
+    "the recorder's tick",
+];
+
+/// Slots of the meter: one per kind of event, then one per other work.
+const SLOTS: usize = KINDS.len() + OTHERS.len();
+
+/// A step longer than this is logged (debug): the loop is one task, and every event waits
+/// behind such a step.
+const SLOW_STEP: Duration = Duration::from_millis(20);
+
+impl Work {
+    /// Its slot in the meter.
+    fn slot(self) -> usize {
+        match self {
+            Work::Event(k) => k.min(KINDS.len() - 1),
+            Work::Observer => KINDS.len(),
+            Work::Actions => KINDS.len() + 1,
+            Work::Tick => KINDS.len() + 2,
+        }
+    }
+}
+
+/// The name of a slot.
+fn name(slot: usize) -> &'static str {
+    KINDS.iter().chain(&OTHERS).nth(slot).copied().unwrap_or("")
+}
 
 /// One kind of work in one second.
 #[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
@@ -71,8 +102,8 @@ pub(super) struct LoadMeter {
     since: Instant,
     events: u64,
     queue_peak: usize,
-    counts: [u64; KINDS.len() + 3],
-    busy: [Duration; KINDS.len() + 3],
+    counts: [u64; SLOTS],
+    busy: [Duration; SLOTS],
 }
 
 impl LoadMeter {
@@ -81,8 +112,8 @@ impl LoadMeter {
             since: now,
             events: 0,
             queue_peak: 0,
-            counts: [0; KINDS.len() + 3],
-            busy: [Duration::ZERO; KINDS.len() + 3],
+            counts: [0; SLOTS],
+            busy: [Duration::ZERO; SLOTS],
         }
     }
 
@@ -92,31 +123,28 @@ impl LoadMeter {
         self.queue_peak = self.queue_peak.max(waiting);
     }
 
-    /// `work` held the loop for `took`.
+    /// `work` held the loop for `took` (logged at debug when longer than [`SLOW_STEP`]).
     pub(super) fn held(&mut self, work: Work, took: Duration) {
-        let k = match work {
-            Work::Event(k) => k.min(KINDS.len() - 1),
-            Work::Observer => KINDS.len(),
-            Work::Actions => KINDS.len() + 1,
-            Work::Tick => KINDS.len() + 2,
-        };
+        let k = work.slot();
         self.counts[k] += 1;
         self.busy[k] += took;
+        if took >= SLOW_STEP {
+            tracing::debug!(
+                took_ms = took.as_secs_f64() * 1e3,
+                "slow station step: {}",
+                name(k)
+            );
+        }
     }
 
     /// Ends the second at `now`: its figures, and a new second begins.
     pub(super) fn second(&mut self, now: Instant) -> LoadSecond {
         let duration = now.saturating_duration_since(self.since);
-        let names = KINDS.iter().copied().chain([
-            "observer (recorder)",
-            "actions (keys, queries)",
-            "the recorder's tick",
-        ]);
-        let mut work: Vec<WorkLoad> = names
+        let mut work: Vec<WorkLoad> = (0..SLOTS)
             .zip(self.counts.iter().zip(&self.busy))
             .filter(|(_, (&n, _))| n > 0)
-            .map(|(what, (&count, busy))| WorkLoad {
-                what,
+            .map(|(k, (&count, busy))| WorkLoad {
+                what: name(k),
                 count,
                 busy_ms: busy.as_secs_f64() * 1e3,
                 mean_us: busy.as_secs_f64() * 1e6 / count as f64,

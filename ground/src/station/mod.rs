@@ -533,7 +533,7 @@ impl Station {
 
     /// Handles one event: updates the state, then (the state unlocked) shows the observer
     /// what it saw; returns what the Zenoh link is to do (ask a configuration, acknowledge
-    /// an end). The event's and the observer's time go to `meter`.
+    /// an end). The event's and the observer's time go to `meter` (which logs slow ones).
     fn handle_metered(
         &self,
         ev: Event,
@@ -553,7 +553,6 @@ impl Station {
                 let (kind, t0) = (ev.kind_index(), std::time::Instant::now());
                 core::apply(&mut st, &self.config, &self.limits, ev, &mut seen);
                 meter.held(load::Work::Event(kind), t0.elapsed());
-                link::slow(load::KINDS[kind], t0);
                 st.vehicles
                     .get_mut(&vehicle)
                     .map_or_else(Vec::new, |vs| vs.actions(&vehicle))
@@ -568,7 +567,6 @@ impl Station {
             obs.observe(o);
         }
         meter.held(load::Work::Observer, t0.elapsed());
-        link::slow("the observer (recorder)", t0);
         actions
     }
 
