@@ -350,3 +350,79 @@ async fn twenty_flights_of_one_vehicle_end_without_a_lost_frame() {
     s.close().await.unwrap();
     g.stop().await;
 }
+
+/// A ground started while a vehicle has flown for 10 s already (500 frames, only in its
+/// publishers' caches): it recovers the flight from its first frame, so that it has every
+/// frame and estimate, none missed, re-runs the whole flight and agrees with the onboard
+/// estimates exactly (the station asks no subscriber history: its resequencer brings a
+/// publisher's start, `ground/src/station/reseq.rs`).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_ground_started_mid_flight_recovers_the_flight_from_its_start() {
+    let (ground_s, ep) = hub().await;
+    let s = peer(&ep).await;
+    let node = tokio::spawn(async move {
+        let mut cfg = NodeConfig::new("uav-early");
+        cfg.speed = 10.0;
+        let r = run_node(&s, source(11), cfg, std::future::pending())
+            .await
+            .unwrap();
+        (s, r)
+    });
+    // 10 s of the 30 s flight before the station subscribes
+    tokio::time::sleep(Duration::from_millis(1000)).await;
+    let station = Station::new(CrossCheckConfig::default());
+    let st = station.clone();
+    let (stop, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let task = tokio::spawn(async move {
+        run_station(&ground_s, st, async {
+            let _ = stop_rx.await;
+        })
+        .await
+        .unwrap();
+        ground_s
+    });
+    let (s, report) = node.await.unwrap();
+    s.close().await.unwrap();
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(20);
+    while tokio::time::Instant::now() < deadline {
+        let done = station
+            .state
+            .lock()
+            .unwrap()
+            .vehicles
+            .get("uav-early")
+            .is_some_and(|vs| !vs.alive && vs.frames >= report.frames_published);
+        if done {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    {
+        let state = station.state.lock().unwrap();
+        let vs = &state.vehicles["uav-early"];
+        assert!(report.frames_published >= 1400, "{report:?}");
+        assert_eq!(vs.frames, report.frames_published, "frames");
+        assert_eq!((vs.missed, vs.estimates_missed), (0, 0));
+        assert_eq!(
+            vs.onboard_estimates, report.estimates_published,
+            "estimates"
+        );
+        assert_eq!(report.end_acks, 1, "the station acknowledged the end");
+        assert!(
+            vs.has_ground_copy() && vs.suspended.is_none(),
+            "{:?}",
+            vs.suspended
+        );
+        assert_eq!(vs.crosscheck.len(), ESTIMATOR_NAMES.len());
+        for (name, cc) in &vs.crosscheck {
+            for (q, c) in cc {
+                // every estimate from the flight's start on (10 Hz over 30 s)
+                assert!(c.compared >= 290, "{name} {q}: {}", c.compared);
+                assert_eq!(c.last_difference, 0.0, "{name} {q}");
+            }
+        }
+        assert!(vs.alarms.is_empty(), "{:?}", vs.alarms);
+    }
+    stop.send(()).unwrap();
+    task.await.unwrap().close().await.unwrap();
+}

@@ -54,6 +54,24 @@ impl std::fmt::Debug for Msg {
     }
 }
 
+/// The recorder thread's nice value, and so its recording streams' (threads inherit it).
+///
+/// Recording is not in a hurry; the station loop and Zenoh's receive threads are (a frame's
+/// latency is theirs). At a fleet's start the recordings open and flush for the first time
+/// together, and their threads took as much CPU as the loop: at 200 vehicles, p99 latency
+/// 80-163 ms at the default priority, 23-59 ms at nice 10 (session 24, interleaved runs).
+/// The recorder's queue (`QUEUE` batches) holds what it is then behind by.
+pub const RECORDER_NICE: i32 = 10;
+
+/// Lowers the calling thread's priority to [`RECORDER_NICE`] (Linux: per thread); a
+/// failure is logged and the thread goes on at its priority.
+fn yield_to_the_station() {
+    #[cfg(unix)]
+    if let Err(e) = rustix::process::setpriority_process(None, RECORDER_NICE) {
+        tracing::warn!("the recorder's priority not lowered (nice {RECORDER_NICE}): {e}");
+    }
+}
+
 impl RecorderThread {
     /// Starts the thread; it owns the recorder until [`Self::close_all`].
     pub fn spawn(mut recorder: Recorder) -> std::io::Result<Self> {
@@ -61,6 +79,7 @@ impl RecorderThread {
         let handle = std::thread::Builder::new()
             .name("recorder".into())
             .spawn(move || {
+                yield_to_the_station();
                 while let Ok(msg) = rx.recv() {
                     match msg {
                         Msg::Observe(batch) => {

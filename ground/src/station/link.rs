@@ -14,7 +14,7 @@ use std::time::Duration;
 use tokio::sync::mpsc;
 use zenoh::sample::SampleKind;
 use zenoh::session::EntityGlobalId;
-use zenoh_ext::{AdvancedSubscriber, AdvancedSubscriberBuilderExt, HistoryConfig, RecoveryConfig};
+use zenoh_ext::{AdvancedSubscriber, AdvancedSubscriberBuilderExt, RecoveryConfig};
 
 /// The sending end of the station's queue: bounded, a full queue drops the sample and
 /// counts it (the core then suspends the cross-checks, see `core::overloaded`).
@@ -304,9 +304,18 @@ impl Stream {
 
 type Sequenced = Arc<Mutex<Resequencer<EntityGlobalId, Event>>>;
 
-/// Subscribes to a stream's advanced publishers, with their history (also of publishers
-/// met late) and the recovery of lost samples; a publisher's first samples that came before
-/// the subscription reached it are recovered from its cache ([`super::reseq`]).
+/// Subscribes to a stream's advanced publishers, with the recovery of lost samples; a
+/// publisher's first samples that came before the subscription reached it (a vehicle that
+/// flies when the station starts, or one whose session has not yet learnt of the station)
+/// are recovered from its cache ([`super::reseq`]).
+///
+/// (Without the advanced subscriber's history: zenoh-ext 1.10 holds the samples of every
+/// publisher it has not delivered from yet while any of its late-publisher history queries
+/// is pending, and a fleet that starts together keeps one pending for a while. Measured at
+/// 200 vehicles, session 24: p99 24-74 ms with the history, 23-59 ms without; behind a
+/// router, every vehicle's configuration answered (400 of 400 over two grounds, 37 to 100
+/// with the history's queries). The resequencer asks exactly the samples missing, per
+/// publisher, and counts those its cache no longer holds, which the history did not.)
 async fn subscribe_sequenced(
     session: &zenoh::Session,
     key: String,
@@ -318,7 +327,6 @@ async fn subscribe_sequenced(
     let (t, sq, sc) = (tx.clone(), seq.clone(), session.clone());
     let sub = session
         .declare_subscriber(key)
-        .history(HistoryConfig::default().detect_late_publishers())
         .recovery(RecoveryConfig::default().heartbeat())
         .subscriber_detection()
         .callback(move |s| {
@@ -694,9 +702,9 @@ mod tests {
     }
 
     /// Through the subscriber itself: a publisher's first samples are gone (its cache
-    /// holds its last 3 of 10) when the station subscribes; the subscriber's history brings
-    /// 7, 8 and 9, the station asks for 0 to 6, counts them missed, and everything goes on
-    /// in order, the live samples after.
+    /// holds its last 3 of 10) when the station subscribes; its first sample to come is
+    /// live, 10, so the station asks for 0 to 9, gets 7, 8 and 9, counts 0 to 6 missed, and
+    /// everything goes on in order.
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn the_subscriber_counts_first_samples_it_cannot_recover_and_keeps_the_order() {
         let session = lone_session().await;

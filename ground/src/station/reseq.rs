@@ -2,17 +2,18 @@
 //! first, until the earlier ones are recovered from its cache; counts those it cannot
 //! recover.
 //!
-//! Why: zenoh-ext 1.10's advanced subscriber delivers a live sample of a publisher it has
-//! not met straight away once its own initial history query is over. When that publisher
-//! began before the station's subscription reached it (a vehicle that starts while the
-//! station does, or one whose session has not yet learnt of the station), its first
-//! samples were never sent to the station, the late-publisher history query that would
-//! bring them answers after the live sample, and the subscriber drops them as old:
-//! the first frames of the flight were lost without a miss reported, and its end was never
-//! complete (about 2 runs in 3 of the churn test under load, session 17). An advanced
-//! publisher numbers its samples from 0, so a first sample numbered `k > 0` says that `k`
-//! are missing: they are asked for from the publisher's cache (`_sn=0..k-1`), the samples
-//! that came meanwhile wait, and all go on in order, the ones not recovered counted missed.
+//! Why: the station's advanced subscribers deliver a publisher's first sample straight
+//! away, whatever its number (they ask no history: see `link::subscribe_sequenced`). When
+//! that publisher began before the station's subscription reached it (a vehicle that
+//! starts while the station does, one whose session has not yet learnt of the station, or
+//! a fleet already flying when the ground starts), its first samples were never sent to
+//! the station. (With zenoh-ext 1.10's history, the late-publisher query that would bring
+//! them answered after the live sample and the subscriber dropped them as old: the first
+//! frames of a flight were lost without a miss reported, about 2 runs in 3 of the churn
+//! test under load, session 17.) An advanced publisher numbers its samples from 0, so a
+//! first sample numbered `k > 0` says that `k` are missing: they are asked for from the
+//! publisher's cache (`_sn=0..k-1`), the samples that came meanwhile wait, and all go on
+//! in order, the ones not recovered counted missed.
 //!
 //! This module is the bookkeeping only (no network), tested alone; `link` carries out the
 //! queries.
@@ -27,7 +28,9 @@ pub(super) const MAX_HELD: usize = 4096;
 
 /// Publishers recovered at once, at most: a publisher met late beyond them has its first
 /// samples counted missed at once (a peer cannot make the station hold or ask without end).
-pub(super) const MAX_RECOVERING: usize = 64;
+/// As many as the station follows vehicles by default, so that a ground started while a
+/// whole fleet flies recovers every vehicle's start.
+pub(super) const MAX_RECOVERING: usize = 256;
 
 /// What to do with a sample.
 #[derive(Debug, PartialEq)]
