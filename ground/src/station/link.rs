@@ -701,10 +701,22 @@ mod tests {
         assert_eq!(times(&out[1..]), vec![8.0, 9.0], "{out:?}");
     }
 
+    /// The station's next event within 5 s, onto `out`; false when none came.
+    async fn next(rx: &mut mpsc::Receiver<Event>, out: &mut Vec<Event>) -> bool {
+        match tokio::time::timeout(Duration::from_secs(5), rx.recv()).await {
+            Ok(Some(ev)) => {
+                out.push(ev);
+                true
+            }
+            _ => false,
+        }
+    }
+
     /// Through the subscriber itself: a publisher's first samples are gone (its cache
-    /// holds its last 3 of 10) when the station subscribes; its first sample to come is
-    /// live, 10, so the station asks for 0 to 9, gets 7, 8 and 9, counts 0 to 6 missed, and
-    /// everything goes on in order.
+    /// holds its last 3) when the station subscribes; its first sample to come is live, 10,
+    /// so the station asks for 0 to 9 and gets what the cache holds by then (7, 8 and 9, or
+    /// 8 and 9 if 10 is in it already), counts the others missed, and everything goes on in
+    /// order, the next live sample after.
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn the_subscriber_counts_first_samples_it_cannot_recover_and_keeps_the_order() {
         let session = lone_session().await;
@@ -725,21 +737,16 @@ mod tests {
             .await
             .unwrap();
         tokio::time::sleep(Duration::from_millis(300)).await;
-        for k in 10..12 {
-            publisher.put(frame(f64::from(k) * 0.1)).await.unwrap();
-        }
         let mut out = Vec::new();
-        while out.len() < 6 {
-            match tokio::time::timeout(Duration::from_secs(5), rx.recv()).await {
-                Ok(Some(ev)) => out.push(ev),
-                _ => break,
-            }
-        }
-        assert!(
-            matches!(&out[0], Event::Miss(v, 7) if v == "uav-s"),
-            "{out:?}"
-        );
-        let expected: Vec<f64> = (7..12).map(f64::from).collect();
+        publisher.put(frame(1.0)).await.unwrap();
+        while times(&out).last() != Some(&10.0) && next(&mut rx, &mut out).await {}
+        publisher.put(frame(1.1)).await.unwrap();
+        next(&mut rx, &mut out).await;
+        let missed = match &out[0] {
+            Event::Miss(v, n) if v == "uav-s" && (7..=8).contains(n) => *n,
+            _ => panic!("{out:?}"),
+        };
+        let expected: Vec<f64> = (missed..12).map(f64::from).collect();
         assert_eq!(times(&out[1..]), expected, "{out:?}");
         drop(sub);
         session.close().await.unwrap();
