@@ -35,6 +35,11 @@ struct Ground {
 
 async fn start_ground() -> Ground {
     let (ground_s, ep) = hub().await;
+    station_on(ground_s, ep).await
+}
+
+/// A station started on the hub session `ground_s`, whose endpoint is `ep`.
+async fn station_on(ground_s: zenoh::Session, ep: String) -> Ground {
     let station = Station::new(CrossCheckConfig::default());
     let (st, session) = (station.clone(), ground_s.clone());
     let (stop, stop_rx) = tokio::sync::oneshot::channel::<()>();
@@ -370,17 +375,8 @@ async fn a_ground_started_mid_flight_recovers_the_flight_from_its_start() {
     });
     // 10 s of the 30 s flight before the station subscribes
     tokio::time::sleep(Duration::from_millis(1000)).await;
-    let station = Station::new(CrossCheckConfig::default());
-    let st = station.clone();
-    let (stop, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let task = tokio::spawn(async move {
-        run_station(&ground_s, st, async {
-            let _ = stop_rx.await;
-        })
-        .await
-        .unwrap();
-        ground_s
-    });
+    let g = station_on(ground_s, ep).await;
+    let station = g.station.clone();
     let (s, report) = node.await.unwrap();
     s.close().await.unwrap();
     let deadline = tokio::time::Instant::now() + Duration::from_secs(20);
@@ -426,6 +422,5 @@ async fn a_ground_started_mid_flight_recovers_the_flight_from_its_start() {
         }
         assert!(vs.alarms.is_empty(), "{:?}", vs.alarms);
     }
-    stop.send(()).unwrap();
-    task.await.unwrap().close().await.unwrap();
+    g.stop().await;
 }
