@@ -183,7 +183,7 @@ pub struct ServeArgs {
     /// Vehicles followed at most; at the limit the vehicle lost longest ago is forgotten to
     /// make room, and with every one alive, samples of another vehicle id are refused and
     /// counted (`GET /api/station`).
-    #[arg(long, default_value_t = 256)]
+    #[arg(long, default_value_t = station::DEFAULT_MAX_VEHICLES)]
     pub max_vehicles: usize,
     /// A raw frame this far ahead of the vehicle's time (s) is held until confirmed.
     #[arg(long, default_value_t = 60.0)]

@@ -7,7 +7,7 @@ use airdata::estimators::wenz2016::{Wenz2016, Wenz2016Config};
 use airdata::estimators::{build_all, ESTIMATOR_NAMES};
 use airdata::sim::SimOptions;
 use airdata_e2e::loopback::{hub, peer};
-use ground::station::{run_station, CrossCheckConfig, Station};
+use ground::station::{run_station, CrossCheckConfig, Station, StationState};
 use onboard::node::{run_node, run_node_with, NodeConfig, Source, SourceSpec};
 use std::time::Duration;
 
@@ -58,6 +58,16 @@ async fn station_on(ground_s: zenoh::Session, ep: String) -> Ground {
         ep,
         stop,
         task,
+    }
+}
+
+/// Waits until `done` holds of the station's state, at most 20 s: on a loaded machine that
+/// can take longer than a fixed pause (a CI run once saw 1499 of 1500 frames after 1.5 s);
+/// the assertions after it say what is missing.
+async fn wait_for(station: &Station, done: impl Fn(&StationState) -> bool) {
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(20);
+    while !done(&station.state.lock().unwrap()) && tokio::time::Instant::now() < deadline {
+        tokio::time::sleep(Duration::from_millis(100)).await;
     }
 }
 
@@ -129,28 +139,19 @@ async fn two_vehicles_cross_checked_without_alarm_and_a_faulty_tuning_raises_one
         reports.push(r);
         s.close().await.unwrap();
     }
-    // the station has everything once each vehicle's last frame is in and its token is gone;
-    // on a loaded machine that can take longer than a fixed pause (a CI run once saw 1499 of
-    // 1500 frames after 1.5 s), so wait for it, up to 20 s
-    let deadline = tokio::time::Instant::now() + Duration::from_secs(20);
-    loop {
-        let done = {
-            let state = station.state.lock().unwrap();
-            ["uav-a", "uav-b", "uav-faulty"]
-                .iter()
-                .zip(&reports)
-                .all(|(v, r)| {
-                    state
-                        .vehicles
-                        .get(*v)
-                        .is_some_and(|vs| !vs.alive && vs.frames >= r.frames_published)
-                })
-        };
-        if done || tokio::time::Instant::now() > deadline {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
+    // the station has everything once each vehicle's last frame is in and its token is gone
+    wait_for(&station, |state| {
+        ["uav-a", "uav-b", "uav-faulty"]
+            .iter()
+            .zip(&reports)
+            .all(|(v, r)| {
+                state
+                    .vehicles
+                    .get(*v)
+                    .is_some_and(|vs| !vs.alive && vs.frames >= r.frames_published)
+            })
+    })
+    .await;
     tokio::time::sleep(Duration::from_millis(300)).await;
 
     {
@@ -261,17 +262,13 @@ async fn fly_again(station: &Station, ep: &str, file: &std::path::Path, name: &s
         .await
         .unwrap();
     s.close().await.unwrap();
-    let deadline = tokio::time::Instant::now() + Duration::from_secs(20);
-    while tokio::time::Instant::now() < deadline {
-        let done = station.state.lock().unwrap().vehicles["uav-b"]
+    wait_for(station, |state| {
+        state.vehicles["uav-b"]
             .end
             .as_ref()
-            .is_some_and(|e| e.frames_published == report.frames_published);
-        if done {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
+            .is_some_and(|e| e.frames_published == report.frames_published)
+    })
+    .await;
     tokio::time::sleep(Duration::from_millis(500)).await;
     let state = station.state.lock().unwrap();
     let vs = &state.vehicles["uav-b"];
@@ -379,20 +376,13 @@ async fn a_ground_started_mid_flight_recovers_the_flight_from_its_start() {
     let station = g.station.clone();
     let (s, report) = node.await.unwrap();
     s.close().await.unwrap();
-    let deadline = tokio::time::Instant::now() + Duration::from_secs(20);
-    while tokio::time::Instant::now() < deadline {
-        let done = station
-            .state
-            .lock()
-            .unwrap()
+    wait_for(&station, |state| {
+        state
             .vehicles
             .get("uav-early")
-            .is_some_and(|vs| !vs.alive && vs.frames >= report.frames_published);
-        if done {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
+            .is_some_and(|vs| !vs.alive && vs.frames >= report.frames_published)
+    })
+    .await;
     {
         let state = station.state.lock().unwrap();
         let vs = &state.vehicles["uav-early"];

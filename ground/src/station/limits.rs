@@ -32,10 +32,14 @@ pub struct StationLimits {
     pub max_queue: usize,
 }
 
+/// Vehicles followed at once unless told otherwise ([`StationLimits::max_vehicles`],
+/// `ground serve --max-vehicles`).
+pub const DEFAULT_MAX_VEHICLES: usize = 256;
+
 impl Default for StationLimits {
     fn default() -> Self {
         Self {
-            max_vehicles: 256,
+            max_vehicles: DEFAULT_MAX_VEHICLES,
             max_time_jump_s: 60.0,
             confirm_jump_frames: 50,
             max_estimate_lead_s: 5.0,

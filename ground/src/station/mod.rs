@@ -19,7 +19,7 @@ mod reseq;
 mod tests;
 mod vehicle;
 
-pub use limits::StationLimits;
+pub use limits::{StationLimits, DEFAULT_MAX_VEHICLES};
 pub(crate) use link::CONTROL_PRIORITY;
 pub use link::{run_station, run_station_with};
 pub use load::{LoadSecond, WorkLoad};

@@ -30,7 +30,7 @@ pub(super) const MAX_HELD: usize = 4096;
 /// samples counted missed at once (a peer cannot make the station hold or ask without end).
 /// As many as the station follows vehicles by default, so that a ground started while a
 /// whole fleet flies recovers every vehicle's start.
-pub(super) const MAX_RECOVERING: usize = 256;
+pub(super) const MAX_RECOVERING: usize = super::DEFAULT_MAX_VEHICLES;
 
 /// What to do with a sample.
 #[derive(Debug, PartialEq)]
