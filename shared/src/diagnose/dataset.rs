@@ -1,6 +1,9 @@
 //! The data set: a flight log resampled at the GNSS epochs, with the residual channels evaluated against a model.
 
 use super::*;
+use nalgebra::Matrix3;
+use rayon::prelude::*;
+use std::sync::Arc;
 
 #[derive(Debug, Clone, Copy)]
 pub(super) struct ImuRow {
@@ -234,7 +237,11 @@ impl Dataset {
             }
             cum.push(c);
         }
-        Prefix { acc, cum }
+        Prefix {
+            acc,
+            cum,
+            kinematics: Default::default(),
+        }
     }
 
     /// The cumulative integral at `t` (the acceleration linear between rows).
@@ -299,37 +306,69 @@ impl Dataset {
         r
     }
 
-    /// Residuals of one epoch (NaN: not available), and the flight condition there.
-    pub(super) fn residual(
-        &self,
-        k: usize,
-        e: &Effects,
-        prefix: &Prefix,
-        ac: Option<&Aircraft>,
-        wind: &Vector3<f64>,
-    ) -> ([f64; NCH], Condition) {
+    /// The kinematic part of epoch `k`'s residuals, which depends on the sensor
+    /// corrections (`prefix`'s) and the latency of `e` alone, not on the wind or the
+    /// model: the GNSS channels' residuals, and the IMU row, attitude and inertial velocity
+    /// at each of the [`AERO_SAMPLES`] instants across the epoch (the velocity carried
+    /// there from the smoothed GNSS velocity at its start by the kinematic integral).
+    pub(super) fn kinematics(&self, k: usize, e: &Effects, prefix: &Prefix) -> EpochKinematics {
         let ep = &self.epochs[k];
         let tau = e.gnss_latency_s;
-        let mut r = self.gnss_residual(k, e, prefix);
+        let g = self.gnss_residual(k, e, prefix);
+        let v_start = self.smoothed_velocity(prefix, ep.i0, tau);
+        let c_start = self.cum_at(prefix, ep.t0 - tau);
+        let h = (ep.t1 - ep.t0) / AERO_SAMPLES as f64;
+        let instants = std::array::from_fn(|j| {
+            let t = ep.t0 - tau + h * j as f64;
+            let row = self.interp(t);
+            Instant {
+                row,
+                r_ned_from_body: r_ned_from_body(
+                    row.euler[0] - e.roll_bias_rad,
+                    row.euler[1] - e.pitch_bias_rad,
+                    row.euler[2],
+                ),
+                v_ned: v_start + self.cum_at(prefix, t) - c_start,
+            }
+        });
+        EpochKinematics {
+            gnss: [g[0], g[1], g[2]],
+            instants,
+        }
+    }
+
+    /// Residuals of one epoch (NaN: not available), the flight condition there and the
+    /// model's angles at its instants, from the epoch's kinematics `kin` ([`Dataset::kinematics`]
+    /// with the sensor corrections and latency of `e`); linearised about `starts` where
+    /// they are given (a nearby model's angles: [`Solved`]).
+    pub(super) fn residual(
+        &self,
+        kin: &EpochKinematics,
+        e: &Effects,
+        ac: Option<&Aircraft>,
+        wind: &Vector3<f64>,
+        starts: Option<&EpochAngles>,
+    ) -> ([f64; NCH], Condition, EpochAngles) {
+        let mut r = [f64::NAN; NCH];
+        r[..3].copy_from_slice(&kin.gnss);
         // the air-data channels at AERO_SAMPLES instants across the epoch, averaged: each
         // instant is self-consistent (the x force follows the instantaneous controls and
         // airspeed, so averaging the inputs instead would not be), and the accelerometer's
         // and pitot's white noise falls with the square root of the instants
-        let v_start = self.smoothed_velocity(prefix, ep.i0, tau);
-        let c_start = self.cum_at(prefix, ep.t0 - tau);
-        let h = (ep.t1 - ep.t0) / AERO_SAMPLES as f64;
         let mut sum = [0.0; 4];
         let mut n = [0usize; 4];
         let mut cond = Condition::default();
         let mut instants = AERO_SAMPLES;
+        let mut angles = [Solved::NONE; AERO_SAMPLES];
         for j in 0..AERO_SAMPLES {
-            let t = ep.t0 - tau + h * j as f64;
-            let v = v_start + self.cum_at(prefix, t) - c_start;
             // whether the aircraft is stalled is decided once per epoch, at its first
             // instant (the smoothed velocity's), and the other instants are solved on the
             // same branch
             let branch = (j > 0).then(|| cond.alpha_deg.to_radians());
-            let (a, c, stalled) = self.air_residual(t, &v, e, ac, wind, branch);
+            let start = starts.map_or(Solved::NONE, |s| s[j]);
+            let (a, c, stalled, solved) =
+                self.air_residual(&kin.instants[j], e, ac, wind, branch, start);
+            angles[j] = solved;
             for i in 0..4 {
                 if a[i].is_finite() {
                     sum[i] += a[i];
@@ -357,31 +396,29 @@ impl Dataset {
                 r[3] = sum[0] / n[0] as f64; // pitot readings come at their own rate
             }
         }
-        (r, cond)
+        (r, cond, angles)
     }
 
-    /// The air-data residuals `[pitot, acc_x, acc_y, acc_z]` at time `t` with the inertial
-    /// velocity `v_ned` there (NaN: not available), the flight condition, and whether the
+    /// The air-data residuals `[pitot, acc_x, acc_y, acc_z]` at an instant (NaN: not
+    /// available), the flight condition, and whether the
     /// AoA was solved on the post-stall branch. The AoA that decides whether the aircraft
-    /// is stalled is `alpha_branch_rad`, the wind triangle's here when `None`.
+    /// is stalled is `alpha_branch_rad`, the wind triangle's here when `None`. Where
+    /// `start` [`Solved::linearises`], the angles are one Newton step from it (a
+    /// Jacobian's step) and it is returned; otherwise the angles solved.
     pub(super) fn air_residual(
         &self,
-        t: f64,
-        v_ned: &Vector3<f64>,
+        instant: &Instant,
         e: &Effects,
         ac: Option<&Aircraft>,
         wind: &Vector3<f64>,
         alpha_branch_rad: Option<f64>,
-    ) -> ([f64; 4], Condition, bool) {
+        start: Solved,
+    ) -> ([f64; 4], Condition, bool, Solved) {
         let mut r = [f64::NAN; 4];
         let mut stalled = false;
-        let row = self.interp(t);
-        let rm = r_ned_from_body(
-            row.euler[0] - e.roll_bias_rad,
-            row.euler[1] - e.pitch_bias_rad,
-            row.euler[2],
-        );
-        let v_rel = rm.transpose() * (v_ned - wind);
+        let mut solved = Solved::NONE;
+        let (row, rm) = (&instant.row, &instant.r_ned_from_body);
+        let v_rel = rm.transpose() * (instant.v_ned - wind);
         let air = air_data(&v_rel);
         // the body-x airspeed the model reads from the pitot (its scale and bias undone)
         let u_pitot = row
@@ -413,10 +450,10 @@ impl Dataset {
             // taken at (the model's solved angles carry the gusts' angles, the wind
             // triangle's do not: with those, clean borup2016 flights in moderate turbulence
             // came out 22-27 % low in drag); the wind triangle's where there is no reading
-            let force = |alpha_rad: f64, beta_rad: f64| -> Vector3<f64> {
-                let airspeed_mps = u_pitot.map_or(air.airspeed_mps, |u| {
-                    u / (alpha_rad.cos() * beta_rad.cos()).max(0.5)
-                });
+            // (the angles' sine and cosine given: each is needed twice, and one of the two
+            // angles is held through each solve)
+            let force = |alpha_rad: f64, (sa, ca): (f64, f64), beta_rad: f64, cb: f64| {
+                let airspeed_mps = u_pitot.map_or(air.airspeed_mps, |u| u / (ca * cb).max(0.5));
                 // the propeller's thrust depends on the airspeed and throttle alone (the
                 // force is the simulator's, `forces_moments`'s, without its moments)
                 let thrust =
@@ -426,7 +463,8 @@ impl Dataset {
                     alpha_rad,
                     beta_rad,
                 };
-                aero_force(ac, e, self.rho, &air, &omega, &ctrl, thrust).force_body_n / m
+                aero_force_sc(ac, e, self.rho, &air, (sa, ca), &omega, &ctrl, thrust).force_body_n
+                    / m
                     + Vector3::from(e.accel_bias_mps2)
             };
             let (a_kin, b_kin) = (air.alpha_rad, air.beta_rad);
@@ -434,25 +472,52 @@ impl Dataset {
             // force, against the wind triangle's (gusts and GNSS noise are noise in the wind
             // triangle's angles, so they stay out of the model's inputs: no regression
             // dilution)
-            let b_model = solve(b_kin, |b| force(a_kin, b).y - acc[1]);
-            if let Some(b) = b_model {
+            let sc_kin = a_kin.sin_cos();
+            let f_beta = |b: f64| force(a_kin, sc_kin, b, b.cos()).y - acc[1];
+            if start.linearises() {
+                // a Jacobian's step: one Newton step from a nearby model's roots with their
+                // slopes, the angles and the x force to first order (two force evaluations
+                // instead of a dozen)
+                let b = start.beta - f_beta(start.beta) / start.dfy_dbeta;
+                let (cb, sc) = (b.cos(), start.alpha.sin_cos());
+                let f = force(start.alpha, sc, b, cb);
+                let a = start.alpha - (f.z - acc[2]) / start.dfz_dalpha;
+                r[1] = acc[0] - (f.x + start.dfx_dalpha * (a - start.alpha));
                 r[2] = (b_kin - b).to_degrees();
+                r[3] = (a_kin - a).to_degrees();
+                return (r, cond, false, start);
+            }
+            let b_model = solve_with_slope(b_kin, f_beta);
+            if let Some((b, d)) = b_model {
+                r[2] = (b_kin - b).to_degrees();
+                (solved.beta, solved.dfy_dbeta) = (b, d);
             }
             // the AoA at the model's sideslip (which makes the airspeed with it)
-            let b_force = b_model.unwrap_or(b_kin);
-            let a_model = solve_attached(a_kin, alpha_branch_rad.unwrap_or(a_kin), |a| {
-                force(a, b_force).z - acc[2]
-            });
+            let b_force = b_model.map_or(b_kin, |(b, _)| b);
+            let cb_force = b_force.cos();
+            let f_alpha = |a: f64| force(a, a.sin_cos(), b_force, cb_force).z - acc[2];
+            let a_model = solve_attached(a_kin, alpha_branch_rad.unwrap_or(a_kin), f_alpha);
             if let Some((a, post_stall)) = a_model {
                 stalled = post_stall;
                 r[3] = (a_kin - a).to_degrees();
                 // x: the axial force the model makes at that AoA (the x force's slope with
                 // the AoA is about the weight, so the wind triangle's AoA noise would
                 // dominate this channel and reward any effect that flattens it)
-                r[1] = acc[0] - force(a, b_force).x;
+                let f = force(a, a.sin_cos(), b_force, cb_force);
+                r[1] = acc[0] - f.x;
+                // a root on the attached branch (not the post-stall one, nor the penalty
+                // past the maximum lift, where the force is not the measured one) is a
+                // start, with the force's slopes there
+                if !post_stall && (f.z - acc[2]).abs() < 1e-4 {
+                    let h = SLOPE_STEP_RAD;
+                    let fh = force(a + h, (a + h).sin_cos(), b_force, cb_force);
+                    solved.alpha = a;
+                    solved.dfz_dalpha = (fh.z - f.z) / h;
+                    solved.dfx_dalpha = (fh.x - f.x) / h;
+                }
             }
         }
-        (r, cond, stalled)
+        (r, cond, stalled, solved)
     }
 }
 
@@ -480,11 +545,99 @@ pub(super) fn last_row_at(rows: &[ImuRow], t: f64) -> usize {
     i
 }
 
-/// Cumulative kinematic integral on the rows, for one set of sensor corrections.
+/// The step of the force's slopes in the AoA at a solved instant ([`Solved`]), rad.
+const SLOPE_STEP_RAD: f64 = 1e-4;
+
+/// The model's AoA and sideslip solved at one instant (rad; NaN: none) with the specific
+/// force's slopes there (per rad). A nearby model (a finite-difference step of the fit's
+/// Jacobian) is evaluated by one Newton step from them ([`Solved::linearises`]): its
+/// angles and x force to first order, which is what a Jacobian takes. Only a root on the
+/// attached branch, with both angles solved and the z force falling with the AoA, is
+/// such a start: past the stall, or at the penalty past the maximum lift, the Jacobian's
+/// steps are solved in full.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Solved {
+    pub(super) alpha: f64,
+    pub(super) beta: f64,
+    pub(super) dfz_dalpha: f64,
+    pub(super) dfx_dalpha: f64,
+    pub(super) dfy_dbeta: f64,
+}
+
+impl Solved {
+    pub(super) const NONE: Solved = Solved {
+        alpha: f64::NAN,
+        beta: f64::NAN,
+        dfz_dalpha: f64::NAN,
+        dfx_dalpha: f64::NAN,
+        dfy_dbeta: f64::NAN,
+    };
+
+    /// A start a nearby model can be linearised about (every field finite, the slopes
+    /// clear of zero and the z force's negative: the attached branch).
+    pub(super) fn linearises(&self) -> bool {
+        [self.alpha, self.beta, self.dfx_dalpha]
+            .iter()
+            .all(|x| x.is_finite())
+            && self.dfz_dalpha < -1e-3
+            && self.dfy_dbeta.abs() > 1e-3
+    }
+}
+
+/// The IMU row, attitude and inertial velocity at an instant ([`Dataset::kinematics`]).
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Instant {
+    pub(super) row: ImuRow,
+    pub(super) r_ned_from_body: Matrix3<f64>,
+    pub(super) v_ned: Vector3<f64>,
+}
+
+/// The part of an epoch's residuals that depends on the sensor corrections and the latency
+/// alone ([`Dataset::kinematics`]): computed once per such model, not per evaluation.
 #[derive(Debug, Clone)]
+pub(super) struct EpochKinematics {
+    /// The GNSS channels' residuals.
+    pub(super) gnss: [f64; 3],
+    pub(super) instants: [Instant; AERO_SAMPLES],
+}
+
+/// The model's angles at an epoch's instants ([`AERO_SAMPLES`]).
+pub(super) type EpochAngles = [Solved; AERO_SAMPLES];
+
+/// Cumulative kinematic integral on the rows, for one set of sensor corrections.
+#[derive(Debug)]
 pub(crate) struct Prefix {
     pub(super) acc: Vec<Vector3<f64>>,
     pub(super) cum: Vec<Vector3<f64>>,
+    /// Every epoch's kinematics with these corrections, for the latency last asked
+    /// ([`Prefix::kinematics`]).
+    /// (A mutex, not a cell: the prefix is shared with the threads that evaluate epochs.)
+    kinematics: std::sync::Mutex<Option<(u64, Arc<Vec<EpochKinematics>>)>>,
+}
+
+impl Prefix {
+    /// Every epoch's [`Dataset::kinematics`] with these corrections and the latency of
+    /// `e` (whose sensor corrections must be this prefix's), computed on the first call
+    /// for that latency and kept.
+    pub(super) fn kinematics(&self, data: &Dataset, e: &Effects) -> Arc<Vec<EpochKinematics>> {
+        let key = e.gnss_latency_s.to_bits();
+        let kept = |m: &Option<(u64, Arc<Vec<EpochKinematics>>)>| {
+            m.as_ref()
+                .filter(|(k, _)| *k == key)
+                .map(|(_, kin)| kin.clone())
+        };
+        // (a poisoned lock only means a panic elsewhere: its value is still whole)
+        if let Some(kin) = kept(&self.kinematics.lock().unwrap_or_else(|p| p.into_inner())) {
+            return kin;
+        }
+        let kin: Vec<EpochKinematics> = (0..data.epochs.len())
+            .into_par_iter()
+            .map(|k| data.kinematics(k, e, self))
+            .collect();
+        let kin = Arc::new(kin);
+        *self.kinematics.lock().unwrap_or_else(|p| p.into_inner()) = Some((key, kin.clone()));
+        kin
+    }
 }
 
 #[cfg(test)]

@@ -133,14 +133,39 @@ impl Problem<'_> {
         e: &Effects,
         winds: &[Vector3<f64>],
     ) -> Vec<([f64; NCH], Condition)> {
+        self.evaluate_from(epochs, e, winds, None)
+            .into_iter()
+            .map(|(r, c, _)| (r, c))
+            .collect()
+    }
+
+    /// [`Problem::evaluate`] with the model's angles, its solves started from `starts`
+    /// (per epoch, in the order of `epochs`) where they are given.
+    pub(super) fn evaluate_from(
+        &self,
+        epochs: &[usize],
+        e: &Effects,
+        winds: &[Vector3<f64>],
+        starts: Option<&[EpochAngles]>,
+    ) -> Vec<([f64; NCH], Condition, EpochAngles)> {
         let (times, models) = self.schedule(e);
-        let models: Vec<(&Effects, &Prefix)> = models.iter().map(|(q, p)| (q, &**p)).collect();
+        let kins: Vec<_> = models
+            .iter()
+            .map(|(q, p)| p.kinematics(self.data, q))
+            .collect();
+        let models: Vec<(&Effects, &[EpochKinematics])> = models
+            .iter()
+            .zip(&kins)
+            .map(|((q, _), kin)| (q, kin.as_slice()))
+            .collect();
         let (data, ac) = (self.data, self.ac);
         epochs
             .par_iter()
-            .map(|&k| {
-                let (q, prefix) = models[times.partition_point(|t| *t <= data.epochs[k].t0)];
-                data.residual(k, q, prefix, ac, &winds[data.epochs[k].seg])
+            .enumerate()
+            .map(|(i, &k)| {
+                let (q, kin) = models[times.partition_point(|t| *t <= data.epochs[k].t0)];
+                let start = starts.and_then(|s| s.get(i));
+                data.residual(&kin[k], q, ac, &winds[data.epochs[k].seg], start)
             })
             .collect()
     }
@@ -174,26 +199,42 @@ impl Problem<'_> {
         e: &Effects,
         winds: &[Vector3<f64>],
     ) -> Vec<f64> {
+        self.residuals_from(epochs, e, winds, None).0
+    }
+
+    /// [`Problem::residuals`] and the model's angles per epoch, its solves started from
+    /// `starts` where they are given ([`Problem::evaluate_from`]).
+    pub(super) fn residuals_from(
+        &self,
+        epochs: &[usize],
+        e: &Effects,
+        winds: &[Vector3<f64>],
+        starts: Option<&[EpochAngles]>,
+    ) -> (Vec<f64>, Vec<EpochAngles>) {
         let mut out = Vec::with_capacity(epochs.len() * NCH);
         // on the GNSS channels alone, the air-data ones (the model's AoA solved at every
         // instant: nearly all of the cost) are not evaluated
         let weights = self.weights.get();
-        let rows: Vec<[f64; NCH]> = if weights[3..].iter().all(|w| *w == 0.0) {
-            let (times, models) = self.schedule(e);
-            epochs
-                .iter()
-                .map(|&k| {
-                    let t = self.data.epochs[k].t0;
-                    let (q, p) = &models[times.partition_point(|x| *x <= t)];
-                    self.data.gnss_residual(k, q, p)
-                })
-                .collect()
-        } else {
-            self.evaluate(epochs, e, winds)
-                .into_iter()
-                .map(|x| x.0)
-                .collect()
-        };
+        let (rows, angles): (Vec<[f64; NCH]>, Vec<EpochAngles>) =
+            if weights[3..].iter().all(|w| *w == 0.0) {
+                let (times, models) = self.schedule(e);
+                epochs
+                    .iter()
+                    .map(|&k| {
+                        let t = self.data.epochs[k].t0;
+                        let (q, p) = &models[times.partition_point(|x| *x <= t)];
+                        (
+                            self.data.gnss_residual(k, q, p),
+                            [Solved::NONE; AERO_SAMPLES],
+                        )
+                    })
+                    .unzip()
+            } else {
+                self.evaluate_from(epochs, e, winds, starts)
+                    .into_iter()
+                    .map(|x| (x.0, x.2))
+                    .unzip()
+            };
         for r in rows {
             for c in 0..NCH {
                 out.push(if weights[c] == 0.0 {
@@ -203,7 +244,7 @@ impl Problem<'_> {
                 });
             }
         }
-        out
+        (out, angles)
     }
 
     /// The derivatives of the weighted residuals `r0` (of the epochs with the effects `e`
@@ -270,14 +311,21 @@ impl Problem<'_> {
         // the residuals available at the start are the ones fitted: where one becomes
         // unavailable during the fit (the model cannot produce the measured force there) it
         // keeps its starting value, so that the fit cannot win by losing data
-        let r_start = self.residuals(&epochs, &effects_of(&self.base, &all, &values), &winds);
-        let cost = |vals: &[f64], w: &[Vector3<f64>]| -> (Vec<f64>, f64) {
-            let mut r = self.residuals(&epochs, &effects_of(&self.base, &all, vals), w);
+        let e_start = effects_of(&self.base, &all, &values);
+        let (r_start, angles_start) = self.residuals_from(&epochs, &e_start, &winds, None);
+        // (the Jacobian's steps start their solves from the iterate's angles, `starts`;
+        // the iterates' own costs solve from the wind triangle's)
+        let cost = |vals: &[f64], w: &[Vector3<f64>], starts: Option<&[EpochAngles]>| {
+            let e = effects_of(&self.base, &all, vals);
+            let (mut r, angles) = self.residuals_from(&epochs, &e, w, starts);
             hold_to_start(&mut r, &r_start);
             let s = r.iter().map(|x| x * x).sum::<f64>() + prior(w);
-            (r, s)
+            (r, s, angles)
         };
-        let (mut r, mut sse) = cost(&values, &winds);
+        // the start's cost is its residuals (those not available left out)
+        let (mut r, mut angles) = (r_start.clone(), angles_start);
+        hold_to_start(&mut r, &r_start);
+        let mut sse = r.iter().map(|x| x * x).sum::<f64>() + prior(&winds);
         let mut lambda = 1e-3;
         let mut jtj = DMatrix::<f64>::zeros(np + nw, np + nw);
         for _iter in 0..30 {
@@ -292,8 +340,8 @@ impl Problem<'_> {
                 let mut vm = values.clone();
                 vp[c] = hi;
                 vm[c] = lo;
-                let (rp, _) = cost(&vp, &winds);
-                let (rm, _) = cost(&vm, &winds);
+                let (rp, _, _) = cost(&vp, &winds, Some(&angles));
+                let (rm, _, _) = cost(&vm, &winds, Some(&angles));
                 for i in 0..n {
                     j[(i, c)] = (rp[i] - rm[i]) / (hi - lo).max(1e-12);
                 }
@@ -306,7 +354,7 @@ impl Problem<'_> {
                 for &s in &seg_list {
                     wp[s][axis] += h;
                 }
-                let (rp, _) = cost(&values, &wp);
+                let (rp, _, _) = cost(&values, &wp, Some(&angles));
                 for (row, &k) in epochs.iter().enumerate() {
                     let s = self.data.epochs[k].seg;
                     let col = np + 3 * seg_list.iter().position(|&x| x == s).unwrap_or(0) + axis;
@@ -360,12 +408,13 @@ impl Problem<'_> {
                         w2[s][axis] += step[np + 3 * q + axis];
                     }
                 }
-                let (r2, s2) = cost(&v2, &w2);
+                let (r2, s2, a2) = cost(&v2, &w2, None);
                 if s2 < sse {
                     let rel = (sse - s2) / sse.max(1e-300);
                     values = v2;
                     winds = w2;
                     r = r2;
+                    angles = a2;
                     sse = s2;
                     lambda = (lambda / 3.0).max(1e-9);
                     improved = rel > LM_TOL;
@@ -592,6 +641,71 @@ mod tests {
         let rows = on(2);
         for c in 0..NCH {
             assert!(rows.iter().filter(|(r, _)| r[c].is_finite()).count() * 2 > rows.len());
+        }
+    }
+
+    /// A Jacobian's step, linearised about the model's solved angles, against the same
+    /// step solved in full (an independent computation: the solvers from the wind
+    /// triangle's angles): the change of every residual agrees to within a small part of
+    /// itself, for steps in an aerodynamic effect, a sensor effect and the wind.
+    #[test]
+    fn a_jacobian_step_linearised_about_the_solved_angles_is_the_full_solve_to_first_order() {
+        let (data, ac) = flight();
+        let p = problem(&data, &ac, [1.0; NCH]);
+        let e0 = Effects {
+            lift_scale: 0.95,
+            ..Default::default()
+        };
+        let w0 = vec![Vector3::new(3.0, -2.0, 0.1); data.segments];
+        let epochs: Vec<usize> = (0..data.epochs.len()).collect();
+        let (r0, starts) = p.residuals_from(&epochs, &e0, &w0, None);
+        let linearised = starts.iter().flatten().filter(|s| s.linearises()).count();
+        assert!(
+            linearised * 10 > starts.len() * AERO_SAMPLES * 9,
+            "{linearised}"
+        );
+        let mut w1 = w0.clone();
+        w1.iter_mut().for_each(|w| w.x += 0.01);
+        let steps = [
+            (
+                Effects {
+                    lift_scale: 0.9501,
+                    ..e0
+                },
+                w0.clone(),
+            ),
+            (
+                Effects {
+                    pitot_scale: 1.0001,
+                    ..e0
+                },
+                w0.clone(),
+            ),
+            (
+                Effects {
+                    cl_delta_e: 1e-3,
+                    ..e0
+                },
+                w0.clone(),
+            ),
+            (e0, w1),
+        ];
+        for (k, (e1, w)) in steps.iter().enumerate() {
+            let full = p.residuals(&epochs, e1, w);
+            let (lin, _) = p.residuals_from(&epochs, e1, w, Some(&starts));
+            let (mut moved, mut worst, mut n) = (0.0f64, 0.0f64, 0);
+            for i in 0..r0.len() {
+                if r0[i].is_finite() && full[i].is_finite() {
+                    assert!(lin[i].is_finite(), "step {k}, residual {i}");
+                    moved = moved.max((full[i] - r0[i]).abs());
+                    worst = worst.max((lin[i] - full[i]).abs());
+                    n += 1;
+                }
+            }
+            assert!(n * 10 > r0.len() * 9, "step {k}: {n}");
+            assert!(moved > 0.0, "step {k} moves nothing");
+            eprintln!("step {k}: the linearised residuals off by {worst:.2e} of {moved:.2e}");
+            assert!(worst < 0.01 * moved, "step {k}: off by {worst} of {moved}");
         }
     }
 

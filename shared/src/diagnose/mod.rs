@@ -122,7 +122,7 @@ pub use crate::catalog::{Residual, N_RESIDUALS};
 use crate::estimators::SensorFrame;
 use crate::flightlog::Row;
 use crate::frames::{air_data, r_ned_from_body, wrap_pi, AirData};
-use crate::sim::aero::{aero_force, propulsion, Controls};
+use crate::sim::aero::{aero_force_sc, propulsion, Controls};
 use crate::sim::effects::Effects;
 use crate::sim::sensors::pitot_airspeed;
 use nalgebra::{DMatrix, DVector, Vector3};

@@ -12,14 +12,21 @@ fn forward_slope(f: &impl Fn(f64) -> f64, x: f64, fx: f64) -> f64 {
 /// A root of `f` near `x0` (Newton with a numerical derivative, steps of at most 0.1 rad,
 /// within 0.35 rad of `x0`); `None` when the model is insensitive there or does not reach
 /// the value.
+#[cfg(test)]
 pub(super) fn solve(x0: f64, f: impl Fn(f64) -> f64) -> Option<f64> {
+    solve_with_slope(x0, f).map(|(x, _)| x)
+}
+
+/// [`solve`] with the last slope it took (NaN when it took none: `x0` was the root).
+pub(super) fn solve_with_slope(x0: f64, f: impl Fn(f64) -> f64) -> Option<(f64, f64)> {
     let mut x = x0;
     let mut y = f(x);
+    let mut d = f64::NAN;
     for _ in 0..12 {
         if y.abs() < 1e-7 {
-            return Some(x);
+            return Some((x, d));
         }
-        let d = forward_slope(&f, x, y);
+        d = forward_slope(&f, x, y);
         if d.abs() < 1e-3 {
             return None;
         }
@@ -29,7 +36,7 @@ pub(super) fn solve(x0: f64, f: impl Fn(f64) -> f64) -> Option<f64> {
         }
         y = f(x);
     }
-    (y.abs() < 1e-4).then_some(x)
+    (y.abs() < 1e-4).then_some((x, d))
 }
 
 /// Past the model's maximum lift by more than this, the wind-triangle AoA says the aircraft

@@ -167,6 +167,23 @@ pub fn aero_force(
     ctrl: &Controls,
     thrust_n: f64,
 ) -> AeroForce {
+    let sc = air.alpha_rad.sin_cos();
+    aero_force_sc(ac, effects, rho, air, sc, omega_body_radps, ctrl, thrust_n)
+}
+
+/// [`aero_force`] with the AoA's sine and cosine given (`sin_cos_alpha`): a caller that
+/// needs them too (the diagnosis's airspeed) computes them once.
+#[allow(clippy::too_many_arguments)]
+pub fn aero_force_sc(
+    ac: &Aircraft,
+    effects: &Effects,
+    rho: f64,
+    air: &AirData,
+    (sa, ca): (f64, f64),
+    omega_body_radps: &Vector3<f64>,
+    ctrl: &Controls,
+    thrust_n: f64,
+) -> AeroForce {
     let va = air.airspeed_mps;
     if va < 0.1 {
         return AeroForce {
@@ -183,7 +200,6 @@ pub fn aero_force(
     let alpha0 = effects.stall_alpha0_rad.unwrap_or(a.stall_alpha0_rad);
     let de = ctrl.elevator_rad;
     let s = stall_blend(alpha, a.stall_m, alpha0);
-    let (sa, ca) = alpha.sin_cos();
     let c_lift = effects.lift_scale
         * (lift_blended(ac, alpha, s, (sa, ca))
             + (a.c_l_q + effects.cl_q) * c_half * q
