@@ -253,17 +253,34 @@ pub fn run_diagnose(args: &DiagnoseArgs) -> anyhow::Result<Report> {
         }
         _ => None,
     };
-    // what the corrections are worth to the estimators, where the log has truth
+    // what the corrections are worth to the estimators, where the log has truth: the
+    // nominal and the corrected model's runs side by side, and beside them the plots
+    // (which need the diagnosis alone)
     let has_truth = rows.iter().filter(|r| r.truth.alpha_rad.is_some()).count() * 2 > rows.len();
-    let accuracy = match (&aircraft, &model_out, has_truth) {
-        (Some(ac), Some((_, corrected)), true) => {
-            bar.set_message("running the estimators with the nominal and the corrected model");
-            Some(AccuracyReport {
-                before: accuracy(&rows, ac)?,
-                after: accuracy(&rows, corrected)?,
-            })
-        }
-        _ => None,
+    bar.set_message("running the estimators with the nominal and the corrected model; plotting");
+    let (accuracy, plots) = std::thread::scope(|scope| {
+        let plots = scope.spawn(|| {
+            crate::plot::plot_residuals(&d, &args.out.join("residuals_time.png"), false)?;
+            crate::plot::plot_residuals(&d, &args.out.join("residuals_condition.png"), true)?;
+            anyhow::Ok(())
+        });
+        let accuracy = match (&aircraft, &model_out, has_truth) {
+            (Some(ac), Some((_, corrected)), true) => {
+                let before = scope.spawn(|| accuracy(&rows, ac));
+                let after = accuracy(&rows, corrected);
+                Some((joined(before), after))
+            }
+            _ => None,
+        };
+        (accuracy, joined(plots))
+    });
+    plots?;
+    let accuracy = match accuracy {
+        Some((before, after)) => Some(AccuracyReport {
+            before: before?,
+            after: after?,
+        }),
+        None => None,
     };
     bar.finish_and_clear();
     let report = Report {
@@ -277,20 +294,16 @@ pub fn run_diagnose(args: &DiagnoseArgs) -> anyhow::Result<Report> {
         args.out.join("diagnosis.json"),
         serde_json::to_string_pretty(&report)?,
     )?;
-    crate::plot::plot_residuals(
-        &report.diagnosis,
-        &args.out.join("residuals_time.png"),
-        false,
-    )?;
-    crate::plot::plot_residuals(
-        &report.diagnosis,
-        &args.out.join("residuals_condition.png"),
-        true,
-    )?;
     let md = markdown(&report, &args.log);
     std::fs::write(args.out.join("report.md"), &md)?;
     crate::record::record_diagnosis(&report.diagnosis, &md, &args.out.join("diagnosis.rrd"))?;
     Ok(report)
+}
+
+/// The result of a scoped thread (a panic in it is an error naming it, not a second panic).
+fn joined<T>(h: std::thread::ScopedJoinHandle<'_, anyhow::Result<T>>) -> anyhow::Result<T> {
+    h.join()
+        .map_err(|_| anyhow::anyhow!("a report thread panicked"))?
 }
 
 /// Where the corrected model goes: in `out`, whatever the aircraft's name holds (a name is
