@@ -61,11 +61,23 @@ impl<'a> Lm<'a> {
     }
 
     /// Weighted residuals, then the priors' (coefficients, winds).
+    #[cfg(test)]
     fn residuals(&self, th: &[f64], winds: &[Vector3<f64>]) -> Vec<f64> {
+        self.residuals_from(th, winds, None).0
+    }
+
+    /// [`Lm::residuals`] and the model's angles, linearised about `starts` where they are
+    /// given (a Jacobian's step: [`Problem::residuals_from`]).
+    fn residuals_from(
+        &self,
+        th: &[f64],
+        winds: &[Vector3<f64>],
+        starts: Option<&[EpochAngles]>,
+    ) -> (Vec<f64>, Vec<EpochAngles>) {
         let ac = with_params(self.tpl, th);
-        let mut r = self
-            .problem(&ac)
-            .residuals(&self.epochs, &Effects::default(), winds);
+        let (mut r, angles) =
+            self.problem(&ac)
+                .residuals_from(&self.epochs, &Effects::default(), winds, starts);
         r.extend(
             th.iter()
                 .zip(&self.prior)
@@ -74,7 +86,7 @@ impl<'a> Lm<'a> {
         for w in winds {
             r.extend((0..3).map(|a| w[a] / ID_WIND_PRIOR_SD[a]));
         }
-        r
+        (r, angles)
     }
 
     /// Levenberg-Marquardt from `th0`, `w0`: the coefficients, the winds and the
@@ -85,14 +97,15 @@ impl<'a> Lm<'a> {
         w0: &[Vector3<f64>],
     ) -> (Vec<f64>, Vec<Vector3<f64>>, Vec<f64>) {
         let nw = 3 * w0.len();
-        let r_start = self.residuals(th0, w0);
+        let (r_start, angles_start) = self.residuals_from(th0, w0, None);
         // a residual the model could not produce at the start is left out; one it cannot
         // produce later keeps its start value (the fit cannot win by losing data)
-        let cost = |th: &[f64], w: &[Vector3<f64>]| -> (Vec<f64>, f64, Vec<bool>) {
-            let mut r = self.residuals(th, w);
+        // (the Jacobian's steps linearised about the iterate's angles, `starts`)
+        let cost = |th: &[f64], w: &[Vector3<f64>], starts: Option<&[EpochAngles]>| {
+            let (mut r, angles) = self.residuals_from(th, w, starts);
             let own = hold_to_start(&mut r, &r_start);
-            let s = r.iter().map(|x| x * x).sum();
-            (r, s, own)
+            let s: f64 = r.iter().map(|x| x * x).sum();
+            (r, s, own, angles)
         };
         // a derivative where either side is not the model's own residual is none
         let diff = |rp: &[f64], okp: &[bool], r: &[f64], ok: &[bool], h: f64| -> Vec<f64> {
@@ -107,7 +120,10 @@ impl<'a> Lm<'a> {
                 .collect()
         };
         let (mut th, mut w) = (th0.to_vec(), w0.to_vec());
-        let (mut r, mut sse, mut ok) = cost(&th, &w);
+        // the start's cost is its residuals (those not available left out)
+        let (mut r, mut angles) = (r_start.clone(), angles_start);
+        let mut ok = hold_to_start(&mut r, &r_start);
+        let mut sse: f64 = r.iter().map(|x| x * x).sum();
         let mut lambda = 1e-3;
         let mut jtj = DMatrix::<f64>::zeros(NP + nw, NP + nw);
         for _ in 0..40 {
@@ -121,7 +137,7 @@ impl<'a> Lm<'a> {
                 };
                 let mut t = th.clone();
                 t[i] += h;
-                let (rp, _, okp) = cost(&t, &w);
+                let (rp, _, okp, _) = cost(&t, &w, Some(&angles));
                 cols.push(diff(&rp, &okp, &r, &ok, h));
             }
             // every segment's wind moved at once: an epoch depends on its own segment's
@@ -130,7 +146,7 @@ impl<'a> Lm<'a> {
                 .map(|axis| {
                     let mut wp = w.clone();
                     wp.iter_mut().for_each(|x| x[axis] += h);
-                    let (rp, _, okp) = cost(&th, &wp);
+                    let (rp, _, okp, _) = cost(&th, &wp, Some(&angles));
                     diff(&rp, &okp, &r, &ok, h)
                 })
                 .collect();
@@ -157,10 +173,10 @@ impl<'a> Lm<'a> {
                         x[axis] += step[NP + 3 * s + axis];
                     }
                 }
-                let (r2, s2, ok2) = cost(&t2, &w2);
+                let (r2, s2, ok2, a2) = cost(&t2, &w2, None);
                 if s2 < sse {
                     improved = (sse - s2) / sse.max(1e-300) > 1e-7;
-                    (th, w, r, sse, ok) = (t2, w2, r2, s2, ok2);
+                    (th, w, r, sse, ok, angles) = (t2, w2, r2, s2, ok2, a2);
                     lambda = (lambda / 3.0).max(1e-9);
                     break;
                 }
