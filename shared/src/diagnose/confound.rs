@@ -45,14 +45,14 @@ impl<'a> Signature<'a> {
         with: &Effects,
         winds: &'a [Vector3<f64>],
     ) -> Self {
-        let r0 = q.residuals(epochs, without, winds);
+        let (r0, angles) = q.residuals_from(epochs, without, winds, None);
         let a = q
             .residuals(epochs, with, winds)
             .iter()
             .zip(&r0)
             .map(|(x, y)| x - y)
             .collect();
-        let w = q.wind_columns(epochs, without, winds, &r0);
+        let w = q.wind_columns(epochs, without, winds, (&r0, &angles));
         Self {
             q,
             epochs,

@@ -248,15 +248,16 @@ impl Problem<'_> {
     }
 
     /// The derivatives of the weighted residuals `r0` (of the epochs with the effects `e`
-    /// at the winds `winds`) with respect to the wind of their epoch's segment, per epoch
-    /// and channel, by forward differences (every segment's wind moved at once: an epoch
-    /// depends on its own segment's alone).
+    /// at the winds `winds`, and the model's angles there, `angles`) with respect to the
+    /// wind of their epoch's segment, per epoch and channel, by forward differences (every
+    /// segment's wind moved at once: an epoch depends on its own segment's alone), each
+    /// step linearised about `angles`.
     pub(super) fn wind_columns(
         &self,
         epochs: &[usize],
         e: &Effects,
         winds: &[Vector3<f64>],
-        r0: &[f64],
+        (r0, angles): (&[f64], &[EpochAngles]),
     ) -> Vec<Vector3<f64>> {
         const H: f64 = 0.01;
         let rw: Vec<Vec<f64>> = (0..3)
@@ -265,7 +266,7 @@ impl Problem<'_> {
                 for x in w.iter_mut() {
                     x[axis] += H;
                 }
-                self.residuals(epochs, e, &w)
+                self.residuals_from(epochs, e, &w, Some(angles)).0
             })
             .collect();
         (0..r0.len())

@@ -86,18 +86,18 @@ impl std::ops::AddAssign for Terms {
 }
 
 /// The linear terms of every epoch of `epochs` (in time order) for the effect that makes
-/// `with` from `without`, at the winds `winds`.
+/// `with` from `without`, at the winds `winds`, and the residuals with the effect.
 fn epoch_terms(
     q: &Problem,
     epochs: &[usize],
     without: &Effects,
     with: &Effects,
     winds: &[Vector3<f64>],
-) -> Vec<Terms> {
-    let r0 = q.residuals(epochs, without, winds);
+) -> (Vec<Terms>, Vec<f64>) {
+    let (r0, angles) = q.residuals_from(epochs, without, winds, None);
     let r1 = q.residuals(epochs, with, winds);
-    let w = q.wind_columns(epochs, without, winds, &r0);
-    (0..epochs.len())
+    let w = q.wind_columns(epochs, without, winds, (&r0, &angles));
+    let terms = (0..epochs.len())
         .map(|row| {
             let mut t = Terms::default();
             for i in row * NCH..(row + 1) * NCH {
@@ -105,7 +105,8 @@ fn epoch_terms(
             }
             t
         })
-        .collect()
+        .collect();
+    (terms, r1)
 }
 
 impl Terms {
@@ -145,7 +146,7 @@ pub(super) fn scan_onset(
     winds: &[Vector3<f64>],
 ) -> Option<OnsetScan> {
     let data = q.data;
-    let terms = epoch_terms(q, epochs, without, with, winds);
+    let (terms, r1) = epoch_terms(q, epochs, without, with, winds);
     let segs: Vec<usize> = epochs.iter().map(|&k| data.epochs[k].seg).collect();
     let (cost, amp) = step_costs(&terms, &segs, winds)?;
     let t_of = |row: usize| data.epochs[epochs[row]].t0;
@@ -156,7 +157,6 @@ pub(super) fn scan_onset(
     let best = (0..epochs.len())
         .filter(|&row| segs[row] != first && segs[row] != last)
         .min_by(|&a, &b| cost[a].total_cmp(&cost[b]))?;
-    let r1 = q.residuals(epochs, with, winds);
     let n_eff = effective_n(&r1);
     let delta_bic = n_eff * (cost[best] / constant.max(1e-300)).ln() + n_eff.ln();
     if !(cost[best].is_finite() && constant.is_finite()) {
