@@ -21,7 +21,7 @@
 //!   regression dilution, as for the angles below).
 //! - `acc_y`, `acc_z` (deg): the wind-triangle sideslip and AoA (from the relative
 //!   velocity above) minus the sideslip and AoA at which the aircraft model
-//!   (`sim::aero::aero_force`, the simulator's force, with the measured rates and controls, divided by the mass,
+//!   (`sim::aero::aero_force_sc`, the simulator's force, with the measured rates and controls, divided by the mass,
 //!   plus the accelerometer bias) produces the measured y and z specific force. GNSS noise
 //!   and turbulence make the wind-triangle angles noisy; as model inputs, that noise would
 //!   bias the fit of every lift and side-force effect (regression dilution: a lift curve
@@ -70,6 +70,14 @@
 //! measured on the channels the effect shows in (a lift effect touches two of seven
 //! channels): the best single channel's, provided the effect's channels together gain; among the accepted candidates the largest held-out gain on all channels wins
 //! the round; rounds repeat up to `max_effects` while something is accepted.
+//!
+//! The fits' Jacobians are finite differences whose steps are linearised about the
+//! iterate's solved angles (`dataset::Solved`: one Newton step from them with the force's slopes
+//! there, two force evaluations per instant instead of the solves' dozen); the trial
+//! steps' costs are solved in full, so the cost a fit minimises does not depend on it.
+//! The kinematic part of every epoch (IMU row, attitude, inertial velocity at its
+//! instants, GNSS residuals) depends on the sensor corrections and the latency alone and
+//! is computed once per such model (`Dataset::kinematics`, kept with its prefix).
 //!
 //! The residuals are weighted by the robust scatter (1.4826 MAD) of each channel, first the
 //! nominal model's, then, after each round, the selected model's: the nominal model's
