@@ -377,10 +377,11 @@ async fn a_ground_started_mid_flight_recovers_the_flight_from_its_start() {
     let (s, report) = node.await.unwrap();
     s.close().await.unwrap();
     wait_for(&station, |state| {
-        state
-            .vehicles
-            .get("uav-early")
-            .is_some_and(|vs| !vs.alive && vs.frames >= report.frames_published)
+        state.vehicles.get("uav-early").is_some_and(|vs| {
+            !vs.alive
+                && vs.frames >= report.frames_published
+                && vs.onboard_estimates >= report.estimates_published
+        })
     })
     .await;
     {
@@ -391,7 +392,8 @@ async fn a_ground_started_mid_flight_recovers_the_flight_from_its_start() {
         assert_eq!((vs.missed, vs.estimates_missed), (0, 0));
         assert_eq!(
             vs.onboard_estimates, report.estimates_published,
-            "estimates"
+            "estimates (refused {}: {:?}; missed {}, {})",
+            vs.bad_payloads, vs.last_refused, vs.missed, vs.estimates_missed
         );
         assert_eq!(report.end_acks, 1, "the station acknowledged the end");
         assert!(
@@ -400,16 +402,25 @@ async fn a_ground_started_mid_flight_recovers_the_flight_from_its_start() {
             vs.suspended
         );
         assert_eq!(vs.crosscheck.len(), ESTIMATOR_NAMES.len());
+        // every onboard estimate compared, those that came before the vehicle's
+        // configuration (the recovered start among them) once it came; the copy ran from
+        // the first frame, or it would not agree exactly
+        assert_eq!(vs.not_comparable, 0);
+        let mut compared = 0;
         for (name, cc) in &vs.crosscheck {
+            let onboard = vs.history[name].len() as u64;
+            assert!(onboard >= 250, "{name}: {onboard}");
+            assert!(
+                vs.history[name].iter().all(|p| p.ground.is_some()),
+                "{name}"
+            );
             for (q, c) in cc {
-                // most of the 200 estimates since the station started (10 Hz over 20 s of
-                // flight, 2 s here): those that came before the vehicle's configuration had
-                // no ground copy to be compared with, the recovered ones among them; the
-                // copy itself ran from the first frame, or it would not agree exactly
-                assert!(c.compared >= 100, "{name} {q}: {}", c.compared);
+                assert_eq!(c.compared, onboard, "{name} {q}");
                 assert_eq!(c.last_difference, 0.0, "{name} {q}");
             }
+            compared += onboard;
         }
+        assert_eq!(compared, vs.onboard_estimates);
         assert!(vs.alarms.is_empty(), "{:?}", vs.alarms);
     }
     g.stop().await;

@@ -174,11 +174,12 @@ pub struct VehicleSummary {
     pub onboard_estimates: u64,
     /// Onboard estimates lost and not recovered.
     pub estimates_missed: u64,
-    /// Onboard estimates that could not be cross-checked (ground copy not on the same data).
+    /// Onboard estimates that could not be cross-checked (the ground copy not on the same
+    /// data, its frame lost or older than the copy keeps, or no configuration ever came).
     pub not_comparable: u64,
     /// Whether the ground re-runs the vehicle's estimators (its configuration has arrived;
-    /// until then its frames are held, at most 10 000, and its estimates are not
-    /// cross-checked).
+    /// until then its frames and onboard estimates are held, at most 10 000 and 4200, and
+    /// cross-checked once it comes).
     pub ground_copy: bool,
     /// Why cross-checking is suspended, if it is.
     pub suspended: Option<String>,

@@ -1,8 +1,8 @@
 //! The station's core: one event in, the state updated and what was seen out (for the
 //! observer, shown once the state is unlocked). No Zenoh, no disk: unit-tested directly.
 
-use super::limits::FrameTime;
-use super::vehicle::{GroundCopy, MAX_ALARMS};
+use super::limits::{EstimateTime, FrameTime};
+use super::vehicle::{AheadEstimate, EstimateAt, GroundCopy, HeldEstimate, MAX_ALARMS};
 use super::{
     differences, Alarm, AlarmKind, Compared, CrossCheckConfig, Event, HistoryPoint, Observation,
     StationLimits, StationState, VehicleState, QUANTITIES,
@@ -17,6 +17,17 @@ const NO_CONFIGURATION: &str = "the vehicle did not report its configuration";
 
 /// Raw frames held per vehicle until its configuration arrives (about 200 s at 50 Hz).
 const MAX_PENDING: usize = 10_000;
+
+/// Onboard estimates held per vehicle until their frames have run in the ground copy
+/// (seven estimators' of 600 frames: 60 s at 10 Hz).
+const MAX_HELD_ESTIMATES: usize = 4200;
+
+/// Onboard estimates held per vehicle while they are far ahead of its latest frame (a
+/// frame stream still recovering: seven estimators' of 14 s at 10 Hz; whole estimates, so
+/// fewer), and the frames one waits for them at most before it is refused (10 s at
+/// 50 Hz: a forged time never gets in).
+const MAX_AHEAD_ESTIMATES: usize = 1000;
+const MAX_AHEAD_FRAMES: u64 = 500;
 
 /// Applies one event to the state; what it saw goes to `seen`, in order.
 pub(super) fn apply(
@@ -75,12 +86,13 @@ pub(super) fn apply(
             vs.token(alive);
             seen.push(Observation::Alive { vehicle: v, alive });
         }
-        Event::Config(v, cfg) => {
-            if let Some((flight, info, has_controls)) = *cfg {
-                configured(vs, v, flight, info, has_controls, seen);
+        Event::Config(v, config) => {
+            if let Some((flight, info, has_controls)) = *config {
+                configured(vs, (cfg, limits), v, flight, info, has_controls, seen);
             } else if vs.ground.is_none() {
                 // (a copy that runs already goes on: the question was a dropout's)
                 vs.pending.clear();
+                vs.drop_held_estimates();
                 vs.suspended = Some(NO_CONFIGURATION.into());
             }
         }
@@ -106,7 +118,7 @@ pub(super) fn apply(
             match frame.map(|f| vs.timeline.frame(f, limits)) {
                 Ok(FrameTime::Use(frames)) => {
                     for f in frames {
-                        frame_in(vs, f);
+                        frame_in(vs, (cfg, limits), &v, f, seen);
                         seen.push(Observation::Frame {
                             vehicle: v.clone(),
                             frame: f,
@@ -117,6 +129,7 @@ pub(super) fn apply(
                 Ok(FrameTime::Refuse(why)) => vs.refuse(why),
                 Err(why) => vs.refuse(why.to_string()),
             }
+            release_ahead(vs, (cfg, limits), &v, seen);
             let dropped = std::mem::take(&mut vs.timeline.dropped);
             if dropped > 0 {
                 vs.refuse_many(dropped, format!(
@@ -129,8 +142,11 @@ pub(super) fn apply(
             vs.after_end();
             match estimate {
                 Ok((name, e)) => match vs.timeline.estimate(&e, limits) {
-                    None => estimate_in(vs, cfg, limits, v, name, e, seen),
-                    Some(why) => vs.refuse(format!("bad estimate of {name}: {why}")),
+                    EstimateTime::Now => estimate_in(vs, cfg, limits, v, name, e, seen),
+                    EstimateTime::Ahead => hold_ahead(vs, name, e),
+                    EstimateTime::Refuse(why) => {
+                        vs.refuse(format!("bad estimate of {name}: {why}"))
+                    }
                 },
                 Err(why) => vs.refuse(why.to_string()),
             }
@@ -164,9 +180,10 @@ pub(super) fn apply(
 }
 
 /// The vehicle's configuration arrived: its ground copy starts on exactly its model, from
-/// the frames held until now.
+/// the frames held until now, and the onboard estimates held with them are compared.
 fn configured(
     vs: &mut VehicleState,
+    (cfg, limits): (&CrossCheckConfig, &StationLimits),
     v: String,
     flight: FlightId,
     info: AircraftInfo,
@@ -187,22 +204,53 @@ fn configured(
     vs.flight_id = Some(flight);
     vs.alpha_stall_rad = info.model.as_ref().map(|m| m.alpha_stall_rad);
     seen.push(Observation::Aircraft {
-        vehicle: v,
+        vehicle: v.clone(),
         alpha_stall_rad: vs.alpha_stall_rad,
     });
     // (an earlier question's "no configuration" may have come first: a dropout asked again)
     if vs.suspended.as_deref() == Some(NO_CONFIGURATION) {
         vs.suspended = None;
     }
-    let mut g = GroundCopy::new(info, has_controls);
-    for f in vs.pending.drain(..) {
-        g.step(f);
+    vs.ground = Some(GroundCopy::new(info, has_controls));
+    // the held frames run in the order they came, and each held estimate is compared as
+    // soon as its frame has run (so none waits beyond the estimates the copy keeps)
+    for f in std::mem::take(&mut vs.pending) {
+        run_frame(vs, (cfg, limits), &v, f, seen);
     }
-    vs.ground = Some(g);
+}
+
+/// A frame through the ground copy, then the held onboard estimates it lets compare
+/// (those of frames up to its time).
+fn run_frame(
+    vs: &mut VehicleState,
+    (cfg, limits): (&CrossCheckConfig, &StationLimits),
+    v: &str,
+    f: SensorFrame,
+    seen: &mut Vec<Observation>,
+) {
+    let t_s = f.t_s;
+    let Some(g) = vs.ground.as_mut() else {
+        return;
+    };
+    g.step(f);
+    while vs.held_estimates.front().is_some_and(|h| h.at.t_s <= t_s) {
+        let Some(h) = vs.held_estimates.pop_front() else {
+            break;
+        };
+        if let Some(ge) = compare(cfg, limits, v, vs, &h.name, h.at, &h.onboard, seen) {
+            vs.history_ground(&h.name, h.at.t_s, ge);
+        }
+    }
 }
 
 /// A raw frame: counted, held until the configuration comes, or run through the ground copy.
-fn frame_in(vs: &mut VehicleState, f: SensorFrame) {
+fn frame_in(
+    vs: &mut VehicleState,
+    ctx: (&CrossCheckConfig, &StationLimits),
+    v: &str,
+    f: SensorFrame,
+    seen: &mut Vec<Observation>,
+) {
     vs.frames += 1;
     vs.last_frame_t_s = Some(f.t_s);
     if vs.ground.is_none() && vs.suspended.is_none() {
@@ -210,14 +258,13 @@ fn frame_in(vs: &mut VehicleState, f: SensorFrame) {
             vs.pending.push(f);
         } else {
             vs.pending.clear();
+            vs.drop_held_estimates();
             vs.suspended = Some(format!(
                 "no configuration after {MAX_PENDING} frames: no ground copy"
             ));
         }
     }
-    if let Some(g) = vs.ground.as_mut() {
-        g.step(f);
-    }
+    run_frame(vs, ctx, v, f, seen);
 }
 
 /// An onboard estimate: kept, compared with the ground copy's, added to the history
@@ -236,7 +283,14 @@ fn estimate_in(
     if vs.latest_onboard.get(&name).is_none_or(|l| e.t_s >= l.t_s) {
         vs.latest_onboard.insert(name.clone(), e);
     }
-    let ground = compare(cfg, limits, &v, vs, &name, &e, seen);
+    let (at, onboard) = (EstimateAt::of(&e), Compared::of(&e));
+    // (ahead of its frame: the estimate may come first, on its own stream)
+    let ground = if vs.ground.as_ref().is_some_and(|g| at.t_s <= g.latest_t_s) {
+        compare(cfg, limits, &v, vs, &name, at, &onboard, seen)
+    } else {
+        hold_estimate(vs, &name, at, onboard);
+        None
+    };
     pitot_alarm(vs, &v, &name, &e, seen);
     let h = vs.history.entry(name.clone()).or_default();
     h.push_back(HistoryPoint {
@@ -257,32 +311,123 @@ fn estimate_in(
     });
 }
 
-/// Compares an onboard estimate with the ground copy's estimate of the same frame,
-/// updates the cross-check and raises alarms; returns the ground estimate when the two
-/// were comparable.
+/// An onboard estimate far ahead of the vehicle's latest frame: held in time order (at
+/// most [`MAX_AHEAD_ESTIMATES`]: beyond, the farthest ahead is refused, the nearest being
+/// the likeliest real).
+fn hold_ahead(vs: &mut VehicleState, name: String, e: Estimate) {
+    if vs.ahead.len() >= MAX_AHEAD_ESTIMATES {
+        if vs.ahead.back().is_some_and(|b| b.e.t_s <= e.t_s) {
+            vs.refuse(ahead_refusal(&name, &e, "more estimates ahead than held"));
+            return;
+        }
+        if let Some(b) = vs.ahead.pop_back() {
+            vs.refuse(ahead_refusal(
+                &b.name,
+                &b.e,
+                "more estimates ahead than held",
+            ));
+        }
+    }
+    let k = vs.ahead.partition_point(|a| a.e.t_s <= e.t_s);
+    let at_frames = vs.frames;
+    vs.ahead.insert(k, AheadEstimate { name, e, at_frames });
+}
+
+/// After frames came: the estimates held ahead that they caught up with are taken, and
+/// those that waited [`MAX_AHEAD_FRAMES`] frames in vain are refused.
+fn release_ahead(
+    vs: &mut VehicleState,
+    (cfg, limits): (&CrossCheckConfig, &StationLimits),
+    v: &str,
+    seen: &mut Vec<Observation>,
+) {
+    while vs
+        .ahead
+        .front()
+        .is_some_and(|a| vs.timeline.estimate(&a.e, limits) == EstimateTime::Now)
+    {
+        let Some(a) = vs.ahead.pop_front() else {
+            break;
+        };
+        estimate_in(vs, cfg, limits, v.to_string(), a.name, a.e, seen);
+    }
+    while vs
+        .ahead
+        .back()
+        .is_some_and(|a| vs.frames.saturating_sub(a.at_frames) > MAX_AHEAD_FRAMES)
+    {
+        if let Some(a) = vs.ahead.pop_back() {
+            vs.refuse(ahead_refusal(&a.name, &a.e, "its frames never came"));
+        }
+    }
+}
+
+fn ahead_refusal(name: &str, e: &Estimate, why: &str) -> String {
+    format!(
+        "bad estimate of {name}: at t = {} s, ahead of the latest frame: {why}",
+        e.t_s
+    )
+}
+
+/// An onboard estimate whose frame the ground copy has not run (the configuration has
+/// not come, or the estimate came ahead of its frame): held in frame time order (the
+/// latest [`MAX_HELD_ESTIMATES`]) to be compared once its frame has run; not comparable
+/// (and counted so) while cross-checking is suspended, or beyond the bound.
+fn hold_estimate(vs: &mut VehicleState, name: &str, at: EstimateAt, onboard: Compared) {
+    if vs.suspended.is_some() {
+        vs.not_comparable += 1;
+        return;
+    }
+    if vs.held_estimates.len() >= MAX_HELD_ESTIMATES {
+        vs.held_estimates.pop_front();
+        vs.not_comparable += 1;
+    }
+    // (after those of the same time: each estimator's stay in the order they came)
+    let k = vs.held_estimates.partition_point(|h| h.at.t_s <= at.t_s);
+    vs.held_estimates.insert(
+        k,
+        HeldEstimate {
+            name: name.to_string(),
+            at,
+            onboard,
+        },
+    );
+}
+
+/// Compares an onboard estimate (of the frame and epoch `at`, its values `onboard`) with
+/// the ground copy's estimate of the same frame, updates the cross-check and raises
+/// alarms; returns the ground estimate when the two were comparable. One that is not
+/// (the copy cannot be brought to the same data, or it does not hold that frame's
+/// estimate: the frame was lost, has not come, or is older than the copy keeps) is
+/// counted in `not_comparable`.
+#[allow(clippy::too_many_arguments)]
 fn compare(
     cfg: &CrossCheckConfig,
     limits: &StationLimits,
     v: &str,
     vs: &mut VehicleState,
     name: &str,
-    e: &Estimate,
+    at: EstimateAt,
+    onboard: &Compared,
     seen: &mut Vec<Observation>,
 ) -> Option<Compared> {
-    let g = vs.ground.as_mut()?;
+    let Some(g) = vs.ground.as_mut() else {
+        vs.not_comparable += 1;
+        return None;
+    };
     // the ground copy must run on the same frames as onboard: from the epoch's first frame
     // on, including onboard restarts
     if !g.sync(
         name,
-        e.epoch,
-        e.epoch_start_t_s,
-        e.t_s,
+        at.epoch,
+        at.epoch_start_t_s,
+        at.t_s,
         limits.min_replay_interval_s,
     ) {
         vs.not_comparable += 1;
         return None;
     }
-    if vs.gap_t_s.is_some_and(|gap| e.epoch_start_t_s > gap) {
+    if vs.gap_t_s.is_some_and(|gap| at.epoch_start_t_s > gap) {
         // an epoch that started after the gap runs on complete data again
         vs.suspended = None;
         vs.gap_t_s = None;
@@ -291,15 +436,23 @@ fn compare(
         vs.not_comparable += 1;
         return None;
     }
-    let ge = *g.estimates_of(name).and_then(|m| m.get(e.t_s))?;
+    let ground = vs
+        .ground
+        .as_ref()
+        .and_then(|g| g.estimates_of(name))
+        .and_then(|m| m.get(at.t_s).copied());
+    let Some(ge) = ground else {
+        vs.not_comparable += 1;
+        return None;
+    };
     let thresholds = cfg.thresholds();
-    for (k, d) in differences(&Compared::of(e), &ge).into_iter().enumerate() {
+    for (k, d) in differences(onboard, &ge).into_iter().enumerate() {
         check(
             vs,
             cfg,
             v,
             name,
-            e.t_s,
+            at.t_s,
             QUANTITIES[k],
             d.abs(),
             thresholds[k],

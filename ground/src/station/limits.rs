@@ -19,7 +19,8 @@ pub struct StationLimits {
     /// forged frame is refused when the old timeline goes on.
     pub confirm_jump_frames: usize,
     /// An onboard estimate more than this far ahead of the vehicle's latest frame (flight
-    /// time, s) is refused.
+    /// time, s) waits for its frames (a bounded number, for a bounded number of frames),
+    /// then is refused.
     pub max_estimate_lead_s: f64,
     /// Estimates of history kept per estimator (besides `history_s` of flight time).
     pub max_history_points: usize,
@@ -108,24 +109,33 @@ impl Timeline {
         FrameTime::Use(std::mem::take(&mut self.held))
     }
 
-    /// Why an onboard estimate is implausible, if it is: not a time, or further ahead of
-    /// the vehicle's latest frame than [`StationLimits::max_estimate_lead_s`] (an estimate
-    /// is computed at a frame, which goes out first). Nothing else about its time or epoch
-    /// is refused, so that no forged value can make the real ones that follow look wrong;
-    /// the replays an epoch change causes are rate-limited instead.
-    pub(super) fn estimate(&self, e: &Estimate, limits: &StationLimits) -> Option<String> {
+    /// What to do with an onboard estimate by its time: refused when it is not a time;
+    /// held when it is further ahead of the vehicle's latest frame than
+    /// [`StationLimits::max_estimate_lead_s`] (an estimate is computed at a frame, which
+    /// goes out first, but a frame stream met late may still be recovering while its
+    /// estimates flow: it waits for its frames); taken otherwise. Nothing else about its
+    /// time or epoch is refused, so that no forged value can make the real ones that
+    /// follow look wrong; the replays an epoch change causes are rate-limited instead.
+    pub(super) fn estimate(&self, e: &Estimate, limits: &StationLimits) -> EstimateTime {
         if !e.t_s.is_finite() || !e.epoch_start_t_s.is_finite() {
-            return Some(format!("estimate at t = {} s", e.t_s));
+            return EstimateTime::Refuse(format!("estimate at t = {} s", e.t_s));
         }
-        let last = self.last_t_s?;
-        (e.t_s - last > limits.max_estimate_lead_s).then(|| {
-            format!(
-                "estimate at t = {} s, {:.1} s past the latest frame",
-                e.t_s,
-                e.t_s - last
-            )
-        })
+        match self.last_t_s {
+            Some(last) if e.t_s - last > limits.max_estimate_lead_s => EstimateTime::Ahead,
+            _ => EstimateTime::Now,
+        }
     }
+}
+
+/// What to do with an onboard estimate, by its time ([`Timeline::estimate`]).
+#[derive(Debug, Clone, PartialEq)]
+pub(super) enum EstimateTime {
+    /// Taken now.
+    Now,
+    /// Ahead of the frames: held until they catch up.
+    Ahead,
+    /// Refused, why.
+    Refuse(String),
 }
 
 #[cfg(test)]

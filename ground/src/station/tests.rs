@@ -351,15 +351,66 @@ fn a_forged_frame_or_estimate_far_ahead_is_refused_and_the_flight_goes_on() {
         let bytes = estimate_bytes(&name, ground[&t.to_bits()], 0, 0.0);
         st.handle(Event::estimate(v.into(), &bytes), obs);
     }
+    {
+        let s = st.state.lock().unwrap();
+        let vs = &s.vehicles[v];
+        assert_eq!(vs.frames, 250, "every real frame, neither forged one");
+        assert_eq!(vs.ground.as_ref().unwrap().frames.len(), 250);
+        // the forged estimate waits for its frames, out of the history and the latest
+        assert_eq!(vs.bad_payloads, 2, "{:?}", vs.last_refused);
+        assert_eq!(vs.ahead.len(), 1);
+        assert!((vs.latest_onboard[&name].t_s - 9.96).abs() < 1e-9);
+        assert!(vs.history[&name].iter().all(|p| p.onboard.t_s < 10.0));
+        assert!(vs.alarms.is_empty(), "{:?}", vs.alarms);
+        assert_eq!(vs.crosscheck[&name]["alpha"].compared, 250);
+        assert_eq!(vs.not_comparable, 0);
+    }
+    // which never come: after 500 more frames it is refused
+    for k in 250..760 {
+        st.handle(Event::frame(v.into(), &frame(f64::from(k) * 0.04)), obs);
+    }
     let s = st.state.lock().unwrap();
     let vs = &s.vehicles[v];
-    assert_eq!(vs.frames, 250, "every real frame, neither forged one");
-    assert_eq!(vs.ground.as_ref().unwrap().frames.len(), 250);
     assert_eq!(vs.bad_payloads, 3, "{:?}", vs.last_refused);
+    assert!(vs.ahead.is_empty());
     assert!((vs.latest_onboard[&name].t_s - 9.96).abs() < 1e-9);
-    assert!(vs.alarms.is_empty(), "{:?}", vs.alarms);
+}
+
+/// A frame stream met late may still be recovering while its estimates flow: estimates
+/// far ahead of the latest frame wait for the frames, and are then taken and compared
+/// like the others (session 24's mid-flight test refused them in 2 runs of 40).
+#[test]
+fn estimates_far_ahead_of_a_recovering_frame_stream_wait_for_it() {
+    let st = Station::default();
+    let (v, f) = ("uav-16", FlightId::new(1, 16));
+    fly(&st, v, &f, 0, 50);
+    let (name, reference) = reference_estimates(250);
+    let obs = &mut NoObserver;
+    for k in 0..250u32 {
+        let e = reference[&(f64::from(k) * 0.04).to_bits()];
+        st.handle(
+            Event::estimate(v.into(), &estimate_bytes(&name, e, 0, 0.0)),
+            obs,
+        );
+    }
+    {
+        let s = st.state.lock().unwrap();
+        let vs = &s.vehicles[v];
+        // those more than 5 s past the latest frame (1.96 s)
+        assert_eq!(vs.ahead.len(), 250 - 175);
+        assert_eq!(vs.bad_payloads, 0);
+    }
+    for k in 50..250u32 {
+        st.handle(Event::frame(v.into(), &frame(f64::from(k) * 0.04)), obs);
+    }
+    let s = st.state.lock().unwrap();
+    let vs = &s.vehicles[v];
+    assert!(vs.ahead.is_empty() && vs.held_estimates.is_empty());
+    assert_eq!(vs.onboard_estimates, 250);
     assert_eq!(vs.crosscheck[&name]["alpha"].compared, 250);
-    assert_eq!(vs.not_comparable, 0);
+    assert_eq!((vs.not_comparable, vs.bad_payloads), (0, 0));
+    assert_eq!(vs.history[&name].len(), 250);
+    assert!(vs.history[&name].iter().all(|p| p.ground.is_some()));
 }
 
 #[test]
@@ -557,4 +608,159 @@ fn a_frame_recovered_late_does_not_take_the_latest_ground_estimate_back() {
     let s = st.state.lock().unwrap();
     let latest = s.vehicles[v].latest_ground();
     assert!(latest.values().all(|e| e.t_s == 99.0 * 0.04), "{latest:?}");
+}
+
+/// Onboard estimates that come before the vehicle's configuration (a flight met late, or
+/// a configuration answered after the first frames) are held and cross-checked once it
+/// comes, against the ground copy's run over the frames held with them: every one
+/// compared, a disagreement among them raises its alarm at its own time, and the history
+/// points get their ground estimates.
+#[test]
+fn estimates_before_the_configuration_are_cross_checked_once_it_comes() {
+    let st = Station::default();
+    let (v, f) = ("uav-12", FlightId::new(1, 12));
+    let obs = &mut NoObserver;
+    st.handle(Event::Alive(v.into(), true), obs);
+    let (name, reference) = reference_estimates(200);
+    for k in 0..200u32 {
+        let t = f64::from(k) * 0.04;
+        st.handle(Event::frame(v.into(), &frame(t)), obs);
+        // onboard 1 deg more AoA from 2 s to 6 s
+        let mut e = reference[&t.to_bits()];
+        if (50..150).contains(&k) {
+            e.alpha_rad.value += 1f64.to_radians();
+        }
+        let bytes = estimate_bytes(&name, e, 0, 0.0);
+        st.handle(Event::estimate(v.into(), &bytes), obs);
+    }
+    {
+        let s = st.state.lock().unwrap();
+        let vs = &s.vehicles[v];
+        assert!(!vs.has_ground_copy());
+        assert!(vs.crosscheck.is_empty());
+        assert!(vs.history[&name].iter().all(|p| p.ground.is_none()));
+    }
+    let mut seen = Seen::default();
+    let cfg = Some((f, info(), false));
+    st.handle(Event::Config(v.into(), Box::new(cfg)), &mut seen);
+    let s = st.state.lock().unwrap();
+    let vs = &s.vehicles[v];
+    assert_eq!(vs.crosscheck[&name]["alpha"].compared, 200);
+    assert_eq!(vs.not_comparable, 0);
+    assert!(vs.held_estimates.is_empty());
+    let h = &vs.history[&name];
+    assert_eq!(h.len(), 200);
+    for p in h {
+        let ge = p.ground.expect("compared");
+        let expected = Compared::of(&reference[&p.onboard.t_s.to_bits()]);
+        assert_eq!(ge, expected, "t = {}", p.onboard.t_s);
+    }
+    let alarms: Vec<&Alarm> = seen
+        .0
+        .iter()
+        .filter_map(|o| match o {
+            Observation::Alarm { alarm } => Some(alarm),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(alarms.len(), 1, "{alarms:?}");
+    assert_eq!(alarms[0].quantity, "alpha");
+    assert!((alarms[0].since_t_s - 2.0).abs() < 1e-9);
+    assert!(!vs.alarms[0].active, "cleared: the last estimates agree");
+}
+
+/// What the ground copy cannot compare is counted, never lost silently: estimates held
+/// beyond the bound (the oldest go), those of a vehicle whose configuration never comes,
+/// and one of a frame that never came. Those held are compared as their frames run, so
+/// all of them are, more than the copy keeps of its own (600 frames).
+#[test]
+fn estimates_that_cannot_be_compared_are_counted() {
+    let st = Station::default();
+    let obs = &mut NoObserver;
+    let (name, reference) = reference_estimates(1000);
+    let est = |k: u32| estimate_bytes(&name, reference[&(f64::from(k) * 0.04).to_bits()], 0, 0.0);
+    // 1000 frames and 5000 estimates (each five times) before the configuration: the newest
+    // 4200 are held (frames 160 to 999)
+    let (v, f) = ("uav-13", FlightId::new(1, 13));
+    st.handle(Event::Alive(v.into(), true), obs);
+    for k in 0..1000u32 {
+        st.handle(Event::frame(v.into(), &frame(f64::from(k) * 0.04)), obs);
+    }
+    for k in 0..1000u32 {
+        for _ in 0..5 {
+            st.handle(Event::estimate(v.into(), &est(k)), obs);
+        }
+    }
+    let cfg = Some((f, info(), false));
+    st.handle(Event::Config(v.into(), Box::new(cfg)), obs);
+    {
+        let s = st.state.lock().unwrap();
+        let vs = &s.vehicles[v];
+        assert_eq!(vs.crosscheck[&name]["alpha"].compared, 4200);
+        assert_eq!(vs.not_comparable, 800);
+    }
+    // the estimate of a frame that never came: held until a later frame has run, then
+    // counted
+    let mut late = reference[&(999.0f64 * 0.04).to_bits()];
+    late.t_s = 40.0;
+    st.handle(
+        Event::estimate(v.into(), &estimate_bytes(&name, late, 0, 0.0)),
+        obs,
+    );
+    {
+        let s = st.state.lock().unwrap();
+        assert_eq!(s.vehicles[v].held_estimates.len(), 1);
+    }
+    st.handle(Event::frame(v.into(), &frame(40.04)), obs);
+    {
+        let s = st.state.lock().unwrap();
+        assert!(s.vehicles[v].held_estimates.is_empty());
+        assert_eq!(s.vehicles[v].not_comparable, 801);
+    }
+    // a vehicle that says it has no configuration: its held estimates are not comparable
+    let w = "uav-14";
+    st.handle(Event::Alive(w.into(), true), obs);
+    for k in 0..10u32 {
+        st.handle(Event::frame(w.into(), &frame(f64::from(k) * 0.04)), obs);
+        st.handle(Event::estimate(w.into(), &est(k)), obs);
+    }
+    st.handle(Event::Config(w.into(), Box::new(None)), obs);
+    st.handle(Event::estimate(w.into(), &est(10)), obs);
+    let s = st.state.lock().unwrap();
+    let ws = &s.vehicles[w];
+    assert!(ws.held_estimates.is_empty());
+    assert_eq!(ws.not_comparable, 11);
+}
+
+/// An estimate that comes ahead of its frame (on its own stream) waits for it and is
+/// compared when it has run.
+#[test]
+fn an_estimate_ahead_of_its_frame_is_compared_when_the_frame_comes() {
+    let st = Station::default();
+    let (v, f) = ("uav-15", FlightId::new(1, 15));
+    fly(&st, v, &f, 0, 50);
+    let (name, reference) = reference_estimates(60);
+    let obs = &mut NoObserver;
+    for k in 0..60u32 {
+        let e = reference[&(f64::from(k) * 0.04).to_bits()];
+        st.handle(
+            Event::estimate(v.into(), &estimate_bytes(&name, e, 0, 0.0)),
+            obs,
+        );
+    }
+    {
+        let s = st.state.lock().unwrap();
+        let vs = &s.vehicles[v];
+        assert_eq!(vs.crosscheck[&name]["alpha"].compared, 50);
+        assert_eq!(vs.held_estimates.len(), 10);
+    }
+    for k in 50..60u32 {
+        st.handle(Event::frame(v.into(), &frame(f64::from(k) * 0.04)), obs);
+    }
+    let s = st.state.lock().unwrap();
+    let vs = &s.vehicles[v];
+    assert_eq!(vs.crosscheck[&name]["alpha"].compared, 60);
+    assert_eq!((vs.not_comparable, vs.held_estimates.len()), (0, 0));
+    assert!(vs.history[&name].iter().all(|p| p.ground.is_some()));
+    assert_eq!(vs.crosscheck[&name]["alpha"].last_difference, 0.0);
 }

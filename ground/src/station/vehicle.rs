@@ -50,11 +50,19 @@ pub struct VehicleState {
     pub suspended: Option<String>,
     /// Flight time of the latest frame when the gap was noticed.
     pub(super) gap_t_s: Option<f64>,
-    /// Onboard estimates that could not be compared because the ground copy could not be
-    /// brought to the same data (joined mid-epoch, gap).
+    /// Onboard estimates that could not be compared: the ground copy could not be brought
+    /// to the same data (joined mid-epoch, gap), it does not hold the estimate of their
+    /// frame (lost, not come yet, older than it keeps), or it will never start.
     pub not_comparable: u64,
     /// Frames received before the vehicle's configuration arrived.
     pub(super) pending: Vec<SensorFrame>,
+    /// Onboard estimates whose frame the ground copy has not run yet (before the
+    /// configuration came, or ahead of their frame), in frame time order: each is compared
+    /// once a frame at or after its time has run.
+    pub(super) held_estimates: VecDeque<HeldEstimate>,
+    /// Onboard estimates far ahead of the latest frame, waiting for the frames (in time
+    /// order; `limits::Timeline::estimate`).
+    pub(super) ahead: VecDeque<AheadEstimate>,
     /// Alarms raised for this vehicle (at most [`MAX_ALARMS`]: the oldest cleared ones go
     /// first, counted in `alarms_dropped`).
     pub alarms: Vec<Alarm>,
@@ -202,6 +210,31 @@ impl VehicleState {
         self.last_refused = Some(why);
     }
 
+    /// The onboard estimates held for the ground copy will never be compared (it will not
+    /// start): counted as not comparable.
+    pub(super) fn drop_held_estimates(&mut self) {
+        self.not_comparable += self.held_estimates.len() as u64;
+        self.held_estimates.clear();
+    }
+
+    /// The ground estimate `ge` of the frame at `t_s` for the history point of `name`'s
+    /// onboard estimate of that frame (one compared after it was kept: held until the
+    /// configuration came).
+    pub(super) fn history_ground(&mut self, name: &str, t_s: f64, ge: Compared) {
+        let Some(h) = self.history.get_mut(name) else {
+            return;
+        };
+        // (a history is in frame time order: each estimator's estimates come in order)
+        let k = h.partition_point(|p| p.onboard.t_s < t_s);
+        if let Some(p) = h
+            .range_mut(k..)
+            .take_while(|p| p.onboard.t_s == t_s)
+            .find(|p| p.ground.is_none())
+        {
+            p.ground = Some(ge);
+        }
+    }
+
     /// Whether the ground copy runs (the configuration has arrived).
     pub fn has_ground_copy(&self) -> bool {
         self.ground.is_some()
@@ -229,6 +262,43 @@ impl VehicleState {
     }
 }
 
+/// Which frame and onboard epoch an estimate is of: what its comparison needs besides
+/// its values.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct EstimateAt {
+    pub(super) epoch: u32,
+    pub(super) epoch_start_t_s: f64,
+    pub(super) t_s: f64,
+}
+
+impl EstimateAt {
+    pub(super) fn of(e: &Estimate) -> Self {
+        Self {
+            epoch: e.epoch,
+            epoch_start_t_s: e.epoch_start_t_s,
+            t_s: e.t_s,
+        }
+    }
+}
+
+/// An onboard estimate held until the vehicle's ground copy starts: what its comparison
+/// needs (about 100 bytes, not the estimate's 576).
+#[derive(Debug, Clone)]
+pub(super) struct HeldEstimate {
+    pub(super) name: String,
+    pub(super) at: EstimateAt,
+    pub(super) onboard: Compared,
+}
+
+/// An onboard estimate far ahead of the vehicle's latest frame, held until the frames
+/// catch up, with the vehicle's frame count when it came.
+#[derive(Debug, Clone)]
+pub(super) struct AheadEstimate {
+    pub(super) name: String,
+    pub(super) e: Estimate,
+    pub(super) at_frames: u64,
+}
+
 /// The ground's own estimators of a vehicle, with the frames needed to follow restarts.
 pub(super) struct GroundCopy {
     pub(super) info: AircraftInfo,
@@ -248,6 +318,8 @@ pub(super) struct GroundCopy {
     last_replay_t_s: BTreeMap<String, f64>,
     /// Replays done.
     pub(super) replays: u64,
+    /// The latest frame time run, s (minus infinity before the first).
+    pub(super) latest_t_s: f64,
 }
 
 impl std::fmt::Debug for GroundCopy {
@@ -276,10 +348,12 @@ impl GroundCopy {
             by_t,
             last_replay_t_s: BTreeMap::new(),
             replays: 0,
+            latest_t_s: f64::NEG_INFINITY,
         }
     }
 
     pub(super) fn step(&mut self, f: SensorFrame) {
+        self.latest_t_s = self.latest_t_s.max(f.t_s);
         self.frames.push_back(f);
         if self.frames.len() > KEEP_FRAMES {
             self.frames.pop_front();
