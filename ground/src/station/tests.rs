@@ -327,6 +327,20 @@ fn estimate_bytes(name: &str, mut e: Estimate, epoch: u32, start_t_s: f64) -> Ve
     wire::encode_estimate(name, &e).unwrap()
 }
 
+/// Sends the onboard estimates `reference` holds of the frames `ks` of [`fly`] (epoch 0).
+fn send_estimates(
+    st: &Station,
+    v: &str,
+    (name, reference): (&str, &BTreeMap<u64, Estimate>),
+    ks: std::ops::Range<u32>,
+) {
+    for k in ks {
+        let e = reference[&(f64::from(k) * 0.04).to_bits()];
+        let bytes = estimate_bytes(name, e, 0, 0.0);
+        st.handle(Event::estimate(v.into(), &bytes), &mut NoObserver);
+    }
+}
+
 #[test]
 fn a_forged_frame_or_estimate_far_ahead_is_refused_and_the_flight_goes_on() {
     let st = Station::default();
@@ -386,13 +400,7 @@ fn estimates_far_ahead_of_a_recovering_frame_stream_wait_for_it() {
     fly(&st, v, &f, 0, 50);
     let (name, reference) = reference_estimates(250);
     let obs = &mut NoObserver;
-    for k in 0..250u32 {
-        let e = reference[&(f64::from(k) * 0.04).to_bits()];
-        st.handle(
-            Event::estimate(v.into(), &estimate_bytes(&name, e, 0, 0.0)),
-            obs,
-        );
-    }
+    send_estimates(&st, v, (&name, &reference), 0..250);
     {
         let s = st.state.lock().unwrap();
         let vs = &s.vehicles[v];
@@ -741,13 +749,7 @@ fn an_estimate_ahead_of_its_frame_is_compared_when_the_frame_comes() {
     fly(&st, v, &f, 0, 50);
     let (name, reference) = reference_estimates(60);
     let obs = &mut NoObserver;
-    for k in 0..60u32 {
-        let e = reference[&(f64::from(k) * 0.04).to_bits()];
-        st.handle(
-            Event::estimate(v.into(), &estimate_bytes(&name, e, 0, 0.0)),
-            obs,
-        );
-    }
+    send_estimates(&st, v, (&name, &reference), 0..60);
     {
         let s = st.state.lock().unwrap();
         let vs = &s.vehicles[v];
