@@ -36,8 +36,16 @@ fn fly(st: &Station, v: &str, flight: &FlightId, from: u32, to: u32) {
     st.handle(Event::Alive(v.into(), true), obs);
     let cfg = Some((flight.clone(), info(), false));
     st.handle(Event::Config(v.into(), Box::new(cfg)), obs);
-    for k in from..to {
-        st.handle(Event::frame(v.into(), &frame(f64::from(k) * 0.04)), obs);
+    send_frames(st, v, from..to);
+}
+
+/// Sends the raw frames `ks` of a flight at 25 Hz (frame k at `0.04 k` s).
+fn send_frames(st: &Station, v: &str, ks: std::ops::Range<u32>) {
+    for k in ks {
+        st.handle(
+            Event::frame(v.into(), &frame(f64::from(k) * 0.04)),
+            &mut NoObserver,
+        );
     }
 }
 
@@ -350,9 +358,7 @@ fn a_forged_frame_or_estimate_far_ahead_is_refused_and_the_flight_goes_on() {
     // a forged frame at t = 1e9, one with no time, then the real flight goes on
     st.handle(Event::frame(v.into(), &frame(1e9)), obs);
     st.handle(Event::frame(v.into(), &frame(f64::NAN)), obs);
-    for k in 100..250 {
-        st.handle(Event::frame(v.into(), &frame(f64::from(k) * 0.04)), obs);
-    }
+    send_frames(&st, v, 100..250);
     let (name, ground) = reference_estimates(250);
     let mut e = ground[&0f64.to_bits()];
     e.t_s = 1e9;
@@ -380,9 +386,7 @@ fn a_forged_frame_or_estimate_far_ahead_is_refused_and_the_flight_goes_on() {
         assert_eq!(vs.not_comparable, 0);
     }
     // which never come: after 500 more frames it is refused
-    for k in 250..760 {
-        st.handle(Event::frame(v.into(), &frame(f64::from(k) * 0.04)), obs);
-    }
+    send_frames(&st, v, 250..760);
     let s = st.state.lock().unwrap();
     let vs = &s.vehicles[v];
     assert_eq!(vs.bad_payloads, 3, "{:?}", vs.last_refused);
@@ -399,7 +403,6 @@ fn estimates_far_ahead_of_a_recovering_frame_stream_wait_for_it() {
     let (v, f) = ("uav-16", FlightId::new(1, 16));
     fly(&st, v, &f, 0, 50);
     let (name, reference) = reference_estimates(250);
-    let obs = &mut NoObserver;
     send_estimates(&st, v, (&name, &reference), 0..250);
     {
         let s = st.state.lock().unwrap();
@@ -408,9 +411,7 @@ fn estimates_far_ahead_of_a_recovering_frame_stream_wait_for_it() {
         assert_eq!(vs.ahead.len(), 250 - 175);
         assert_eq!(vs.bad_payloads, 0);
     }
-    for k in 50..250u32 {
-        st.handle(Event::frame(v.into(), &frame(f64::from(k) * 0.04)), obs);
-    }
+    send_frames(&st, v, 50..250);
     let s = st.state.lock().unwrap();
     let vs = &s.vehicles[v];
     assert!(vs.ahead.is_empty() && vs.held_estimates.is_empty());
@@ -582,9 +583,7 @@ fn a_late_no_configuration_answer_does_not_keep_a_configured_flight_suspended() 
     st.handle(Event::Config(v.into(), Box::new(None)), obs);
     let cfg = Some((f.clone(), info(), false));
     st.handle(Event::Config(v.into(), Box::new(cfg)), obs);
-    for k in 0..50 {
-        st.handle(Event::frame(v.into(), &frame(f64::from(k) * 0.04)), obs);
-    }
+    send_frames(&st, v, 0..50);
     let (name, reference) = reference_estimates(50);
     let e = reference[&(49.0f64 * 0.04).to_bits()];
     let mut seen = Seen::default();
@@ -691,9 +690,7 @@ fn estimates_that_cannot_be_compared_are_counted() {
     // 4200 are held (frames 160 to 999)
     let (v, f) = ("uav-13", FlightId::new(1, 13));
     st.handle(Event::Alive(v.into(), true), obs);
-    for k in 0..1000u32 {
-        st.handle(Event::frame(v.into(), &frame(f64::from(k) * 0.04)), obs);
-    }
+    send_frames(&st, v, 0..1000);
     for k in 0..1000u32 {
         for _ in 0..5 {
             st.handle(Event::estimate(v.into(), &est(k)), obs);
@@ -748,7 +745,6 @@ fn an_estimate_ahead_of_its_frame_is_compared_when_the_frame_comes() {
     let (v, f) = ("uav-15", FlightId::new(1, 15));
     fly(&st, v, &f, 0, 50);
     let (name, reference) = reference_estimates(60);
-    let obs = &mut NoObserver;
     send_estimates(&st, v, (&name, &reference), 0..60);
     {
         let s = st.state.lock().unwrap();
@@ -756,9 +752,7 @@ fn an_estimate_ahead_of_its_frame_is_compared_when_the_frame_comes() {
         assert_eq!(vs.crosscheck[&name]["alpha"].compared, 50);
         assert_eq!(vs.held_estimates.len(), 10);
     }
-    for k in 50..60u32 {
-        st.handle(Event::frame(v.into(), &frame(f64::from(k) * 0.04)), obs);
-    }
+    send_frames(&st, v, 50..60);
     let s = st.state.lock().unwrap();
     let vs = &s.vehicles[v];
     assert_eq!(vs.crosscheck[&name]["alpha"].compared, 60);

@@ -211,15 +211,15 @@ impl VehicleState {
     }
 
     /// The onboard estimates held for the ground copy will never be compared (it will not
-    /// start): counted as not comparable.
+    /// start): counted as not comparable, and dropped.
     pub(super) fn drop_held_estimates(&mut self) {
         self.not_comparable += self.held_estimates.len() as u64;
         self.held_estimates.clear();
     }
 
     /// The ground estimate `ge` of the frame at `t_s` for the history point of `name`'s
-    /// onboard estimate of that frame (one compared after it was kept: held until the
-    /// configuration came).
+    /// onboard estimate of that frame (one compared after it was kept: held until its
+    /// frame had run).
     pub(super) fn history_ground(&mut self, name: &str, t_s: f64, ge: Compared) {
         let Some(h) = self.history.get_mut(name) else {
             return;
@@ -281,8 +281,9 @@ impl EstimateAt {
     }
 }
 
-/// An onboard estimate held until the vehicle's ground copy starts: what its comparison
-/// needs (about 100 bytes, not the estimate's 576).
+/// An onboard estimate held until the ground copy has run its frame (before the
+/// configuration came, or ahead of its frame): what its comparison needs (about 100
+/// bytes, not the estimate's 576).
 #[derive(Debug, Clone)]
 pub(super) struct HeldEstimate {
     pub(super) name: String,

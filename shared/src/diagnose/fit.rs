@@ -139,8 +139,8 @@ impl Problem<'_> {
             .collect()
     }
 
-    /// [`Problem::evaluate`] with the model's angles, its solves started from `starts`
-    /// (per epoch, in the order of `epochs`) where they are given.
+    /// [`Problem::evaluate`] with the model's angles, linearised about `starts` (per
+    /// epoch, in the order of `epochs`: a Jacobian's step) where they are given.
     pub(super) fn evaluate_from(
         &self,
         epochs: &[usize],
@@ -202,8 +202,8 @@ impl Problem<'_> {
         self.residuals_from(epochs, e, winds, None).0
     }
 
-    /// [`Problem::residuals`] and the model's angles per epoch, its solves started from
-    /// `starts` where they are given ([`Problem::evaluate_from`]).
+    /// [`Problem::residuals`] and the model's angles per epoch, linearised about `starts`
+    /// where they are given ([`Problem::evaluate_from`]).
     pub(super) fn residuals_from(
         &self,
         epochs: &[usize],
@@ -314,8 +314,8 @@ impl Problem<'_> {
         // keeps its starting value, so that the fit cannot win by losing data
         let e_start = effects_of(&self.base, &all, &values);
         let (r_start, angles_start) = self.residuals_from(&epochs, &e_start, &winds, None);
-        // (the Jacobian's steps start their solves from the iterate's angles, `starts`;
-        // the iterates' own costs solve from the wind triangle's)
+        // (the Jacobian's steps linearised about the iterate's angles, `starts`; the
+        // iterates' own costs solved in full from the wind triangle's)
         let cost = |vals: &[f64], w: &[Vector3<f64>], starts: Option<&[EpochAngles]>| {
             let e = effects_of(&self.base, &all, vals);
             let (mut r, angles) = self.residuals_from(&epochs, &e, w, starts);

@@ -171,7 +171,7 @@ pub fn aero_force(
     aero_force_sc(ac, effects, rho, air, sc, omega_body_radps, ctrl, thrust_n)
 }
 
-/// [`aero_force`] with the AoA's sine and cosine given (`sin_cos_alpha`): a caller that
+/// [`aero_force`] with the AoA's sine and cosine given (`(sa, ca)`): a caller that
 /// needs them too (the diagnosis's airspeed) computes them once.
 #[allow(clippy::too_many_arguments)]
 pub fn aero_force_sc(
