@@ -1,17 +1,36 @@
 //! The README's table of `ground diagnose --reference-log`: for each test-bed airframe, the
 //! model identified from its calm identification flight (`tests/testbed/flights_sysid/`),
-//! then every other flight of that airframe diagnosed against it.
+//! then every other flight of that airframe diagnosed against it. The last column is the
+//! truth of what else differs from the reference: each test-bed flight draws its own
+//! accelerometer biases (the logs' `truth_acc_bias_mps2`), which the identified model
+//! absorbed from the reference flight.
 //! `cargo run --release -p ground --example identify_survey`
 #![allow(clippy::unwrap_used, clippy::expect_used)]
+use airdata::flightlog::FlightLogReader;
 use ground::diagnose_cmd::{run_diagnose, DiagnoseArgs};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+
+/// The flight's accelerometer biases from its truth metadata, m/s^2.
+fn acc_bias(log: &Path) -> [f64; 3] {
+    let r = FlightLogReader::open(log).unwrap();
+    let v = r
+        .metadata()
+        .other
+        .iter()
+        .find(|(k, _)| k == "truth_acc_bias_mps2")
+        .map(|(_, v)| v.clone())
+        .unwrap();
+    let b: Vec<f64> = v.split_whitespace().map(|x| x.parse().unwrap()).collect();
+    [b[0], b[1], b[2]]
+}
 
 fn main() {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../tests/testbed");
     let out = tempfile::tempdir().unwrap();
-    println!("| reference | flight | hidden | named (value) |\n|---|---|---|---|");
+    println!("| reference | flight | hidden | named (value) | accelerometer bias minus the reference's (truth, m/s^2) |\n|---|---|---|---|---|");
     for airframe in ["rascal", "talon"] {
         let reference = root.join(format!("flights_sysid/{airframe}_sysid_calm.csv.gz"));
+        let ref_bias = acc_bias(&reference);
         let mut flights: Vec<PathBuf> = ["flights", "flights_sysid"]
             .iter()
             .flat_map(|d| std::fs::read_dir(root.join(d)).unwrap())
@@ -55,7 +74,11 @@ fn main() {
                 .effects
                 .iter()
                 .map(|e| {
-                    let rivals: Vec<&str> = e.rivals.iter().map(|x| x.id.as_str()).collect();
+                    let rivals: Vec<String> = e
+                        .rivals
+                        .iter()
+                        .map(|x| format!("{} {:.4}", x.id, x.value))
+                        .collect();
                     if rivals.is_empty() {
                         format!("{} {:.4}", e.id, e.value)
                     } else {
@@ -63,13 +86,17 @@ fn main() {
                     }
                 })
                 .collect();
+            let b = acc_bias(&log);
             println!(
-                "| {airframe}_sysid_calm | {name} | {hidden} | {} |",
+                "| {airframe}_sysid_calm | {name} | {hidden} | {} | {:+.3} {:+.3} {:+.3} |",
                 if named.is_empty() {
                     "nothing".to_string()
                 } else {
                     named.join("; ")
-                }
+                },
+                b[0] - ref_bias[0],
+                b[1] - ref_bias[1],
+                b[2] - ref_bias[2]
             );
             eprintln!("{name}: {:.1} s", t.elapsed().as_secs_f64());
         }

@@ -9,7 +9,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use airdata::aircraft::{Aircraft, Propulsion};
-use airdata::diagnose::{identify, Airframe, DiagnoseError, Identified};
+use airdata::diagnose::{identify, Airframe, DiagnoseError, Diagnosis, Identified};
 use airdata::flightlog::{FlightLogReader, Metadata};
 use airdata::sim::{Scenario, SimOptions, Simulation};
 use std::path::PathBuf;
@@ -28,6 +28,14 @@ fn param(id: &Identified, name: &str) -> f64 {
 
 /// `ground diagnose --reference-log REF --log LOG`: the named effects.
 fn diagnose_against(reference: &str, log: PathBuf) -> Vec<(String, f64)> {
+    let d = diagnosis_against(reference, log);
+    let named: Vec<(String, f64)> = d.effects.iter().map(|e| (e.id.clone(), e.value)).collect();
+    eprintln!("named {named:?}");
+    named
+}
+
+/// `ground diagnose --reference-log REF --log LOG`: the diagnosis.
+fn diagnosis_against(reference: &str, log: PathBuf) -> Diagnosis {
     let dir = tempfile::tempdir().unwrap();
     let r = ground::diagnose_cmd::run_diagnose(&ground::diagnose_cmd::DiagnoseArgs {
         log,
@@ -43,14 +51,18 @@ fn diagnose_against(reference: &str, log: PathBuf) -> Vec<(String, f64)> {
     .unwrap();
     let id = r.reference.as_ref().expect("the identified model's report");
     assert!(id.model_out.exists(), "{}", id.model_out.display());
-    let named: Vec<(String, f64)> = r
-        .diagnosis
-        .effects
+    r.diagnosis
+}
+
+/// The flight's accelerometer biases (the test bed's truth metadata), m/s^2.
+fn acc_bias(log: &PathBuf) -> Vec<f64> {
+    let meta = FlightLogReader::open(log).unwrap().metadata().clone();
+    let (_, v) = meta
+        .other
         .iter()
-        .map(|e| (e.id.clone(), e.value))
-        .collect();
-    eprintln!("named {named:?}");
-    named
+        .find(|(k, _)| k == "truth_acc_bias_mps2")
+        .unwrap();
+    v.split_whitespace().map(|x| x.parse().unwrap()).collect()
 }
 
 #[test]
@@ -158,6 +170,49 @@ fn a_hidden_mass_change_is_named_against_a_model_identified_from_another_flight(
         (first.1 - truth).abs() < 0.2 * (1.0 - truth),
         "{} for {truth}",
         first.1
+    );
+}
+
+/// Clean second flights of the Rascal against the model identified from its calm
+/// identification flight (which absorbed that flight's accelerometer biases). The held-out
+/// manoeuvres, whose biases are within 0.01 m/s^2 of the reference's, name nothing: a
+/// pitot bias that passed on the training segments is -2.6 Pa on all the data, below its
+/// resolution (3 Pa), and the notes say so. The calm S-turns (one airspeed, one throttle),
+/// whose x bias is 0.077 m/s^2 above the reference's, name one effect (three before
+/// session 26), with that bias as its rival within 30 % of the truth; the elevator lift
+/// and side force the offsets too small to name explain are not named.
+#[test]
+fn clean_second_flights_name_no_more_than_their_sensors_difference() {
+    let reference = acc_bias(&sysid_flight("rascal_sysid_calm"));
+    let log = testbed_flight("rascal_heldout_manoeuvres");
+    let bias = acc_bias(&log);
+    assert!(bias
+        .iter()
+        .zip(&reference)
+        .all(|(b, r)| (b - r).abs() < 0.01));
+    let d = diagnosis_against("rascal_sysid_calm", log);
+    assert!(d.effects.is_empty(), "{:?}", d.effects);
+    assert!(
+        d.notes
+            .iter()
+            .any(|n| n.starts_with("pitot_bias_pa") && n.contains("less than its resolution")),
+        "{:?}",
+        d.notes
+    );
+    let log = testbed_flight("rascal_calm");
+    let dx = acc_bias(&log)[0] - reference[0];
+    let d = diagnosis_against("rascal_sysid_calm", log);
+    assert_eq!(d.effects.len(), 1, "{:?}", d.effects);
+    let rival = d.effects[0]
+        .rivals
+        .iter()
+        .find(|r| r.id == "accel_bias_x")
+        .expect("the x bias a rival");
+    // 0.0958 for 0.0766: the rest is the identified model's own error at this condition
+    assert!(
+        (rival.value - dx).abs() < 0.3 * dx,
+        "{} for {dx}",
+        rival.value
     );
 }
 

@@ -79,6 +79,30 @@ pub struct CandidateResult {
     pub delta_bic: f64,
     /// Accepted in this round.
     pub accepted: bool,
+    /// Passed the tests but not named: a sensor offset below its resolution explains the
+    /// same residual (`select`'s rule for a flight that cannot tell them apart).
+    pub explained_by: Option<ExplainedBy>,
+}
+
+/// The sensor offsets too small to name (each below its resolution, [`min_effect`], but
+/// clear by the BIC and sigma tests) beside which a candidate no longer passes, or one of
+/// which the flight cannot tell it from: it is not named. At one flight condition an aerodynamic effect's signature is a near-constant
+/// offset of a channel, so a drag scale of 0.88 and an x accelerometer offset of a few
+/// hundredths of m/s^2 fit alike.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct ExplainedBy {
+    /// The offsets fitted beside it: catalog ID, value, resolution.
+    pub offsets: Vec<(String, f64, f64)>,
+    /// The candidate's value fitted beside them.
+    pub value: f64,
+    /// Its held-out gain on its channels beside them.
+    pub holdout_gain: f64,
+    /// Its change of the training BIC beside them.
+    pub delta_bic: f64,
+    /// The offset the flight cannot tell it from, if one is (a rival's tests: its
+    /// signature correlated by at least [`RIVAL_CORRELATION`], its held-out gain at least
+    /// 90 % of the candidate's, its BIC within [`RIVAL_BIC_LEAD`]), and the correlation.
+    pub confounded_with: Option<(String, f64)>,
 }
 
 /// Residual RMS of one time segment.

@@ -2,6 +2,10 @@
 
 use super::*;
 
+mod explained;
+mod winner;
+use explained::*;
+
 /// The flight's segments split for selection: even ones train, odd ones are held out.
 struct Split {
     train: Vec<bool>,
@@ -87,12 +91,15 @@ pub fn diagnose_with_progress(
         found: Vec::new(),
         current_all: base.clone(),
         progress,
+        notes: Vec::new(),
     };
     for round in 0..options.max_effects {
         if !sel.round(round) {
             break;
         }
     }
+    notes.extend(explained_notes(&sel.results));
+    notes.append(&mut sel.notes);
     if sel.found.is_empty() {
         notes.push("no candidate effect explains a significant part of the residual".into());
     }
@@ -167,6 +174,8 @@ struct Selection<'a, 'p> {
     /// The fit of the selected model on all the data.
     current_all: Fit,
     progress: &'p dyn Fn(Progress),
+    /// What the rounds decided not to name, and why.
+    notes: Vec<String>,
 }
 
 /// One candidate tried in a round: its result, whether it passes, its held-out gain on all
@@ -247,22 +256,14 @@ impl Selection<'_, '_> {
                 passing.push((idx, trial.total_gain, trial.fit, *cand));
             }
         }
-        // the round's winner: the most held-out evidence on all its problem's channels
+        // the round's winner: the most held-out evidence on all its problem's channels,
+        // unless a sensor offset too small to name explains it as well
         passing.sort_by(|a, b| b.1.total_cmp(&a.1));
-        let Some((idx, onset)) = self.winner(&passing, &selected) else {
+        self.drop_explained(round, &mut passing);
+        let Some(cand) = self.name_winner(&mut passing, &selected) else {
             return false;
         };
-        let (_, _, ft, cand) = &passing[idx];
-        self.results[passing[idx].0].accepted = true;
-        // a rival named now explains more than the same residual
-        for f in self.found.iter_mut() {
-            f.rivals.retain(|r| r.id != cand.id);
-        }
-        self.accept(*cand, ft, &selected);
-        if let Some(scan) = onset {
-            self.apply_onset(self.found.len() - 1, &scan);
-        }
-        let rivals = self.rivals(round, cand, &selected);
+        let rivals = self.rivals(round, &cand, &selected);
         if let Some(f) = self.found.last_mut() {
             f.rivals = rivals;
         }
@@ -316,7 +317,7 @@ impl Selection<'_, '_> {
                     value: r.value,
                     sigma: r.sigma,
                     correlation: corr,
-                    holdout_gain_ratio: r.holdout_gain_total / w.holdout_gain_total.max(1e-300),
+                    holdout_gain_ratio: gain_ratio(r.holdout_gain_total, w.holdout_gain_total),
                     delta_bic_vs_named: r.delta_bic - w.delta_bic,
                     separated_by: separated_by(winner.id, c.id),
                     condition_range: None,
@@ -339,55 +340,6 @@ impl Selection<'_, '_> {
         let w = robust_weights(&rows);
         self.p.weights.set(w);
         self.pg.weights.set(gnss_only(w));
-    }
-
-    /// The round's winner among the passing candidates (by held-out gain, best first),
-    /// with its onset if it starts during the flight ([`scan_onset`]). An effect that
-    /// starts during the flight is judged as such: a candidate of the winner's problem
-    /// whose held-out gain is at least half of the winner's wins instead when its step
-    /// has a lower BIC than the winner's step, or than the winner's constant effect by
-    /// more than [`MIN_BIC_DROP`] (a pitot scale that steps is taken for a constant pitot
-    /// bias by a hair: both fit the steady legs alike; as steps, the scale's BIC is 6-14
-    /// lower on `borup2016`).
-    fn winner(
-        &self,
-        passing: &[(usize, f64, Fit, Candidate)],
-        selected: &[(Candidate, f64)],
-    ) -> Option<(usize, Option<OnsetScan>)> {
-        let (_, top_gain, _, top) = passing.first()?;
-        let q = if top.gnss_only { self.pg } else { self.p };
-        let (c0, v0): (Vec<Candidate>, Vec<f64>) = selected.iter().copied().unzip();
-        let without = effects_of(&q.base, &c0, &v0);
-        let winds = &self.current_all.winds;
-        let scan = |fit: &Fit, cand: &Candidate| {
-            let value = fit.values.last().copied().unwrap_or(cand.nominal);
-            let with = effects_of(&without, &[*cand], &[value]);
-            scan_onset(q, &self.split.all_epochs, &without, &with, winds)
-        };
-        let Some(top_scan) = scan(&passing[0].2, top) else {
-            return Some((0, None));
-        };
-        let (top_cost, top_starts) = top_scan.best_cost();
-        let n_eff = top_scan.n_eff;
-        let challenger = passing
-            .iter()
-            .enumerate()
-            .take(4)
-            .skip(1)
-            .filter(|(_, t)| t.3.gnss_only == top.gnss_only && t.1 >= 0.5 * top_gain)
-            .filter_map(|(k, t)| scan(&t.2, &t.3).filter(|s| s.starts()).map(|s| (k, s)))
-            .map(|(k, s)| {
-                let extra = if top_starts { 0.0 } else { n_eff.ln() };
-                (k, n_eff * (s.cost / top_cost.max(1e-300)).ln() + extra, s)
-            })
-            // against the winner's step, a step of the same size is better when it costs
-            // less; against its constant, by the BIC's margin
-            .filter(|c| c.1 < if top_starts { 0.0 } else { -MIN_BIC_DROP })
-            .min_by(|a, b| a.1.total_cmp(&b.1));
-        Some(match challenger {
-            Some((k, _, s)) => (k, Some(s)),
-            None => (0, top_starts.then_some(top_scan)),
-        })
     }
 
     /// Fits one candidate on the training segments with the current model and judges it
@@ -446,7 +398,10 @@ impl Selection<'_, '_> {
         let value = ft.values[fc.len() - 1];
         let sigma = ft.sigmas[fc.len() - 1] * n_ratio.sqrt();
         let z = (value - cand.nominal).abs() / sigma.max(1e-300);
+        // its channels gain, and the model as a whole too (an effect that makes the held-out
+        // fit worse overall was named on a calm test-bed flight: total gain -1e-4)
         let ok = gain >= MIN_HOLDOUT_GAIN
+            && total_gain > 0.0
             && delta_bic < -MIN_BIC_DROP
             && z >= MIN_Z
             && (value - cand.nominal).abs() >= cand.min_effect;
@@ -459,6 +414,7 @@ impl Selection<'_, '_> {
             holdout_gain_total: total_gain,
             delta_bic,
             accepted: false,
+            explained_by: None,
         };
         Trial {
             result,
