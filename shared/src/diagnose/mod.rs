@@ -68,8 +68,15 @@
 //! (c) its value is at least [`MIN_Z`] standard deviations from nominal and (d) at least
 //! the effect's resolution ([`min_effect`]) from nominal. The held-out gain of (a) is
 //! measured on the channels the effect shows in (a lift effect touches two of seven
-//! channels): the best single channel's, provided the effect's channels together gain; among the accepted candidates the largest held-out gain on all channels wins
-//! the round; rounds repeat up to `max_effects` while something is accepted.
+//! channels): the best single channel's, provided the effect's channels together gain, and
+//! all channels together too; among the accepted candidates the largest held-out gain on
+//! all channels wins the round; rounds repeat up to `max_effects` while something is
+//! accepted. Two more tests before an effect is named (`select/explained.rs`,
+//! `select/winner.rs`): an aerodynamic candidate that the round's sensor offsets too small
+//! to name (clear by the BIC and sigma, below their resolution) explain is passed over (at
+//! one flight condition a drag scale fits what an accelerometer offset of a few mg fits);
+//! and a winner whose value refitted on all the data falls below its resolution is not
+//! named (the next is tried).
 //!
 //! The fits' Jacobians are finite differences whose steps are linearised about the
 //! iterate's solved angles (`dataset::Solved`: one Newton step from them with the force's slopes
@@ -115,7 +122,7 @@
 //! | `dataset` | the flight resampled at the GNSS epochs ([`Dataset`]), residual channels against a model |
 //! | `solver` | scalar root finding for the angle of attack, attached and past the stall |
 //! | `fit` | the weighted least-squares fit of candidate values, the conditions binned |
-//! | `select` | [`diagnose`]: which effects the flight supports, round by round |
+//! | `select` | [`diagnose`]: which effects the flight supports, round by round (`select/winner.rs`: the round's winner; `select/explained.rs`: candidates that sensor offsets too small to name explain) |
 //! | `identify` | a baseline aircraft model identified from a reference flight ([`identify`]) |
 //! | `onset` | whether an effect starts during the flight: the change-point scan |
 //! | `confound` | how alike two effects' signatures are on a flight (rivals) |
