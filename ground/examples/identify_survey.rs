@@ -13,13 +13,7 @@ use std::path::{Path, PathBuf};
 /// The flight's accelerometer biases from its truth metadata, m/s^2.
 fn acc_bias(log: &Path) -> [f64; 3] {
     let r = FlightLogReader::open(log).unwrap();
-    let v = r
-        .metadata()
-        .other
-        .iter()
-        .find(|(k, _)| k == "truth_acc_bias_mps2")
-        .map(|(_, v)| v.clone())
-        .unwrap();
+    let v = r.metadata().other_value("truth_acc_bias_mps2").unwrap();
     let b: Vec<f64> = v.split_whitespace().map(|x| x.parse().unwrap()).collect();
     [b[0], b[1], b[2]]
 }

@@ -146,10 +146,8 @@ fn testbed_flights() -> Vec<(String, Vec<airdata::flightlog::Row>, f64)> {
             let reader = FlightLogReader::open(&p).unwrap();
             let scale: f64 = reader
                 .metadata()
-                .other
-                .iter()
-                .find(|(k, _)| k == "truth_pitot_scale")
-                .map_or(1.0, |(_, v)| v.parse().unwrap());
+                .other_value("truth_pitot_scale")
+                .map_or(1.0, |v| v.parse().unwrap());
             let rows: Vec<_> = reader.map(|r| r.unwrap()).collect();
             let name = p
                 .file_name()

@@ -674,10 +674,8 @@ fn a_confounded_pitot_scale_and_bias_are_reported_as_rivals_on_the_test_bed() {
         let reader = FlightLogReader::open(&p).unwrap();
         let truth: f64 = reader
             .metadata()
-            .other
-            .iter()
-            .find(|(k, _)| k == "truth_pitot_scale")
-            .map(|(_, v)| v.parse().unwrap())
+            .other_value("truth_pitot_scale")
+            .map(|v| v.parse().unwrap())
             .unwrap();
         let rows: Vec<Row> = reader.map(|r| r.unwrap()).collect();
         let d = diagnose(&rows, None, &DiagnoseOptions::default()).unwrap();

@@ -57,11 +57,7 @@ fn diagnosis_against(reference: &str, log: PathBuf) -> Diagnosis {
 /// The flight's accelerometer biases (the test bed's truth metadata), m/s^2.
 fn acc_bias(log: &PathBuf) -> Vec<f64> {
     let meta = FlightLogReader::open(log).unwrap().metadata().clone();
-    let (_, v) = meta
-        .other
-        .iter()
-        .find(|(k, _)| k == "truth_acc_bias_mps2")
-        .unwrap();
+    let v = meta.other_value("truth_acc_bias_mps2").unwrap();
     v.split_whitespace().map(|x| x.parse().unwrap()).collect()
 }
 
@@ -154,14 +150,7 @@ fn a_model_identified_from_a_calm_jsbsim_flight_has_its_files_lift_slope_and_sid
 fn a_hidden_mass_change_is_named_against_a_model_identified_from_another_flight() {
     let log = sysid_flight("rascal_light");
     let meta = FlightLogReader::open(&log).unwrap().metadata().clone();
-    let truth_mass: f64 = meta
-        .other
-        .iter()
-        .find(|(k, _)| k == "truth_mass_kg")
-        .unwrap()
-        .1
-        .parse()
-        .unwrap();
+    let truth_mass: f64 = meta.other_value("truth_mass_kg").unwrap().parse().unwrap();
     let truth = truth_mass / meta.mass_kg.unwrap();
     let named = diagnose_against("rascal_sysid_calm", log);
     let first = named.first().expect("an effect named");

@@ -37,10 +37,8 @@ fn true_gamma(p: &std::path::Path) -> f64 {
         "a test-bed log must not name an aircraft"
     );
     let scale: f64 = m
-        .other
-        .iter()
-        .find(|(k, _)| k == "truth_pitot_scale")
-        .map(|(_, v)| v.parse().unwrap())
+        .other_value("truth_pitot_scale")
+        .map(|v| v.parse().unwrap())
         .unwrap();
     1.0 / scale
 }

@@ -79,8 +79,8 @@ pub struct CandidateResult {
     pub delta_bic: f64,
     /// Accepted in this round.
     pub accepted: bool,
-    /// Passed the tests but not named: a sensor offset below its resolution explains the
-    /// same residual (`select`'s rule for a flight that cannot tell them apart).
+    /// Passed the tests but not named: sensor offsets below their resolution explain the
+    /// same residual (`select/explained.rs`).
     pub explained_by: Option<ExplainedBy>,
 }
 

@@ -259,7 +259,7 @@ impl Selection<'_, '_> {
         // the round's winner: the most held-out evidence on all its problem's channels,
         // unless a sensor offset too small to name explains it as well
         passing.sort_by(|a, b| b.1.total_cmp(&a.1));
-        self.drop_explained(round, &mut passing);
+        self.drop_explained(round, &mut passing, &selected);
         let Some(cand) = self.name_winner(&mut passing, &selected) else {
             return false;
         };
@@ -283,17 +283,14 @@ impl Selection<'_, '_> {
         selected: &[(Candidate, f64)],
     ) -> Vec<Rival> {
         let q = if winner.gnss_only { self.pg } else { self.p };
-        let (c0, v0): (Vec<Candidate>, Vec<f64>) = selected.iter().copied().unzip();
-        let without = effects_of(&q.base, &c0, &v0);
-        let this = |id: &str| self.results.iter().find(|r| r.round == round && r.id == id);
-        let Some(w) = this(winner.id) else {
+        let Some(w) = self.result(round, winner.id) else {
             return Vec::new();
         };
         let clear: Vec<_> = self
             .cands
             .iter()
             .filter(|c| c.id != winner.id && c.gnss_only == winner.gnss_only)
-            .filter_map(|c| this(c.id).map(|r| (c, r)))
+            .filter_map(|c| self.result(round, c.id).map(|r| (c, r)))
             .filter(|(c, r)| {
                 r.delta_bic < -MIN_BIC_DROP
                     && r.delta_bic - w.delta_bic < RIVAL_BIC_LEAD
@@ -301,27 +298,50 @@ impl Selection<'_, '_> {
                     && (r.value - c.nominal).abs() >= c.min_effect
             })
             .collect();
-        if clear.is_empty() {
+        self.correlations(q, selected, (winner, w.value), clear)
+            .into_iter()
+            .filter(|(_, _, corr)| corr.abs() >= RIVAL_CORRELATION)
+            .map(|(c, r, corr)| Rival {
+                id: r.id.clone(),
+                value: r.value,
+                sigma: r.sigma,
+                correlation: corr,
+                holdout_gain_ratio: gain_ratio(r.holdout_gain_total, w.holdout_gain_total),
+                delta_bic_vs_named: r.delta_bic - w.delta_bic,
+                separated_by: separated_by(winner.id, c.id),
+                condition_range: None,
+            })
+            .collect()
+    }
+
+    /// Candidate `id`'s result in `round`.
+    fn result(&self, round: usize, id: &str) -> Option<&CandidateResult> {
+        self.results.iter().find(|r| r.round == round && r.id == id)
+    }
+
+    /// The correlation of each of `others` (at its fitted value) with the signature of
+    /// `named` (at its value) on problem `q`, both from the model `selected`
+    /// ([`Signature::correlation`]); one that cannot be computed is left out.
+    fn correlations<'s>(
+        &'s self,
+        q: &Problem,
+        selected: &[(Candidate, f64)],
+        named: (&Candidate, f64),
+        others: Vec<(&'s Candidate, &'s CandidateResult)>,
+    ) -> Vec<(&'s Candidate, &'s CandidateResult, f64)> {
+        if others.is_empty() {
             return Vec::new();
         }
-        let with_w = effects_of(&without, &[*winner], &[w.value]);
+        let (c0, v0): (Vec<Candidate>, Vec<f64>) = selected.iter().copied().unzip();
+        let without = effects_of(&q.base, &c0, &v0);
+        let with = effects_of(&without, &[*named.0], &[named.1]);
         let (epochs, winds) = (&self.split.all_epochs, &self.current_all.winds);
-        let named = Signature::new(q, epochs, &without, &with_w, winds);
-        clear
+        let signature = Signature::new(q, epochs, &without, &with, winds);
+        others
             .into_iter()
             .filter_map(|(c, r)| {
-                let with_r = effects_of(&without, &[*c], &[r.value]);
-                let corr = named.correlation(&with_r)?;
-                (corr.abs() >= RIVAL_CORRELATION).then(|| Rival {
-                    id: r.id.clone(),
-                    value: r.value,
-                    sigma: r.sigma,
-                    correlation: corr,
-                    holdout_gain_ratio: gain_ratio(r.holdout_gain_total, w.holdout_gain_total),
-                    delta_bic_vs_named: r.delta_bic - w.delta_bic,
-                    separated_by: separated_by(winner.id, c.id),
-                    condition_range: None,
-                })
+                let corr = signature.correlation(&effects_of(&without, &[*c], &[r.value]))?;
+                Some((c, r, corr))
             })
             .collect()
     }

@@ -217,6 +217,15 @@ pub struct Metadata {
 }
 
 impl Metadata {
+    /// The value of a key this reader does not know (in [`Metadata::other`]), the first
+    /// if the file repeats it.
+    pub fn other_value(&self, key: &str) -> Option<&str> {
+        self.other
+            .iter()
+            .find(|(k, _)| k == key)
+            .map(|(_, v)| v.as_str())
+    }
+
     fn set(&mut self, key: &str, value: &str) -> Result<(), String> {
         let num = |v: &str| -> Result<Option<f64>, String> {
             match v.parse::<f64>() {

@@ -245,6 +245,9 @@ fn metadata_known_and_unknown_keys() {
         r.metadata().other,
         vec![("custom".to_string(), "hello = world".to_string())]
     );
+    assert_eq!(r.metadata().other_value("custom"), Some("hello = world"));
+    assert_eq!(r.metadata().other_value("mass_kg"), None);
+    assert_eq!(r.metadata().other_value("absent"), None);
 }
 
 #[test]

@@ -40,20 +40,21 @@ impl Selection<'_, '_> {
         &mut self,
         round: usize,
         passing: &mut Vec<(usize, f64, Fit, Candidate)>,
+        selected: &[(Candidate, f64)],
     ) {
         let offsets = self.small_offsets(round);
         if offsets.is_empty() || !passing.first().is_some_and(|t| t.3.aerodynamic) {
             return;
         }
         let saved = self.free.clone();
-        self.free.extend(offsets.iter().map(|(c, v)| (*c, *v)));
+        self.free.extend(offsets.iter().copied());
         let cur = self.current(self.p, true);
         while let Some((idx, _, _, cand)) = passing.first() {
             if !cand.aerodynamic {
                 break;
             }
             let trial = self.try_candidate(self.p, &cur, cand, round);
-            let confounded_with = self.confounded_offset(round, cand, &offsets, &saved);
+            let confounded_with = self.confounded_offset(round, cand, &offsets, selected);
             if trial.ok && confounded_with.is_none() {
                 break;
             }
@@ -73,41 +74,29 @@ impl Selection<'_, '_> {
     }
 
     /// The offset of `offsets` the flight cannot tell `cand` from (the module's second
-    /// test), the most correlated, with the correlation; `free` the current model's free
-    /// effects.
+    /// test), the most correlated, with the correlation; `selected` the model before the
+    /// round.
     fn confounded_offset(
         &self,
         round: usize,
         cand: &Candidate,
         offsets: &[(Candidate, f64)],
-        free: &[(Candidate, f64)],
+        selected: &[(Candidate, f64)],
     ) -> Option<(String, f64)> {
-        let this = |id: &str| self.results.iter().find(|r| r.round == round && r.id == id);
-        let w = this(cand.id)?;
-        let close: Vec<(&Candidate, f64)> = offsets
+        let w = self.result(round, cand.id)?;
+        let close: Vec<_> = offsets
             .iter()
-            .filter_map(|(c, v)| this(c.id).map(|r| (c, *v, r)))
-            .filter(|(_, _, r)| {
+            .filter_map(|(c, _)| self.result(round, c.id).map(|r| (c, r)))
+            .filter(|(_, r)| {
                 r.holdout_gain_total >= OFFSET_GAIN_SHARE * w.holdout_gain_total
                     && r.delta_bic - w.delta_bic < RIVAL_BIC_LEAD
             })
-            .map(|(c, v, _)| (c, v))
             .collect();
-        if close.is_empty() {
-            return None;
-        }
-        let (c0, v0): (Vec<Candidate>, Vec<f64>) = free.iter().chain(&self.held).copied().unzip();
-        let without = effects_of(&self.p.base, &c0, &v0);
-        let with_w = effects_of(&without, &[*cand], &[w.value]);
-        let (epochs, winds) = (&self.split.all_epochs, &self.current_all.winds);
-        let named = Signature::new(self.p, epochs, &without, &with_w, winds);
-        close
+        self.correlations(self.p, selected, (cand, w.value), close)
             .into_iter()
-            .filter_map(|(c, v)| {
-                let corr = named.correlation(&effects_of(&without, &[*c], &[v]))?;
-                (corr >= RIVAL_CORRELATION).then(|| (c.id.to_string(), corr))
-            })
-            .max_by(|a, b| a.1.total_cmp(&b.1))
+            .filter(|(_, _, corr)| *corr >= RIVAL_CORRELATION)
+            .max_by(|a, b| a.2.total_cmp(&b.2))
+            .map(|(c, _, corr)| (c.id.to_string(), corr))
     }
 
     /// The round's sensor candidates judged on all channels that are clear by the BIC and
@@ -117,10 +106,7 @@ impl Selection<'_, '_> {
             .iter()
             .filter(|c| !c.aerodynamic && !c.gnss_only)
             .filter_map(|c| {
-                let r = self
-                    .results
-                    .iter()
-                    .find(|r| r.round == round && r.id == c.id)?;
+                let r = self.result(round, c.id)?;
                 let d = (r.value - c.nominal).abs();
                 (r.delta_bic < -MIN_BIC_DROP && d >= MIN_Z * r.sigma && d < c.min_effect)
                     .then_some((*c, r.value))
