@@ -401,3 +401,26 @@ fn ten_hours_of_clean_flight_and_no_false_alarm() {
     assert!(hours >= 10.0, "{hours} h");
     assert!(ours.is_empty(), "false alarms: {ours:?}");
 }
+
+/// A blockage in level flight in turbulence (borup2016: Dryden moderate, the altitude hold
+/// keeps the height within the height sensor's noise): the reading follows the GNSS climb
+/// rate second to second (`health::blockage`'s climb test), caught within a minute and named
+/// a blockage. Seed 1 tuned the test's thresholds, seed 12 was looked at while choosing
+/// them, seeds 31-33 were not.
+#[test]
+fn a_blockage_in_level_flight_is_caught_by_the_climb_rate() {
+    let mut problems = Vec::new();
+    println!("\n| borup2016 seed | blockage caught after | reason |");
+    println!("|---|---|---|");
+    for seed in [1, 12, 31, 32, 33] {
+        let f = flight("borup2016", seed, false, seed != 1);
+        let o = run(f, Some("pitot_blockage"));
+        let d = delay(o.ours.map(|a| a.0), o.onset_s);
+        let reason = o.ours.map(|a| a.1);
+        println!("| {seed} | {} | {reason:?} |", fmt(d));
+        if !(d.is_some_and(|d| (0.0..=60.0).contains(&d)) && reason == Some(FailReason::Blocked)) {
+            problems.push(format!("seed {seed}: {d:?} {reason:?}"));
+        }
+    }
+    assert!(problems.is_empty(), "{problems:#?}");
+}

@@ -3,12 +3,26 @@
 //! pressure, not the airspeed: `p^2 / 2 - g h` stays constant (kinetic energy per unit
 //! mass read by the pitot minus the potential energy). A healthy pitot does the opposite or
 //! nothing: a climb at constant thrust trades airspeed for height (`d(v^2/2) = -g dh`), an
-//! autopilot holding airspeed keeps `v` while `h` moves. So over a window of 1-s means,
-//! the reading's `p^2/2` against `g h` with a slope near +1, a correlation near 1 and
-//! enough height change to see it is a blockage, caught in level flight too (an altitude
-//! hold wanders by a metre). A deceleration made with a descent can look the same, so the
-//! innovation against the wind triangle (with the monitor's reference wind) must grow with
-//! the height too: the check needs a reference.
+//! autopilot holding airspeed keeps `v` while `h` moves. Two tests over a window of 1-s
+//! means, either of which is a blockage:
+//!
+//! - **height**: the reading's `p^2/2` against `g h` with a slope near +1, a correlation
+//!   near 1 and enough height change to see it (an altitude hold wandering by a metre);
+//!   a deceleration made with a descent can look the same, so the innovation against the
+//!   wind triangle (with the monitor's reference wind) must grow with the height too.
+//! - **climb**: the change of `p^2/2` from one second to the next against `g` times the
+//!   GNSS climb rate, slope near +1 (of the reading as it comes or as scaled by the learnt
+//!   scale: whether a scale error applies to a trapped pressure depends on where it comes
+//!   from, the sensor or the flow at the ports) and correlation 0.9, while the wind triangle's `e^2/2`
+//!   does not follow the climb (correlation below 0.5; it does where a healthy pitot climbs
+//!   while speeding up). This one sees level flight in turbulence, where the height wanders
+//!   by tenths of a metre, below the height sensor's noise, but the climb rate by tenths of
+//!   a metre per second, well above the GNSS velocity's noise (borup2016's Dryden
+//!   turbulence: correlation 0.93-0.97 from 30 s after the blockage, at most 0.88 on clean
+//!   flights, where the triangle followed the climb too).
+//!
+//! Both need the reference (the wind triangle); the climb test needs GNSS velocity in
+//! every second of the window.
 
 use crate::estimators::GRAVITY_MPS2 as G_MPS2;
 use std::collections::VecDeque;
@@ -29,6 +43,13 @@ pub struct BlockageConfig {
     pub min_innovation_slope: f64,
     /// ... and correlation.
     pub min_innovation_correlation: f64,
+    /// The climb test: smallest standard deviation of the climb rate over the window, m/s.
+    pub min_climb_std_mps: f64,
+    /// ... smallest correlation of the change of `p^2/2` with `g` times the climb rate
+    /// (its slope in `slope_range`) ...
+    pub min_climb_correlation: f64,
+    /// ... and largest correlation of the wind triangle's change with it.
+    pub max_triangle_climb_correlation: f64,
 }
 
 impl Default for BlockageConfig {
@@ -40,6 +61,9 @@ impl Default for BlockageConfig {
             slope_range: (0.7, 1.3),
             min_innovation_slope: 0.5,
             min_innovation_correlation: 0.8,
+            min_climb_std_mps: 0.15,
+            min_climb_correlation: 0.9,
+            max_triangle_climb_correlation: 0.5,
         }
     }
 }
@@ -49,11 +73,25 @@ impl Default for BlockageConfig {
 struct Bin {
     t0_s: f64,
     n: f64,
-    /// Sums of `p^2/2`, `g h` and, where known, `expected^2/2`.
+    /// Sums of `p^2/2`, `g h` and, where known, `expected^2/2` and the climb rate.
     kinetic: f64,
     potential: f64,
     expected: f64,
     n_expected: f64,
+    climb: f64,
+    n_climb: f64,
+    /// Sum of the learnt scale's square.
+    gamma_sq: f64,
+}
+
+impl Bin {
+    fn expected(&self) -> Option<f64> {
+        (self.n_expected > 0.0).then(|| self.expected / self.n_expected)
+    }
+
+    fn climb(&self) -> Option<f64> {
+        (self.n_climb > 0.0).then(|| self.climb / self.n_climb)
+    }
 }
 
 /// The check's memory: the current second and the window's means.
@@ -79,14 +117,16 @@ impl BlockageCheck {
         self.bins.clear();
     }
 
-    /// Adds a reading `p_mps` at height `h_m`, with the wind triangle's airspeed where
-    /// known. Returns when the blocked-looking window began, once it is one.
+    /// Adds a reading `p_mps` (scaled by the learnt scale `gamma`) at height `h_m`, with
+    /// the wind triangle's airspeed and the GNSS climb rate where known. Returns when the
+    /// blocked-looking window began, once it is one.
     pub fn add(
         &mut self,
         t_s: f64,
         p_mps: f64,
+        gamma: f64,
         h_m: f64,
-        expected_mps: Option<f64>,
+        gnss: Option<Triangle>,
     ) -> Option<f64> {
         let verdict = match self.open {
             Some(done) if t_s - done.t0_s >= 1.0 => {
@@ -99,11 +139,11 @@ impl BlockageCheck {
             }
             _ => None,
         };
-        self.add_to_open(t_s, p_mps, h_m, expected_mps);
+        self.add_to_open(t_s, p_mps, gamma, h_m, gnss);
         verdict
     }
 
-    fn add_to_open(&mut self, t_s: f64, p_mps: f64, h_m: f64, expected_mps: Option<f64>) {
+    fn add_to_open(&mut self, t_s: f64, p_mps: f64, gamma: f64, h_m: f64, gnss: Option<Triangle>) {
         let bin = self.open.get_or_insert(Bin {
             t0_s: t_s,
             ..Bin::default()
@@ -111,10 +151,14 @@ impl BlockageCheck {
         bin.n += 1.0;
         bin.kinetic += 0.5 * p_mps * p_mps;
         bin.potential += G_MPS2 * h_m;
-        if let Some(e) = expected_mps {
+        bin.gamma_sq += gamma * gamma;
+        let Some(g) = gnss else { return };
+        if let Some(e) = g.airspeed_mps {
             bin.expected += 0.5 * e * e;
             bin.n_expected += 1.0;
         }
+        bin.climb += g.climb_mps;
+        bin.n_climb += 1.0;
     }
 
     /// The window's verdict: its start if it looks blocked.
@@ -122,18 +166,56 @@ impl BlockageCheck {
         if self.bins.len() < self.cfg.window_s {
             return None;
         }
+        let blocked = self.follows_height() == Some(true) || self.follows_climb() == Some(true);
+        blocked.then(|| self.bins[0].t0_s)
+    }
+
+    /// The height test (module docs).
+    fn follows_height(&self) -> Option<bool> {
         let k: Vec<f64> = self.bins.iter().map(|b| b.kinetic / b.n).collect();
         let u: Vec<f64> = self.bins.iter().map(|b| b.potential / b.n).collect();
         let mu = u.iter().sum::<f64>() / u.len() as f64;
         let height_std_m =
             (u.iter().map(|u| (u - mu).powi(2)).sum::<f64>() / u.len() as f64).sqrt() / G_MPS2;
         if height_std_m < self.cfg.min_height_std_m {
-            return None;
+            return Some(false);
         }
         let (slope, correlation) = regression(&k, &u)?;
         let (lo, hi) = self.cfg.slope_range;
         let follows_height = correlation >= self.cfg.min_correlation && (lo..=hi).contains(&slope);
-        (follows_height && self.innovation_follows_height(&u, &k)?).then(|| self.bins[0].t0_s)
+        Some(follows_height && self.innovation_follows_height(&u, &k)?)
+    }
+
+    /// The climb test (module docs): `None` where a second lacks the wind triangle or the
+    /// climb rate.
+    fn follows_climb(&self) -> Option<bool> {
+        let rows: Vec<(f64, f64, f64)> = self
+            .bins
+            .iter()
+            .map(|b| Some((b.kinetic / b.n, b.expected()?, b.climb()?)))
+            .collect::<Option<_>>()?;
+        let steps = rows.windows(2).map(|w| {
+            let g_climb = G_MPS2 * 0.5 * (w[0].2 + w[1].2);
+            (w[1].0 - w[0].0, w[1].1 - w[0].1, g_climb)
+        });
+        let (dk, (de, gc)): (Vec<f64>, (Vec<f64>, Vec<f64>)) =
+            steps.map(|(k, e, c)| (k, (e, c))).unzip();
+        let mc = gc.iter().sum::<f64>() / gc.len() as f64;
+        let climb_std_mps =
+            (gc.iter().map(|c| (c - mc).powi(2)).sum::<f64>() / gc.len() as f64).sqrt() / G_MPS2;
+        if climb_std_mps < self.cfg.min_climb_std_mps {
+            return Some(false);
+        }
+        let (slope, correlation) = regression(&dk, &gc)?;
+        let gamma_sq =
+            self.bins.iter().map(|b| b.gamma_sq / b.n).sum::<f64>() / self.bins.len() as f64;
+        let (lo, hi) = self.cfg.slope_range;
+        let in_range = |s: f64| (lo..=hi).contains(&s);
+        let reading_follows = correlation >= self.cfg.min_climb_correlation
+            && (in_range(slope) || in_range(slope / gamma_sq));
+        // a triangle that does not move has no correlation with anything
+        let triangle = regression(&de, &gc).map_or(0.0, |(_, r)| r);
+        Some(reading_follows && triangle <= self.cfg.max_triangle_climb_correlation)
     }
 
     /// The innovation (the reading's `p^2/2` minus the wind triangle's) grows with the
@@ -145,7 +227,7 @@ impl BlockageCheck {
             .bins
             .iter()
             .zip(k)
-            .map(|(b, k)| (b.n_expected > 0.0).then(|| k - b.expected / b.n_expected))
+            .map(|(b, k)| Some(k - b.expected()?))
             .collect::<Option<_>>()?;
         let (slope, correlation) = regression(&d, u)?;
         Some(
@@ -153,6 +235,14 @@ impl BlockageCheck {
                 && correlation >= self.cfg.min_innovation_correlation,
         )
     }
+}
+
+/// What the GNSS says at a reading: the wind triangle's airspeed (with the reference wind,
+/// where there is one) and the climb rate, m/s.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct Triangle {
+    pub airspeed_mps: Option<f64>,
+    pub climb_mps: f64,
 }
 
 /// Slope and correlation of `y` on `x` (`None` where `x` or `y` has no spread).
@@ -179,12 +269,32 @@ mod tests {
         p: impl Fn(f64, f64) -> f64,
         e: impl Fn(f64) -> f64,
     ) -> Option<f64> {
+        run_sensed(&h, p, e, |_, h| h)
+    }
+
+    /// As [`run`], with the height sensor reading `sensed(k, h)` at sample `k`, the GNSS
+    /// climb rate the true height's derivative.
+    fn run_sensed(
+        h: &impl Fn(f64) -> f64,
+        p: impl Fn(f64, f64) -> f64,
+        e: impl Fn(f64) -> f64,
+        sensed: impl Fn(u32, f64) -> f64,
+    ) -> Option<f64> {
         let mut c = BlockageCheck::new(BlockageConfig::default());
         (0..3000).find_map(|k| {
             let t = f64::from(k) * 0.02;
             let noise = 0.05 * (f64::from(k) * 1.7).sin();
-            c.add(t, p(t, h(t)) + noise, h(t), Some(e(t)))
+            let gnss = Triangle {
+                airspeed_mps: Some(e(t)),
+                climb_mps: (h(t + 0.01) - h(t - 0.01)) / 0.02,
+            };
+            c.add(t, p(t, h(t)) + noise, 1.0, sensed(k, h(t)), Some(gnss))
         })
+    }
+
+    /// A reproducible white noise in [-1, 1].
+    fn white(k: u32) -> f64 {
+        2.0 * ((f64::from(k) * 12.9898).sin() * 43_758.545).rem_euclid(1.0) - 1.0
     }
 
     /// An altitude hold wandering by a metre, period 20 s.
@@ -216,5 +326,51 @@ mod tests {
             run(|t| 100.0 + 0.1 * (t / 3.0).sin(), blocked, |_| 20.0),
             None
         );
+    }
+
+    #[test]
+    fn a_reading_that_follows_the_climb_rate_in_level_flight_is_a_blockage() {
+        // turbulence: the true height wanders by 0.3 m (period 5 s), the height sensor has
+        // 1 m of noise on it, so the height test cannot see the wander; the climb rate
+        // (0.38 m/s amplitude) can
+        let bumpy = |t: f64| 100.0 + 0.3 * (t * std::f64::consts::TAU / 5.0).sin();
+        let noisy = |k: u32, h: f64| h + white(k);
+        let blocked = |_: f64, h: f64| (400.0 + 2.0 * G_MPS2 * (h - 100.0)).sqrt();
+        let t = run_sensed(&bumpy, blocked, |_| 20.0, noisy).expect("caught by the climb");
+        assert!((0.0..2.0).contains(&t), "the window began at {t}");
+        // the same without the climb rate: nothing
+        let mut c = BlockageCheck::new(BlockageConfig::default());
+        let seen = (0..3000).find_map(|k| {
+            let t = f64::from(k) * 0.02;
+            let e = Triangle {
+                airspeed_mps: Some(20.0),
+                climb_mps: 0.0,
+            };
+            c.add(t, blocked(t, bumpy(t)), 1.0, noisy(k, bumpy(t)), Some(e))
+        });
+        assert_eq!(seen, None, "the height test alone");
+        // a scale learnt (1.2) that the trapped pressure does not carry: still caught
+        let mut c = BlockageCheck::new(BlockageConfig::default());
+        let scaled = (0..3000).find_map(|k| {
+            let t = f64::from(k) * 0.02;
+            let h = bumpy(t);
+            let e = Triangle {
+                airspeed_mps: Some(20.0),
+                climb_mps: (bumpy(t + 0.01) - bumpy(t - 0.01)) / 0.02,
+            };
+            c.add(t, 1.2 * blocked(t, h), 1.2, noisy(k, h), Some(e))
+        });
+        assert!(
+            scaled.is_some(),
+            "slope 1.44 of the scaled reading, 1 of the raw one"
+        );
+        // healthy, speeding up while it climbs (p^2/2 - g h constant, as if blocked): the
+        // wind triangle speeds up too
+        assert_eq!(
+            run_sensed(&bumpy, blocked, |t| blocked(t, bumpy(t)), noisy),
+            None
+        );
+        // healthy in the same air, the airspeed held: nothing
+        assert_eq!(run_sensed(&bumpy, |_, _| 20.0, |_| 20.0, noisy), None);
     }
 }

@@ -10,7 +10,7 @@
 //! | collapsed | the reading below stall where the wind triangle (with no wind yet: the ground speed) says twice stall, for 0.3 s; or a drop from 1.5 stall to below half stall within a second, held 0.3 s with a GNSS ground speed above stall | innovation |
 //! | gross | the reading more than 35 % off the wind triangle (of the larger of the two) for 0.3 s, once the scatter is learnt | innovation above 5 m/s, 10 m integrated, 2 s |
 //! | drift | the wind triangle's innovation (low-passed) 6 sigma and 1 m/s from its learnt mean, and grown by 0.5 m/s since the suspicion (3 sigma) settled 6 s after it began; a suspicion that neither grows nor clears for 60 s is taken as a new calibration | as gross |
-//! | blocked | the reading following the height, not the airspeed, over 30 s ([`super::blockage`]) | innovation |
+//! | blocked | the reading following the height or, second to second, the GNSS climb rate, not the airspeed, over 30 s ([`super::blockage`]) | innovation |
 //!
 //! The innovation is `gamma p - |v_gnss - w|`, at each GNSS fix with the latest pitot
 //! reading, where `w` and `gamma` are a *reference*: the mean wind and scale of our port of
@@ -36,8 +36,8 @@
 //! healthy), the reference's sigma and the wind's drift since the freeze (0.2 m/s per
 //! minute, or the wander measured against the shadow reference if larger).
 
-use super::blockage::BlockageCheck;
 pub use super::blockage::BlockageConfig;
+use super::blockage::{BlockageCheck, Triangle};
 use super::reference::{Ewma, Snapshot, Snapshots};
 pub use super::verdict::{AirspeedHealth, FailReason, HealthState, PitotVerdict};
 use crate::estimators::px4_wind::{Px4Wind, Px4WindConfig};
@@ -574,18 +574,22 @@ impl AirspeedMonitor {
         }
     }
 
-    /// The reading following the height ([`super::blockage`]), in flight above stall.
+    /// The reading following the height or the climb rate ([`super::blockage`]), in flight
+    /// above stall.
     fn check_blockage(&mut self, t: f64, p: f64, alt_m: f64) {
         if !self.in_flight || p < self.cfg.stall_speed_mps || !alt_m.is_finite() {
             self.blockage.clear();
             return;
         }
         let gamma = self.reference.map_or(1.0, |r| r.gamma);
-        let expected = self
-            .reference
-            .zip(self.v_ned_mps)
-            .and_then(|(r, (t_v, v))| (t - t_v <= 0.5).then(|| r.air_velocity(v).norm()));
-        if let Some(began) = self.blockage.add(t, gamma * p, alt_m, expected) {
+        let gnss = self
+            .v_ned_mps
+            .filter(|(t_v, _)| t - t_v <= 0.5)
+            .map(|(_, v)| Triangle {
+                airspeed_mps: self.reference.map(|r| r.air_velocity(v).norm()),
+                climb_mps: -v[2],
+            });
+        if let Some(began) = self.blockage.add(t, gamma * p, gamma, alt_m, gnss) {
             self.fail(t, FailReason::Blocked, Some(began));
         }
     }
