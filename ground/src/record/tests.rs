@@ -2,6 +2,7 @@
 
 use super::*;
 use crate::station::{Alarm, AlarmKind};
+use airdata::estimators::{Estimate, SensorFrame};
 
 fn frame(t_s: f64) -> SensorFrame {
     SensorFrame {
@@ -83,6 +84,16 @@ fn a_flight_is_one_file_with_every_sample_and_a_blueprint() {
             });
         }
     }
+    // the first estimate, held by the station until its frame ran, compared late: its
+    // cross-check point comes now, at its own flight time
+    let first = crate::station::Compared::of(&Estimate::empty(0.0, 0));
+    r.observe(&Observation::LateComparison {
+        vehicle: v.into(),
+        name: "wenz2016".into(),
+        t_s: 0.0,
+        onboard: first,
+        ground: first,
+    });
     let alarm = Alarm {
         vehicle: v.into(),
         kind: AlarmKind::Crosscheck,
@@ -121,7 +132,7 @@ fn a_flight_is_one_file_with_every_sample_and_a_blueprint() {
     assert_eq!(s.rows["/airdata/alpha_deg/wenz2016"], 20);
     assert_eq!(s.rows["/airdata/stall_margin_deg/wenz2016"], 20);
     assert_eq!(s.rows["/world/wind/wenz2016/turbulent"], 20);
-    assert_eq!(s.rows["/crosscheck/wenz2016"], 19);
+    assert_eq!(s.rows["/crosscheck/wenz2016"], 20, "19 and the late one");
     assert_eq!(s.rows["/alarms"], 1);
     // start, lost, end
     assert_eq!(s.rows["/events"], 3);

@@ -239,6 +239,13 @@ fn run_frame(
         };
         if let Some(ge) = compare(cfg, limits, v, vs, &h.name, h.at, &h.onboard, seen) {
             vs.history_ground(&h.name, h.at.t_s, ge);
+            seen.push(Observation::LateComparison {
+                vehicle: v.to_string(),
+                name: h.name,
+                t_s: h.at.t_s,
+                onboard: h.onboard,
+                ground: ge,
+            });
         }
     }
 }

@@ -220,6 +220,21 @@ pub enum Observation {
         /// Ground estimate of the same frame, same data.
         ground: Option<Compared>,
     },
+    /// An onboard estimate held until the ground copy had run its frame (it came before the
+    /// vehicle's configuration, or ahead of its frame on its own stream), compared now: its
+    /// [`Observation::Estimate`] went out when it came, without the ground's.
+    LateComparison {
+        /// Vehicle id.
+        vehicle: String,
+        /// Estimator name.
+        name: String,
+        /// Flight time of the estimate's frame, s.
+        t_s: f64,
+        /// The onboard estimate's compared quantities.
+        onboard: Compared,
+        /// The ground copy's estimate of the same frame.
+        ground: Compared,
+    },
     /// A new alarm.
     Alarm {
         /// The alarm.
@@ -258,6 +273,7 @@ impl Observation {
             | Observation::Aircraft { vehicle, .. }
             | Observation::Frame { vehicle, .. }
             | Observation::Estimate { vehicle, .. }
+            | Observation::LateComparison { vehicle, .. }
             | Observation::Gap { vehicle, .. }
             | Observation::Forgotten { vehicle }
             | Observation::End { vehicle, .. } => vehicle,

@@ -673,6 +673,26 @@ fn estimates_before_the_configuration_are_cross_checked_once_it_comes() {
     assert_eq!(alarms.len(), 1, "{alarms:?}");
     assert_eq!(alarms[0].quantity, "alpha");
     assert!((alarms[0].since_t_s - 2.0).abs() < 1e-9);
+    // each one compared late goes to the observers (the recorder's cross-check series)
+    let late: Vec<(f64, f64)> = seen
+        .0
+        .iter()
+        .filter_map(|o| match o {
+            Observation::LateComparison {
+                t_s,
+                onboard,
+                ground,
+                ..
+            } => Some((*t_s, (onboard.alpha_rad - ground.alpha_rad).to_degrees())),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(late.len(), 200);
+    for (k, (t, d)) in late.iter().enumerate() {
+        let expected = if (50..150).contains(&k) { 1.0 } else { 0.0 };
+        assert!((t - k as f64 * 0.04).abs() < 1e-9, "in time order");
+        assert!((d - expected).abs() < 1e-9, "t = {t}: {d} deg");
+    }
     assert!(!vs.alarms[0].active, "cleared: the last estimates agree");
 }
 
