@@ -214,12 +214,14 @@ fn cases(ids: &[&str]) -> Vec<String> {
     failed
 }
 
-/// The y and z accelerometer biases, the roll bias and the GNSS latency: each named first,
-/// or (the y bias and the roll bias make the same lateral error in level flight) reported
-/// as the rival of the one named, within 20 %, on all four flights.
+/// The accelerometer biases, the roll bias and the GNSS latency: each named first, or
+/// reported as the rival of the one named (the y bias and the roll bias make the same
+/// lateral error in level flight, the x bias and a pitch bias the same error along the
+/// heading: `b = -g x bias`), within 20 %, on all four flights.
 #[test]
 fn sensor_effects_hidden_in_another_simulators_flights_are_named_without_a_model() {
     let failed = cases(&[
+        "accel_bias_x",
         "accel_bias_y",
         "accel_bias_z",
         "roll_bias_rad",
@@ -228,19 +230,13 @@ fn sensor_effects_hidden_in_another_simulators_flights_are_named_without_a_model
     assert!(failed.is_empty(), "{failed:#?}");
 }
 
-/// Not met (session 27): the x accelerometer bias and the pitch bias (the same error along
-/// the heading, told apart only by `-pitch bias x f_x` in the vertical channel) are named
-/// the one for the other on all four flights, reported as rivals on five of eight; the
-/// pitot bias and scale come out 26-71 % off or not at all (the clean flights' pitot
-/// channel already fits a scale of about 1.035, which the held-out test rejects there).
+/// Not met (session 27): the pitch bias is named as an x accelerometer bias on all four
+/// flights, with the pitch bias as its rival, 22 % off on one; the pitot bias and scale
+/// come out 26-71 % off or not at all (the clean Talon flight's pitot channel already fits
+/// a scale of about 1.037 on the training segments, which the held-out test rejects there).
 #[test]
-#[ignore = "issue 19 open: x accelerometer vs pitch bias and the pitot effects on the test bed without a model"]
-fn the_x_accelerometer_the_pitch_and_the_pitot_effects_too() {
-    let failed = cases(&[
-        "accel_bias_x",
-        "pitch_bias_rad",
-        "pitot_bias_pa",
-        "pitot_scale",
-    ]);
+#[ignore = "issue 19 open: the pitch bias and the pitot effects on the test bed without a model"]
+fn the_pitch_and_the_pitot_effects_too() {
+    let failed = cases(&["pitch_bias_rad", "pitot_bias_pa", "pitot_scale"]);
     assert!(failed.is_empty(), "{failed:#?}");
 }

@@ -21,6 +21,15 @@ pub const RIVAL_CORRELATION: f64 = 0.9;
 /// are 237 to 10 000. Set from the test bed's four pitot flights: not held out.
 pub const RIVAL_BIC_LEAD: f64 = 50.0;
 
+/// Rivals are reported while the named effect's BIC leads theirs by less than this: wider
+/// than [`RIVAL_BIC_LEAD`], which decides (an offset that explains a candidate away), since
+/// reporting a confounded pair does not change what is named. A lead of 77 was seen for
+/// the wrong one of two effects whose signatures correlate 0.99 (an x accelerometer bias
+/// named for a pitch bias and the reverse: the test bed's Talon without an aircraft file,
+/// session 27, where in level flight `b = -g x pitch bias`); the leads over correlated
+/// candidates on `excitation` are 237 and more.
+pub const RIVAL_REPORT_BIC_LEAD: f64 = 150.0;
+
 /// The named effect's signature and the wind columns, from the model without it: computed
 /// once, then compared with each candidate's signature.
 pub(super) struct Signature<'a> {

@@ -105,7 +105,7 @@
 //! Each named effect carries its rivals: the round's other candidates, clear on their own,
 //! whose signature on this flight correlates with its own by at least
 //! [`RIVAL_CORRELATION`] once the segments' winds are profiled out (`confound`), and whose
-//! BIC its own leads by less than [`RIVAL_BIC_LEAD`]. The
+//! BIC its own leads by less than [`RIVAL_REPORT_BIC_LEAD`]. The
 //! flight can hardly tell them apart, so the report gives both, the evidence (held-out
 //! gain, BIC), the catalog's telltales and the range of the telling condition here.
 //!

@@ -273,7 +273,7 @@ impl Selection<'_, '_> {
 
     /// The round's other candidates of the winner's problem that are clear on their own
     /// (the BIC and sigma tests of a passing candidate), whose BIC the winner's leads by
-    /// less than [`RIVAL_BIC_LEAD`] and whose signature on this flight correlates with the
+    /// less than [`RIVAL_REPORT_BIC_LEAD`] and whose signature on this flight correlates with the
     /// winner's by at least [`RIVAL_CORRELATION`] in magnitude ([`Signature::correlation`],
     /// from the model before the round, `selected`).
     fn rivals(
@@ -293,7 +293,7 @@ impl Selection<'_, '_> {
             .filter_map(|c| self.result(round, c.id).map(|r| (c, r)))
             .filter(|(c, r)| {
                 r.delta_bic < -MIN_BIC_DROP
-                    && r.delta_bic - w.delta_bic < RIVAL_BIC_LEAD
+                    && r.delta_bic - w.delta_bic < RIVAL_REPORT_BIC_LEAD
                     && (r.value - c.nominal).abs() >= MIN_Z * r.sigma
                     && (r.value - c.nominal).abs() >= c.min_effect
             })
