@@ -5,7 +5,7 @@
 //! characters are those of ArduPilot's `LogStructure.h` (as pymavlink reads them): integers
 //! `b B h H i I q Q M`, floats `f d g`, scaled `c C` (int16/uint16 / 100), `e E`
 //! (int32/uint32 / 100), `L` (int32 / 1e7, latitude/longitude in degrees), strings `n N Z`
-//! and `a` (int16[32]). Scaled values are divided, as pymavlink does: `x / 100` is the nearest
+//! and `a` (`int16[32]`). Scaled values are divided, as pymavlink does: `x / 100` is the nearest
 //! double to the decimal, `x * 0.01` is not always. Times are the `TimeUS` column (or `TimeMS`), microseconds; the
 //! instance of a message is its `I` column (or `C`, the EKF core), else 0.
 //!

@@ -10,7 +10,7 @@
 //! | collapsed | the reading below stall where the wind triangle (with no wind yet: the ground speed) says twice stall, for 0.3 s; or a drop from 1.5 stall to below half stall within a second, held 0.3 s with a GNSS ground speed above stall | innovation |
 //! | gross | the reading more than 35 % off the wind triangle (of the larger of the two) for 0.3 s, once the scatter is learnt | innovation above 5 m/s, 10 m integrated, 2 s |
 //! | drift | the wind triangle's innovation (low-passed) 6 sigma and 1 m/s from its learnt mean, and grown by 0.5 m/s since the suspicion (3 sigma) settled 6 s after it began; a suspicion that neither grows nor clears for 60 s is taken as a new calibration | as gross |
-//! | blocked | the reading following the height or, second to second, the GNSS climb rate, not the airspeed, over 30 s ([`super::blockage`]) | innovation |
+//! | blocked | the reading following the height or, second to second, the GNSS climb rate, not the airspeed, over 30 s (`health/blockage.rs`) | innovation |
 //!
 //! The innovation is `gamma p - |v_gnss - w|`, at each GNSS fix with the latest pitot
 //! reading, where `w` and `gamma` are a *reference*: the mean wind and scale of our port of
@@ -131,7 +131,7 @@ pub struct MonitorConfig {
     /// Assumed drift of the wind after the freeze, for the synthetic airspeed's sigma,
     /// m/s per minute.
     pub wind_drift_mps_per_min: f64,
-    /// The blockage check ([`super::blockage`]).
+    /// The blockage check (`health/blockage.rs`, [`BlockageConfig`]).
     pub blockage: BlockageConfig,
     /// The wind estimator inside.
     pub wind: Px4WindConfig,

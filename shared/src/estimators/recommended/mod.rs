@@ -6,7 +6,7 @@
 //!   pitot scale gamma from heading changes and gives the model-free (kinematic) AoA and
 //!   sideslip of the wind triangle;
 //! - the turbulence EKF with lift and side-force models
-//!   ([`wenz2016`](super::wenz2016), lateral variant) runs on the pitot corrected by that
+//!   ([`wenz2016`], lateral variant) runs on the pitot corrected by that
 //!   gamma (its own gamma stays at 1) and gives the model-based AoA and sideslip, which follow
 //!   gusts, and the total wind (steady + turbulence).
 //!
@@ -18,7 +18,7 @@
 //! biased (measured on the JSBSim test bed: -1.3 deg on a turbulent loiter, 6 deg in calm
 //! S-turns), while the kinematic AoA is unbiased on average but carries the vertical gusts.
 //! So the model-based angle is corrected by an offset learnt by a small Kalman filter from
-//! 1-s means of the difference kinematic - model ([`BiasFilter`](super::bias_filter::BiasFilter); it has a slope term
+//! 1-s means of the difference kinematic - model ([`BiasFilter`]; it has a slope term
 //! `b1 (alpha_model - alpha_ref)` too, off by default: learnt, it absorbed the gusts, which
 //! correlate with the model angle). Its measurement noise is the
 //! difference's own measured variance, inflated by the number of 1-s means within one
@@ -167,7 +167,7 @@ pub struct RecommendedConfig {
     pub max_pitot_age_s: f64,
     /// The airspeed monitor: once it declares the pitot failed, the inner filters get the
     /// synthetic airspeed in place of the pitot and the estimate flies on the frozen wind
-    /// ([`pitot_out`]); with no wind learnt yet (a failure in the first seconds), no pitot.
+    /// (`pitot_out`); with no wind learnt yet (a failure in the first seconds), no pitot.
     pub monitor: MonitorConfig,
     /// Below this horizontal gust intensity (m/s) the wind is the pitot + GNSS filter's
     /// steady wind rather than the turbulence filter's.
