@@ -174,10 +174,7 @@ impl BlockageCheck {
     fn follows_height(&self) -> Option<bool> {
         let k: Vec<f64> = self.bins.iter().map(|b| b.kinetic / b.n).collect();
         let u: Vec<f64> = self.bins.iter().map(|b| b.potential / b.n).collect();
-        let mu = u.iter().sum::<f64>() / u.len() as f64;
-        let height_std_m =
-            (u.iter().map(|u| (u - mu).powi(2)).sum::<f64>() / u.len() as f64).sqrt() / G_MPS2;
-        if height_std_m < self.cfg.min_height_std_m {
+        if std_dev(&u) / G_MPS2 < self.cfg.min_height_std_m {
             return Some(false);
         }
         let (slope, correlation) = regression(&k, &u)?;
@@ -200,10 +197,7 @@ impl BlockageCheck {
         });
         let (dk, (de, gc)): (Vec<f64>, (Vec<f64>, Vec<f64>)) =
             steps.map(|(k, e, c)| (k, (e, c))).unzip();
-        let mc = gc.iter().sum::<f64>() / gc.len() as f64;
-        let climb_std_mps =
-            (gc.iter().map(|c| (c - mc).powi(2)).sum::<f64>() / gc.len() as f64).sqrt() / G_MPS2;
-        if climb_std_mps < self.cfg.min_climb_std_mps {
+        if std_dev(&gc) / G_MPS2 < self.cfg.min_climb_std_mps {
             return Some(false);
         }
         let (slope, correlation) = regression(&dk, &gc)?;
@@ -245,6 +239,13 @@ pub(super) struct Triangle {
     pub climb_mps: f64,
 }
 
+/// The population standard deviation of `x`.
+fn std_dev(x: &[f64]) -> f64 {
+    let n = x.len() as f64;
+    let m = x.iter().sum::<f64>() / n;
+    (x.iter().map(|v| (v - m).powi(2)).sum::<f64>() / n).sqrt()
+}
+
 /// Slope and correlation of `y` on `x` (`None` where `x` or `y` has no spread).
 fn regression(y: &[f64], x: &[f64]) -> Option<(f64, f64)> {
     let n = y.len() as f64;
@@ -280,15 +281,33 @@ mod tests {
         e: impl Fn(f64) -> f64,
         sensed: impl Fn(u32, f64) -> f64,
     ) -> Option<f64> {
+        run_with(h, p, e, sensed, 1.0, true)
+    }
+
+    /// As [`run_sensed`], the reading's learnt scale `gamma`, and the GNSS climb rate zero
+    /// unless `climb`.
+    fn run_with(
+        h: &impl Fn(f64) -> f64,
+        p: impl Fn(f64, f64) -> f64,
+        e: impl Fn(f64) -> f64,
+        sensed: impl Fn(u32, f64) -> f64,
+        gamma: f64,
+        climb: bool,
+    ) -> Option<f64> {
         let mut c = BlockageCheck::new(BlockageConfig::default());
         (0..3000).find_map(|k| {
             let t = f64::from(k) * 0.02;
             let noise = 0.05 * (f64::from(k) * 1.7).sin();
+            let climb_mps = if climb {
+                (h(t + 0.01) - h(t - 0.01)) / 0.02
+            } else {
+                0.0
+            };
             let gnss = Triangle {
                 airspeed_mps: Some(e(t)),
-                climb_mps: (h(t + 0.01) - h(t - 0.01)) / 0.02,
+                climb_mps,
             };
-            c.add(t, p(t, h(t)) + noise, 1.0, sensed(k, h(t)), Some(gnss))
+            c.add(t, p(t, h(t)) + noise, gamma, sensed(k, h(t)), Some(gnss))
         })
     }
 
@@ -339,27 +358,17 @@ mod tests {
         let t = run_sensed(&bumpy, blocked, |_| 20.0, noisy).expect("caught by the climb");
         assert!((0.0..2.0).contains(&t), "the window began at {t}");
         // the same without the climb rate: nothing
-        let mut c = BlockageCheck::new(BlockageConfig::default());
-        let seen = (0..3000).find_map(|k| {
-            let t = f64::from(k) * 0.02;
-            let e = Triangle {
-                airspeed_mps: Some(20.0),
-                climb_mps: 0.0,
-            };
-            c.add(t, blocked(t, bumpy(t)), 1.0, noisy(k, bumpy(t)), Some(e))
-        });
+        let seen = run_with(&bumpy, blocked, |_| 20.0, noisy, 1.0, false);
         assert_eq!(seen, None, "the height test alone");
         // a scale learnt (1.2) that the trapped pressure does not carry: still caught
-        let mut c = BlockageCheck::new(BlockageConfig::default());
-        let scaled = (0..3000).find_map(|k| {
-            let t = f64::from(k) * 0.02;
-            let h = bumpy(t);
-            let e = Triangle {
-                airspeed_mps: Some(20.0),
-                climb_mps: (bumpy(t + 0.01) - bumpy(t - 0.01)) / 0.02,
-            };
-            c.add(t, 1.2 * blocked(t, h), 1.2, noisy(k, h), Some(e))
-        });
+        let scaled = run_with(
+            &bumpy,
+            |t, h| 1.2 * blocked(t, h),
+            |_| 20.0,
+            noisy,
+            1.2,
+            true,
+        );
         assert!(
             scaled.is_some(),
             "slope 1.44 of the scaled reading, 1 of the raw one"
