@@ -11,7 +11,7 @@
 //! decodes them and re-runs the estimators gets the same numbers bit for bit.
 
 pub use crate::pipeline::NodeReport;
-use crate::pipeline::{self, Output, Pipeline, Request};
+use crate::pipeline::{self, DoneRestarts, Output, Pipeline, Request};
 pub use crate::zconfig::zenoh_config;
 use airdata::estimators::{build_for, AircraftInfo, Channels, Estimator, SensorFrame};
 use airdata::flightlog::{AnyLog, LogError, Metadata, ReaderOptions};
@@ -341,12 +341,15 @@ fn spawn_control(
     handshake: Handshake,
 ) -> tokio::task::JoinHandle<()> {
     tokio::spawn(async move {
+        let mut done = DoneRestarts::default();
         while let Ok(query) = queryable.recv_async().await {
             let key = query.key_expr().as_str().to_string();
             tracing::debug!(%key, "control query");
             let payload = query.payload().map(|p| p.to_bytes().into_owned());
             let answer = match pipeline::request(&key, payload.as_deref(), &vehicle, &flight) {
-                Request::Restart(target) => restart_reply(&commands, target).await,
+                Request::Restart { target, request_id } => {
+                    restart_once(&commands, &mut done, target, request_id).await
+                }
                 Request::Config => {
                     handshake.config_queries.fetch_add(1, Ordering::Relaxed);
                     Ok(description.clone())
@@ -374,6 +377,24 @@ fn spawn_control(
             }
         }
     })
+}
+
+/// Restarts `target` unless request `request_id` did already (then its answer again).
+async fn restart_once(
+    commands: &mpsc::Sender<Command>,
+    done: &mut DoneRestarts,
+    target: String,
+    request_id: Option<u64>,
+) -> Result<Vec<u8>, ControlError> {
+    if let Some(answer) = request_id.and_then(|id| done.answer(id, &target)) {
+        tracing::info!(%target, "restart asked again: answered, not done twice");
+        return Ok(answer.to_vec());
+    }
+    let answer = restart_reply(commands, target.clone()).await?;
+    if let Some(id) = request_id {
+        done.keep(id, &target, answer.clone());
+    }
+    Ok(answer)
 }
 
 /// Asks the pipeline to restart `target`; its reply, encoded.

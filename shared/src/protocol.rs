@@ -6,6 +6,7 @@
 //! |---|---|---|---|
 //! | [`Status`] | `airdata/<v>/status` | node -> ground, 1 Hz | JSON |
 //! | [`NodeDescription`] | reply to `airdata/<v>/control/config` | node -> ground | JSON |
+//! | [`RestartRequest`] | query payload of `airdata/<v>/control/restart/<e>` (optional) | ground -> node | JSON |
 //! | [`RestartReply`] or [`ControlError`] | reply to `airdata/<v>/control/restart/<e>` | node -> ground | JSON |
 //! | [`ControlError`] | error reply to any other control key | node -> ground | JSON |
 //! | [`EndOfFlight`] | `airdata/<v>/end` | node -> ground, once, last | JSON |
@@ -213,6 +214,19 @@ pub struct NodeDescription {
     pub skipped: BTreeMap<String, String>,
 }
 
+/// A restart request, the optional payload of a restart query. A station that asks again
+/// (its query ended without an answer: Zenoh can lose a reply, or end a query before a
+/// new vehicle's queryable is routed) sends the same `request_id`, and a node that has
+/// done it answers again without restarting twice. Without a payload a restart is done
+/// each time it is asked.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RestartRequest {
+    /// Schema version ([`PROTOCOL_VERSION`]).
+    pub v: u32,
+    /// The station's id of this request (random, the same on each asking).
+    pub request_id: u64,
+}
+
 /// The answer to a restart request.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RestartReply {
@@ -325,6 +339,7 @@ macro_rules! message {
 }
 message!(Status, "status");
 message!(NodeDescription, "node description");
+message!(RestartRequest, "restart request");
 message!(RestartReply, "restart reply");
 message!(ControlErrorReply, "control error");
 message!(EndOfFlight, "end of flight");

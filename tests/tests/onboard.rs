@@ -185,6 +185,31 @@ async fn restart_through_the_queryable_resets_the_estimator() {
     let r: airdata::protocol::RestartReply =
         airdata::protocol::decode(&sample.payload().to_bytes()).unwrap();
     assert_eq!(r.epochs.get("wenz2016"), Some(&1));
+    // a restart asked again with its request id (a station whose query lost its answer) is
+    // answered again, not done twice; a new id is a new restart
+    let ask = |request_id: u64| {
+        let test_s = test_s.clone();
+        async move {
+            let request = airdata::protocol::RestartRequest {
+                v: airdata::protocol::PROTOCOL_VERSION,
+                request_id,
+            };
+            let replies = test_s
+                .get(keys::control_restart(v, "johansen2015"))
+                .payload(airdata::protocol::encode(&request))
+                .timeout(Duration::from_secs(5))
+                .await
+                .unwrap();
+            let reply = replies.recv_async().await.unwrap();
+            let r: airdata::protocol::RestartReply =
+                airdata::protocol::decode(&reply.result().unwrap().payload().to_bytes()).unwrap();
+            r.epochs["johansen2015"]
+        }
+    };
+    assert_eq!(
+        [ask(7).await, ask(7).await, ask(8).await, ask(7).await],
+        [1, 1, 2, 1]
+    );
     // an unknown estimator gets an error reply naming it
     let replies = test_s
         .get(keys::control_restart(v, "nosuch"))

@@ -17,6 +17,9 @@ use std::net::SocketAddr;
 use std::path::Path;
 use std::time::Duration;
 
+/// Restarts asked for while another client comes and goes.
+const CHURN_RESTARTS: u32 = 150;
+
 fn listed<'a>(list: &'a Value, id: &str) -> Option<&'a Value> {
     list["vehicles"].as_array()?.iter().find(|v| v["id"] == id)
 }
@@ -41,7 +44,10 @@ async fn replies(s: &zenoh::Session, key: &str) -> usize {
         .unwrap();
     let mut n = 0;
     while let Ok(reply) = r.recv_async().await {
-        n += usize::from(reply.result().is_ok());
+        match reply.result() {
+            Ok(_) => n += 1,
+            Err(e) => eprintln!("{key}: error reply {:?}", e.payload().try_to_string()),
+        }
     }
     n
 }
@@ -79,6 +85,7 @@ async fn with_passwords_only_the_ground_controls_a_vehicle_and_a_vehicle_is_only
 }
 
 async fn only_the_ground_controls_a_vehicle_and_a_vehicle_is_only_itself(auth: Auth) {
+    airdata_e2e::logs_from_env();
     let dir = tempfile::tempdir().unwrap();
     let files = setup(&SetupArgs {
         out: dir.path().join("secure"),
@@ -131,6 +138,28 @@ async fn only_the_ground_controls_a_vehicle_and_a_vehicle_is_only_itself(auth: A
     assert_eq!(r.status, 200, "{}", r.text);
     assert_eq!(r.json["onboard_epochs"]["wenz2016"], 1, "{}", r.text);
     assert!(replies(&ground_s, "airdata/uav-1/control/config").await >= 1);
+    // Restarts while another client joins and leaves the router (subscribing on its own
+    // keys) are each done once, no more: zenoh loses a reply or ends a query early now and
+    // then as the router's routes change (about 1 in 300 here), the station asks again with
+    // the same request id, and the vehicle answers again without restarting twice.
+    let churn = {
+        let (file, ep) = (files.vehicles[1].1.clone(), ep.clone());
+        tokio::spawn(async move {
+            loop {
+                let u = client(&file, &ep, auth).await;
+                let sub = u.declare_subscriber("airdata/uav-2/control/**").await;
+                tokio::time::sleep(Duration::from_millis(30)).await;
+                drop(sub);
+                u.close().await.unwrap();
+            }
+        })
+    };
+    for k in 2..2 + CHURN_RESTARTS {
+        let r = call(addr, "POST", path, Some("t0ken")).await;
+        assert_eq!(r.status, 200, "{}", r.text);
+        assert_eq!(r.json["onboard_epochs"]["wenz2016"], k, "{}", r.text);
+    }
+    churn.abort();
 
     // the second vehicle, with a valid certificate of its own
     let uav2 = client(&files.vehicles[1].1, &ep, auth).await;
@@ -209,12 +238,17 @@ async fn only_the_ground_controls_a_vehicle_and_a_vehicle_is_only_itself(auth: A
         .unwrap();
     refused(impostor).await;
 
-    // after all that, uav-1 was restarted once: by the ground
+    // after all that, uav-1 was restarted by the ground only
     let v = call(addr, "GET", "/api/vehicles/uav-1", None).await;
     assert_eq!(v.status, 200, "{}", v.text);
     assert!(replies(&ground_s, "airdata/uav-1/control/config").await >= 1);
     let r = call(addr, "POST", path, Some("t0ken")).await;
-    assert_eq!(r.json["onboard_epochs"]["wenz2016"], 2, "{}", r.text);
+    assert_eq!(
+        r.json["onboard_epochs"]["wenz2016"],
+        2 + CHURN_RESTARTS,
+        "{}",
+        r.text
+    );
 
     let _ = stop_tx.send(());
     server.await.unwrap().unwrap();

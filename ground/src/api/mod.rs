@@ -21,8 +21,6 @@
 
 use crate::station::{Station, StationError};
 use crate::throttle::{Throttle, ThrottleLimits};
-use airdata::keys;
-use airdata::protocol::{self, ControlError, ControlErrorReply, RestartReply};
 use axum::extract::{ConnectInfo, Path, Query, State};
 use axum::http::{HeaderMap, StatusCode};
 use axum::response::{IntoResponse, Response};
@@ -644,43 +642,8 @@ async fn restart(
                 "no zenoh session to reach the vehicle",
             )
         })?;
-        let replies = session
-            .get(keys::control_restart(&id, &name))
-            .priority(crate::station::CONTROL_PRIORITY)
-            .timeout(s.query_timeout)
-            .await
-            .map_err(|e| {
-                ApiError::new(StatusCode::GATEWAY_TIMEOUT, format!("query failed: {e}"))
-            })?;
-        let reply = replies.recv_async().await.map_err(|_| {
-            ApiError::new(
-                StatusCode::GATEWAY_TIMEOUT,
-                format!("vehicle '{id}' did not answer"),
-            )
-        })?;
-        match reply.result() {
-            Ok(sample) => {
-                let r = protocol::decode::<RestartReply>(&sample.payload().to_bytes())
-                    .map_err(|e| ApiError::new(StatusCode::BAD_GATEWAY, e.to_string()))?;
-                out["onboard_epochs"] = json!(r.epochs);
-            }
-            Err(e) => {
-                let bytes = e.payload().to_bytes();
-                let (status, msg) = match protocol::decode::<ControlErrorReply>(&bytes) {
-                    Ok(r) => match r.error {
-                        ControlError::UnknownEstimator { .. } => {
-                            (StatusCode::NOT_FOUND, r.error.to_string())
-                        }
-                        other => (StatusCode::GATEWAY_TIMEOUT, other.to_string()),
-                    },
-                    Err(e) => (
-                        StatusCode::BAD_GATEWAY,
-                        format!("unreadable error reply: {e}"),
-                    ),
-                };
-                return Err(ApiError::new(status, format!("vehicle '{id}': {msg}")));
-            }
-        }
+        let epochs = control::restart_onboard(session, &id, &name, s.query_timeout).await?;
+        out["onboard_epochs"] = json!(epochs);
     }
     if target != "onboard" {
         let restarted = s.station.restart_ground(&id, &name).map_err(|e| {
@@ -782,5 +745,6 @@ async fn stream(
     Ok(Sse::new(events).keep_alive(KeepAlive::default()))
 }
 
+mod control;
 #[cfg(test)]
 mod tests;

@@ -10,10 +10,10 @@ use airdata::estimators::{Estimator, InputGuard, RejectCounts, SensorFrame};
 use airdata::keys;
 use airdata::protocol::{
     self, ControlError, EndAck, EndOfFlight, EstimatorStatus, FlightId, InputCounters, NodeConfig,
-    Status, PROTOCOL_VERSION,
+    RestartRequest, Status, PROTOCOL_VERSION,
 };
 use airdata::wire;
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, VecDeque};
 use std::time::Instant;
 
 /// Something to publish, encoded.
@@ -294,8 +294,14 @@ impl Pipeline {
 /// A request to the node's control queryable, parsed and checked.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Request {
-    /// Restart an estimator or `all`.
-    Restart(String),
+    /// Restart an estimator or `all`; the station's id of the request, when it sent one
+    /// (asked again with the same id, a node that has done it does not restart twice).
+    Restart {
+        /// The estimator's name or `all`.
+        target: String,
+        /// [`RestartRequest::request_id`].
+        request_id: Option<u64>,
+    },
     /// What does the vehicle fly.
     Config,
     /// A ground station holds the whole flight.
@@ -308,7 +314,19 @@ pub enum Request {
 pub fn request(key: &str, payload: Option<&[u8]>, vehicle: &str, flight: &FlightId) -> Request {
     let bad = |detail| Request::Refused(ControlError::BadRequest { detail });
     match keys::parse(key) {
-        Ok(keys::Key::Restart(_, target)) => Request::Restart(target.to_string()),
+        Ok(keys::Key::Restart(_, target)) => match payload.filter(|p| !p.is_empty()) {
+            None => Request::Restart {
+                target: target.to_string(),
+                request_id: None,
+            },
+            Some(p) => match protocol::decode::<RestartRequest>(p) {
+                Ok(r) => Request::Restart {
+                    target: target.to_string(),
+                    request_id: Some(r.request_id),
+                },
+                Err(e) => bad(e.to_string()),
+            },
+        },
         Ok(keys::Key::Config(_)) => Request::Config,
         Ok(keys::Key::Ack(_)) => match protocol::decode::<EndAck>(payload.unwrap_or_default()) {
             Ok(a) if a.flight == *flight => Request::Ack(a),
@@ -322,6 +340,35 @@ pub fn request(key: &str, payload: Option<&[u8]>, vehicle: &str, flight: &Flight
             key: key.to_string(),
             vehicle: vehicle.to_string(),
         }),
+    }
+}
+
+/// Restart requests done lately, with their answers: asked again with the same id, the
+/// node answers again without restarting twice.
+#[derive(Debug, Default)]
+pub struct DoneRestarts {
+    done: VecDeque<(u64, String, Vec<u8>)>,
+}
+
+impl DoneRestarts {
+    /// Requests remembered (the oldest forgotten first): a station asks again within
+    /// its query's timeout, while other restarts are rare.
+    pub const KEPT: usize = 32;
+
+    /// The answer to request `id` for `target`, if it was done.
+    pub fn answer(&self, id: u64, target: &str) -> Option<&[u8]> {
+        self.done
+            .iter()
+            .find(|(i, t, _)| *i == id && t == target)
+            .map(|(_, _, a)| a.as_slice())
+    }
+
+    /// Remembers that request `id` for `target` was done and answered `answer`.
+    pub fn keep(&mut self, id: u64, target: &str, answer: Vec<u8>) {
+        if self.done.len() >= Self::KEPT {
+            self.done.pop_front();
+        }
+        self.done.push_back((id, target.to_string(), answer));
     }
 }
 

@@ -194,10 +194,35 @@ fn a_restart_starts_a_new_epoch_at_the_next_frame_and_an_unknown_name_is_refused
 fn control_requests_are_parsed_and_foreign_or_forged_ones_refused() {
     let (v, flight) = ("uav-1", FlightId::new(1, 2));
     let req = |key: &str, payload: Option<&[u8]>| request(key, payload, v, &flight);
+    let restart = |request_id| Request::Restart {
+        target: "all".into(),
+        request_id,
+    };
+    assert_eq!(req(&keys::control_restart(v, "all"), None), restart(None));
     assert_eq!(
-        req(&keys::control_restart(v, "all"), None),
-        Request::Restart("all".into())
+        req(&keys::control_restart(v, "all"), Some(b"")),
+        restart(None)
     );
+    let asked = protocol::encode(&RestartRequest {
+        v: PROTOCOL_VERSION,
+        request_id: 77,
+    });
+    assert_eq!(
+        req(&keys::control_restart(v, "all"), Some(&asked)),
+        restart(Some(77))
+    );
+    // a payload that is not a restart request is refused, not done
+    for junk in [
+        &b"{\"v\":2}"[..],
+        b"\xa5\xa5",
+        b"{\"v\":1,\"request_id\":3}",
+    ] {
+        let got = req(&keys::control_restart(v, "all"), Some(junk));
+        assert!(
+            matches!(got, Request::Refused(ControlError::BadRequest { .. })),
+            "{got:?}"
+        );
+    }
     assert_eq!(req(&keys::control_config(v), None), Request::Config);
     let ack = |flight: FlightId| EndAck {
         v: PROTOCOL_VERSION,
@@ -226,4 +251,18 @@ fn control_requests_are_parsed_and_foreign_or_forged_ones_refused() {
         req("airdata/uav-1/sensors", None),
         Request::Refused(ControlError::NotAControlKey { .. })
     ));
+}
+
+#[test]
+fn a_restart_done_is_answered_again_for_its_own_id_and_target_only_and_forgotten_in_time() {
+    let mut done = DoneRestarts::default();
+    done.keep(5, "all", b"five".to_vec());
+    assert_eq!(done.answer(5, "all"), Some(&b"five"[..]));
+    assert_eq!(done.answer(5, "wenz2016"), None);
+    assert_eq!(done.answer(6, "all"), None);
+    for id in 100..100 + DoneRestarts::KEPT as u64 {
+        done.keep(id, "all", Vec::new());
+    }
+    assert_eq!(done.answer(5, "all"), None);
+    assert!(done.answer(100, "all").is_some());
 }

@@ -1,0 +1,180 @@
+//! The onboard half of a restart: the control query to the vehicle and the reading of its
+//! answer.
+
+use super::ApiError;
+use airdata::keys;
+use airdata::protocol::{
+    self, ControlError, ControlErrorReply, RestartReply, RestartRequest, PROTOCOL_VERSION,
+};
+use axum::http::StatusCode;
+use std::collections::BTreeMap;
+use std::time::Duration;
+use tokio::time::Instant;
+
+/// Pause before asking again when a query found no one to ask.
+const RETRY_PAUSE: Duration = Duration::from_millis(100);
+
+/// Asks vehicle `id` to restart `name` (or `all`) and returns its new epochs.
+///
+/// A query can end early with no reply: zenoh ends it at once when the key has no route
+/// yet (a vehicle just listed, its queryable not yet routed through the router: zenoh
+/// issue 2767), and it can lose a reply that comes after the query's end (issue 1734; seen
+/// here while another client joined the router). It is then asked again, every 100 ms,
+/// until `timeout` has passed, with the same [`RestartRequest::request_id`]: a vehicle
+/// that has done it answers again without restarting twice. A query that waits out its
+/// timeout is not repeated.
+pub(super) async fn restart_onboard(
+    session: &zenoh::Session,
+    id: &str,
+    name: &str,
+    timeout: Duration,
+) -> Result<BTreeMap<String, u32>, ApiError> {
+    let deadline = Instant::now() + timeout;
+    let request = protocol::encode(&RestartRequest {
+        v: PROTOCOL_VERSION,
+        request_id: rand::random(),
+    });
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let replies = session
+            .get(keys::control_restart(id, name))
+            .payload(request.clone())
+            .priority(crate::station::CONTROL_PRIORITY)
+            .timeout(left)
+            .await
+            .map_err(|e| {
+                ApiError::new(StatusCode::GATEWAY_TIMEOUT, format!("query failed: {e}"))
+            })?;
+        if let Ok(reply) = replies.recv_async().await {
+            return read_reply(id, reply.result());
+        }
+        if Instant::now() + RETRY_PAUSE >= deadline {
+            return Err(ApiError::new(
+                StatusCode::GATEWAY_TIMEOUT,
+                format!("vehicle '{id}' did not answer"),
+            ));
+        }
+        tracing::debug!(vehicle = %id, estimator = %name, "no one answered the restart: asked again");
+        tokio::time::sleep(RETRY_PAUSE).await;
+    }
+}
+
+/// The epochs of a restart reply, or the error it carries.
+fn read_reply(
+    id: &str,
+    reply: Result<&zenoh::sample::Sample, &zenoh::query::ReplyError>,
+) -> Result<BTreeMap<String, u32>, ApiError> {
+    match reply {
+        Ok(sample) => protocol::decode::<RestartReply>(&sample.payload().to_bytes())
+            .map(|r| r.epochs)
+            .map_err(|e| ApiError::new(StatusCode::BAD_GATEWAY, e.to_string())),
+        // (zenoh's own answer to a query that timed out, from the session or a router)
+        Err(e) if *e.payload().to_bytes() == *b"Timeout" => Err(ApiError::new(
+            StatusCode::GATEWAY_TIMEOUT,
+            format!("vehicle '{id}' did not answer in time"),
+        )),
+        Err(e) => {
+            let (status, msg) = match protocol::decode::<ControlErrorReply>(&e.payload().to_bytes())
+            {
+                Ok(r) => match r.error {
+                    ControlError::UnknownEstimator { .. } => {
+                        (StatusCode::NOT_FOUND, r.error.to_string())
+                    }
+                    other => (StatusCode::GATEWAY_TIMEOUT, other.to_string()),
+                },
+                Err(e) => (
+                    StatusCode::BAD_GATEWAY,
+                    format!("unreadable error reply: {e}"),
+                ),
+            };
+            Err(ApiError::new(status, format!("vehicle '{id}': {msg}")))
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used, clippy::expect_used)]
+    use super::*;
+
+    /// A session of its own (a session's queries reach its own queryables): peer, no
+    /// scouting, no listener.
+    async fn alone() -> zenoh::Session {
+        let mut c = zenoh::Config::default();
+        c.insert_json5("scouting/multicast/enabled", "false")
+            .unwrap();
+        c.insert_json5("listen/endpoints", "[]").unwrap();
+        zenoh::open(c).await.unwrap()
+    }
+
+    /// Answers restarts of uav-1 with epoch 7 from `after` on; the queries it answered.
+    async fn vehicle_after(s: &zenoh::Session, after: Duration) -> tokio::task::JoinHandle<u32> {
+        let s = s.clone();
+        tokio::spawn(async move {
+            tokio::time::sleep(after).await;
+            let q = s.declare_queryable(keys::control("uav-1")).await.unwrap();
+            let mut n = 0;
+            while let Ok(Ok(query)) =
+                tokio::time::timeout(Duration::from_secs(2), q.recv_async()).await
+            {
+                n += 1;
+                let epochs = BTreeMap::from([("wenz2016".to_string(), 7)]);
+                let reply = protocol::encode(&RestartReply {
+                    v: PROTOCOL_VERSION,
+                    epochs,
+                });
+                query.reply(query.key_expr().clone(), reply).await.unwrap();
+            }
+            n
+        })
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_vehicle_whose_queryable_comes_late_is_asked_again_once_it_is_there() {
+        let s = alone().await;
+        let vehicle = vehicle_after(&s, Duration::from_millis(400)).await;
+        let t0 = Instant::now();
+        let epochs = restart_onboard(&s, "uav-1", "wenz2016", Duration::from_secs(3))
+            .await
+            .unwrap();
+        assert_eq!(epochs["wenz2016"], 7);
+        assert!(t0.elapsed() >= Duration::from_millis(400));
+        // asked once it was there, not again after its answer
+        assert_eq!(vehicle.await.unwrap(), 1);
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn no_vehicle_is_a_504_after_the_timeout_not_before() {
+        let s = alone().await;
+        let t0 = Instant::now();
+        let e = restart_onboard(&s, "uav-1", "all", Duration::from_millis(600))
+            .await
+            .unwrap_err();
+        assert_eq!(e.status, StatusCode::GATEWAY_TIMEOUT);
+        assert!(e.message.contains("did not answer"), "{}", e.message);
+        let took = t0.elapsed();
+        assert!(took >= Duration::from_millis(450), "{took:?}");
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_vehicle_that_answers_late_is_not_asked_twice() {
+        let s = alone().await;
+        let q = s.declare_queryable(keys::control("uav-1")).await.unwrap();
+        // takes the query and never answers it
+        let held = tokio::spawn(async move {
+            let mut kept = Vec::new();
+            while let Ok(Ok(query)) =
+                tokio::time::timeout(Duration::from_secs(2), q.recv_async()).await
+            {
+                kept.push(query);
+            }
+            kept.len()
+        });
+        let e = restart_onboard(&s, "uav-1", "all", Duration::from_millis(500))
+            .await
+            .unwrap_err();
+        assert_eq!(e.status, StatusCode::GATEWAY_TIMEOUT);
+        assert!(e.message.contains("in time"), "{}", e.message);
+        assert_eq!(held.await.unwrap(), 1);
+    }
+}
