@@ -5,7 +5,8 @@
 //! gamma (its start gamma with `HOLD=1`); the recommended estimate (and its sources); the
 //! lateral filter alone on the pitot as logged; and on the pitot times a fixed gamma
 //! (`GAMMA`, default the true one from the log's truth metadata) from `STEP_T` on (1
-//! before it, default 0).
+//! before it, default 0; ramped over `RAMP_S`; with `FULL=1` that filter starts again at
+//! `STEP_T`).
 //! `cargo run --release -p airdata --example beta_probe -- tests/testbed/flights/talon_pitot_low8.csv.gz`
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 use airdata::estimators::recommended::{Recommended, RecommendedConfig};
@@ -36,6 +37,7 @@ fn main() {
     let hold = std::env::var("HOLD").is_ok();
     let mut pol = Wenz2016::new(Wenz2016Config::for_aircraft(&info, true));
     let (mut g0, mut g_prev, mut resets): (Option<f64>, Option<f64>, u32) = (None, None, 0);
+    let mut reopened = false;
     for r in &rows {
         let f = SensorFrame::from(r);
         if let Some(g) = g_prev {
@@ -56,7 +58,17 @@ fn main() {
         let mut fc = f;
         let k: f64 = std::env::var("GAMMA").map_or(1.0 / scale, |v| v.parse().unwrap());
         let step_t: f64 = std::env::var("STEP_T").map_or(0.0, |v| v.parse().unwrap());
-        let k = if r.t_s < step_t { 1.0 } else { k };
+        let ramp_s: f64 = std::env::var("RAMP_S").map_or(0.0, |v| v.parse().unwrap());
+        let frac = if ramp_s > 0.0 {
+            ((r.t_s - step_t) / ramp_s).clamp(0.0, 1.0)
+        } else {
+            f64::from(u8::from(r.t_s >= step_t))
+        };
+        let k = 1.0 + (k - 1.0) * frac;
+        if std::env::var("FULL").is_ok() && r.t_s >= step_t && !reopened {
+            lat_true.reset();
+            reopened = true;
+        }
         fc.pitot_mps = f.pitot_mps.map(|p| p * k);
         let lt = lat_true.step(&fc);
         let Some(tb) = r.truth.beta_rad else { continue };
