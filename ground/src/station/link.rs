@@ -2,12 +2,11 @@
 //! decoded here become events for the core, whose actions (ask a configuration, acknowledge
 //! an end) are carried out here.
 
+use super::ask::{spawn_config_query, spawn_end_ack};
 use super::load::{LoadMeter, Work};
 use super::reseq::{Released, Resequencer, Step};
 use super::{Action, Event, NoObserver, Station, StationError, StationObserver};
-use airdata::estimators::AircraftInfo;
 use airdata::keys;
-use airdata::protocol::{self, EndAck, FlightId, NodeDescription};
 use std::future::Future;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -19,7 +18,7 @@ use zenoh_ext::{AdvancedSubscriber, AdvancedSubscriberBuilderExt, RecoveryConfig
 /// The sending end of the station's queue: bounded, a full queue drops the sample and
 /// counts it (the core then suspends the cross-checks, see `core::overloaded`).
 #[derive(Debug, Clone)]
-struct Tx {
+pub(super) struct Tx {
     sender: mpsc::Sender<Event>,
     dropped: Arc<std::sync::atomic::AtomicU64>,
 }
@@ -35,7 +34,7 @@ impl Tx {
     }
 
     /// From a task: waits for room.
-    async fn send_waiting(&self, ev: Event) {
+    pub(super) async fn send_waiting(&self, ev: Event) {
         // (an error: the station has stopped)
         let _ = self.sender.send(ev).await;
     }
@@ -481,124 +480,6 @@ async fn subscribe_plain(
         })
         .await
         .map_err(|e| StationError::Zenoh(e.to_string()))
-}
-
-/// Tells a vehicle that the station holds its whole flight.
-fn spawn_end_ack(session: &zenoh::Session, vehicle: &str, ack: EndAck) {
-    let (key, sc, v) = (
-        keys::control_ack(vehicle),
-        session.clone(),
-        vehicle.to_string(),
-    );
-    tokio::spawn(async move {
-        let sent = sc
-            .get(key)
-            .payload(protocol::encode(&ack))
-            .priority(CONTROL_PRIORITY)
-            .timeout(Duration::from_secs(3))
-            .await;
-        match sent {
-            Ok(replies) => {
-                if let Ok(r) = replies.recv_async().await {
-                    if let Err(e) = r.result() {
-                        let why = e.payload().try_to_string().unwrap_or_default().into_owned();
-                        tracing::warn!(vehicle = %v, "end of flight acknowledgement refused: {why}");
-                    }
-                }
-            }
-            Err(e) => tracing::warn!(vehicle = %v, "end of flight acknowledgement not sent: {e}"),
-        }
-    });
-}
-
-/// Asks a vehicle for its configuration; the answer (or its absence after 3 s) comes back
-/// as an [`Event::Config`].
-fn spawn_config_query(session: &zenoh::Session, vehicle: &str, tx: &Tx) {
-    let (tc, vc, sc) = (tx.clone(), vehicle.to_string(), session.clone());
-    tokio::spawn(async move {
-        let mut pause = CONFIG_RETRY_PAUSE;
-        let mut attempt = 1;
-        let cfg = loop {
-            match ask_config(&sc, &vc).await {
-                Ok(cfg) => break Some(cfg),
-                Err(Asked::Refused(why)) => {
-                    tracing::warn!(vehicle = %vc, "configuration refused: {why}");
-                    break None;
-                }
-                Err(Asked::NoAnswer(why)) if attempt >= CONFIG_ATTEMPTS => {
-                    tracing::warn!(
-                        vehicle = %vc,
-                        "no configuration after {attempt} attempts ({why}): no ground copy"
-                    );
-                    break None;
-                }
-                Err(Asked::NoAnswer(why)) => {
-                    tracing::debug!(vehicle = %vc, attempt, "configuration not answered: {why}");
-                    tokio::time::sleep(pause).await;
-                    pause *= 2;
-                    attempt += 1;
-                }
-            }
-        };
-        tc.send_waiting(Event::Config(vc, Box::new(cfg))).await;
-    });
-}
-
-/// Times a vehicle's configuration is asked for before its flight goes without a ground
-/// copy; between them a pause from [`CONFIG_RETRY_PAUSE`], doubling (in all, with the
-/// [`CONFIG_TIMEOUT`]s, about 23 s; its frames are held meanwhile). Asked once, a fleet of
-/// 400 starting at once behind a router left 303 vehicles without a ground copy (session 23).
-const CONFIG_ATTEMPTS: u32 = 5;
-
-/// The priority of the station's questions to a vehicle (its configuration, the end's
-/// acknowledgement), and so of their answers: above the raw frames and estimates (Zenoh's
-/// default, `Data`), so that they do not wait behind them in a loaded queue. (Behind a
-/// router, asked at `Data`, 200 of 300 and 303 of 400 vehicles had no answer within 3 s,
-/// five times in a row; at this priority 300 of 300 were answered in one run, but 37 of
-/// 400 in another: not the whole cause, session 23.)
-pub(crate) const CONTROL_PRIORITY: zenoh::qos::Priority = zenoh::qos::Priority::InteractiveHigh;
-
-/// How long one question waits for its answer.
-const CONFIG_TIMEOUT: Duration = Duration::from_secs(3);
-
-/// The first pause between two questions.
-const CONFIG_RETRY_PAUSE: Duration = Duration::from_millis(500);
-
-/// Why a vehicle's configuration did not come.
-#[derive(Debug)]
-enum Asked {
-    /// No answer, or an error answer: worth asking again.
-    NoAnswer(String),
-    /// An answer that is not a configuration: the vehicle's, final.
-    Refused(String),
-}
-
-/// Asks a vehicle for its configuration once: its flight, its model, whether it has
-/// control surfaces.
-async fn ask_config(
-    session: &zenoh::Session,
-    vehicle: &str,
-) -> Result<(FlightId, AircraftInfo, bool), Asked> {
-    let replies = session
-        .get(keys::control_config(vehicle))
-        .priority(CONTROL_PRIORITY)
-        .timeout(CONFIG_TIMEOUT)
-        .await
-        .map_err(|e| Asked::NoAnswer(format!("the query failed: {e}")))?;
-    let reply = replies
-        .recv_async()
-        .await
-        .map_err(|_| Asked::NoAnswer("the query ended without a reply".into()))?;
-    let sample = reply.result().map_err(|e| {
-        // (Zenoh answers a query that timed out with the error "Timeout")
-        let text = e.payload().try_to_string().unwrap_or_default().into_owned();
-        let text: String = text.chars().take(200).collect();
-        Asked::NoAnswer(format!("an error reply: '{text}'"))
-    })?;
-    let d = protocol::decode::<NodeDescription>(&sample.payload().to_bytes())
-        .map_err(|e| Asked::Refused(e.to_string()))?;
-    // the ground copy runs on exactly the model the vehicle flies
-    Ok((d.flight, d.aircraft, d.has_controls))
 }
 
 #[cfg(test)]

@@ -10,6 +10,7 @@
 //! the raw stream that the advanced subscriber could not recover suspends the vehicle's
 //! cross-check until the next onboard restart brings both copies back to the same state.
 
+mod ask;
 mod core;
 mod limits;
 mod link;
@@ -19,8 +20,8 @@ mod reseq;
 mod tests;
 mod vehicle;
 
+pub(crate) use ask::CONTROL_PRIORITY;
 pub use limits::{StationLimits, DEFAULT_MAX_VEHICLES};
-pub(crate) use link::CONTROL_PRIORITY;
 pub use link::{run_station, run_station_with};
 pub use load::{LoadSecond, WorkLoad};
 pub use vehicle::VehicleState;
