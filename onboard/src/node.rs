@@ -11,7 +11,7 @@
 //! decodes them and re-runs the estimators gets the same numbers bit for bit.
 
 pub use crate::pipeline::NodeReport;
-use crate::pipeline::{self, DoneRestarts, Output, Pipeline, Request};
+use crate::pipeline::{self, DoneRestarts, Output, Pipeline, Request, SeenAcks};
 pub use crate::zconfig::zenoh_config;
 use airdata::estimators::{build_for, AircraftInfo, Channels, Estimator, SensorFrame};
 use airdata::flightlog::{AnyLog, LogError, Metadata, ReaderOptions};
@@ -342,6 +342,7 @@ fn spawn_control(
 ) -> tokio::task::JoinHandle<()> {
     tokio::spawn(async move {
         let mut done = DoneRestarts::default();
+        let mut acked = SeenAcks::default();
         while let Ok(query) = queryable.recv_async().await {
             let key = query.key_expr().as_str().to_string();
             tracing::debug!(%key, "control query");
@@ -363,7 +364,9 @@ fn spawn_control(
                         estimates_missed = a.estimates_missed,
                         "a ground station holds the flight"
                     );
-                    handshake.acks.send_modify(|n| *n += 1);
+                    if acked.first(a.ack_id) {
+                        handshake.acks.send_modify(|n| *n += 1);
+                    }
                     Ok(Vec::new())
                 }
                 Request::Refused(e) => Err(e),

@@ -317,6 +317,11 @@ pub struct EndAck {
     /// counted: 0).
     #[serde(default)]
     pub estimates_missed: u64,
+    /// The station's id of this acknowledgement (random, the same each time it is sent
+    /// again after an answer was lost): a node counts each id once. Absent from stations
+    /// before it: each one counted.
+    #[serde(default)]
+    pub ack_id: Option<u64>,
 }
 
 /// A message of this module: its name (for errors) and its version field.

@@ -240,6 +240,7 @@ async fn restart_through_the_queryable_resets_the_estimator() {
     // forged end acknowledgements (junk, another flight) are refused by name and not
     // counted (end_acks stays 0 below)
     let other = airdata::protocol::EndAck {
+        ack_id: None,
         v: airdata::protocol::PROTOCOL_VERSION,
         flight: airdata::protocol::FlightId::new(1, 1),
         frames_received: 0,

@@ -160,6 +160,9 @@ async fn only_the_ground_controls_a_vehicle_and_a_vehicle_is_only_itself(auth: A
         assert_eq!(r.json["onboard_epochs"]["wenz2016"], k, "{}", r.text);
     }
     churn.abort();
+    // (gone before uav-2's own checks below; a panic in it, a failed connection, fails here)
+    let stopped = churn.await.unwrap_err();
+    assert!(stopped.is_cancelled(), "{stopped}");
 
     // the second vehicle, with a valid certificate of its own
     let uav2 = client(&files.vehicles[1].1, &ep, auth).await;

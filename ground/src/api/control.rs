@@ -14,15 +14,28 @@ use tokio::time::Instant;
 /// Pause before asking again when a query found no one to ask.
 const RETRY_PAUSE: Duration = Duration::from_millis(100);
 
+/// Longest wait of one asking (a reply and the query's end both lost would otherwise
+/// hold it to the whole timeout).
+const ATTEMPT_TIMEOUT: Duration = Duration::from_secs(1);
+
+/// What one asking came to.
+enum Asked {
+    /// The vehicle's answer, read.
+    Answered(Result<BTreeMap<String, u32>, ApiError>),
+    /// No answer (the query ended without one, or timed out): ask again.
+    Nothing,
+}
+
 /// Asks vehicle `id` to restart `name` (or `all`) and returns its new epochs.
 ///
 /// A query can end early with no reply: zenoh ends it at once when the key has no route
 /// yet (a vehicle just listed, its queryable not yet routed through the router: zenoh
 /// issue 2767), and it can lose a reply that comes after the query's end (issue 1734; seen
-/// here while another client joined the router). It is then asked again, every 100 ms,
-/// until `timeout` has passed, with the same [`RestartRequest::request_id`]: a vehicle
-/// that has done it answers again without restarting twice. A query that waits out its
-/// timeout is not repeated.
+/// here while another client joined the router). Such a query, or one with no answer
+/// within a second, is asked again, 100 ms later, until `timeout` has passed, with the
+/// same [`RestartRequest::request_id`]: a vehicle that has done it answers again without
+/// restarting twice (it answers its control queries one at a time, so a second asking
+/// waits for the first's restart).
 pub(super) async fn restart_onboard(
     session: &zenoh::Session,
     id: &str,
@@ -36,26 +49,47 @@ pub(super) async fn restart_onboard(
     });
     loop {
         let left = deadline.saturating_duration_since(Instant::now());
-        let replies = session
-            .get(keys::control_restart(id, name))
-            .payload(request.clone())
-            .priority(crate::station::CONTROL_PRIORITY)
-            .timeout(left)
-            .await
-            .map_err(|e| {
-                ApiError::new(StatusCode::GATEWAY_TIMEOUT, format!("query failed: {e}"))
-            })?;
-        if let Ok(reply) = replies.recv_async().await {
-            return read_reply(id, reply.result());
+        match ask(session, id, name, &request, left.min(ATTEMPT_TIMEOUT)).await? {
+            Asked::Answered(epochs) => return epochs,
+            Asked::Nothing if Instant::now() + RETRY_PAUSE >= deadline => {
+                return Err(ApiError::new(
+                    StatusCode::GATEWAY_TIMEOUT,
+                    format!(
+                        "vehicle '{id}' did not answer within {:.1} s",
+                        timeout.as_secs_f64()
+                    ),
+                ));
+            }
+            Asked::Nothing => {
+                tracing::debug!(vehicle = %id, estimator = %name, "restart not answered: asked again");
+                tokio::time::sleep(RETRY_PAUSE).await;
+            }
         }
-        if Instant::now() + RETRY_PAUSE >= deadline {
-            return Err(ApiError::new(
-                StatusCode::GATEWAY_TIMEOUT,
-                format!("vehicle '{id}' did not answer"),
-            ));
-        }
-        tracing::debug!(vehicle = %id, estimator = %name, "no one answered the restart: asked again");
-        tokio::time::sleep(RETRY_PAUSE).await;
+    }
+}
+
+/// One asking of the restart, waiting at most `wait`.
+async fn ask(
+    session: &zenoh::Session,
+    id: &str,
+    name: &str,
+    request: &[u8],
+    wait: Duration,
+) -> Result<Asked, ApiError> {
+    let replies = session
+        .get(keys::control_restart(id, name))
+        .payload(request.to_vec())
+        .priority(crate::station::CONTROL_PRIORITY)
+        .timeout(wait)
+        .await
+        .map_err(|e| ApiError::new(StatusCode::GATEWAY_TIMEOUT, format!("query failed: {e}")))?;
+    let Ok(reply) = replies.recv_async().await else {
+        return Ok(Asked::Nothing);
+    };
+    match reply.result() {
+        // (zenoh's own answer to a query that timed out, from the session or a router)
+        Err(e) if *e.payload().to_bytes() == *b"Timeout" => Ok(Asked::Nothing),
+        r => Ok(Asked::Answered(read_reply(id, r))),
     }
 }
 
@@ -68,11 +102,6 @@ fn read_reply(
         Ok(sample) => protocol::decode::<RestartReply>(&sample.payload().to_bytes())
             .map(|r| r.epochs)
             .map_err(|e| ApiError::new(StatusCode::BAD_GATEWAY, e.to_string())),
-        // (zenoh's own answer to a query that timed out, from the session or a router)
-        Err(e) if *e.payload().to_bytes() == *b"Timeout" => Err(ApiError::new(
-            StatusCode::GATEWAY_TIMEOUT,
-            format!("vehicle '{id}' did not answer in time"),
-        )),
         Err(e) => {
             let (status, msg) = match protocol::decode::<ControlErrorReply>(&e.payload().to_bytes())
             {
@@ -80,7 +109,11 @@ fn read_reply(
                     ControlError::UnknownEstimator { .. } => {
                         (StatusCode::NOT_FOUND, r.error.to_string())
                     }
-                    other => (StatusCode::GATEWAY_TIMEOUT, other.to_string()),
+                    ControlError::PipelineStopped => {
+                        (StatusCode::GATEWAY_TIMEOUT, r.error.to_string())
+                    }
+                    // the vehicle could not read what the station sent
+                    other => (StatusCode::BAD_GATEWAY, other.to_string()),
                 },
                 Err(e) => (
                     StatusCode::BAD_GATEWAY,
@@ -157,7 +190,7 @@ mod tests {
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-    async fn a_vehicle_that_answers_late_is_not_asked_twice() {
+    async fn a_vehicle_that_does_not_answer_is_asked_again_with_the_same_id() {
         let s = alone().await;
         let q = s.declare_queryable(keys::control("uav-1")).await.unwrap();
         // takes the query and never answers it
@@ -166,15 +199,23 @@ mod tests {
             while let Ok(Ok(query)) =
                 tokio::time::timeout(Duration::from_secs(2), q.recv_async()).await
             {
-                kept.push(query);
+                // (kept unanswered: dropped, a query ends at once)
+                let payload = query.payload().unwrap().to_bytes().into_owned();
+                kept.push((payload, query));
             }
-            kept.len()
+            kept.into_iter().map(|(p, _)| p).collect::<Vec<_>>()
         });
-        let e = restart_onboard(&s, "uav-1", "all", Duration::from_millis(500))
+        let e = restart_onboard(&s, "uav-1", "all", Duration::from_millis(2500))
             .await
             .unwrap_err();
         assert_eq!(e.status, StatusCode::GATEWAY_TIMEOUT);
-        assert!(e.message.contains("in time"), "{}", e.message);
-        assert_eq!(held.await.unwrap(), 1);
+        assert!(e.message.contains("within 2.5 s"), "{}", e.message);
+        // asked after each second without an answer, always as the same request
+        let asked = held.await.unwrap();
+        assert!((2..=3).contains(&asked.len()), "{}", asked.len());
+        let first = protocol::decode::<RestartRequest>(&asked[0]).unwrap();
+        for a in &asked {
+            assert_eq!(protocol::decode::<RestartRequest>(a).unwrap(), first);
+        }
     }
 }

@@ -8,15 +8,16 @@ use airdata::keys;
 use airdata::protocol::{self, EndAck, FlightId, NodeDescription};
 use std::time::Duration;
 
-/// Times the end-of-flight acknowledgement is sent when no answer comes (the node counts
-/// every one it gets and leaves on the first, so another is harmless).
+/// Times the end-of-flight acknowledgement is sent when no answer comes (with the same
+/// [`EndAck::ack_id`]: a node that got it already does not count it twice).
 const ACK_ATTEMPTS: u32 = 3;
 
 /// Pause between two acknowledgements.
 const ACK_RETRY_PAUSE: Duration = Duration::from_millis(200);
 
 /// Tells a vehicle that the station holds its whole flight.
-pub(super) fn spawn_end_ack(session: &zenoh::Session, vehicle: &str, ack: EndAck) {
+pub(super) fn spawn_end_ack(session: &zenoh::Session, vehicle: &str, mut ack: EndAck) {
+    ack.ack_id.get_or_insert_with(rand::random);
     let (sc, v) = (session.clone(), vehicle.to_string());
     tokio::spawn(async move {
         if let Err(why) = send_end_ack(&sc, &v, &ack, CONFIG_TIMEOUT).await {
@@ -69,7 +70,7 @@ async fn send_end_ack(
         );
     }
     Err(format!(
-        "not answered after {ACK_ATTEMPTS} attempts ({why})"
+        "not answered after {ACK_ATTEMPTS} attempts ({why}; the node may have it and gone)"
     ))
 }
 
@@ -178,6 +179,7 @@ mod tests {
 
     fn ack() -> EndAck {
         EndAck {
+            ack_id: Some(9),
             v: protocol::PROTOCOL_VERSION,
             flight: FlightId::new(1, 2),
             frames_received: 10,

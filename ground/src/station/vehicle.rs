@@ -137,6 +137,7 @@ impl VehicleState {
         }
         self.end_acked = true;
         Some(EndAck {
+            ack_id: None,
             v: PROTOCOL_VERSION,
             flight: end.flight.clone(),
             frames_received: self.frames,

@@ -372,6 +372,32 @@ impl DoneRestarts {
     }
 }
 
+/// Acknowledgement ids seen lately: an acknowledgement sent again (its answer lost) is
+/// answered but counted once.
+#[derive(Debug, Default)]
+pub struct SeenAcks {
+    seen: VecDeque<u64>,
+}
+
+impl SeenAcks {
+    /// Ids remembered (the oldest forgotten first): one per ground station of the flight.
+    pub const KEPT: usize = 64;
+
+    /// Whether an acknowledgement of id `id` is new (one without an id always is), noting
+    /// it.
+    pub fn first(&mut self, id: Option<u64>) -> bool {
+        let Some(id) = id else { return true };
+        if self.seen.contains(&id) {
+            return false;
+        }
+        if self.seen.len() >= Self::KEPT {
+            self.seen.pop_front();
+        }
+        self.seen.push_back(id);
+        true
+    }
+}
+
 fn health_str(h: airdata::estimators::Health) -> String {
     serde_json::to_value(h)
         .ok()

@@ -225,6 +225,7 @@ fn control_requests_are_parsed_and_foreign_or_forged_ones_refused() {
     }
     assert_eq!(req(&keys::control_config(v), None), Request::Config);
     let ack = |flight: FlightId| EndAck {
+        ack_id: None,
         v: PROTOCOL_VERSION,
         flight,
         frames_received: 10,
@@ -265,4 +266,18 @@ fn a_restart_done_is_answered_again_for_its_own_id_and_target_only_and_forgotten
     }
     assert_eq!(done.answer(5, "all"), None);
     assert!(done.answer(100, "all").is_some());
+}
+
+#[test]
+fn an_acknowledgement_sent_again_is_counted_once_and_one_without_an_id_each_time() {
+    let mut seen = SeenAcks::default();
+    assert!(seen.first(Some(3)));
+    assert!(!seen.first(Some(3)));
+    assert!(seen.first(Some(4)));
+    assert!(seen.first(None) && seen.first(None));
+    for id in 100..100 + SeenAcks::KEPT as u64 {
+        assert!(seen.first(Some(id)));
+    }
+    // forgotten after KEPT others: bounded, whatever a peer sends
+    assert!(seen.first(Some(3)));
 }
