@@ -1,7 +1,18 @@
-//! The airdata ground station, as a library so that tests drive it without a process.
+//! The airdata ground station, as a library so that tests drive it without a process
+//! (`main.rs` only parses the arguments and calls these).
 //!
-//! Today: offline tools on flight logs (`ground log-info`). Evaluation, the cross-checking
-//! station, recordings and the HTTP API build on it.
+//! Layout:
+//! - [`station`]: the cross-checking station: subscribes to every vehicle (`link`), asks
+//!   each for its configuration and acknowledges its flight's end (`ask`), puts frames back
+//!   in order (`reseq`), re-runs the estimators and compares (`core`, `vehicle`), measures
+//!   its own load (`load`).
+//! - [`api`]: the HTTP/JSON API (axum) on the station's state, with the onboard restarts
+//!   (`api::control`); [`throttle`] of wrong tokens; [`web`]: the embedded dashboard.
+//! - [`record`]: the Rerun recordings, one `.rrd` per vehicle and flight.
+//! - [`secure`]: `ground secure-setup` (certificates, Zenoh configurations, access control)
+//!   and `ground router`.
+//! - Offline commands on flight logs: [`eval_cmd`], [`diagnose_cmd`], [`identify_cmd`],
+//!   [`convert`], [`plot`]; `log-info`, `serve` and `demo` here.
 
 pub mod api;
 pub mod convert;
@@ -16,6 +27,8 @@ pub mod plot;
 pub mod record;
 pub mod secure;
 pub mod station;
+#[cfg(test)]
+mod test_support;
 pub mod throttle;
 pub mod web;
 

@@ -129,16 +129,7 @@ fn read_reply(
 mod tests {
     #![allow(clippy::unwrap_used, clippy::expect_used)]
     use super::*;
-
-    /// A session of its own (a session's queries reach its own queryables): peer, no
-    /// scouting, no listener.
-    async fn alone() -> zenoh::Session {
-        let mut c = zenoh::Config::default();
-        c.insert_json5("scouting/multicast/enabled", "false")
-            .unwrap();
-        c.insert_json5("listen/endpoints", "[]").unwrap();
-        zenoh::open(c).await.unwrap()
-    }
+    use crate::test_support::lone_session;
 
     /// Answers restarts of uav-1 with epoch 7 from `after` on; the queries it answered.
     async fn vehicle_after(s: &zenoh::Session, after: Duration) -> tokio::task::JoinHandle<u32> {
@@ -164,7 +155,7 @@ mod tests {
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn a_vehicle_whose_queryable_comes_late_is_asked_again_once_it_is_there() {
-        let s = alone().await;
+        let s = lone_session().await;
         let vehicle = vehicle_after(&s, Duration::from_millis(400)).await;
         let t0 = Instant::now();
         let epochs = restart_onboard(&s, "uav-1", "wenz2016", Duration::from_secs(3))
@@ -178,7 +169,7 @@ mod tests {
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn no_vehicle_is_a_504_after_the_timeout_not_before() {
-        let s = alone().await;
+        let s = lone_session().await;
         let t0 = Instant::now();
         let e = restart_onboard(&s, "uav-1", "all", Duration::from_millis(600))
             .await
@@ -191,7 +182,7 @@ mod tests {
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn a_vehicle_that_does_not_answer_is_asked_again_with_the_same_id() {
-        let s = alone().await;
+        let s = lone_session().await;
         let q = s.declare_queryable(keys::control("uav-1")).await.unwrap();
         // takes the query and never answers it
         let held = tokio::spawn(async move {

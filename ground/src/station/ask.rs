@@ -168,14 +168,7 @@ async fn ask_config(
 mod tests {
     #![allow(clippy::unwrap_used, clippy::expect_used)]
     use super::*;
-
-    async fn lone_session() -> zenoh::Session {
-        let mut c = zenoh::Config::default();
-        c.insert_json5("scouting/multicast/enabled", "false")
-            .unwrap();
-        c.insert_json5("listen/endpoints", "[]").unwrap();
-        zenoh::open(c).await.unwrap()
-    }
+    use crate::test_support::lone_session;
 
     fn ack() -> EndAck {
         EndAck {

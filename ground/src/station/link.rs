@@ -60,7 +60,7 @@ pub async fn run_station(
 /// advanced subscriber delivers a live sample before the late-publisher history query of
 /// the same publisher answers, then drops the history as old. The same can happen to a
 /// vehicle that starts while the station subscribes, or before its session has learnt of
-/// the station: those first samples are recovered by [`super::reseq`].)
+/// the station: those first samples are recovered by `station::reseq`.)
 pub async fn run_station_with(
     session: &zenoh::Session,
     station: Station,
@@ -486,6 +486,7 @@ async fn subscribe_plain(
 mod tests {
     use super::super::tests::frame;
     use super::*;
+    use crate::test_support::lone_session;
     use zenoh_ext::{AdvancedPublisherBuilderExt, CacheConfig, MissDetectionConfig};
 
     /// The station's queue, and its receiving end.
@@ -493,15 +494,6 @@ mod tests {
         let (sender, rx) = mpsc::channel(64);
         let dropped = Arc::default();
         (Tx { sender, dropped }, rx)
-    }
-
-    /// A session alone (no scouting, no listener): it queries its own publishers' caches.
-    async fn lone_session() -> zenoh::Session {
-        let mut c = zenoh::Config::default();
-        c.insert_json5("scouting/multicast/enabled", "false")
-            .unwrap();
-        c.insert_json5("listen/endpoints", "[]").unwrap();
-        zenoh::open(c).await.unwrap()
     }
 
     /// Publishes frames 0..n (times 0.1 s apart) on an advanced publisher caching `cache`

@@ -359,7 +359,7 @@ pub struct StationState {
     /// new one when [`StationLimits::max_vehicles`] are followed).
     pub vehicles: BTreeMap<String, VehicleState>,
     /// Raw frames reported lost by publishers not mapped to a vehicle (more than
-    /// [`link::MAX_SOURCES`] publishers seen).
+    /// `link::MAX_SOURCES` publishers seen).
     pub unattributed_missed: u64,
     /// Samples of vehicle ids refused because [`StationLimits::max_vehicles`] are followed.
     pub refused_vehicles: u64,

@@ -63,13 +63,13 @@ pub struct VehicleState {
     /// Onboard estimates far ahead of the latest frame, waiting for the frames (in time
     /// order; `limits::Timeline::estimate`).
     pub(super) ahead: VecDeque<AheadEstimate>,
-    /// Alarms raised for this vehicle (at most [`MAX_ALARMS`]: the oldest cleared ones go
+    /// Alarms raised for this vehicle (at most `MAX_ALARMS`: the oldest cleared ones go
     /// first, counted in `alarms_dropped`).
     pub alarms: Vec<Alarm>,
     /// Alarms dropped to keep `alarms` bounded.
     pub alarms_dropped: u64,
     /// Recent onboard estimates per estimator (oldest first), at most
-    /// [`CrossCheckConfig::history_s`] of flight time.
+    /// `CrossCheckConfig::history_s` of flight time.
     pub history: BTreeMap<String, VecDeque<HistoryPoint>>,
     /// Stall angle of attack of the vehicle's aircraft model, rad, when known.
     pub alpha_stall_rad: Option<f64>,
