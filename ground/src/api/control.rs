@@ -87,8 +87,7 @@ async fn ask(
         return Ok(Asked::Nothing);
     };
     match reply.result() {
-        // (zenoh's own answer to a query that timed out, from the session or a router)
-        Err(e) if *e.payload().to_bytes() == *b"Timeout" => Ok(Asked::Nothing),
+        Err(e) if crate::station::is_zenoh_timeout(e) => Ok(Asked::Nothing),
         r => Ok(Asked::Answered(read_reply(id, r))),
     }
 }

@@ -8,6 +8,18 @@ use airdata::keys;
 use airdata::protocol::{self, EndAck, FlightId, NodeDescription};
 use std::time::Duration;
 
+/// Whether an error reply is Zenoh's own answer to a query that timed out (from the
+/// session or a router), not the vehicle's.
+pub(crate) fn is_zenoh_timeout(e: &zenoh::query::ReplyError) -> bool {
+    *e.payload().to_bytes() == *b"Timeout"
+}
+
+/// An error reply's text, at most 200 characters (for a log line or an error message).
+fn error_text(e: &zenoh::query::ReplyError) -> String {
+    let text = e.payload().try_to_string().unwrap_or_default().into_owned();
+    text.chars().take(200).collect()
+}
+
 /// Times the end-of-flight acknowledgement is sent when no answer comes (with the same
 /// [`EndAck::ack_id`]: a node that got it already does not count it twice).
 const ACK_ATTEMPTS: u32 = 3;
@@ -52,14 +64,8 @@ async fn send_end_ack(
         match replies.recv_async().await {
             Ok(r) => match r.result() {
                 Ok(_) => return Ok(()),
-                Err(e) => {
-                    let text = e.payload().try_to_string().unwrap_or_default().into_owned();
-                    let text: String = text.chars().take(200).collect();
-                    if text != "Timeout" {
-                        return Err(format!("refused: {text}"));
-                    }
-                    why = "no answer in time".into();
-                }
+                Err(e) if is_zenoh_timeout(e) => why = "no answer in time".into(),
+                Err(e) => return Err(format!("refused: {}", error_text(e))),
             },
             Err(_) => why = "the query ended without an answer".into(),
         }
@@ -152,12 +158,10 @@ async fn ask_config(
         .recv_async()
         .await
         .map_err(|_| Asked::NoAnswer("the query ended without a reply".into()))?;
-    let sample = reply.result().map_err(|e| {
-        // (Zenoh answers a query that timed out with the error "Timeout")
-        let text = e.payload().try_to_string().unwrap_or_default().into_owned();
-        let text: String = text.chars().take(200).collect();
-        Asked::NoAnswer(format!("an error reply: '{text}'"))
-    })?;
+    // (Zenoh answers a query that timed out with the error "Timeout")
+    let sample = reply
+        .result()
+        .map_err(|e| Asked::NoAnswer(format!("an error reply: '{}'", error_text(e))))?;
     let d = protocol::decode::<NodeDescription>(&sample.payload().to_bytes())
         .map_err(|e| Asked::Refused(e.to_string()))?;
     // the ground copy runs on exactly the model the vehicle flies

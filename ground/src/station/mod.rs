@@ -20,7 +20,7 @@ mod reseq;
 mod tests;
 mod vehicle;
 
-pub(crate) use ask::CONTROL_PRIORITY;
+pub(crate) use ask::{is_zenoh_timeout, CONTROL_PRIORITY};
 pub use limits::{StationLimits, DEFAULT_MAX_VEHICLES};
 pub use link::{run_station, run_station_with};
 pub use load::{LoadSecond, WorkLoad};
