@@ -38,6 +38,19 @@ async fn sessions() -> (zenoh::Session, zenoh::Session) {
 
 type Payloads = std::sync::Arc<std::sync::Mutex<Vec<Vec<u8>>>>;
 
+/// The first reply to a query of `key` (with `payload`), waiting at most 5 s.
+async fn first_reply(
+    s: &zenoh::Session,
+    key: String,
+    payload: Option<Vec<u8>>,
+) -> zenoh::query::Reply {
+    let mut get = s.get(key).timeout(Duration::from_secs(5));
+    if let Some(p) = payload {
+        get = get.payload(p);
+    }
+    get.await.unwrap().recv_async().await.unwrap()
+}
+
 fn payloads() -> Payloads {
     Default::default()
 }
@@ -175,12 +188,7 @@ async fn restart_through_the_queryable_resets_the_estimator() {
     });
     // after 3 s of wall time (30 s of flight) restart wenz2016
     tokio::time::sleep(Duration::from_secs(3)).await;
-    let replies = test_s
-        .get(keys::control_restart(v, "wenz2016"))
-        .timeout(Duration::from_secs(5))
-        .await
-        .unwrap();
-    let reply = replies.recv_async().await.unwrap();
+    let reply = first_reply(&test_s, keys::control_restart(v, "wenz2016"), None).await;
     let sample = reply.result().expect("restart answered");
     let r: airdata::protocol::RestartReply =
         airdata::protocol::decode(&sample.payload().to_bytes()).unwrap();
@@ -194,13 +202,8 @@ async fn restart_through_the_queryable_resets_the_estimator() {
                 v: airdata::protocol::PROTOCOL_VERSION,
                 request_id,
             };
-            let replies = test_s
-                .get(keys::control_restart(v, "johansen2015"))
-                .payload(airdata::protocol::encode(&request))
-                .timeout(Duration::from_secs(5))
-                .await
-                .unwrap();
-            let reply = replies.recv_async().await.unwrap();
+            let key = keys::control_restart(v, "johansen2015");
+            let reply = first_reply(&test_s, key, Some(airdata::protocol::encode(&request))).await;
             let r: airdata::protocol::RestartReply =
                 airdata::protocol::decode(&reply.result().unwrap().payload().to_bytes()).unwrap();
             r.epochs["johansen2015"]
@@ -211,12 +214,7 @@ async fn restart_through_the_queryable_resets_the_estimator() {
         [1, 1, 2, 1]
     );
     // an unknown estimator gets an error reply naming it
-    let replies = test_s
-        .get(keys::control_restart(v, "nosuch"))
-        .timeout(Duration::from_secs(5))
-        .await
-        .unwrap();
-    let reply = replies.recv_async().await.unwrap();
+    let reply = first_reply(&test_s, keys::control_restart(v, "nosuch"), None).await;
     let err = reply.result().expect_err("error reply");
     let e: airdata::protocol::ControlErrorReply =
         airdata::protocol::decode(&err.payload().to_bytes()).unwrap();
@@ -226,12 +224,7 @@ async fn restart_through_the_queryable_resets_the_estimator() {
         "{e:?}"
     );
     // the description carries the full aircraft model the node flies
-    let replies = test_s
-        .get(keys::control_config(v))
-        .timeout(Duration::from_secs(5))
-        .await
-        .unwrap();
-    let reply = replies.recv_async().await.unwrap();
+    let reply = first_reply(&test_s, keys::control_config(v), None).await;
     let d: airdata::protocol::NodeDescription =
         airdata::protocol::decode(&reply.result().unwrap().payload().to_bytes()).unwrap();
     assert_eq!(d.aircraft.model, info.model);
@@ -255,13 +248,7 @@ async fn restart_through_the_queryable_resets_the_estimator() {
             "acknowledges flight 1-00000001",
         ),
     ] {
-        let replies = test_s
-            .get(keys::control_ack(v))
-            .payload(payload)
-            .timeout(Duration::from_secs(5))
-            .await
-            .unwrap();
-        let reply = replies.recv_async().await.unwrap();
+        let reply = first_reply(&test_s, keys::control_ack(v), Some(payload)).await;
         let err = reply
             .result()
             .expect_err("a forged acknowledgement is refused");
